@@ -1,0 +1,425 @@
+//! Command-line interface: clap types and the one step that turns them into
+//! library calls. Nothing below this module knows clap.
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use ensemble::error::{exit, Error};
+use ensemble::model::analysis::{analyze, Analysis};
+use ensemble::model::ode::{solve_replicator, Tolerances};
+use ensemble::model::{validate_simplex, Model, ModelSpec};
+use ensemble::runner::{self, RunOptions};
+use ensemble::spec;
+use ensemble::sweep::{Request, Sweep};
+use std::path::PathBuf;
+
+/// Seeded stochastic ensemble experiments for robot teams.
+#[derive(Debug, Parser)]
+#[command(name = "ensemble", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Equilibrium, Jacobian spectra and classification of a model.
+    Analyze {
+        #[command(flatten)]
+        model: ModelArgs,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Integrate the replicator (or the pairwise mean field) and print Y(t).
+    Ode {
+        #[command(flatten)]
+        model: ModelArgs,
+        /// Initial fractions, comma-separated (default: the model's y0).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        y0: Option<Vec<f64>>,
+        /// End time.
+        #[arg(long, default_value_t = 100.0)]
+        t_end: f64,
+        /// Output spacing.
+        #[arg(long, default_value_t = 0.1)]
+        dt_out: f64,
+        /// Integrate the mean field of an SSA network instead of the replicator.
+        #[arg(long, value_enum)]
+        mean_field: Option<MeanField>,
+        /// Output format.
+        #[arg(long, value_enum, default_value_t = Format::Csv)]
+        format: Format,
+        /// Output file (default: standard output; required for parquet).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Tasks, payoff matrix, task-graph edges and the implied reactions.
+    Model {
+        #[command(flatten)]
+        model: ModelArgs,
+    },
+    /// Run replicates of one parameter point (a one-cell sweep with timeseries).
+    Simulate {
+        #[command(flatten)]
+        run: RunArgs,
+    },
+    /// Run a sweep: every cell of the grid, replicated, into Parquet tables.
+    Sweep {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Also write timeseries.parquet.
+        #[arg(long)]
+        timeseries: bool,
+        /// Run only the trials t with t mod n == i ("i/n"); then `ensemble merge`.
+        #[arg(long)]
+        shard: Option<String>,
+    },
+    /// Join the parts of a sharded sweep into its final tables.
+    Merge {
+        /// The sweep's output folder.
+        dir: PathBuf,
+        /// Worker threads.
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+    },
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum MeanField {
+    /// The paper's pairwise network: the replicator with K - K^T.
+    Pairwise,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, ValueEnum)]
+enum Format {
+    Csv,
+    Json,
+    Parquet,
+}
+
+#[derive(Debug, Args)]
+struct ModelArgs {
+    /// example1, example2, or a TOML file with a [model] table.
+    #[arg(value_name = "MODEL")]
+    positional: Option<String>,
+    /// Same as the positional MODEL.
+    #[arg(long)]
+    model: Option<String>,
+    /// Preset parameter, name=value (repeatable).
+    #[arg(long = "param", value_name = "NAME=VALUE")]
+    params: Vec<String>,
+    /// A custom payoff matrix as nested lists, e.g. '[[0,1],[1,0]]'.
+    #[arg(long, allow_hyphen_values = true)]
+    payoff: Option<String>,
+}
+
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// The spec file (TOML).
+    spec: PathBuf,
+    /// Output folder (default results/<name>/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Replicates per cell (overrides the spec).
+    #[arg(long)]
+    replicates: Option<u64>,
+    /// Master seed (overrides the spec).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Override a key: --set control.gains.10=0.05 (TOML value).
+    #[arg(long = "set", value_name = "KEY=VALUE", allow_hyphen_values = true)]
+    sets: Vec<String>,
+    /// Finish an interrupted run in the same folder.
+    #[arg(long)]
+    resume: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn usage(topic: &str, msg: impl Into<String>) -> anyhow::Error {
+    Error::invalid(topic, msg).into()
+}
+
+fn load_model(a: &ModelArgs) -> anyhow::Result<Model> {
+    let name = match (&a.positional, &a.model) {
+        (Some(_), Some(_)) => return Err(usage("--model", "give the model once, positionally or with --model")),
+        (Some(n), None) | (None, Some(n)) => Some(n.clone()),
+        (None, None) => None,
+    };
+    let mut ms = match (&name, &a.payoff) {
+        (Some(_), Some(_)) => return Err(usage("--payoff", "give either a model name or --payoff")),
+        (None, None) => return Err(usage("MODEL", "name a model: example1, example2, a TOML file, or --payoff")),
+        (None, Some(p)) => {
+            let v = spec::parse_value(p);
+            let rows: Vec<Vec<f64>> = v
+                .try_into()
+                .map_err(|e: toml::de::Error| usage("--payoff", format!("not a matrix of numbers: {}", e.message())))?;
+            ModelSpec { payoff: Some(rows), ..Default::default() }
+        }
+        (Some(n), None) if n == "example1" || n == "example2" => ModelSpec { preset: Some(n.clone()), ..Default::default() },
+        (Some(path), None) => {
+            let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+            let table = spec::parse_table(&text, path)?;
+            let typed = spec::typed(&table, path)?;
+            typed.model.ok_or_else(|| Error::Spec { path: path.clone(), msg: "no [model] table".into() })?
+        }
+    };
+    for p in &a.params {
+        let (k, v) = p.split_once('=').ok_or_else(|| usage("--param", format!("`{p}` is not name=value")))?;
+        let v: f64 = v.trim().parse().map_err(|_| usage(&format!("--param {k}"), format!("`{v}` is not a number")))?;
+        ms.params.insert(k.trim().to_string(), v);
+    }
+    Ok(Model::from_spec(&ms)?)
+}
+
+fn fmt_c(e: &[f64; 2]) -> String {
+    let e = [e[0] + 0.0, e[1] + 0.0];
+    let e = [if e[0].abs() < 5e-8 { 0.0 } else { e[0] }, e[1]];
+    if e[1].abs() < 1e-14 {
+        format!("{:.7}", e[0])
+    } else {
+        format!("{:.7} {} {:.7}i", e[0], if e[1] < 0.0 { "-" } else { "+" }, e[1].abs())
+    }
+}
+
+fn print_analysis(title: &str, a: &Analysis) {
+    println!("{title}");
+    if !a.isolated {
+        println!("  no isolated equilibrium (null space of the bordered system has dimension {})", a.null_space_dim);
+        println!("  classification: {}", a.classification);
+        return;
+    }
+    let y: Vec<String> = a.equilibrium.iter().map(|v| format!("{v:.7}")).collect();
+    println!("  equilibrium:  [{}]  ({})", y.join(", "), if a.interior { "interior" } else { "not interior" });
+    println!("  mean fitness: {:.7}", a.mean_fitness);
+    let s: Vec<String> = a.eigenvalues.simplex.iter().map(fmt_c).collect();
+    println!("  simplex eigenvalues:    {}", s.join(", "));
+    println!("  transverse eigenvalue:  {}", fmt_c(&a.eigenvalues.transverse));
+    let f: Vec<String> = a.eigenvalues.full.iter().map(fmt_c).collect();
+    println!("  full Jacobian spectrum: {}", f.join(", "));
+    println!("  classification: {}", a.classification);
+}
+
+fn print_json<T: serde::Serialize>(v: &T) -> anyhow::Result<()> {
+    // Non-finite numbers become null.
+    println!("{}", serde_json::to_string_pretty(v)?);
+    Ok(())
+}
+
+/// Run the CLI; returns the exit code.
+pub fn run(cli: Cli) -> anyhow::Result<i32> {
+    match cli.command {
+        Command::Analyze { model, json } => {
+            let m = load_model(&model)?;
+            let a = analyze(&m.k, m.m)?;
+            let mf = m.pairwise_mean_field();
+            let b = analyze(&mf.k, m.m)?;
+            if json {
+                let mut v = serde_json::to_value(&a)?;
+                v["model"] = serde_json::json!(m.origin);
+                v["payoff"] = serde_json::json!((0..m.m).map(|i| m.k[i * m.m..(i + 1) * m.m].to_vec()).collect::<Vec<_>>());
+                v["pairwise_mean_field"] = serde_json::to_value(&b)?;
+                print_json(&v)?;
+            } else {
+                println!("model: {}", m.origin);
+                print_analysis("replicator with K:", &a);
+                print_analysis("mean field of the pairwise SSA (replicator with K - K^T):", &b);
+            }
+            Ok(exit::OK)
+        }
+        Command::Ode { model, y0, t_end, dt_out, mean_field, format, out } => {
+            let m = load_model(&model)?;
+            let y0 = y0.unwrap_or_else(|| m.y0.clone());
+            validate_simplex(&y0, m.m, "--y0")?;
+            if !(t_end.is_finite() && t_end > 0.0) {
+                return Err(usage("--t-end", "must be positive"));
+            }
+            if !(dt_out.is_finite() && dt_out > 0.0) {
+                return Err(usage("--dt-out", "must be positive"));
+            }
+            let k = match mean_field {
+                Some(MeanField::Pairwise) => m.pairwise_mean_field().k,
+                None => m.k.clone(),
+            };
+            let traj = solve_replicator(&k, m.m, &y0, t_end, Tolerances::default())?;
+            let n = (t_end / dt_out + 1e-9).floor() as usize + 1;
+            let rows = traj.sample(dt_out, n);
+            write_ode(m.m, dt_out, n, &rows, format, out)?;
+            Ok(exit::OK)
+        }
+        Command::Model { model } => {
+            let m = load_model(&model)?;
+            println!("model: {}", m.origin);
+            println!("tasks: {}", m.tasks.join(", "));
+            println!("payoff matrix K (row i, column j):");
+            for i in 0..m.m {
+                let r: Vec<String> = (0..m.m).map(|j| format!("{:>9.4}", m.kij(i, j))).collect();
+                println!("  {}", r.join(" "));
+            }
+            let e: Vec<String> = m.edges().iter().map(|(i, j)| format!("({i},{j})")).collect();
+            println!("edges (K_ij != 0): {}", e.join(" "));
+            println!("pairwise reactions (sign rule; per-pair constant s*|K_ij|/N in the SSA):");
+            for r in m.pair_reactions() {
+                let (i, j) = r.entry;
+                println!(
+                    "  K_{i}{j} = {:>8.4}:  {} + {} -> 2 {}   rate |K_{i}{j}| = {} (ODE units)",
+                    m.kij(i, j),
+                    m.tasks[r.loser],
+                    m.tasks[r.winner],
+                    m.tasks[r.winner],
+                    r.magnitude
+                );
+            }
+            println!("reference y0: {:?}", m.y0);
+            Ok(exit::OK)
+        }
+        Command::Simulate { run } => {
+            let (sw, opts) = resolve_run(&run, true, None)?;
+            if sw.cells.len() > 1 {
+                return Err(usage("grid", format!("simulate runs one parameter point but the spec has {} cells; use `ensemble sweep`", sw.cells.len())));
+            }
+            let report = runner::run(&sw, &opts)?;
+            print_simulate_summary(&sw, &opts.out)?;
+            finish(&report)
+        }
+        Command::Sweep { run, timeseries, shard } => {
+            let shard = match shard {
+                None => (0, 1),
+                Some(s) => parse_shard(&s)?,
+            };
+            let (sw, mut opts) = resolve_run(&run, timeseries, None)?;
+            opts.shard = shard;
+            let report = runner::run(&sw, &opts)?;
+            if report.finalized {
+                eprintln!(
+                    "{}: {} cells x {} replicates; {} trials run, {} already done, {} failed, {:.2} s ({:.0} trials/s); tables in {}",
+                    sw.name,
+                    sw.cells.len(),
+                    sw.replicates,
+                    report.trials_run,
+                    report.trials_skipped,
+                    report.failed,
+                    report.wall_s,
+                    report.trials_run as f64 / report.wall_s.max(1e-9),
+                    opts.out.display()
+                );
+            } else {
+                eprintln!(
+                    "{}: shard {}/{}: {} trials run, {} already done, {} failed; when every shard is done: ensemble merge {}",
+                    sw.name, shard.0, shard.1, report.trials_run, report.trials_skipped, report.failed, opts.out.display()
+                );
+            }
+            finish(&report)
+        }
+        Command::Merge { dir, threads } => {
+            let report = runner::merge(&dir, threads)?;
+            eprintln!("merged into {}: {} failed trials", dir.display(), report.failed);
+            finish(&report)
+        }
+    }
+}
+
+fn finish(report: &runner::RunReport) -> anyhow::Result<i32> {
+    Ok(if report.failed > 0 { exit::TRIALS_FAILED } else { exit::OK })
+}
+
+fn parse_shard(s: &str) -> anyhow::Result<(u64, u64)> {
+    let bad = || usage("--shard", format!("`{s}` is not i/n with 0 <= i < n"));
+    let (i, n) = s.split_once('/').ok_or_else(bad)?;
+    let i: u64 = i.trim().parse().map_err(|_| bad())?;
+    let n: u64 = n.trim().parse().map_err(|_| bad())?;
+    if n == 0 || i >= n {
+        return Err(bad());
+    }
+    Ok((i, n))
+}
+
+fn resolve_run(run: &RunArgs, timeseries: bool, _x: Option<()>) -> anyhow::Result<(Sweep, RunOptions)> {
+    let origin = run.spec.display().to_string();
+    let text = std::fs::read_to_string(&run.spec).map_err(|e| Error::io(&run.spec, e))?;
+    let sw = Sweep::resolve(Request {
+        origin,
+        spec_text: text,
+        sets: run.sets.clone(),
+        replicates: run.replicates,
+        seed: run.seed,
+        timeseries,
+    })?;
+    let out = run.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&sw.name));
+    Ok((
+        sw,
+        RunOptions { out, threads: run.threads, resume: run.resume, shard: (0, 1), quiet: run.quiet },
+    ))
+}
+
+fn print_simulate_summary(sw: &Sweep, out: &std::path::Path) -> anyhow::Result<()> {
+    let df = ensemble::output::read_parquet(&out.join("trials.parquet"))?;
+    let cell = &sw.cells[0];
+    println!("{}: {} replicates of one cell, seed {}", sw.name, sw.replicates, sw.seed);
+    for n in &cell.plan.notes {
+        println!("  note: {n}");
+    }
+    let ev = ensemble::output::f64_col(&df, "events")?;
+    let bl = ensemble::output::f64_col(&df, "blocked_events")?;
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    println!("  events per trial: {:.1}, blocked by the floor: {:.1}", mean(&ev), mean(&bl));
+    let finals: Vec<String> = sw
+        .species
+        .iter()
+        .map(|s| ensemble::output::f64_col(&df, &format!("final_{s}")).map(|v| format!("{s}: {:.2}", mean(&v))))
+        .collect::<Result<_, _>>()?;
+    println!("  mean final counts: {}", finals.join(", "));
+    if sw.task_model {
+        let r = ensemble::output::f64_col(&df, "rmse")?;
+        let fin: Vec<f64> = r.into_iter().filter(|v| v.is_finite()).collect();
+        println!("  tracking RMSE against the reference: mean {:.5} over {} trials", mean(&fin), fin.len());
+    }
+    println!("  tables: {}", out.display());
+    Ok(())
+}
+
+fn write_ode(m: usize, dt: f64, n: usize, rows: &[f64], format: Format, out: Option<PathBuf>) -> anyhow::Result<()> {
+    let header: Vec<String> = std::iter::once("t".to_string()).chain((0..m).map(|i| format!("y_{i}"))).collect();
+    match format {
+        Format::Parquet => {
+            let path = out.ok_or_else(|| usage("--out", "parquet output needs --out FILE"))?;
+            use polars::prelude::*;
+            let mut cols = vec![Column::new("t".into(), (0..n).map(|k| k as f64 * dt).collect::<Vec<f64>>())];
+            for i in 0..m {
+                cols.push(Column::new(format!("y_{i}").into(), (0..n).map(|k| rows[k * m + i]).collect::<Vec<f64>>()));
+            }
+            let mut df = anyhow::Context::context(DataFrame::new_infer_height(cols), "building the table")?;
+            ensemble::output::write_parquet(&path, &mut df, None)?;
+        }
+        Format::Csv | Format::Json => {
+            let mut s = String::new();
+            if format == Format::Csv {
+                s.push_str(&header.join(","));
+                s.push('\n');
+                for k in 0..n {
+                    s.push_str(&format!("{}", k as f64 * dt));
+                    for i in 0..m {
+                        s.push_str(&format!(",{:.15e}", rows[k * m + i]));
+                    }
+                    s.push('\n');
+                }
+            } else {
+                let mut obj = serde_json::Map::new();
+                obj.insert("t".into(), serde_json::json!((0..n).map(|k| k as f64 * dt).collect::<Vec<_>>()));
+                for i in 0..m {
+                    obj.insert(format!("y_{i}"), serde_json::json!((0..n).map(|k| rows[k * m + i]).collect::<Vec<_>>()));
+                }
+                s = serde_json::to_string(&serde_json::Value::Object(obj))?;
+                s.push('\n');
+            }
+            match out {
+                Some(p) => ensemble::output::write_atomic(&p, s.as_bytes())?,
+                None => print!("{s}"),
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,172 @@
+//! Stochastic engines. An engine takes its prepared parameters, a seeded RNG
+//! and a [`Recorder`], and returns an [`Outcome`]. Engines know nothing of
+//! sweeps, files, threads or progress bars.
+
+pub mod network;
+pub mod task;
+
+use serde::Deserialize;
+
+/// Why a trial stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum StopReason {
+    /// Reached the end time.
+    TEnd,
+    /// No reaction can fire (total propensity 0); the state was held to the end.
+    Absorbing,
+    /// The event budget ran out (a failed trial).
+    MaxEvents,
+    /// The wall-clock budget ran out (a failed trial).
+    WallBudget,
+    /// A non-finite value appeared (a failed trial).
+    NonFinite,
+}
+
+impl StopReason {
+    /// All reasons, in the order used by the categorical column.
+    pub const ALL: [StopReason; 5] = [
+        StopReason::TEnd,
+        StopReason::Absorbing,
+        StopReason::MaxEvents,
+        StopReason::WallBudget,
+        StopReason::NonFinite,
+    ];
+    /// The name used in tables.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StopReason::TEnd => "t_end",
+            StopReason::Absorbing => "absorbing",
+            StopReason::MaxEvents => "max_events",
+            StopReason::WallBudget => "wall_budget",
+            StopReason::NonFinite => "non_finite",
+        }
+    }
+    /// Whether the trial counts as failed.
+    pub fn failed(self) -> bool {
+        matches!(
+            self,
+            StopReason::MaxEvents | StopReason::WallBudget | StopReason::NonFinite
+        )
+    }
+    /// Parse a table name.
+    pub fn parse(s: &str) -> Option<StopReason> {
+        StopReason::ALL.into_iter().find(|r| r.as_str() == s)
+    }
+}
+
+/// The extinction floor of task models (MODEL.md §4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Floor {
+    /// A selected event that would empty a task is discarded (the paper's).
+    #[default]
+    Reject,
+    /// Channels whose losing task has count 1 get propensity 0.
+    Mask,
+    /// True extinction.
+    Off,
+}
+
+/// Budgets that end a trial early.
+#[derive(Debug, Clone, Copy)]
+pub struct Budget {
+    /// Maximum number of selected events (fired or blocked).
+    pub max_events: u64,
+    /// Maximum wall-clock seconds per trial.
+    pub wall_s: Option<f64>,
+}
+
+/// Records the state on a fixed output grid of simulation times, right-continuous:
+/// the value at `tau_k` is the state after every event with time <= `tau_k`.
+#[derive(Debug, Clone)]
+pub struct Recorder {
+    grid: std::sync::Arc<Vec<f64>>,
+    species: usize,
+    next: usize,
+    /// Recorded counts, `grid.len() * species`, row k = output time k.
+    pub counts: Vec<i64>,
+}
+
+impl Recorder {
+    /// A recorder for `species` values on `grid` (simulation times, ascending).
+    pub fn new(grid: std::sync::Arc<Vec<f64>>, species: usize) -> Recorder {
+        let n = grid.len();
+        Recorder {
+            grid,
+            species,
+            next: 0,
+            counts: vec![0; n * species],
+        }
+    }
+
+    /// Start a new trial (reuses the buffer).
+    pub fn reset(&mut self) {
+        self.next = 0;
+    }
+
+    /// Number of grid points recorded so far.
+    pub fn recorded(&self) -> usize {
+        self.next
+    }
+
+    /// Number of grid points.
+    pub fn len(&self) -> usize {
+        self.grid.len()
+    }
+
+    /// Whether the grid is empty.
+    pub fn is_empty(&self) -> bool {
+        self.grid.is_empty()
+    }
+
+    /// Record `state` at every grid time strictly before `t` not yet recorded.
+    #[inline]
+    pub fn before(&mut self, t: f64, state: &[i64]) {
+        while self.next < self.grid.len() && self.grid[self.next] < t {
+            let k = self.next;
+            self.counts[k * self.species..(k + 1) * self.species].copy_from_slice(&state[..self.species]);
+            self.next += 1;
+        }
+    }
+
+    /// Record `state` at every remaining grid time.
+    pub fn fill(&mut self, state: &[i64]) {
+        self.before(f64::INFINITY, state);
+    }
+
+    /// The next grid time not yet recorded.
+    #[inline]
+    pub fn next_time(&self) -> f64 {
+        self.grid.get(self.next).copied().unwrap_or(f64::INFINITY)
+    }
+}
+
+/// The result of one trial (its trajectory stays in the [`Recorder`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outcome {
+    /// Events that changed the state.
+    pub events: u64,
+    /// Events discarded by the extinction floor.
+    pub blocked_events: u64,
+    /// Candidates discarded by thinning (Extrande).
+    pub thinned: u64,
+    /// Why the trial stopped.
+    pub stop: StopReason,
+    /// First extinction time (reference clock), with `floor = off`.
+    pub t_extinct: Option<f64>,
+    /// The task that died first.
+    pub extinct_task: Option<usize>,
+    /// Fraction of the simulated time each task spent at count 1.
+    pub time_at_one: Vec<f64>,
+    /// The final state.
+    pub final_state: Vec<i64>,
+    /// Simulation time of the first selected event (diagnostics and tests).
+    pub t_first_event: Option<f64>,
+}
+
+impl Recorder {
+    /// The shared grid.
+    pub fn grid_arc(&self) -> std::sync::Arc<Vec<f64>> {
+        self.grid.clone()
+    }
+}

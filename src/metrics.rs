@@ -1,0 +1,63 @@
+//! Per-trial metrics (MODEL.md §8): tracking errors against the reference on
+//! the output grid, and extinction facts. Pure functions of a trajectory.
+
+use crate::engine::Outcome;
+use crate::plan::CellPlan;
+
+/// Tracking errors of one trial.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tracking {
+    /// RMSE over all output times and tasks.
+    pub rmse: f64,
+    /// RMSE over output times t_k >= late_from.
+    pub rmse_late: f64,
+    /// Mean absolute error.
+    pub mae: f64,
+    /// Largest absolute error.
+    pub max_abs_err: f64,
+    /// Per-task RMSE.
+    pub rmse_task: Vec<f64>,
+}
+
+/// Tracking errors of the recorded counts against the plan's reference.
+/// `None` for general networks or trials that did not reach the end.
+pub fn tracking(plan: &CellPlan, counts: &[i64], recorded: usize) -> Option<Tracking> {
+    let reference = plan.reference.as_ref()?;
+    let m = plan.n_species();
+    let k1 = plan.t_grid.len();
+    if recorded < k1 || plan.n_total <= 0 {
+        return None;
+    }
+    let inv_n = 1.0 / plan.n_total as f64;
+    let mut sq = 0.0;
+    let mut sq_late = 0.0;
+    let mut abs = 0.0;
+    let mut mx = 0.0f64;
+    let mut per = vec![0.0; m];
+    for k in 0..k1 {
+        for i in 0..m {
+            let e = counts[k * m + i] as f64 * inv_n - reference[k * m + i];
+            let e2 = e * e;
+            sq += e2;
+            per[i] += e2;
+            if k >= plan.late_from {
+                sq_late += e2;
+            }
+            abs += e.abs();
+            mx = mx.max(e.abs());
+        }
+    }
+    let n_late = (k1 - plan.late_from.min(k1)) * m;
+    Some(Tracking {
+        rmse: (sq / (k1 * m) as f64).sqrt(),
+        rmse_late: if n_late > 0 { (sq_late / n_late as f64).sqrt() } else { f64::NAN },
+        mae: abs / (k1 * m) as f64,
+        max_abs_err: mx,
+        rmse_task: per.iter().map(|&p| (p / k1 as f64).sqrt()).collect(),
+    })
+}
+
+/// Whether the trial saw an extinction.
+pub fn extinct(out: &Outcome) -> bool {
+    out.t_extinct.is_some()
+}

@@ -1,0 +1,524 @@
+//! Adaptive Dormand-Prince 5(4) integration with dense output, the replicator
+//! ODE built from K, and the closed-loop ODEs of the controller (MODEL.md §2, §6.2).
+//!
+//! Why our own integrator: the reference trajectory is evaluated millions of
+//! times inside SSA loops, so we want a compact, allocation-free dense output
+//! (Hairer, Norsett and Wanner, *Solving ODEs I*, the `dopri5` continuous
+//! extension of order 4) with a monotone cursor, and log coordinates for the
+//! replicator. The Rust ODE crates we looked at either lack dense output over
+//! the whole solution or store it in a form we would have to copy per query.
+//! Cross-checked in tests against closed forms (exp, first integral H).
+
+use crate::error::{Error, Result};
+
+/// Tolerances of an integration.
+#[derive(Debug, Clone, Copy)]
+pub struct Tolerances {
+    /// Relative tolerance.
+    pub rtol: f64,
+    /// Absolute tolerance.
+    pub atol: f64,
+}
+
+impl Default for Tolerances {
+    fn default() -> Self {
+        Tolerances {
+            rtol: 1e-11,
+            atol: 1e-13,
+        }
+    }
+}
+
+// Dormand-Prince 5(4) tableau.
+const C2: f64 = 1.0 / 5.0;
+const C3: f64 = 3.0 / 10.0;
+const C4: f64 = 4.0 / 5.0;
+const C5: f64 = 8.0 / 9.0;
+const A21: f64 = 1.0 / 5.0;
+const A31: f64 = 3.0 / 40.0;
+const A32: f64 = 9.0 / 40.0;
+const A41: f64 = 44.0 / 45.0;
+const A42: f64 = -56.0 / 15.0;
+const A43: f64 = 32.0 / 9.0;
+const A51: f64 = 19372.0 / 6561.0;
+const A52: f64 = -25360.0 / 2187.0;
+const A53: f64 = 64448.0 / 6561.0;
+const A54: f64 = -212.0 / 729.0;
+const A61: f64 = 9017.0 / 3168.0;
+const A62: f64 = -355.0 / 33.0;
+const A63: f64 = 46732.0 / 5247.0;
+const A64: f64 = 49.0 / 176.0;
+const A65: f64 = -5103.0 / 18656.0;
+const A71: f64 = 35.0 / 384.0;
+const A73: f64 = 500.0 / 1113.0;
+const A74: f64 = 125.0 / 192.0;
+const A75: f64 = -2187.0 / 6784.0;
+const A76: f64 = 11.0 / 84.0;
+const E1: f64 = 71.0 / 57600.0;
+const E3: f64 = -71.0 / 16695.0;
+const E4: f64 = 71.0 / 1920.0;
+const E5: f64 = -17253.0 / 339200.0;
+const E6: f64 = 22.0 / 525.0;
+const E7: f64 = -1.0 / 40.0;
+const D1: f64 = -12715105075.0 / 11282082432.0;
+const D3: f64 = 87487479700.0 / 32700410799.0;
+const D4: f64 = -10690763975.0 / 1880347072.0;
+const D5: f64 = 701980252875.0 / 199316789632.0;
+const D6: f64 = -1453857185.0 / 822651844.0;
+const D7: f64 = 69997945.0 / 29380423.0;
+
+/// A solution with dense output over `[t0, t_end]`.
+#[derive(Debug, Clone)]
+pub struct DenseSolution {
+    dim: usize,
+    /// Start time of each step; `starts.len()` = number of steps.
+    starts: Vec<f64>,
+    /// Step sizes.
+    steps: Vec<f64>,
+    /// Five coefficient vectors per step, `5 * dim` values per step.
+    coef: Vec<f64>,
+    t0: f64,
+    t_end: f64,
+    /// The state at `t0` (for zero-length solutions).
+    x0: Vec<f64>,
+    /// Number of accepted and rejected steps.
+    pub accepted: usize,
+    /// Number of rejected steps.
+    pub rejected: usize,
+}
+
+impl DenseSolution {
+    /// Dimension of the state.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+    /// End time.
+    pub fn t_end(&self) -> f64 {
+        self.t_end
+    }
+
+    /// Step index containing `t` (clamped to the solution's interval).
+    #[inline]
+    fn step_index(&self, t: f64) -> usize {
+        match self
+            .starts
+            .binary_search_by(|s| s.partial_cmp(&t).unwrap_or(std::cmp::Ordering::Less))
+        {
+            Ok(i) => i,
+            Err(0) => 0,
+            Err(i) => i - 1,
+        }
+    }
+
+    /// Evaluate the state at `t` into `out` (clamped to `[t0, t_end]`).
+    pub fn eval(&self, t: f64, out: &mut [f64]) {
+        let mut hint = 0;
+        self.eval_hint(t, out, &mut hint);
+    }
+
+    /// Evaluate with a step hint, for monotone queries (amortised O(1)).
+    #[inline]
+    pub fn eval_hint(&self, t: f64, out: &mut [f64], hint: &mut usize) {
+        let d = self.dim;
+        if self.starts.is_empty() {
+            out[..d].copy_from_slice(&self.x0);
+            return;
+        }
+        let t = t.clamp(self.t0, self.t_end);
+        let n = self.starts.len();
+        let mut i = (*hint).min(n - 1);
+        if self.starts[i] > t || (i + 1 < n && self.starts[i + 1] <= t) {
+            // Try the next step first (monotone queries), else search.
+            if i + 1 < n && self.starts[i + 1] <= t && (i + 2 >= n || self.starts[i + 2] > t) {
+                i += 1;
+            } else {
+                i = self.step_index(t);
+            }
+        }
+        *hint = i;
+        let theta = ((t - self.starts[i]) / self.steps[i]).clamp(0.0, 1.0);
+        let th1 = 1.0 - theta;
+        let c = &self.coef[i * 5 * d..(i + 1) * 5 * d];
+        for k in 0..d {
+            let r1 = c[k];
+            let r2 = c[d + k];
+            let r3 = c[2 * d + k];
+            let r4 = c[3 * d + k];
+            let r5 = c[4 * d + k];
+            out[k] = r1 + theta * (r2 + th1 * (r3 + theta * (r4 + th1 * r5)));
+        }
+    }
+}
+
+/// Integrate `dx/dt = f(t, x)` from `t0` to `t_end` with dense output.
+///
+/// # Errors
+/// Step-size underflow, a non-finite state, or more than 10^7 steps.
+pub fn integrate<F>(mut f: F, t0: f64, x0: &[f64], t_end: f64, tol: Tolerances) -> Result<DenseSolution>
+where
+    F: FnMut(f64, &[f64], &mut [f64]),
+{
+    let d = x0.len();
+    let mut sol = DenseSolution {
+        dim: d,
+        starts: Vec::new(),
+        steps: Vec::new(),
+        coef: Vec::new(),
+        t0,
+        t_end,
+        x0: x0.to_vec(),
+        accepted: 0,
+        rejected: 0,
+    };
+    if !(t_end > t0) || d == 0 {
+        return Ok(sol);
+    }
+    let mut x = x0.to_vec();
+    let mut k1 = vec![0.0; d];
+    let mut k2 = vec![0.0; d];
+    let mut k3 = vec![0.0; d];
+    let mut k4 = vec![0.0; d];
+    let mut k5 = vec![0.0; d];
+    let mut k6 = vec![0.0; d];
+    let mut k7 = vec![0.0; d];
+    let mut xs = vec![0.0; d];
+    let mut x1 = vec![0.0; d];
+    f(t0, &x, &mut k1);
+    // Initial step (Hairer's heuristic, simplified).
+    let scale = |v: f64| tol.atol + tol.rtol * v.abs();
+    let d0 = (x.iter().map(|&v| (v / scale(v)).powi(2)).sum::<f64>() / d as f64).sqrt();
+    let d1 = (x
+        .iter()
+        .zip(&k1)
+        .map(|(&v, &dv)| (dv / scale(v)).powi(2))
+        .sum::<f64>()
+        / d as f64)
+        .sqrt();
+    let mut h = if d0 < 1e-5 || d1 < 1e-5 { 1e-6 } else { 0.01 * d0 / d1 };
+    h = h.min(t_end - t0);
+    let mut t = t0;
+    let mut last_fac_err = 1e-4_f64;
+    let max_steps = 10_000_000usize;
+    while t < t_end {
+        if sol.accepted + sol.rejected > max_steps {
+            return Err(Error::Numerical {
+                topic: "ode".into(),
+                msg: format!("more than {max_steps} steps before t = {t_end}"),
+            });
+        }
+        if t + h > t_end || t_end - (t + h) < 1e-12 * t_end.abs().max(1.0) {
+            h = t_end - t;
+        }
+        for q in 0..d {
+            xs[q] = x[q] + h * A21 * k1[q];
+        }
+        f(t + C2 * h, &xs, &mut k2);
+        for q in 0..d {
+            xs[q] = x[q] + h * (A31 * k1[q] + A32 * k2[q]);
+        }
+        f(t + C3 * h, &xs, &mut k3);
+        for q in 0..d {
+            xs[q] = x[q] + h * (A41 * k1[q] + A42 * k2[q] + A43 * k3[q]);
+        }
+        f(t + C4 * h, &xs, &mut k4);
+        for q in 0..d {
+            xs[q] = x[q] + h * (A51 * k1[q] + A52 * k2[q] + A53 * k3[q] + A54 * k4[q]);
+        }
+        f(t + C5 * h, &xs, &mut k5);
+        for q in 0..d {
+            xs[q] = x[q] + h * (A61 * k1[q] + A62 * k2[q] + A63 * k3[q] + A64 * k4[q] + A65 * k5[q]);
+        }
+        f(t + h, &xs, &mut k6);
+        for q in 0..d {
+            x1[q] = x[q] + h * (A71 * k1[q] + A73 * k3[q] + A74 * k4[q] + A75 * k5[q] + A76 * k6[q]);
+        }
+        f(t + h, &x1, &mut k7);
+        let mut err = 0.0;
+        for q in 0..d {
+            let e = h * (E1 * k1[q] + E3 * k3[q] + E4 * k4[q] + E5 * k5[q] + E6 * k6[q] + E7 * k7[q]);
+            let sc = tol.atol + tol.rtol * x[q].abs().max(x1[q].abs());
+            err += (e / sc) * (e / sc);
+        }
+        let err = (err / d as f64).sqrt();
+        if !err.is_finite() {
+            h *= 0.1;
+            sol.rejected += 1;
+            if h < 1e-14 * t.abs().max(1.0) {
+                return Err(Error::Numerical {
+                    topic: "ode".into(),
+                    msg: format!("non-finite state near t = {t}"),
+                });
+            }
+            continue;
+        }
+        if err <= 1.0 {
+            // Accept: store the dense-output coefficients of this step.
+            sol.starts.push(t);
+            sol.steps.push(h);
+            let base = sol.coef.len();
+            sol.coef.resize(base + 5 * d, 0.0);
+            let c = &mut sol.coef[base..];
+            for q in 0..d {
+                let ydiff = x1[q] - x[q];
+                let bspl = h * k1[q] - ydiff;
+                c[q] = x[q];
+                c[d + q] = ydiff;
+                c[2 * d + q] = bspl;
+                c[3 * d + q] = ydiff - h * k7[q] - bspl;
+                c[4 * d + q] = h
+                    * (D1 * k1[q] + D3 * k3[q] + D4 * k4[q] + D5 * k5[q] + D6 * k6[q] + D7 * k7[q]);
+            }
+            sol.accepted += 1;
+            t += h;
+            std::mem::swap(&mut x, &mut x1);
+            std::mem::swap(&mut k1, &mut k7);
+            // PI step-size control (Gustafsson), as in dopri5.
+            let fac = (err.max(1e-10)).powf(0.17) / last_fac_err.powf(0.04);
+            last_fac_err = err.max(1e-4);
+            h *= (0.9 / fac).clamp(0.2, 10.0);
+        } else {
+            sol.rejected += 1;
+            h *= (0.9 * err.powf(-0.2)).max(0.2);
+        }
+        if h < 1e-14 * t.abs().max(1.0) {
+            return Err(Error::Numerical {
+                topic: "ode".into(),
+                msg: format!("step size underflow at t = {t}"),
+            });
+        }
+    }
+    Ok(sol)
+}
+
+/// The replicator right-hand side `F_i = Y_i ((K Y)_i - Y^T K Y)` (MODEL.md §2).
+pub fn replicator_rhs(k: &[f64], m: usize, y: &[f64], dy: &mut [f64]) {
+    let mut phi = 0.0;
+    for i in 0..m {
+        let mut f = 0.0;
+        for j in 0..m {
+            f += k[i * m + j] * y[j];
+        }
+        dy[i] = f;
+        phi += y[i] * f;
+    }
+    for i in 0..m {
+        dy[i] = y[i] * (dy[i] - phi);
+    }
+}
+
+/// A trajectory Y(t) on the simplex, evaluable at any t in `[0, t_end]`.
+#[derive(Debug, Clone)]
+pub struct Trajectory {
+    m: usize,
+    sol: DenseSolution,
+    /// Components integrated (in log coordinates when `log`); the others are 0.
+    active: Vec<usize>,
+    log: bool,
+}
+
+impl Trajectory {
+    /// Number of tasks.
+    pub fn m(&self) -> usize {
+        self.m
+    }
+    /// End time.
+    pub fn t_end(&self) -> f64 {
+        self.sol.t_end()
+    }
+    /// Accepted steps of the integration.
+    pub fn steps(&self) -> usize {
+        self.sol.accepted
+    }
+
+    /// Y(t) into `y` (length M).
+    pub fn eval(&self, t: f64, y: &mut [f64]) {
+        let mut hint = 0;
+        self.eval_hint(t, y, &mut hint);
+    }
+
+    /// Y(t) with a cursor hint for monotone queries.
+    #[inline]
+    pub fn eval_hint(&self, t: f64, y: &mut [f64], hint: &mut usize) {
+        if self.active.len() == self.m {
+            self.sol.eval_hint(t, y, hint);
+            if self.log {
+                for v in y.iter_mut().take(self.m) {
+                    *v = v.exp();
+                }
+            }
+            return;
+        }
+        let mut z = [0.0f64; 64];
+        let z = &mut z[..self.active.len()];
+        self.sol.eval_hint(t, z, hint);
+        y[..self.m].iter_mut().for_each(|v| *v = 0.0);
+        for (q, &i) in self.active.iter().enumerate() {
+            y[i] = if self.log { z[q].exp() } else { z[q] };
+        }
+    }
+
+    /// Sample on `t = 0, dt, 2 dt, ...` up to `t_end`; rows of M values.
+    pub fn sample(&self, dt: f64, n: usize) -> Vec<f64> {
+        let mut out = vec![0.0; n * self.m];
+        let mut hint = 0;
+        for k in 0..n {
+            self.eval_hint(k as f64 * dt, &mut out[k * self.m..(k + 1) * self.m], &mut hint);
+        }
+        out
+    }
+}
+
+/// Maximum number of tasks supported by the fixed-size scratch of [`Trajectory`].
+pub const MAX_TASKS: usize = 64;
+
+/// Integrate the replicator with matrix `k` from `y0` on `[0, t_end]`, in log
+/// coordinates `z_i = ln Y_i` for the positive components (zero components
+/// stay zero: faces are invariant).
+///
+/// # Errors
+/// Bad dimensions, or an integration failure.
+pub fn solve_replicator(k: &[f64], m: usize, y0: &[f64], t_end: f64, tol: Tolerances) -> Result<Trajectory> {
+    if m > MAX_TASKS {
+        return Err(Error::invalid("model", format!("at most {MAX_TASKS} tasks are supported")));
+    }
+    let active: Vec<usize> = (0..m).filter(|&i| y0[i] > 0.0).collect();
+    let z0: Vec<f64> = active.iter().map(|&i| y0[i].ln()).collect();
+    let mut y = vec![0.0; m];
+    let act = active.clone();
+    let rhs = move |_t: f64, z: &[f64], dz: &mut [f64]| {
+        for (q, &i) in act.iter().enumerate() {
+            y[i] = z[q].exp();
+        }
+        let mut phi = 0.0;
+        let mut f = [0.0f64; MAX_TASKS];
+        for &i in &act {
+            let mut s = 0.0;
+            for &j in &act {
+                s += k[i * m + j] * y[j];
+            }
+            f[i] = s;
+            phi += y[i] * s;
+        }
+        for (q, &i) in act.iter().enumerate() {
+            dz[q] = f[i] - phi;
+        }
+    };
+    let sol = integrate(rhs, 0.0, &z0, t_end, tol)?;
+    Ok(Trajectory {
+        m,
+        sol,
+        active,
+        log: true,
+    })
+}
+
+/// Which closed loop of §6.2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ClosedLoop {
+    /// The controlled replicator (the paper's intended closed loop).
+    Replicator,
+    /// The mean field of the controlled pairwise SSA.
+    PairwiseMeanField,
+}
+
+/// Integrate a closed-loop ODE of §6.2 in linear coordinates.
+///
+/// `k0` holds the fixed entries (zero on controlled entries), `g` the signed
+/// gain of every controlled entry (zero elsewhere); the controlled entry (i, j)
+/// contributes `P_ij = g_ij (Y*_i(t) - Y_i) Y_j`, a fixed one `K0_ij Y_i Y_j`.
+///
+/// # Errors
+/// An integration failure.
+pub fn solve_closed_loop(
+    kind: ClosedLoop,
+    k0: &[f64],
+    g: &[f64],
+    m: usize,
+    reference: &Trajectory,
+    y0: &[f64],
+    t_end: f64,
+    tol: Tolerances,
+) -> Result<Trajectory> {
+    let mut ystar = vec![0.0; m];
+    let mut p = vec![0.0; m * m];
+    let mut hint = 0usize;
+    let rhs = |t: f64, y: &[f64], dy: &mut [f64]| {
+        reference.eval_hint(t, &mut ystar, &mut hint);
+        for i in 0..m {
+            let e = ystar[i] - y[i];
+            for j in 0..m {
+                p[i * m + j] = g[i * m + j] * e * y[j] + k0[i * m + j] * y[i] * y[j];
+            }
+        }
+        match kind {
+            ClosedLoop::Replicator => {
+                let phi: f64 = p.iter().sum();
+                for i in 0..m {
+                    let row: f64 = p[i * m..(i + 1) * m].iter().sum();
+                    dy[i] = row - y[i] * phi;
+                }
+            }
+            ClosedLoop::PairwiseMeanField => {
+                for i in 0..m {
+                    let mut s = 0.0;
+                    for j in 0..m {
+                        if j != i {
+                            s += p[i * m + j] - p[j * m + i];
+                        }
+                    }
+                    dy[i] = s;
+                }
+            }
+        }
+    };
+    let sol = integrate(rhs, 0.0, y0, t_end, tol)?;
+    Ok(Trajectory {
+        m,
+        sol,
+        active: (0..m).collect(),
+        log: false,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dense_output_matches_exponential() {
+        let sol = integrate(
+            |_t, x, dx| {
+                dx[0] = x[0];
+                dx[1] = -2.0 * x[1];
+            },
+            0.0,
+            &[1.0, 1.0],
+            5.0,
+            Tolerances { rtol: 1e-11, atol: 1e-13 },
+        )
+        .unwrap();
+        let mut out = [0.0; 2];
+        for q in 0..=997 {
+            let t = q as f64 * 5.0 / 997.0;
+            sol.eval(t, &mut out);
+            let rel0 = (out[0] - t.exp()).abs() / t.exp();
+            let rel1 = (out[1] - (-2.0 * t).exp()).abs() / (-2.0 * t).exp();
+            assert!(rel0 < 1e-9 && rel1 < 1e-8, "t={t} rel0={rel0} rel1={rel1}");
+        }
+    }
+
+    #[test]
+    fn hint_and_search_agree() {
+        let sol = integrate(|t, _x, dx| dx[0] = t.cos(), 0.0, &[0.0], 20.0, Tolerances::default()).unwrap();
+        let mut hint = 0;
+        let mut a = [0.0];
+        let mut b = [0.0];
+        for q in 0..2000 {
+            let t = q as f64 * 0.01;
+            sol.eval_hint(t, &mut a, &mut hint);
+            sol.eval(t, &mut b);
+            assert_eq!(a[0], b[0]);
+            assert!((a[0] - t.sin()).abs() < 1e-9);
+        }
+    }
+}

@@ -1,0 +1,210 @@
+//! Tables: the one place that knows polars. Columns are built from plain
+//! records, files are written to a temporary name and renamed into place, and
+//! every error carries its path.
+
+use crate::error::{Error, Result};
+use polars::prelude::*;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+/// Metadata attached to every final table.
+#[derive(Debug, Clone, Default)]
+pub struct TableMeta {
+    /// (key, value) pairs for the Parquet key-value metadata.
+    pub pairs: Vec<(String, String)>,
+}
+
+/// An enum (fixed categories) column from strings.
+pub fn enum_column(name: &str, values: Vec<&str>, categories: &[&str]) -> Result<Column> {
+    let cats = FrozenCategories::new(categories.iter().copied())
+        .map_err(|e| Error::table(name, format!("categories: {e}")))?;
+    let dt = DataType::from_frozen_categories(cats);
+    let s = Series::new(name.into(), values);
+    let s = s
+        .cast(&dt)
+        .map_err(|e| Error::table(name, format!("cast to enum: {e}")))?;
+    Ok(s.into_column())
+}
+
+/// The temporary sibling of a final path.
+pub fn tmp_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+    name.push(".tmp");
+    path.with_file_name(name)
+}
+
+/// Write bytes atomically (temporary file, fsync, rename).
+///
+/// # Errors
+/// Any I/O failure, with the path.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let tmp = tmp_path(path);
+    let mut f = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
+    f.sync_all().map_err(|e| Error::io(&tmp, e))?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+fn writer(f: File, meta: Option<&TableMeta>) -> ParquetWriter<File> {
+    let w = ParquetWriter::new(f)
+        .with_compression(ParquetCompression::Zstd(None))
+        .with_statistics(StatisticsOptions::default())
+        .set_parallel(false);
+    match meta {
+        Some(m) if !m.pairs.is_empty() => w.with_key_value_metadata(Some(KeyValueMetadata::from_static(m.pairs.clone()))),
+        _ => w,
+    }
+}
+
+/// Write one DataFrame atomically as Parquet (zstd).
+///
+/// # Errors
+/// I/O or encoding failures, with the path.
+pub fn write_parquet(path: &Path, df: &mut DataFrame, meta: Option<&TableMeta>) -> Result<()> {
+    let tmp = tmp_path(path);
+    let f = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    writer(f, meta)
+        .finish(df)
+        .map_err(|e| Error::table(&tmp, e))?;
+    File::open(&tmp)
+        .and_then(|f| f.sync_all())
+        .map_err(|e| Error::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// A Parquet file written batch by batch (one row group per batch) and
+/// renamed into place by [`StreamWriter::finish`].
+pub struct StreamWriter {
+    path: PathBuf,
+    tmp: PathBuf,
+    inner: Option<polars::io::parquet::write::BatchedWriter<File>>,
+    meta: Option<TableMeta>,
+}
+
+impl StreamWriter {
+    /// Create the temporary file now, so a bad path fails before any work.
+    ///
+    /// # Errors
+    /// The file cannot be created.
+    pub fn create(path: &Path, meta: Option<TableMeta>) -> Result<StreamWriter> {
+        let tmp = tmp_path(path);
+        File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        Ok(StreamWriter {
+            path: path.to_path_buf(),
+            tmp,
+            inner: None,
+            meta,
+        })
+    }
+
+    /// Append a batch (the first batch fixes the schema).
+    ///
+    /// # Errors
+    /// A schema mismatch or an I/O failure.
+    pub fn write(&mut self, df: &DataFrame) -> Result<()> {
+        if self.inner.is_none() {
+            let f = File::create(&self.tmp).map_err(|e| Error::io(&self.tmp, e))?;
+            let w = writer(f, self.meta.as_ref())
+                .batched(df.schema())
+                .map_err(|e| Error::table(&self.tmp, e))?;
+            self.inner = Some(w);
+        }
+        if df.height() > 0 {
+            let w = self.inner.as_mut().expect("set above");
+            w.write_batch(df).map_err(|e| Error::table(&self.tmp, e))?;
+        }
+        Ok(())
+    }
+
+    /// Finish the file and rename it into place. `empty` is written when no
+    /// batch came (so the file still has its schema).
+    ///
+    /// # Errors
+    /// I/O failures.
+    pub fn finish(mut self, empty: Option<&DataFrame>) -> Result<()> {
+        if self.inner.is_none() {
+            if let Some(df) = empty {
+                self.write(df)?;
+            }
+        }
+        match self.inner.take() {
+            Some(w) => {
+                w.finish().map_err(|e| Error::table(&self.tmp, e))?;
+                drop(w);
+            }
+            None => return Err(Error::table(&self.path, "no data and no schema to write")),
+        }
+        File::open(&self.tmp)
+            .and_then(|f| f.sync_all())
+            .map_err(|e| Error::io(&self.tmp, e))?;
+        std::fs::rename(&self.tmp, &self.path).map_err(|e| Error::io(&self.path, e))
+    }
+}
+
+/// Read a Parquet file.
+///
+/// # Errors
+/// Missing or malformed file.
+pub fn read_parquet(path: &Path) -> Result<DataFrame> {
+    let f = File::open(path).map_err(|e| Error::io(path, e))?;
+    ParquetReader::new(f).finish().map_err(|e| Error::table(path, e))
+}
+
+/// Read the key-value metadata of a Parquet file.
+///
+/// # Errors
+/// Missing or malformed file.
+pub fn read_metadata(path: &Path) -> Result<Vec<(String, String)>> {
+    let f = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut r = ParquetReader::new(f);
+    let md = r.get_metadata().map_err(|e| Error::table(path, e))?;
+    Ok(md
+        .key_value_metadata()
+        .as_ref()
+        .map(|kv| {
+            kv.iter()
+                .map(|k| (k.key.clone(), k.value.clone().unwrap_or_default()))
+                .collect()
+        })
+        .unwrap_or_default())
+}
+
+/// A f64 column as a vector (nulls become NaN).
+///
+/// # Errors
+/// Missing column or wrong type.
+pub fn f64_col(df: &DataFrame, name: &str) -> Result<Vec<f64>> {
+    let c = df
+        .column(name)
+        .map_err(|e| Error::table(name, e))?
+        .cast(&DataType::Float64)
+        .map_err(|e| Error::table(name, e))?;
+    let ca = c.f64().map_err(|e| Error::table(name, e))?;
+    Ok(ca.iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+}
+
+/// A u64 column as a vector (nulls become u64::MAX).
+///
+/// # Errors
+/// Missing column or wrong type.
+pub fn u64_col(df: &DataFrame, name: &str) -> Result<Vec<u64>> {
+    let c = df
+        .column(name)
+        .map_err(|e| Error::table(name, e))?
+        .cast(&DataType::UInt64)
+        .map_err(|e| Error::table(name, e))?;
+    let ca = c.u64().map_err(|e| Error::table(name, e))?;
+    Ok(ca.iter().map(|v| v.unwrap_or(u64::MAX)).collect())
+}
+
+/// Reorder rows by a permutation.
+///
+/// # Errors
+/// Polars failures.
+pub fn take_rows(df: &DataFrame, order: &[usize]) -> Result<DataFrame> {
+    let idx: Vec<IdxSize> = order.iter().map(|&i| i as IdxSize).collect();
+    let ca = IdxCa::from_vec("idx".into(), idx);
+    df.take(&ca).map_err(|e| Error::table("take", e))
+}

@@ -1,0 +1,397 @@
+//! From a typed spec to a prepared cell: the engine with its channels, the
+//! output grid on both clocks, the reference samples for the metrics, budgets.
+//! Prepared once per cell and shared (read-only) by the cell's trials.
+
+use crate::engine::network::Network;
+use crate::engine::task::{ChannelSpec, Control, Method, TaskSsa};
+use crate::engine::{Budget, Floor, Outcome, Recorder};
+use crate::error::{Error, Result};
+use crate::model::ode::{solve_replicator, Tolerances, Trajectory};
+use crate::model::{parse_entry_key, validate_simplex, Model};
+use crate::rng::TrialRng;
+use crate::spec::{
+    CompareClock, GainUnits, MethodName, MuMode, RateMode, ReferenceKind, Sampling, SignMode, Spec, SsaNetwork,
+};
+use std::sync::Arc;
+
+/// Default end time (reference clock), MODEL.md §8.
+pub const DEFAULT_T_END: f64 = 100.0;
+/// Default output spacing (reference clock), MODEL.md §8.
+pub const DEFAULT_DT_OUT: f64 = 0.1;
+/// Default event budget per trial.
+pub const DEFAULT_MAX_EVENTS: u64 = 1_000_000_000;
+
+/// The engine of a cell.
+#[derive(Debug, Clone)]
+pub enum EnginePlan {
+    /// A task model on the task SSA.
+    Task(TaskSsa),
+    /// A general reaction network.
+    Network(Network),
+}
+
+/// Per-worker scratch for any engine.
+#[derive(Debug, Default)]
+pub struct Scratch {
+    task: crate::engine::task::Scratch,
+    props: Vec<f64>,
+    rec: Option<Recorder>,
+}
+
+/// A prepared cell.
+#[derive(Debug, Clone)]
+pub struct CellPlan {
+    /// The engine.
+    pub engine: EnginePlan,
+    /// Names of the recorded species (task names for task models).
+    pub species: Vec<String>,
+    /// The model, for task models.
+    pub model: Option<Model>,
+    /// Fleet size (task models), else 0.
+    pub n_total: i64,
+    /// Time-scale factor s.
+    pub s: f64,
+    /// Output times, simulation clock.
+    pub tau_grid: Arc<Vec<f64>>,
+    /// Output times, reference clock.
+    pub t_grid: Vec<f64>,
+    /// Simulation end time.
+    pub tau_end: f64,
+    /// Y* at `t_grid`, M values per row (task models).
+    pub reference: Option<Vec<f64>>,
+    /// First output index of `rmse_late`.
+    pub late_from: usize,
+    /// Budgets.
+    pub budget: Budget,
+    /// Facts worth reporting (implied time scale, ...).
+    pub notes: Vec<String>,
+}
+
+impl CellPlan {
+    /// Build a cell from its typed spec.
+    ///
+    /// # Errors
+    /// Any invalid field; the message names it.
+    pub fn new(spec: &Spec) -> Result<CellPlan> {
+        let t_end = spec.t_end.unwrap_or(DEFAULT_T_END);
+        let dt_out = spec.dt_out.unwrap_or(DEFAULT_DT_OUT);
+        if !(t_end.is_finite() && t_end > 0.0) {
+            return Err(Error::invalid("t_end", format!("must be positive and finite, got {t_end}")));
+        }
+        if !(dt_out.is_finite() && dt_out > 0.0 && dt_out <= t_end) {
+            return Err(Error::invalid("dt_out", format!("must be in (0, t_end], got {dt_out}")));
+        }
+        let kmax = (t_end / dt_out).round();
+        if (kmax * dt_out - t_end).abs() > 1e-9 * t_end {
+            return Err(Error::invalid("dt_out", format!("t_end = {t_end} is not a multiple of dt_out = {dt_out}")));
+        }
+        if kmax > 1e7 {
+            return Err(Error::invalid("dt_out", "more than 10^7 output times"));
+        }
+        let t_grid: Vec<f64> = (0..=kmax as usize).map(|k| k as f64 * dt_out).collect();
+        let budget = Budget {
+            max_events: spec.max_events.unwrap_or(DEFAULT_MAX_EVENTS).max(1),
+            wall_s: spec.wall_budget_s,
+        };
+        if let Some(w) = spec.wall_budget_s {
+            if !(w > 0.0) {
+                return Err(Error::invalid("wall_budget_s", "must be positive"));
+            }
+        }
+        let late_at = spec.late_from.unwrap_or(t_end / 2.0);
+        let late_from = t_grid.partition_point(|&t| t < late_at - 1e-12 * t_end);
+        match (&spec.network, &spec.model) {
+            (Some(_), Some(_)) => Err(Error::invalid("network", "give either [network] or [model], not both")),
+            (None, None) => Err(Error::invalid("model", "no model: give a [model] table (or a [network])")),
+            (Some(net), None) => {
+                for (present, name) in [
+                    (spec.init.is_some(), "init"),
+                    (spec.ssa.is_some(), "ssa"),
+                    (spec.control.is_some(), "control"),
+                ] {
+                    if present {
+                        return Err(Error::invalid(name, format!("[{name}] applies to task models, not to a [network]")));
+                    }
+                }
+                let network = Network::from_spec(net)?;
+                Ok(CellPlan {
+                    species: network.species.clone(),
+                    engine: EnginePlan::Network(network),
+                    model: None,
+                    n_total: 0,
+                    s: 1.0,
+                    tau_grid: Arc::new(t_grid.clone()),
+                    t_grid,
+                    tau_end: t_end,
+                    reference: None,
+                    late_from,
+                    budget,
+                    notes: Vec::new(),
+                })
+            }
+            (None, Some(ms)) => task_plan(spec, Model::from_spec(ms)?, t_end, t_grid, late_from, budget),
+        }
+    }
+
+    /// Number of recorded species.
+    pub fn n_species(&self) -> usize {
+        self.species.len()
+    }
+
+    /// Run one trial; the trajectory is left in the scratch's recorder.
+    pub fn run(&self, rng: &mut TrialRng, scratch: &mut Scratch) -> Outcome {
+        let rec = scratch
+            .rec
+            .get_or_insert_with(|| Recorder::new(self.tau_grid.clone(), self.species.len()));
+        if !Arc::ptr_eq(&rec_grid(rec), &self.tau_grid) {
+            *rec = Recorder::new(self.tau_grid.clone(), self.species.len());
+        }
+        match &self.engine {
+            EnginePlan::Task(t) => t.simulate(self.tau_end, self.budget, rng, rec, &mut scratch.task),
+            EnginePlan::Network(n) => n.simulate(self.tau_end, self.budget, rng, rec, &mut scratch.props),
+        }
+    }
+}
+
+fn rec_grid(rec: &Recorder) -> Arc<Vec<f64>> {
+    rec.grid_arc()
+}
+
+/// The recorder of a scratch (after [`CellPlan::run`]).
+pub fn recorder(scratch: &Scratch) -> &Recorder {
+    scratch.rec.as_ref().expect("run() creates the recorder")
+}
+
+/// Initial counts from `[init]` (MODEL.md §4: floor, then largest remainders).
+///
+/// # Errors
+/// Wrong length, negative counts, empty fleet, bad fractions.
+pub fn initial_counts(spec: &Spec, model: &Model) -> Result<Vec<i64>> {
+    let m = model.m;
+    let init = spec.init.clone().unwrap_or_default();
+    if let Some(c) = &init.counts {
+        if init.n.is_some() || init.fractions.is_some() {
+            return Err(Error::invalid("init", "give either `counts` or `N` (with optional `fractions`), not both"));
+        }
+        if c.len() != m {
+            return Err(Error::invalid("init.counts", format!("has {} entries but the model has {m} tasks", c.len())));
+        }
+        if let Some((i, v)) = c.iter().enumerate().find(|(_, &v)| v < 0) {
+            return Err(Error::invalid("init.counts", format!("entry {i} is negative ({v})")));
+        }
+        if c.iter().sum::<i64>() < 1 {
+            return Err(Error::invalid("init.counts", "the fleet is empty"));
+        }
+        return Ok(c.clone());
+    }
+    let n = init
+        .n
+        .ok_or_else(|| Error::invalid("init", "give `counts` or `N`"))?;
+    if n < 1 {
+        return Err(Error::invalid("init.N", format!("must be >= 1, got {n}")));
+    }
+    let y = init.fractions.clone().unwrap_or_else(|| model.y0.clone());
+    validate_simplex(&y, m, "init.fractions")?;
+    Ok(counts_from_fractions(n, &y))
+}
+
+/// `n_i = floor(N Y_i)`, the remainder to the largest fractional parts, ties
+/// to the lower index.
+pub fn counts_from_fractions(n: i64, y: &[f64]) -> Vec<i64> {
+    let raw: Vec<f64> = y.iter().map(|&v| v * n as f64).collect();
+    let mut c: Vec<i64> = raw.iter().map(|v| v.floor() as i64).collect();
+    let mut rem = n - c.iter().sum::<i64>();
+    let mut order: Vec<usize> = (0..y.len()).collect();
+    order.sort_by(|&a, &b| {
+        let fa = raw[a] - raw[a].floor();
+        let fb = raw[b] - raw[b].floor();
+        fb.total_cmp(&fa).then(a.cmp(&b))
+    });
+    let mut q = 0;
+    while rem > 0 {
+        c[order[q % order.len()]] += 1;
+        rem -= 1;
+        q += 1;
+    }
+    c
+}
+
+fn task_plan(spec: &Spec, model: Model, t_end: f64, t_grid: Vec<f64>, late_from: usize, budget: Budget) -> Result<CellPlan> {
+    let m = model.m;
+    let initial = initial_counts(spec, &model)?;
+    let n_total: i64 = initial.iter().sum();
+    let nf = n_total as f64;
+    let ssa = spec.ssa.clone().unwrap_or_default();
+    let mut notes = Vec::new();
+    let edges = model.edges();
+    // Explicit per-pair rates.
+    let mut explicit = vec![f64::NAN; m * m];
+    if ssa.rates == RateMode::Explicit {
+        for (key, &c) in &ssa.pair_rates {
+            let (i, j) = parse_entry_key(key, m, "ssa.pair_rates")?;
+            if !edges.contains(&(i, j)) {
+                return Err(Error::invalid(format!("ssa.pair_rates.{key}"), format!("({i},{j}) is not an edge of the task graph (K_ij = 0)")));
+            }
+            if !(c.is_finite() && c >= 0.0) {
+                return Err(Error::invalid(format!("ssa.pair_rates.{key}"), format!("rate {c} must be finite and non-negative")));
+            }
+            explicit[i * m + j] = c;
+        }
+    } else if let Some(k) = ssa.pair_rates.keys().next() {
+        return Err(Error::invalid(format!("ssa.pair_rates.{k}"), "per-pair rates need ssa.rates = \"explicit\""));
+    }
+    let control = spec.control.clone().filter(|c| c.enabled != Some(false));
+    // Time scale.
+    let s = match ssa.time_scale {
+        Some(s) if !(s.is_finite() && s > 0.0) => {
+            return Err(Error::invalid("ssa.time_scale", format!("must be positive, got {s}")))
+        }
+        Some(s) => s,
+        None if ssa.rates == RateMode::Explicit => {
+            let implied: Vec<f64> = edges
+                .iter()
+                .filter(|&&(i, j)| explicit[i * m + j].is_finite() && control.as_ref().map_or(true, |c| !c.gains.keys().any(|k| parse_entry_key(k, m, "").ok() == Some((i, j)))))
+                .map(|&(i, j)| nf * explicit[i * m + j] / model.kij(i, j).abs())
+                .collect();
+            if implied.is_empty() {
+                1.0
+            } else {
+                let s0 = implied[0];
+                if implied.iter().any(|&v| (v - s0).abs() > 1e-6 * s0.abs()) {
+                    return Err(Error::invalid(
+                        "ssa.pair_rates",
+                        format!("the implied time scales N c_ij / |K_ij| differ ({implied:?}); set ssa.time_scale"),
+                    ));
+                }
+                notes.push(format!("implied time scale s = N c / |K| = {s0:.6}"));
+                s0
+            }
+        }
+        None => 1.0,
+    };
+    let pair_c = |i: usize, j: usize| -> Result<f64> {
+        if ssa.rates == RateMode::Explicit {
+            let c = explicit[i * m + j];
+            if c.is_nan() {
+                return Err(Error::invalid(
+                    format!("ssa.pair_rates.{i}{j}"),
+                    "missing: explicit rates need a per-pair value for every uncontrolled edge",
+                ));
+            }
+            Ok(c)
+        } else {
+            Ok(s * model.kij(i, j).abs() / nf)
+        }
+    };
+    let floor: Floor = ssa.floor;
+    let engine = match ssa.network {
+        SsaNetwork::Triadic => {
+            if control.is_some() {
+                return Err(Error::invalid("control", "feedback control runs on ssa.network = \"pairwise\"; the triadic network is open loop"));
+            }
+            if ssa.rates == RateMode::Explicit {
+                return Err(Error::invalid("ssa.rates", "explicit per-pair rates apply to the pairwise network"));
+            }
+            let wr = ssa.triadic_sampling == Sampling::WithReplacement;
+            if !wr && n_total < 3 {
+                return Err(Error::invalid("init", format!("the triadic network with distinct sampling needs N >= 3, got {n_total}")));
+            }
+            TaskSsa::triadic(&model, initial, s, floor, wr)
+        }
+        SsaNetwork::Pairwise => {
+            let mut channels = Vec::new();
+            let mut ctl = None;
+            let mut controlled = vec![false; m * m];
+            if let Some(c) = &control {
+                if c.gains.is_empty() {
+                    return Err(Error::invalid("control.gains", "no gains: give at least one, keyed \"ij\", or set control.enabled = false"));
+                }
+                let mut g = vec![0.0; m * m];
+                for (key, &v) in &c.gains {
+                    let (i, j) = parse_entry_key(key, m, "control.gains")?;
+                    if !edges.contains(&(i, j)) {
+                        return Err(Error::invalid(format!("control.gains.{key}"), format!("({i},{j}) is not an edge of the task graph (K_ij = 0)")));
+                    }
+                    if !(v.is_finite() && v >= 0.0) {
+                        return Err(Error::invalid(format!("control.gains.{key}"), format!("gains are non-negative, got {v}")));
+                    }
+                    let mut gv = if c.gain_units == GainUnits::PerPair { nf * v } else { v };
+                    if c.sign_mode == SignMode::Signed {
+                        gv *= model.kij(i, j).signum();
+                    }
+                    g[i * m + j] = gv;
+                    controlled[i * m + j] = true;
+                }
+                for &(i, j) in &edges {
+                    if controlled[i * m + j] {
+                        channels.push(ChannelSpec::Ctrl { i, j, g: g[i * m + j] });
+                    } else if c.mu_mode == MuMode::Gain {
+                        channels.push(ChannelSpec::Ctrl { i, j, g: model.kij(i, j) });
+                    }
+                }
+                let lambda = model.lipschitz_bound();
+                let h = c.lookahead.unwrap_or(0.02 / (s * lambda));
+                if !(h.is_finite() && h > 0.0) {
+                    return Err(Error::invalid("control.lookahead", format!("must be positive, got {h}")));
+                }
+                let reference = Arc::new(solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())?);
+                let method = match c.method {
+                    MethodName::Extrande => Method::Extrande { h },
+                    MethodName::Frozen => Method::Frozen { h },
+                };
+                ctl = Some(Control { reference, lambda, method });
+            }
+            for r in model.pair_reactions() {
+                let (i, j) = r.entry;
+                let is_ctrl = controlled[i * m + j] || (ctl.is_some() && control.as_ref().map(|c| c.mu_mode) == Some(MuMode::Gain));
+                if !is_ctrl {
+                    channels.push(ChannelSpec::Pair { c: pair_c(i, j)?, winner: r.winner, loser: r.loser });
+                }
+            }
+            TaskSsa::new(m, initial, &channels, s, floor, ctl)
+        }
+    };
+    // Clocks and reference samples.
+    let (tau_grid, tau_end) = match spec.compare_clock {
+        CompareClock::Reference => (t_grid.iter().map(|&t| t / s).collect::<Vec<_>>(), t_end / s),
+        CompareClock::Simulation => (t_grid.clone(), t_end),
+    };
+    let ref_traj: Trajectory = match spec.reference {
+        ReferenceKind::Replicator => solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())?,
+        ReferenceKind::PairwiseMeanField => {
+            let mf = model.pairwise_mean_field();
+            solve_replicator(&mf.k, m, &model.y0, t_end, Tolerances::default())?
+        }
+    };
+    let mut reference = vec![0.0; t_grid.len() * m];
+    let mut hint = 0;
+    for (k, &t) in t_grid.iter().enumerate() {
+        ref_traj.eval_hint(t, &mut reference[k * m..(k + 1) * m], &mut hint);
+    }
+    Ok(CellPlan {
+        species: model.tasks.clone(),
+        engine: EnginePlan::Task(engine),
+        model: Some(model),
+        n_total,
+        s,
+        tau_grid: Arc::new(tau_grid),
+        t_grid,
+        tau_end,
+        reference: Some(reference),
+        late_from,
+        budget,
+        notes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn largest_remainder() {
+        assert_eq!(counts_from_fractions(102, &[0.2, 0.2, 0.6]), vec![21, 20, 61]);
+        assert_eq!(counts_from_fractions(10, &[0.25, 0.25, 0.25, 0.25]), vec![3, 3, 2, 2]);
+        assert_eq!(counts_from_fractions(50, &[0.1, 0.2, 0.4, 0.3]), vec![5, 10, 20, 15]);
+    }
+}

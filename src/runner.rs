@@ -1,0 +1,441 @@
+//! Parallel execution of a sweep: trials in fixed blocks, each block written
+//! atomically as a part file when it finishes; resume skips finished parts;
+//! shards run the trials t with t mod n == i; the final tables are assembled
+//! from the parts in trial order, streamed row group by row group.
+//!
+//! Only this module knows rayon.
+
+use crate::engine::StopReason;
+use crate::error::{Error, Result};
+use crate::metrics;
+use crate::output::{self, f64_col, read_parquet, take_rows, u64_col, StreamWriter};
+use crate::plan::{recorder, Scratch};
+use crate::progress::Progress;
+use crate::rng::{trial_rng, trial_seed};
+use crate::stats::{quantile_sorted, wilson95, Moments};
+use crate::sweep::{timeseries_frame, trials_frame, Request, Sweep, TrialRow};
+use polars::prelude::*;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Output folder.
+    pub out: PathBuf,
+    /// Worker threads (0 = all cores).
+    pub threads: usize,
+    /// Finish an interrupted run.
+    pub resume: bool,
+    /// (index, count).
+    pub shard: (u64, u64),
+    /// No progress bar.
+    pub quiet: bool,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    /// Trials run by this invocation.
+    pub trials_run: u64,
+    /// Trials found finished.
+    pub trials_skipped: u64,
+    /// Failed trials in the final tables (or in this shard's parts).
+    pub failed: u64,
+    /// Wall-clock seconds of this invocation.
+    pub wall_s: f64,
+    /// Whether the final tables were written.
+    pub finalized: bool,
+}
+
+/// The run file stored with the parts: enough to rebuild the sweep.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunFile {
+    /// Run key.
+    pub key: String,
+    /// The request.
+    pub request: Request,
+    /// Shard count.
+    pub shards: u64,
+    /// Trials per part.
+    pub block: u64,
+}
+
+const PARTS: &str = ".parts";
+
+fn part_name(block: u64, shard: (u64, u64), what: &str) -> String {
+    format!("b{block:07}.s{}of{}.{what}.parquet", shard.0, shard.1)
+}
+
+/// Run (or resume) a sweep into `opts.out`.
+///
+/// # Errors
+/// I/O errors (exit 3), a folder holding another sweep (exit 2).
+pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
+    let start = Instant::now();
+    let (si, sn) = opts.shard;
+    let out = &opts.out;
+    let parts = out.join(PARTS);
+    let key = sw.run_key(sn);
+    let manifest = out.join("manifest.json");
+    // A finished unsharded run.
+    if manifest.exists() {
+        let text = std::fs::read_to_string(&manifest).map_err(|e| Error::io(&manifest, e))?;
+        let done_key = serde_json::from_str::<serde_json::Value>(&text)
+            .ok()
+            .and_then(|v| v.get("run_key").and_then(|k| k.as_str().map(String::from)));
+        if done_key.as_deref() == Some(key.as_str()) && opts.resume {
+            return Ok(RunReport { trials_run: 0, trials_skipped: sw.n_trials(), failed: 0, wall_s: 0.0, finalized: true });
+        }
+        return Err(Error::invalid(
+            "--out",
+            format!("{} already holds the results of a sweep; choose another --out (or pass --resume to the same sweep)", out.display()),
+        ));
+    }
+    let run_path = parts.join("run.json");
+    if run_path.exists() {
+        let text = std::fs::read_to_string(&run_path).map_err(|e| Error::io(&run_path, e))?;
+        let rf: RunFile = serde_json::from_str(&text).map_err(|e| Error::table(&run_path, e))?;
+        if rf.key != key {
+            return Err(Error::invalid(
+                "--out",
+                format!("{} holds parts of a different sweep (spec, overrides, seed, replicates, shard count or build differ); choose another --out", out.display()),
+            ));
+        }
+        if !opts.resume {
+            return Err(Error::invalid("--out", format!("{} holds an unfinished run of this sweep; pass --resume to finish it", out.display())));
+        }
+    }
+    std::fs::create_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
+    let rf = RunFile { key, request: sw.request.clone(), shards: sn, block: sw.block_size() };
+    output::write_atomic(&run_path, serde_json::to_string_pretty(&rf).unwrap_or_default().as_bytes())?;
+
+    let total = sw.n_trials();
+    let block = sw.block_size();
+    let n_blocks = total.div_ceil(block);
+    let mut pending = Vec::new();
+    let mut skipped = 0u64;
+    for b in 0..n_blocks {
+        let lo = b * block;
+        let hi = (lo + block).min(total);
+        let mine = (lo..hi).filter(|t| t % sn == si).count() as u64;
+        if parts.join(part_name(b, (si, sn), "trials")).exists() {
+            skipped += mine;
+        } else {
+            pending.push(b);
+        }
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.threads)
+        .build()
+        .map_err(|e| Error::invalid("--threads", e.to_string()))?;
+    let todo: u64 = pending
+        .iter()
+        .map(|&b| ((b * block)..((b + 1) * block).min(total)).filter(|t| t % sn == si).count() as u64)
+        .sum();
+    let progress = Progress::new(todo, opts.quiet);
+    let mut ran = 0u64;
+    let mut failed = 0u64;
+    for &b in &pending {
+        let trials: Vec<u64> = ((b * block)..((b + 1) * block).min(total)).filter(|t| t % sn == si).collect();
+        let rows: Vec<TrialRow> = pool.install(|| {
+            trials
+                .par_iter()
+                .map_init(Scratch::default, |sc, &t| {
+                    let row = run_trial(sw, t, sc);
+                    progress.inc(1);
+                    row
+                })
+                .collect()
+        });
+        failed += rows.iter().filter(|r| r.outcome.stop.failed()).count() as u64;
+        ran += rows.len() as u64;
+        if sw.request.timeseries {
+            let mut ts = timeseries_frame(sw, &rows)?;
+            output::write_parquet(&parts.join(part_name(b, (si, sn), "timeseries")), &mut ts, None)?;
+        }
+        let mut df = trials_frame(sw, &rows)?;
+        output::write_parquet(&parts.join(part_name(b, (si, sn), "trials")), &mut df, None)?;
+    }
+    progress.finish();
+    if sn == 1 {
+        let fin = finalize(sw, out, &rf, opts.threads, start)?;
+        return Ok(RunReport { trials_run: ran, trials_skipped: skipped, failed: fin, wall_s: start.elapsed().as_secs_f64(), finalized: true });
+    }
+    Ok(RunReport { trials_run: ran, trials_skipped: skipped, failed, wall_s: start.elapsed().as_secs_f64(), finalized: false })
+}
+
+/// Run one trial (seeded from the master seed, the cell key and the replicate).
+pub fn run_trial(sw: &Sweep, t: u64, sc: &mut Scratch) -> TrialRow {
+    let cell = &sw.cells[(t / sw.replicates) as usize];
+    let replicate = (t % sw.replicates) as u32;
+    let seed = trial_seed(sw.seed, &cell.key, replicate as u64);
+    let mut rng = trial_rng(seed);
+    let t0 = Instant::now();
+    let mut outcome = cell.plan.run(&mut rng, sc);
+    let wall_s = t0.elapsed().as_secs_f64();
+    let rec = recorder(sc);
+    let tracking = metrics::tracking(&cell.plan, &rec.counts, rec.recorded());
+    if let Some(tr) = &tracking {
+        if !tr.rmse.is_finite() && outcome.stop == StopReason::TEnd {
+            outcome.stop = StopReason::NonFinite;
+        }
+    }
+    let counts = if sw.request.timeseries {
+        Some(rec.counts[..rec.recorded() * cell.plan.n_species()].to_vec())
+    } else {
+        None
+    };
+    TrialRow { cell_id: cell.id, replicate, seed, outcome, tracking, wall_s, counts }
+}
+
+/// Merge the parts of a sharded run in `dir` into the final tables.
+///
+/// # Errors
+/// Missing run file or parts (exit 3), spec errors.
+pub fn merge(dir: &Path, threads: usize) -> Result<RunReport> {
+    let start = Instant::now();
+    let run_path = dir.join(PARTS).join("run.json");
+    let text = std::fs::read_to_string(&run_path).map_err(|e| Error::io(&run_path, e))?;
+    let rf: RunFile = serde_json::from_str(&text).map_err(|e| Error::table(&run_path, e))?;
+    let sw = Sweep::resolve(rf.request.clone())?;
+    if sw.run_key(rf.shards) != rf.key {
+        return Err(Error::table(&run_path, "the parts were written by a different build or spec; rerun the shards"));
+    }
+    let failed = finalize(&sw, dir, &rf, threads, start)?;
+    Ok(RunReport { trials_run: 0, trials_skipped: sw.n_trials(), failed, wall_s: start.elapsed().as_secs_f64(), finalized: true })
+}
+
+struct CellAcc {
+    n: u64,
+    failed: u64,
+    extinct: u64,
+    metrics: Vec<Moments>,
+    rmse: Vec<f64>,
+    mean_sum: Vec<f64>,
+    mean_n: Vec<u64>,
+}
+
+fn summary_metrics(sw: &Sweep) -> Vec<String> {
+    let mut v: Vec<String> = Vec::new();
+    if sw.task_model {
+        v.extend(["rmse", "rmse_late", "mae", "max_abs_err"].map(String::from));
+        v.extend((0..sw.species.len()).map(|i| format!("rmse_task_{i}")));
+        v.push("t_extinct".into());
+    }
+    v.extend(["blocked_events", "events", "thinned_events", "wall_s"].map(String::from));
+    if sw.task_model {
+        v.extend((0..sw.species.len()).map(|i| format!("frac_time_at_one_task_{i}")));
+    }
+    v.extend(sw.species.iter().map(|s| format!("final_{s}")));
+    v
+}
+
+/// Assemble the final tables from the parts; returns the failed-trial count.
+fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant) -> Result<u64> {
+    let parts = out.join(PARTS);
+    let total = sw.n_trials();
+    let n_blocks = total.div_ceil(rf.block);
+    let sn = rf.shards;
+    for b in 0..n_blocks {
+        for si in 0..sn {
+            for what in ["trials"].into_iter().chain(sw.request.timeseries.then_some("timeseries")) {
+                let p = parts.join(part_name(b, (si, sn), what));
+                if !p.exists() {
+                    return Err(Error::table(&p, "missing part: a shard has not finished (run it, with --resume, then merge)"));
+                }
+            }
+        }
+    }
+    let meta = sw.table_meta();
+    let trials_path = out.join("trials.parquet");
+    let mut tw = StreamWriter::create(&trials_path, Some(meta.clone()))?;
+    let mut tsw = if sw.request.timeseries {
+        Some(StreamWriter::create(&out.join("timeseries.parquet"), Some(meta.clone()))?)
+    } else {
+        None
+    };
+    let names = summary_metrics(sw);
+    let m = sw.species.len();
+    let k1 = sw.cells[0].plan.t_grid.len();
+    let mut acc: Vec<CellAcc> = sw
+        .cells
+        .iter()
+        .map(|_| CellAcc {
+            n: 0,
+            failed: 0,
+            extinct: 0,
+            metrics: vec![Moments::default(); names.len()],
+            rmse: Vec::new(),
+            mean_sum: if sw.request.timeseries && sw.task_model { vec![0.0; k1 * m] } else { Vec::new() },
+            mean_n: if sw.request.timeseries && sw.task_model { vec![0; k1] } else { Vec::new() },
+        })
+        .collect();
+    let mut failed = 0u64;
+    for b in 0..n_blocks {
+        let df = load_block(&parts, b, sn, "trials", &["cell_id", "replicate"])?;
+        let cells = u64_col(&df, "cell_id")?;
+        let stop = df
+            .column("stop_reason")
+            .and_then(|c| c.cast(&DataType::String))
+            .map_err(|e| Error::table(&trials_path, e))?;
+        let stop = stop.str().map_err(|e| Error::table(&trials_path, e))?;
+        let cols: Vec<Vec<f64>> = names.iter().map(|n| f64_col(&df, n)).collect::<Result<_>>()?;
+        let ext = if sw.task_model {
+            Some(df.column("extinct").and_then(|c| c.bool().cloned()).map_err(|e| Error::table(&trials_path, e))?)
+        } else {
+            None
+        };
+        for r in 0..df.height() {
+            let a = &mut acc[cells[r] as usize];
+            a.n += 1;
+            let reason = stop.get(r).and_then(StopReason::parse).unwrap_or(StopReason::NonFinite);
+            if reason.failed() {
+                a.failed += 1;
+                failed += 1;
+            }
+            if let Some(e) = &ext {
+                if e.get(r) == Some(true) {
+                    a.extinct += 1;
+                }
+            }
+            for (q, c) in cols.iter().enumerate() {
+                a.metrics[q].push(c[r]);
+            }
+            if sw.task_model && cols[0][r].is_finite() {
+                a.rmse.push(cols[0][r]);
+            }
+        }
+        tw.write(&df)?;
+        if let Some(w) = tsw.as_mut() {
+            let ts = load_block(&parts, b, sn, "timeseries", &["cell_id", "replicate"])?;
+            if sw.task_model {
+                let c = u64_col(&ts, "cell_id")?;
+                let t = f64_col(&ts, "t")?;
+                let task = u64_col(&ts, "task")?;
+                let fr = f64_col(&ts, "fraction")?;
+                let dt = sw.cells[0].plan.t_grid.get(1).copied().unwrap_or(1.0);
+                for r in 0..ts.height() {
+                    let a = &mut acc[c[r] as usize];
+                    let k = (t[r] / dt).round() as usize;
+                    a.mean_sum[k * m + task[r] as usize] += fr[r];
+                    if task[r] == 0 {
+                        a.mean_n[k] += 1;
+                    }
+                }
+            }
+            w.write(&ts)?;
+        }
+    }
+    let empty = trials_frame(sw, &[])?;
+    tw.finish(Some(&empty))?;
+    if let Some(w) = tsw {
+        w.finish(Some(&timeseries_frame(sw, &[])?))?;
+    }
+    // Summary.
+    let ids: Vec<u32> = sw.cells.iter().map(|c| c.id).collect();
+    let mut cols: Vec<Column> = vec![Column::new("cell_id".into(), ids.clone())];
+    cols.extend(sw.axis_columns(&ids)?);
+    cols.push(Column::new("n".into(), acc.iter().map(|a| a.n).collect::<Vec<u64>>()));
+    cols.push(Column::new("n_failed".into(), acc.iter().map(|a| a.failed).collect::<Vec<u64>>()));
+    let opt = |v: f64| if v.is_finite() { Some(v) } else { None };
+    for (q, name) in names.iter().enumerate() {
+        let mom: Vec<&Moments> = acc.iter().map(|a| &a.metrics[q]).collect();
+        cols.push(Column::new(format!("{name}_mean").into(), mom.iter().map(|m| opt(m.mean())).collect::<Vec<_>>()));
+        cols.push(Column::new(format!("{name}_sd").into(), mom.iter().map(|m| opt(m.sd())).collect::<Vec<_>>()));
+        cols.push(Column::new(format!("{name}_se").into(), mom.iter().map(|m| opt(m.se())).collect::<Vec<_>>()));
+        cols.push(Column::new(format!("{name}_ci95_lo").into(), mom.iter().map(|m| opt(m.ci95().0)).collect::<Vec<_>>()));
+        cols.push(Column::new(format!("{name}_ci95_hi").into(), mom.iter().map(|m| opt(m.ci95().1)).collect::<Vec<_>>()));
+    }
+    if sw.task_model {
+        cols.push(Column::new("p_extinct".into(), acc.iter().map(|a| a.extinct as f64 / a.n.max(1) as f64).collect::<Vec<f64>>()));
+        cols.push(Column::new("p_extinct_ci95_lo".into(), acc.iter().map(|a| wilson95(a.extinct, a.n).0).collect::<Vec<f64>>()));
+        cols.push(Column::new("p_extinct_ci95_hi".into(), acc.iter().map(|a| wilson95(a.extinct, a.n).1).collect::<Vec<f64>>()));
+        for a in acc.iter_mut() {
+            a.rmse.sort_by(f64::total_cmp);
+        }
+        for (p, label) in [(0.05, "q05"), (0.25, "q25"), (0.5, "q50"), (0.75, "q75"), (0.95, "q95")] {
+            cols.push(Column::new(format!("rmse_{label}").into(), acc.iter().map(|a| opt(quantile_sorted(&a.rmse, p))).collect::<Vec<_>>()));
+        }
+        let rom: Vec<Option<f64>> = acc
+            .iter()
+            .zip(&sw.cells)
+            .map(|(a, c)| {
+                if a.mean_n.is_empty() || a.mean_n.iter().any(|&n| n == 0) {
+                    return None;
+                }
+                let rf = c.plan.reference.as_ref()?;
+                let mut s = 0.0;
+                for k in 0..k1 {
+                    for i in 0..m {
+                        let e = a.mean_sum[k * m + i] / a.mean_n[k] as f64 - rf[k * m + i];
+                        s += e * e;
+                    }
+                }
+                Some((s / (k1 * m) as f64).sqrt())
+            })
+            .collect();
+        cols.push(Column::new("rmse_of_mean".into(), rom));
+    }
+    let mut summary = DataFrame::new_infer_height(cols).map_err(|e| Error::table("summary", e))?;
+    output::write_parquet(&out.join("summary.parquet"), &mut summary, Some(&meta))?;
+    // Manifest last: its presence marks a finished run.
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let manifest = serde_json::json!({
+        "name": sw.name,
+        "run_key": rf.key,
+        "spec_path": sw.request.origin,
+        "spec_sha256": sw.spec_sha256,
+        "spec": sw.request.spec_text,
+        "sets": sw.request.sets,
+        "version": env!("CARGO_PKG_VERSION"),
+        "git_rev": env!("ENSEMBLE_GIT_REV"),
+        "engine": sw.engine(),
+        "seed": sw.seed,
+        "replicates": sw.replicates,
+        "cells": sw.cells.len(),
+        "trials": total,
+        "failed_trials": failed,
+        "grid_axes": sw.grid.keys(),
+        "timeseries": sw.request.timeseries,
+        "shards": sn,
+        "block_trials": rf.block,
+        "threads": if threads == 0 { rayon::current_num_threads() } else { threads },
+        "finished_unix_s": now,
+        "finalize_wall_s": start.elapsed().as_secs_f64(),
+        "notes": sw.cells.iter().flat_map(|c| c.plan.notes.iter().map(move |n| format!("cell {}: {n}", c.id))).collect::<Vec<_>>(),
+        "tables": {
+            "trials": "trials.parquet",
+            "summary": "summary.parquet",
+            "timeseries": if sw.request.timeseries { Some("timeseries.parquet") } else { None },
+        },
+    });
+    output::write_atomic(&out.join("manifest.json"), serde_json::to_string_pretty(&manifest).unwrap_or_default().as_bytes())?;
+    std::fs::remove_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
+    Ok(failed)
+}
+
+/// Load the parts of one block (all shards) in trial order.
+fn load_block(parts: &Path, b: u64, sn: u64, what: &str, keys: &[&str]) -> Result<DataFrame> {
+    let mut frames = Vec::new();
+    for si in 0..sn {
+        frames.push(read_parquet(&parts.join(part_name(b, (si, sn), what)))?);
+    }
+    if frames.len() == 1 {
+        return Ok(frames.pop().expect("one frame"));
+    }
+    let mut df = frames.remove(0);
+    for f in &frames {
+        df.vstack_mut(f).map_err(|e| Error::table(parts, e))?;
+    }
+    let a = u64_col(&df, keys[0])?;
+    let r = u64_col(&df, keys[1])?;
+    let mut order: Vec<usize> = (0..df.height()).collect();
+    order.sort_by_key(|&i| (a[i], r[i]));
+    take_rows(&df, &order)
+}

@@ -1,0 +1,309 @@
+//! Grid expansion: `[grid]` axes (lists or ranges) and `[[zip]]` groups whose
+//! keys move together, expanded as a cartesian product in file order (the
+//! first axis varies slowest). Each cell is a list of (dotted key, value)
+//! assignments; its canonical key (sorted assignments) feeds the seeds.
+
+use crate::error::{Error, Result};
+
+/// One axis of the product: one or more keys that move together.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Axis {
+    /// Dotted keys.
+    pub keys: Vec<String>,
+    /// values[v][q] is the value of keys[q] at position v.
+    pub values: Vec<Vec<toml::Value>>,
+}
+
+/// The grid of a spec.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Grid {
+    /// Axes in order.
+    pub axes: Vec<Axis>,
+}
+
+/// One cell: its assignments, in axis order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellPoint {
+    /// (dotted key, value).
+    pub assignments: Vec<(String, toml::Value)>,
+}
+
+impl CellPoint {
+    /// The canonical parameter key: assignments sorted by key, `k=v` joined by `;`.
+    pub fn canonical_key(&self) -> String {
+        let mut a: Vec<String> = self
+            .assignments
+            .iter()
+            .map(|(k, v)| format!("{k}={}", canonical_value(v)))
+            .collect();
+        a.sort();
+        a.join(";")
+    }
+}
+
+/// A stable text form of a TOML value (inline, keys sorted).
+pub fn canonical_value(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => format!("{s:?}"),
+        toml::Value::Integer(i) => i.to_string(),
+        toml::Value::Float(f) => {
+            if f.fract() == 0.0 && f.is_finite() {
+                format!("{f:.1}")
+            } else {
+                format!("{f}")
+            }
+        }
+        toml::Value::Boolean(b) => b.to_string(),
+        toml::Value::Datetime(d) => d.to_string(),
+        toml::Value::Array(a) => format!(
+            "[{}]",
+            a.iter().map(canonical_value).collect::<Vec<_>>().join(",")
+        ),
+        toml::Value::Table(t) => {
+            let mut kv: Vec<String> = t.iter().map(|(k, v)| format!("{k}={}", canonical_value(v))).collect();
+            kv.sort();
+            format!("{{{}}}", kv.join(","))
+        }
+    }
+}
+
+fn is_range(t: &toml::Table) -> bool {
+    t.contains_key("linspace") || t.contains_key("logspace") || t.contains_key("values")
+}
+
+fn num(v: &toml::Value, topic: &str) -> Result<f64> {
+    match v {
+        toml::Value::Integer(i) => Ok(*i as f64),
+        toml::Value::Float(f) => Ok(*f),
+        _ => Err(Error::invalid(topic, "range bounds must be numbers")),
+    }
+}
+
+fn expand_range(t: &toml::Table, topic: &str) -> Result<Vec<toml::Value>> {
+    for k in t.keys() {
+        if !matches!(k.as_str(), "linspace" | "logspace" | "values" | "round") {
+            return Err(Error::invalid(
+                format!("{topic}.{k}"),
+                "unknown key in a range; use linspace = [a, b, n], logspace = [a, b, n], values = [...], round = true",
+            ));
+        }
+    }
+    let round = match t.get("round") {
+        None => false,
+        Some(toml::Value::Boolean(b)) => *b,
+        Some(_) => return Err(Error::invalid(format!("{topic}.round"), "must be true or false")),
+    };
+    let (kind, spec) = if let Some(v) = t.get("linspace") {
+        ("linspace", v)
+    } else if let Some(v) = t.get("logspace") {
+        ("logspace", v)
+    } else {
+        let vals = match t.get("values") {
+            Some(toml::Value::Array(a)) => a.clone(),
+            _ => return Err(Error::invalid(format!("{topic}.values"), "must be a list")),
+        };
+        return Ok(vals);
+    };
+    let arr = match spec {
+        toml::Value::Array(a) if a.len() == 3 => a,
+        _ => return Err(Error::invalid(format!("{topic}.{kind}"), "must be [start, stop, count]")),
+    };
+    let a = num(&arr[0], topic)?;
+    let b = num(&arr[1], topic)?;
+    let n = match &arr[2] {
+        toml::Value::Integer(n) if *n >= 1 => *n as usize,
+        _ => return Err(Error::invalid(format!("{topic}.{kind}"), "count must be an integer >= 1")),
+    };
+    if kind == "logspace" && (a <= 0.0 || b <= 0.0) {
+        return Err(Error::invalid(format!("{topic}.logspace"), "bounds must be positive"));
+    }
+    let mut out = Vec::with_capacity(n);
+    for q in 0..n {
+        let f = if n == 1 { 0.0 } else { q as f64 / (n - 1) as f64 };
+        let x = if kind == "linspace" {
+            a + (b - a) * f
+        } else {
+            (a.ln() + (b.ln() - a.ln()) * f).exp()
+        };
+        // Clean the end points of rounding noise.
+        let x = if q == 0 { a } else if q + 1 == n { b } else { x };
+        out.push(if round {
+            toml::Value::Integer(x.round() as i64)
+        } else {
+            toml::Value::Float(x)
+        });
+    }
+    Ok(out)
+}
+
+/// Flatten nested tables into (dotted key, list of values).
+fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, Vec<toml::Value>)>, topic: &str) -> Result<()> {
+    for (k, v) in t {
+        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        match v {
+            toml::Value::Array(a) => out.push((key, a.clone())),
+            toml::Value::Table(inner) if is_range(inner) => {
+                let vals = expand_range(inner, &format!("{topic}.{key}"))?;
+                out.push((key, vals));
+            }
+            toml::Value::Table(inner) => flatten(&key, inner, out, topic)?,
+            _ => {
+                return Err(Error::invalid(
+                    format!("{topic}.{key}"),
+                    "a grid axis must be a list of values or a range table (linspace, logspace, values)",
+                ))
+            }
+        }
+    }
+    Ok(())
+}
+
+impl Grid {
+    /// Read `[grid]` and `[[zip]]` from a spec table.
+    ///
+    /// # Errors
+    /// An empty axis, zip lists of different lengths, a key on two axes.
+    pub fn from_table(table: &toml::Table) -> Result<Grid> {
+        let mut axes = Vec::new();
+        if let Some(g) = table.get("grid") {
+            let g = g
+                .as_table()
+                .ok_or_else(|| Error::invalid("grid", "must be a table of dotted keys"))?;
+            let mut flat = Vec::new();
+            flatten("", g, &mut flat, "grid")?;
+            for (k, vals) in flat {
+                if vals.is_empty() {
+                    return Err(Error::invalid(format!("grid.{k}"), "empty list: an axis needs at least one value"));
+                }
+                axes.push(Axis {
+                    keys: vec![k],
+                    values: vals.into_iter().map(|v| vec![v]).collect(),
+                });
+            }
+        }
+        if let Some(z) = table.get("zip") {
+            let z = z
+                .as_array()
+                .ok_or_else(|| Error::invalid("zip", "must be an array of tables ([[zip]])"))?;
+            for (q, group) in z.iter().enumerate() {
+                let topic = format!("zip[{q}]");
+                let group = group
+                    .as_table()
+                    .ok_or_else(|| Error::invalid(&topic, "must be a table"))?;
+                let mut flat = Vec::new();
+                flatten("", group, &mut flat, &topic)?;
+                if flat.is_empty() {
+                    return Err(Error::invalid(&topic, "empty zip group"));
+                }
+                let len = flat[0].1.len();
+                if len == 0 {
+                    return Err(Error::invalid(format!("{topic}.{}", flat[0].0), "empty list"));
+                }
+                for (k, v) in &flat {
+                    if v.len() != len {
+                        return Err(Error::invalid(
+                            format!("{topic}.{k}"),
+                            format!("has {} values but {} has {len}; zipped axes move together", v.len(), flat[0].0),
+                        ));
+                    }
+                }
+                let keys: Vec<String> = flat.iter().map(|(k, _)| k.clone()).collect();
+                let values = (0..len).map(|p| flat.iter().map(|(_, v)| v[p].clone()).collect()).collect();
+                axes.push(Axis { keys, values });
+            }
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for a in &axes {
+            for k in &a.keys {
+                if !seen.insert(k.clone()) {
+                    return Err(Error::invalid(format!("grid.{k}"), "the key is on two axes"));
+                }
+            }
+        }
+        Ok(Grid { axes })
+    }
+
+    /// All dotted keys, in column order.
+    pub fn keys(&self) -> Vec<String> {
+        self.axes.iter().flat_map(|a| a.keys.iter().cloned()).collect()
+    }
+
+    /// Number of cells.
+    pub fn n_cells(&self) -> usize {
+        self.axes.iter().map(|a| a.values.len()).product()
+    }
+
+    /// The cell with index `id` (first axis slowest).
+    pub fn cell(&self, id: usize) -> CellPoint {
+        let mut rem = id;
+        let mut idx = vec![0; self.axes.len()];
+        for (q, a) in self.axes.iter().enumerate().rev() {
+            idx[q] = rem % a.values.len();
+            rem /= a.values.len();
+        }
+        let mut assignments = Vec::new();
+        for (a, &p) in self.axes.iter().zip(&idx) {
+            for (k, v) in a.keys.iter().zip(&a.values[p]) {
+                assignments.push((k.clone(), v.clone()));
+            }
+        }
+        CellPoint { assignments }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(text: &str) -> Result<Grid> {
+        Grid::from_table(&text.parse::<toml::Table>().unwrap())
+    }
+
+    #[test]
+    fn product_and_zip() {
+        let g = grid(
+            r#"
+            [grid]
+            "control.gains.10" = [1.0, 2.0]
+            init.N = [10, 20, 30]
+            [[zip]]
+            "a.x" = [1, 2]
+            "a.y" = ["p", "q"]
+            "#,
+        )
+        .unwrap();
+        assert_eq!(g.keys(), vec!["control.gains.10", "init.N", "a.x", "a.y"]);
+        assert_eq!(g.n_cells(), 12);
+        let c = g.cell(0);
+        assert_eq!(c.canonical_key(), "a.x=1;a.y=\"p\";control.gains.10=1.0;init.N=10");
+        let c = g.cell(11);
+        assert_eq!(c.assignments[0].1, toml::Value::Float(2.0));
+        assert_eq!(c.assignments[1].1, toml::Value::Integer(30));
+        assert_eq!(c.assignments[3].1, toml::Value::String("q".into()));
+        // Every cell distinct.
+        let keys: std::collections::BTreeSet<String> = (0..12).map(|i| g.cell(i).canonical_key()).collect();
+        assert_eq!(keys.len(), 12);
+    }
+
+    #[test]
+    fn ranges() {
+        let g = grid("[grid]\nx = { linspace = [0, 1, 5] }\ny = { logspace = [1, 100, 3], round = true }").unwrap();
+        assert_eq!(g.axes[0].values.len(), 5);
+        assert_eq!(g.axes[0].values[4][0], toml::Value::Float(1.0));
+        assert_eq!(g.axes[1].values[1][0], toml::Value::Integer(10));
+    }
+
+    #[test]
+    fn bad_grids() {
+        assert!(grid("[grid]\nx = []").unwrap_err().to_string().contains("grid.x"));
+        assert!(grid("[[zip]]\na = [1,2]\nb = [1]").unwrap_err().to_string().contains("zip[0].b"));
+        assert!(grid("[grid]\nx = 3").unwrap_err().to_string().contains("grid.x"));
+    }
+
+    #[test]
+    fn no_grid_is_one_cell() {
+        let g = grid("").unwrap();
+        assert_eq!(g.n_cells(), 1);
+        assert_eq!(g.cell(0).canonical_key(), "");
+    }
+}
