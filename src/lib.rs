@@ -2,6 +2,10 @@
 //! allocation. See the README for the tour and `sweeps/README.md` for the
 //! spec format.
 
+// `!(x > 0.0)` is deliberate throughout: it is true for NaN, which must be
+// rejected together with the non-positive values.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod engine;
 pub mod error;
 pub mod model;

@@ -250,7 +250,7 @@ fn task_plan(spec: &Spec, model: Model, t_end: f64, t_grid: Vec<f64>, late_from:
         None if ssa.rates == RateMode::Explicit => {
             let implied: Vec<f64> = edges
                 .iter()
-                .filter(|&&(i, j)| explicit[i * m + j].is_finite() && control.as_ref().map_or(true, |c| !c.gains.keys().any(|k| parse_entry_key(k, m, "").ok() == Some((i, j)))))
+                .filter(|&&(i, j)| explicit[i * m + j].is_finite() && control.as_ref().is_none_or(|c| !c.gains.keys().any(|k| parse_entry_key(k, m, "").ok() == Some((i, j)))))
                 .map(|&(i, j)| nf * explicit[i * m + j] / model.kij(i, j).abs())
                 .collect();
             if implied.is_empty() {

@@ -363,7 +363,7 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
             .iter()
             .zip(&sw.cells)
             .map(|(a, c)| {
-                if a.mean_n.is_empty() || a.mean_n.iter().any(|&n| n == 0) {
+                if a.mean_n.is_empty() || a.mean_n.contains(&0) {
                     return None;
                 }
                 let rf = c.plan.reference.as_ref()?;

@@ -215,9 +215,9 @@ impl Model {
         let mut stack = vec![0usize];
         seen[0] = true;
         while let Some(a) = stack.pop() {
-            for b in 0..m {
-                if !seen[b] && a != b && (self.kij(a, b) != 0.0 || self.kij(b, a) != 0.0) {
-                    seen[b] = true;
+            for (b, s) in seen.iter_mut().enumerate() {
+                if !*s && a != b && (self.k[a * m + b] != 0.0 || self.k[b * m + a] != 0.0) {
+                    *s = true;
                     stack.push(b);
                 }
             }

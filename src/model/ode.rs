@@ -429,6 +429,7 @@ pub enum ClosedLoop {
 ///
 /// # Errors
 /// An integration failure.
+#[allow(clippy::too_many_arguments)]
 pub fn solve_closed_loop(
     kind: ClosedLoop,
     k0: &[f64],

@@ -1,0 +1,52 @@
+# Recipes for `just` (get it with `cargo install just` or `pip install rust-just`).
+# Every recipe is a plain cargo command; CI (.ci/run) calls cargo directly.
+
+# List the recipes.
+default:
+    @just --list
+
+# The main job: the default sweep, tables in results/default/.
+main:
+    cargo run --release -- sweep sweeps/default.toml
+
+# The test suite (the README's test command).
+test:
+    cargo test
+
+# Slow statistical suites (DSMTS with 10,000 runs per case, ...), optimized.
+test-slow:
+    cargo test --release -- --ignored
+
+# Formatting, lints and tests, as CI runs them.
+ci:
+    bash .ci/run
+
+# Run one shipped sweep by name: `just sweep ssa1c`.
+sweep NAME *ARGS:
+    cargo run --release -- sweep sweeps/{{NAME}}.toml {{ARGS}}
+
+# The CI smoke sweep (seconds).
+smoke:
+    cargo run --release -- sweep sweeps/smoke.toml --out results/smoke --resume
+
+# The paper's macro-discrete figures as sweeps (Figs. 2a, 2b, 3a, 3b) and the
+# mean-field comparison, with timeseries, under results/.
+paper:
+    cargo run --release -- sweep sweeps/ssa1.toml --timeseries --out results/paper/ssa1 --resume
+    cargo run --release -- sweep sweeps/ssa2.toml --timeseries --out results/paper/ssa2 --resume
+    cargo run --release -- sweep sweeps/ssa1c.toml --timeseries --out results/paper/ssa1c --resume
+    cargo run --release -- sweep sweeps/ssa2c.toml --timeseries --out results/paper/ssa2c --resume
+    cargo run --release -- sweep sweeps/meanfield.toml --timeseries --out results/paper/meanfield --resume
+    cargo run --release -- sweep sweeps/paper_choices.toml --out results/paper/paper_choices --resume
+
+# Criterion benches (events/s against rebop).
+bench:
+    cargo bench --bench ssa
+
+# Peak memory of a 10^6-trial sweep of the paper-size Example 1 (needs GNU time).
+memory:
+    bash scripts/memory.sh
+
+# Install the binary into ~/.cargo/bin.
+install:
+    cargo install --locked --path .
