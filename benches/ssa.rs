@@ -207,7 +207,9 @@ enum Rebop {
 
 impl Rebop {
     fn new(example: u8, counts: &[i64], scale: i64) -> Rebop {
-        let r = |tab: &[(&str, f64)], k: &str| tab.iter().find(|(kk, _)| *kk == k).unwrap().1 / scale as f64;
+        let r = |tab: &[(&str, f64)], k: &str| {
+            tab.iter().find(|(kk, _)| *kk == k).unwrap().1 / scale as f64
+        };
         let n = |q: usize| (counts[q] * scale) as isize;
         if example == 1 {
             let t = &EX1_RATES;
@@ -228,7 +230,8 @@ impl Rebop {
                 r(t, "30"),
                 r(t, "31"),
             );
-            let mut b = Ex2Count::with_parameters(a.c01, a.c02, a.c12, a.c13, a.c20, a.c23, a.c30, a.c31);
+            let mut b =
+                Ex2Count::with_parameters(a.c01, a.c02, a.c12, a.c13, a.c20, a.c23, a.c30, a.c31);
             (a.Y0, a.Y1, a.Y2, a.Y3) = (n(0), n(1), n(2), n(3));
             (b.Y0, b.Y1, b.Y2, b.Y3) = (a.Y0, a.Y1, a.Y2, a.Y3);
             Rebop::Ex2(a, b)
@@ -304,8 +307,20 @@ struct Pair {
 fn pairs() -> Vec<Pair> {
     let mut out = Vec::new();
     for (example, spec, origin, counts, rates) in [
-        (1u8, SSA1, "sweeps/ssa1.toml", &EX1_COUNTS[..], &EX1_RATES[..]),
-        (2u8, SSA2, "sweeps/ssa2.toml", &EX2_COUNTS[..], &EX2_RATES[..]),
+        (
+            1u8,
+            SSA1,
+            "sweeps/ssa1.toml",
+            &EX1_COUNTS[..],
+            &EX1_RATES[..],
+        ),
+        (
+            2u8,
+            SSA2,
+            "sweeps/ssa2.toml",
+            &EX2_COUNTS[..],
+            &EX2_RATES[..],
+        ),
     ] {
         for scale in [1i64, 100] {
             let sets = scale_sets(counts, scale, &[("ssa.pair_rates", rates)]);
@@ -334,14 +349,25 @@ fn controlled() -> Vec<(String, CellPlan, usize)> {
     for scale in [1i64, 100] {
         let sets = scale_sets(&EX1_COUNTS, scale, &[("control.gains", &EX1_GAINS[..])]);
         let p = plan("sweeps/ssa1c.toml", SSA1C, sets);
-        out.push((format!("example1c N={}", p.n_total), p, if scale == 1 { 100 } else { 4 }));
+        out.push((
+            format!("example1c N={}", p.n_total),
+            p,
+            if scale == 1 { 100 } else { 4 },
+        ));
         let sets = scale_sets(
             &EX2_COUNTS,
             scale,
-            &[("control.gains", &EX2C_GAINS[..]), ("ssa.pair_rates", &EX2C_RATES[..])],
+            &[
+                ("control.gains", &EX2C_GAINS[..]),
+                ("ssa.pair_rates", &EX2C_RATES[..]),
+            ],
         );
         let p = plan("sweeps/ssa2c.toml", SSA2C, sets);
-        out.push((format!("example2c N={}", p.n_total), p, if scale == 1 { 100 } else { 4 }));
+        out.push((
+            format!("example2c N={}", p.n_total),
+            p,
+            if scale == 1 { 100 } else { 4 },
+        ));
     }
     out
 }
@@ -372,7 +398,9 @@ fn bench_ours(
         tally.thinned,
     );
     group.throughput(Throughput::Elements(tally.steps()));
-    group.bench_function(name, |b| b.iter(|| black_box(run_ours(plan, black_box(seeds), &mut scratch))));
+    group.bench_function(name, |b| {
+        b.iter(|| black_box(run_ours(plan, black_box(seeds), &mut scratch)))
+    });
     tally
 }
 
@@ -385,14 +413,20 @@ fn criterion_benches(c: &mut Criterion, pairs: &[Pair], ctl: &[(String, CellPlan
         bench_ours(&mut group, "ensemble_off", &p.off, &seeds);
         let tau_end = p.off.tau_end;
         let (events, check) = p.rebop.count(&seeds, tau_end);
-        assert_eq!(check, p.rebop.run(&seeds, tau_end), "rebop's counting twin must draw the same trajectories");
+        assert_eq!(
+            check,
+            p.rebop.run(&seeds, tau_end),
+            "rebop's counting twin must draw the same trajectories"
+        );
         println!(
             "  rebop_off: {} trials to tau_end = {tau_end:.4}: {:.1} events/trial",
             seeds.len(),
             events as f64 / seeds.len() as f64
         );
         group.throughput(Throughput::Elements(events));
-        group.bench_function("rebop_off", |b| b.iter(|| black_box(p.rebop.run(black_box(&seeds), tau_end))));
+        group.bench_function("rebop_off", |b| {
+            b.iter(|| black_box(p.rebop.run(black_box(&seeds), tau_end)))
+        });
         group.finish();
     }
     for (label, plan, batch) in ctl {
@@ -409,7 +443,10 @@ fn criterion_benches(c: &mut Criterion, pairs: &[Pair], ctl: &[(String, CellPlan
 fn ratios(pairs: &[Pair], rounds: usize, shrink: usize) {
     println!("\nensemble (floor = \"off\") vs rebop define_system!, best of {rounds} interleaved rounds:");
     for p in pairs {
-        let seeds = seeds((p.ratio_batch / shrink).max(1), &format!("ratio {}", p.label));
+        let seeds = seeds(
+            (p.ratio_batch / shrink).max(1),
+            &format!("ratio {}", p.label),
+        );
         let tau_end = p.off.tau_end;
         let mut scratch = Scratch::default();
         let ours = run_ours(&p.off, &seeds, &mut scratch);
@@ -437,7 +474,11 @@ fn ratios(pairs: &[Pair], rounds: usize, shrink: usize) {
             eps_theirs,
             t_theirs,
         );
-        println!("ratio ensemble/rebop {}: {:.2}", p.label, eps_ours / eps_theirs);
+        println!(
+            "ratio ensemble/rebop {}: {:.2}",
+            p.label,
+            eps_ours / eps_theirs
+        );
     }
 }
 

@@ -145,31 +145,60 @@ fn usage(topic: &str, msg: impl Into<String>) -> anyhow::Error {
 
 fn load_model(a: &ModelArgs) -> anyhow::Result<Model> {
     let name = match (&a.positional, &a.model) {
-        (Some(_), Some(_)) => return Err(usage("--model", "give the model once, positionally or with --model")),
+        (Some(_), Some(_)) => {
+            return Err(usage(
+                "--model",
+                "give the model once, positionally or with --model",
+            ))
+        }
         (Some(n), None) | (None, Some(n)) => Some(n.clone()),
         (None, None) => None,
     };
     let mut ms = match (&name, &a.payoff) {
-        (Some(_), Some(_)) => return Err(usage("--payoff", "give either a model name or --payoff")),
-        (None, None) => return Err(usage("MODEL", "name a model: example1, example2, a TOML file, or --payoff")),
+        (Some(_), Some(_)) => {
+            return Err(usage("--payoff", "give either a model name or --payoff"))
+        }
+        (None, None) => {
+            return Err(usage(
+                "MODEL",
+                "name a model: example1, example2, a TOML file, or --payoff",
+            ))
+        }
         (None, Some(p)) => {
             let v = spec::parse_value(p);
-            let rows: Vec<Vec<f64>> = v
-                .try_into()
-                .map_err(|e: toml::de::Error| usage("--payoff", format!("not a matrix of numbers: {}", e.message())))?;
-            ModelSpec { payoff: Some(rows), ..Default::default() }
+            let rows: Vec<Vec<f64>> = v.try_into().map_err(|e: toml::de::Error| {
+                usage(
+                    "--payoff",
+                    format!("not a matrix of numbers: {}", e.message()),
+                )
+            })?;
+            ModelSpec {
+                payoff: Some(rows),
+                ..Default::default()
+            }
         }
-        (Some(n), None) if n == "example1" || n == "example2" => ModelSpec { preset: Some(n.clone()), ..Default::default() },
+        (Some(n), None) if n == "example1" || n == "example2" => ModelSpec {
+            preset: Some(n.clone()),
+            ..Default::default()
+        },
         (Some(path), None) => {
             let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
             let table = spec::parse_table(&text, path)?;
             let typed = spec::typed(&table, path)?;
-            typed.model.ok_or_else(|| Error::Spec { path: path.clone(), msg: "no [model] table".into() })?
+            typed.model.ok_or_else(|| Error::Spec {
+                path: path.clone(),
+                msg: "no [model] table".into(),
+            })?
         }
     };
     for p in &a.params {
-        let (k, v) = p.split_once('=').ok_or_else(|| usage("--param", format!("`{p}` is not name=value")))?;
-        let v: f64 = v.trim().parse().map_err(|_| usage(&format!("--param {k}"), format!("`{v}` is not a number")))?;
+        let (k, v) = p
+            .split_once('=')
+            .ok_or_else(|| usage("--param", format!("`{p}` is not name=value")))?;
+        let v: f64 = v
+            .trim()
+            .parse()
+            .map_err(|_| usage(&format!("--param {k}"), format!("`{v}` is not a number")))?;
         ms.params.insert(k.trim().to_string(), v);
     }
     Ok(Model::from_spec(&ms)?)
@@ -181,23 +210,42 @@ fn fmt_c(e: &[f64; 2]) -> String {
     if e[1].abs() < 1e-14 {
         format!("{:.7}", e[0])
     } else {
-        format!("{:.7} {} {:.7}i", e[0], if e[1] < 0.0 { "-" } else { "+" }, e[1].abs())
+        format!(
+            "{:.7} {} {:.7}i",
+            e[0],
+            if e[1] < 0.0 { "-" } else { "+" },
+            e[1].abs()
+        )
     }
 }
 
 fn print_analysis(title: &str, a: &Analysis) {
     println!("{title}");
     if !a.isolated {
-        println!("  no isolated equilibrium (null space of the bordered system has dimension {})", a.null_space_dim);
+        println!(
+            "  no isolated equilibrium (null space of the bordered system has dimension {})",
+            a.null_space_dim
+        );
         println!("  classification: {}", a.classification);
         return;
     }
     let y: Vec<String> = a.equilibrium.iter().map(|v| format!("{v:.7}")).collect();
-    println!("  equilibrium:  [{}]  ({})", y.join(", "), if a.interior { "interior" } else { "not interior" });
+    println!(
+        "  equilibrium:  [{}]  ({})",
+        y.join(", "),
+        if a.interior {
+            "interior"
+        } else {
+            "not interior"
+        }
+    );
     println!("  mean fitness: {:.7}", a.mean_fitness);
     let s: Vec<String> = a.eigenvalues.simplex.iter().map(fmt_c).collect();
     println!("  simplex eigenvalues:    {}", s.join(", "));
-    println!("  transverse eigenvalue:  {}", fmt_c(&a.eigenvalues.transverse));
+    println!(
+        "  transverse eigenvalue:  {}",
+        fmt_c(&a.eigenvalues.transverse)
+    );
     let f: Vec<String> = a.eigenvalues.full.iter().map(fmt_c).collect();
     println!("  full Jacobian spectrum: {}", f.join(", "));
     println!("  classification: {}", a.classification);
@@ -220,17 +268,30 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             if json {
                 let mut v = serde_json::to_value(&a)?;
                 v["model"] = serde_json::json!(m.origin);
-                v["payoff"] = serde_json::json!((0..m.m).map(|i| m.k[i * m.m..(i + 1) * m.m].to_vec()).collect::<Vec<_>>());
+                v["payoff"] = serde_json::json!((0..m.m)
+                    .map(|i| m.k[i * m.m..(i + 1) * m.m].to_vec())
+                    .collect::<Vec<_>>());
                 v["pairwise_mean_field"] = serde_json::to_value(&b)?;
                 print_json(&v)?;
             } else {
                 println!("model: {}", m.origin);
                 print_analysis("replicator with K:", &a);
-                print_analysis("mean field of the pairwise SSA (replicator with K - K^T):", &b);
+                print_analysis(
+                    "mean field of the pairwise SSA (replicator with K - K^T):",
+                    &b,
+                );
             }
             Ok(exit::OK)
         }
-        Command::Ode { model, y0, t_end, dt_out, mean_field, format, out } => {
+        Command::Ode {
+            model,
+            y0,
+            t_end,
+            dt_out,
+            mean_field,
+            format,
+            out,
+        } => {
             let m = load_model(&model)?;
             let y0 = y0.unwrap_or_else(|| m.y0.clone());
             validate_simplex(&y0, m.m, "--y0")?;
@@ -259,7 +320,11 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                 let r: Vec<String> = (0..m.m).map(|j| format!("{:>9.4}", m.kij(i, j))).collect();
                 println!("  {}", r.join(" "));
             }
-            let e: Vec<String> = m.edges().iter().map(|(i, j)| format!("({i},{j})")).collect();
+            let e: Vec<String> = m
+                .edges()
+                .iter()
+                .map(|(i, j)| format!("({i},{j})"))
+                .collect();
             println!("edges (K_ij != 0): {}", e.join(" "));
             println!("pairwise reactions (sign rule; per-pair constant s*|K_ij|/N in the SSA):");
             for r in m.pair_reactions() {
@@ -285,7 +350,11 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             print_simulate_summary(&sw, &opts.out)?;
             finish(&report)
         }
-        Command::Sweep { run, timeseries, shard } => {
+        Command::Sweep {
+            run,
+            timeseries,
+            shard,
+        } => {
             let shard = match shard {
                 None => (0, 1),
                 Some(s) => parse_shard(&s)?,
@@ -316,14 +385,22 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         }
         Command::Merge { dir, threads } => {
             let report = runner::merge(&dir, threads)?;
-            eprintln!("merged into {}: {} failed trials", dir.display(), report.failed);
+            eprintln!(
+                "merged into {}: {} failed trials",
+                dir.display(),
+                report.failed
+            );
             finish(&report)
         }
     }
 }
 
 fn finish(report: &runner::RunReport) -> anyhow::Result<i32> {
-    Ok(if report.failed > 0 { exit::TRIALS_FAILED } else { exit::OK })
+    Ok(if report.failed > 0 {
+        exit::TRIALS_FAILED
+    } else {
+        exit::OK
+    })
 }
 
 fn parse_shard(s: &str) -> anyhow::Result<(u64, u64)> {
@@ -337,7 +414,11 @@ fn parse_shard(s: &str) -> anyhow::Result<(u64, u64)> {
     Ok((i, n))
 }
 
-fn resolve_run(run: &RunArgs, timeseries: bool, _x: Option<()>) -> anyhow::Result<(Sweep, RunOptions)> {
+fn resolve_run(
+    run: &RunArgs,
+    timeseries: bool,
+    _x: Option<()>,
+) -> anyhow::Result<(Sweep, RunOptions)> {
     let origin = run.spec.display().to_string();
     let text = std::fs::read_to_string(&run.spec).map_err(|e| Error::io(&run.spec, e))?;
     let sw = Sweep::resolve(Request {
@@ -348,50 +429,89 @@ fn resolve_run(run: &RunArgs, timeseries: bool, _x: Option<()>) -> anyhow::Resul
         seed: run.seed,
         timeseries,
     })?;
-    let out = run.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&sw.name));
+    let out = run
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(&sw.name));
     Ok((
         sw,
-        RunOptions { out, threads: run.threads, resume: run.resume, shard: (0, 1), quiet: run.quiet },
+        RunOptions {
+            out,
+            threads: run.threads,
+            resume: run.resume,
+            shard: (0, 1),
+            quiet: run.quiet,
+        },
     ))
 }
 
 fn print_simulate_summary(sw: &Sweep, out: &std::path::Path) -> anyhow::Result<()> {
     let df = ensemble::output::read_parquet(&out.join("trials.parquet"))?;
     let cell = &sw.cells[0];
-    println!("{}: {} replicates of one cell, seed {}", sw.name, sw.replicates, sw.seed);
+    println!(
+        "{}: {} replicates of one cell, seed {}",
+        sw.name, sw.replicates, sw.seed
+    );
     for n in &cell.plan.notes {
         println!("  note: {n}");
     }
     let ev = ensemble::output::f64_col(&df, "events")?;
     let bl = ensemble::output::f64_col(&df, "blocked_events")?;
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    println!("  events per trial: {:.1}, blocked by the floor: {:.1}", mean(&ev), mean(&bl));
+    println!(
+        "  events per trial: {:.1}, blocked by the floor: {:.1}",
+        mean(&ev),
+        mean(&bl)
+    );
     let finals: Vec<String> = sw
         .species
         .iter()
-        .map(|s| ensemble::output::f64_col(&df, &format!("final_{s}")).map(|v| format!("{s}: {:.2}", mean(&v))))
+        .map(|s| {
+            ensemble::output::f64_col(&df, &format!("final_{s}"))
+                .map(|v| format!("{s}: {:.2}", mean(&v)))
+        })
         .collect::<Result<_, _>>()?;
     println!("  mean final counts: {}", finals.join(", "));
     if sw.task_model {
         let r = ensemble::output::f64_col(&df, "rmse")?;
         let fin: Vec<f64> = r.into_iter().filter(|v| v.is_finite()).collect();
-        println!("  tracking RMSE against the reference: mean {:.5} over {} trials", mean(&fin), fin.len());
+        println!(
+            "  tracking RMSE against the reference: mean {:.5} over {} trials",
+            mean(&fin),
+            fin.len()
+        );
     }
     println!("  tables: {}", out.display());
     Ok(())
 }
 
-fn write_ode(m: usize, dt: f64, n: usize, rows: &[f64], format: Format, out: Option<PathBuf>) -> anyhow::Result<()> {
-    let header: Vec<String> = std::iter::once("t".to_string()).chain((0..m).map(|i| format!("y_{i}"))).collect();
+fn write_ode(
+    m: usize,
+    dt: f64,
+    n: usize,
+    rows: &[f64],
+    format: Format,
+    out: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let header: Vec<String> = std::iter::once("t".to_string())
+        .chain((0..m).map(|i| format!("y_{i}")))
+        .collect();
     match format {
         Format::Parquet => {
             let path = out.ok_or_else(|| usage("--out", "parquet output needs --out FILE"))?;
             use polars::prelude::*;
-            let mut cols = vec![Column::new("t".into(), (0..n).map(|k| k as f64 * dt).collect::<Vec<f64>>())];
+            let mut cols = vec![Column::new(
+                "t".into(),
+                (0..n).map(|k| k as f64 * dt).collect::<Vec<f64>>(),
+            )];
             for i in 0..m {
-                cols.push(Column::new(format!("y_{i}").into(), (0..n).map(|k| rows[k * m + i]).collect::<Vec<f64>>()));
+                cols.push(Column::new(
+                    format!("y_{i}").into(),
+                    (0..n).map(|k| rows[k * m + i]).collect::<Vec<f64>>(),
+                ));
             }
-            let mut df = anyhow::Context::context(DataFrame::new_infer_height(cols), "building the table")?;
+            let mut df =
+                anyhow::Context::context(DataFrame::new_infer_height(cols), "building the table")?;
             ensemble::output::write_parquet(&path, &mut df, None)?;
         }
         Format::Csv | Format::Json => {
@@ -408,9 +528,15 @@ fn write_ode(m: usize, dt: f64, n: usize, rows: &[f64], format: Format, out: Opt
                 }
             } else {
                 let mut obj = serde_json::Map::new();
-                obj.insert("t".into(), serde_json::json!((0..n).map(|k| k as f64 * dt).collect::<Vec<_>>()));
+                obj.insert(
+                    "t".into(),
+                    serde_json::json!((0..n).map(|k| k as f64 * dt).collect::<Vec<_>>()),
+                );
                 for i in 0..m {
-                    obj.insert(format!("y_{i}"), serde_json::json!((0..n).map(|k| rows[k * m + i]).collect::<Vec<_>>()));
+                    obj.insert(
+                        format!("y_{i}"),
+                        serde_json::json!((0..n).map(|k| rows[k * m + i]).collect::<Vec<_>>()),
+                    );
                 }
                 s = serde_json::to_string(&serde_json::Value::Object(obj))?;
                 s.push('\n');

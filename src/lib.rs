@@ -8,12 +8,12 @@
 
 pub mod engine;
 pub mod error;
-pub mod model;
-pub mod rng;
 pub mod metrics;
+pub mod model;
 pub mod output;
 pub mod plan;
 pub mod progress;
+pub mod rng;
 pub mod runner;
 pub mod spec;
 pub mod stats;

@@ -9,7 +9,11 @@ fn main() {
     let parsed = match cli::Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
-            let code = if e.use_stderr() { exit::USAGE } else { exit::OK };
+            let code = if e.use_stderr() {
+                exit::USAGE
+            } else {
+                exit::OK
+            };
             let _ = e.print();
             std::process::exit(code);
         }
@@ -17,7 +21,10 @@ fn main() {
     let code = match cli::run(parsed) {
         Ok(code) => code,
         Err(e) => {
-            let code = e.downcast_ref::<Error>().map(|e| e.exit_code()).unwrap_or(exit::IO);
+            let code = e
+                .downcast_ref::<Error>()
+                .map(|e| e.exit_code())
+                .unwrap_or(exit::IO);
             eprintln!("error: {e:#}");
             code
         }

@@ -50,7 +50,11 @@ pub fn tracking(plan: &CellPlan, counts: &[i64], recorded: usize) -> Option<Trac
     let n_late = (k1 - plan.late_from.min(k1)) * m;
     Some(Tracking {
         rmse: (sq / (k1 * m) as f64).sqrt(),
-        rmse_late: if n_late > 0 { (sq_late / n_late as f64).sqrt() } else { f64::NAN },
+        rmse_late: if n_late > 0 {
+            (sq_late / n_late as f64).sqrt()
+        } else {
+            f64::NAN
+        },
         mae: abs / (k1 * m) as f64,
         max_abs_err: mx,
         rmse_task: per.iter().map(|&p| (p / k1 as f64).sqrt()).collect(),

@@ -10,7 +10,8 @@ use crate::model::ode::{solve_replicator, Tolerances, Trajectory};
 use crate::model::{parse_entry_key, validate_simplex, Model};
 use crate::rng::TrialRng;
 use crate::spec::{
-    CompareClock, GainUnits, MethodName, MuMode, RateMode, ReferenceKind, Sampling, SignMode, Spec, SsaNetwork,
+    CompareClock, GainUnits, MethodName, MuMode, RateMode, ReferenceKind, Sampling, SignMode, Spec,
+    SsaNetwork,
 };
 use std::sync::Arc;
 
@@ -76,14 +77,23 @@ impl CellPlan {
         let t_end = spec.t_end.unwrap_or(DEFAULT_T_END);
         let dt_out = spec.dt_out.unwrap_or(DEFAULT_DT_OUT);
         if !(t_end.is_finite() && t_end > 0.0) {
-            return Err(Error::invalid("t_end", format!("must be positive and finite, got {t_end}")));
+            return Err(Error::invalid(
+                "t_end",
+                format!("must be positive and finite, got {t_end}"),
+            ));
         }
         if !(dt_out.is_finite() && dt_out > 0.0 && dt_out <= t_end) {
-            return Err(Error::invalid("dt_out", format!("must be in (0, t_end], got {dt_out}")));
+            return Err(Error::invalid(
+                "dt_out",
+                format!("must be in (0, t_end], got {dt_out}"),
+            ));
         }
         let kmax = (t_end / dt_out).round();
         if (kmax * dt_out - t_end).abs() > 1e-9 * t_end {
-            return Err(Error::invalid("dt_out", format!("t_end = {t_end} is not a multiple of dt_out = {dt_out}")));
+            return Err(Error::invalid(
+                "dt_out",
+                format!("t_end = {t_end} is not a multiple of dt_out = {dt_out}"),
+            ));
         }
         if kmax > 1e7 {
             return Err(Error::invalid("dt_out", "more than 10^7 output times"));
@@ -101,8 +111,14 @@ impl CellPlan {
         let late_at = spec.late_from.unwrap_or(t_end / 2.0);
         let late_from = t_grid.partition_point(|&t| t < late_at - 1e-12 * t_end);
         match (&spec.network, &spec.model) {
-            (Some(_), Some(_)) => Err(Error::invalid("network", "give either [network] or [model], not both")),
-            (None, None) => Err(Error::invalid("model", "no model: give a [model] table (or a [network])")),
+            (Some(_), Some(_)) => Err(Error::invalid(
+                "network",
+                "give either [network] or [model], not both",
+            )),
+            (None, None) => Err(Error::invalid(
+                "model",
+                "no model: give a [model] table (or a [network])",
+            )),
             (Some(net), None) => {
                 for (present, name) in [
                     (spec.init.is_some(), "init"),
@@ -110,7 +126,10 @@ impl CellPlan {
                     (spec.control.is_some(), "control"),
                 ] {
                     if present {
-                        return Err(Error::invalid(name, format!("[{name}] applies to task models, not to a [network]")));
+                        return Err(Error::invalid(
+                            name,
+                            format!("[{name}] applies to task models, not to a [network]"),
+                        ));
                     }
                 }
                 let network = Network::from_spec(net)?;
@@ -129,7 +148,14 @@ impl CellPlan {
                     notes: Vec::new(),
                 })
             }
-            (None, Some(ms)) => task_plan(spec, Model::from_spec(ms)?, t_end, t_grid, late_from, budget),
+            (None, Some(ms)) => task_plan(
+                spec,
+                Model::from_spec(ms)?,
+                t_end,
+                t_grid,
+                late_from,
+                budget,
+            ),
         }
     }
 
@@ -147,8 +173,12 @@ impl CellPlan {
             *rec = Recorder::new(self.tau_grid.clone(), self.species.len());
         }
         match &self.engine {
-            EnginePlan::Task(t) => t.simulate(self.tau_end, self.budget, rng, rec, &mut scratch.task),
-            EnginePlan::Network(n) => n.simulate(self.tau_end, self.budget, rng, rec, &mut scratch.props),
+            EnginePlan::Task(t) => {
+                t.simulate(self.tau_end, self.budget, rng, rec, &mut scratch.task)
+            }
+            EnginePlan::Network(n) => {
+                n.simulate(self.tau_end, self.budget, rng, rec, &mut scratch.props)
+            }
         }
     }
 }
@@ -171,13 +201,22 @@ pub fn initial_counts(spec: &Spec, model: &Model) -> Result<Vec<i64>> {
     let init = spec.init.clone().unwrap_or_default();
     if let Some(c) = &init.counts {
         if init.n.is_some() || init.fractions.is_some() {
-            return Err(Error::invalid("init", "give either `counts` or `N` (with optional `fractions`), not both"));
+            return Err(Error::invalid(
+                "init",
+                "give either `counts` or `N` (with optional `fractions`), not both",
+            ));
         }
         if c.len() != m {
-            return Err(Error::invalid("init.counts", format!("has {} entries but the model has {m} tasks", c.len())));
+            return Err(Error::invalid(
+                "init.counts",
+                format!("has {} entries but the model has {m} tasks", c.len()),
+            ));
         }
         if let Some((i, v)) = c.iter().enumerate().find(|(_, &v)| v < 0) {
-            return Err(Error::invalid("init.counts", format!("entry {i} is negative ({v})")));
+            return Err(Error::invalid(
+                "init.counts",
+                format!("entry {i} is negative ({v})"),
+            ));
         }
         if c.iter().sum::<i64>() < 1 {
             return Err(Error::invalid("init.counts", "the fleet is empty"));
@@ -216,7 +255,14 @@ pub fn counts_from_fractions(n: i64, y: &[f64]) -> Vec<i64> {
     c
 }
 
-fn task_plan(spec: &Spec, model: Model, t_end: f64, t_grid: Vec<f64>, late_from: usize, budget: Budget) -> Result<CellPlan> {
+fn task_plan(
+    spec: &Spec,
+    model: Model,
+    t_end: f64,
+    t_grid: Vec<f64>,
+    late_from: usize,
+    budget: Budget,
+) -> Result<CellPlan> {
     let m = model.m;
     let initial = initial_counts(spec, &model)?;
     let n_total: i64 = initial.iter().sum();
@@ -230,27 +276,46 @@ fn task_plan(spec: &Spec, model: Model, t_end: f64, t_grid: Vec<f64>, late_from:
         for (key, &c) in &ssa.pair_rates {
             let (i, j) = parse_entry_key(key, m, "ssa.pair_rates")?;
             if !edges.contains(&(i, j)) {
-                return Err(Error::invalid(format!("ssa.pair_rates.{key}"), format!("({i},{j}) is not an edge of the task graph (K_ij = 0)")));
+                return Err(Error::invalid(
+                    format!("ssa.pair_rates.{key}"),
+                    format!("({i},{j}) is not an edge of the task graph (K_ij = 0)"),
+                ));
             }
             if !(c.is_finite() && c >= 0.0) {
-                return Err(Error::invalid(format!("ssa.pair_rates.{key}"), format!("rate {c} must be finite and non-negative")));
+                return Err(Error::invalid(
+                    format!("ssa.pair_rates.{key}"),
+                    format!("rate {c} must be finite and non-negative"),
+                ));
             }
             explicit[i * m + j] = c;
         }
     } else if let Some(k) = ssa.pair_rates.keys().next() {
-        return Err(Error::invalid(format!("ssa.pair_rates.{k}"), "per-pair rates need ssa.rates = \"explicit\""));
+        return Err(Error::invalid(
+            format!("ssa.pair_rates.{k}"),
+            "per-pair rates need ssa.rates = \"explicit\"",
+        ));
     }
     let control = spec.control.clone().filter(|c| c.enabled != Some(false));
     // Time scale.
     let s = match ssa.time_scale {
         Some(s) if !(s.is_finite() && s > 0.0) => {
-            return Err(Error::invalid("ssa.time_scale", format!("must be positive, got {s}")))
+            return Err(Error::invalid(
+                "ssa.time_scale",
+                format!("must be positive, got {s}"),
+            ))
         }
         Some(s) => s,
         None if ssa.rates == RateMode::Explicit => {
             let implied: Vec<f64> = edges
                 .iter()
-                .filter(|&&(i, j)| explicit[i * m + j].is_finite() && control.as_ref().is_none_or(|c| !c.gains.keys().any(|k| parse_entry_key(k, m, "").ok() == Some((i, j)))))
+                .filter(|&&(i, j)| {
+                    explicit[i * m + j].is_finite()
+                        && control.as_ref().is_none_or(|c| {
+                            !c.gains
+                                .keys()
+                                .any(|k| parse_entry_key(k, m, "").ok() == Some((i, j)))
+                        })
+                })
                 .map(|&(i, j)| nf * explicit[i * m + j] / model.kij(i, j).abs())
                 .collect();
             if implied.is_empty() {
@@ -284,68 +349,116 @@ fn task_plan(spec: &Spec, model: Model, t_end: f64, t_grid: Vec<f64>, late_from:
         }
     };
     let floor: Floor = ssa.floor;
+    // The controller, shared by both networks.
+    let mut ctl = None;
+    let mut controlled = vec![false; m * m];
+    let mut g = vec![0.0; m * m];
+    if let Some(c) = &control {
+        if c.gains.is_empty() {
+            return Err(Error::invalid(
+                "control.gains",
+                "no gains: give at least one, keyed \"ij\", or set control.enabled = false",
+            ));
+        }
+        for (key, &v) in &c.gains {
+            let (i, j) = parse_entry_key(key, m, "control.gains")?;
+            if !edges.contains(&(i, j)) {
+                return Err(Error::invalid(
+                    format!("control.gains.{key}"),
+                    format!("({i},{j}) is not an edge of the task graph (K_ij = 0)"),
+                ));
+            }
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::invalid(
+                    format!("control.gains.{key}"),
+                    format!("gains are non-negative, got {v}"),
+                ));
+            }
+            let mut gv = if c.gain_units == GainUnits::PerPair {
+                nf * v
+            } else {
+                v
+            };
+            if c.sign_mode == SignMode::Signed {
+                gv *= model.kij(i, j).signum();
+            }
+            g[i * m + j] = gv;
+            controlled[i * m + j] = true;
+        }
+        if c.mu_mode == MuMode::Gain {
+            // Every other entry of E is multiplied by the feedback factor too.
+            for &(i, j) in &edges {
+                if !controlled[i * m + j] {
+                    g[i * m + j] = model.kij(i, j);
+                    controlled[i * m + j] = true;
+                }
+            }
+        }
+        let lambda = model.lipschitz_bound();
+        let h = c.lookahead.unwrap_or(0.02 / (s * lambda));
+        if !(h.is_finite() && h > 0.0) {
+            return Err(Error::invalid(
+                "control.lookahead",
+                format!("must be positive, got {h}"),
+            ));
+        }
+        let reference = Arc::new(solve_replicator(
+            &model.k,
+            m,
+            &model.y0,
+            t_end,
+            Tolerances::default(),
+        )?);
+        let method = match c.method {
+            MethodName::Extrande => Method::Extrande { h },
+            MethodName::Frozen => Method::Frozen { h },
+        };
+        ctl = Some(Control {
+            reference,
+            lambda,
+            method,
+        });
+    }
     let engine = match ssa.network {
         SsaNetwork::Triadic => {
-            if control.is_some() {
-                return Err(Error::invalid("control", "feedback control runs on ssa.network = \"pairwise\"; the triadic network is open loop"));
-            }
             if ssa.rates == RateMode::Explicit {
-                return Err(Error::invalid("ssa.rates", "explicit per-pair rates apply to the pairwise network"));
+                return Err(Error::invalid(
+                    "ssa.rates",
+                    "explicit per-pair rates apply to the pairwise network",
+                ));
             }
             let wr = ssa.triadic_sampling == Sampling::WithReplacement;
             if !wr && n_total < 3 {
-                return Err(Error::invalid("init", format!("the triadic network with distinct sampling needs N >= 3, got {n_total}")));
+                return Err(Error::invalid(
+                    "init",
+                    format!(
+                        "the triadic network with distinct sampling needs N >= 3, got {n_total}"
+                    ),
+                ));
             }
-            TaskSsa::triadic(&model, initial, s, floor, wr)
+            match ctl {
+                None => TaskSsa::triadic(&model, initial, s, floor, wr),
+                Some(ctl) => {
+                    TaskSsa::triadic_controlled(&model, initial, s, floor, wr, g, controlled, ctl)
+                }
+            }
         }
         SsaNetwork::Pairwise => {
             let mut channels = Vec::new();
-            let mut ctl = None;
-            let mut controlled = vec![false; m * m];
-            if let Some(c) = &control {
-                if c.gains.is_empty() {
-                    return Err(Error::invalid("control.gains", "no gains: give at least one, keyed \"ij\", or set control.enabled = false"));
-                }
-                let mut g = vec![0.0; m * m];
-                for (key, &v) in &c.gains {
-                    let (i, j) = parse_entry_key(key, m, "control.gains")?;
-                    if !edges.contains(&(i, j)) {
-                        return Err(Error::invalid(format!("control.gains.{key}"), format!("({i},{j}) is not an edge of the task graph (K_ij = 0)")));
-                    }
-                    if !(v.is_finite() && v >= 0.0) {
-                        return Err(Error::invalid(format!("control.gains.{key}"), format!("gains are non-negative, got {v}")));
-                    }
-                    let mut gv = if c.gain_units == GainUnits::PerPair { nf * v } else { v };
-                    if c.sign_mode == SignMode::Signed {
-                        gv *= model.kij(i, j).signum();
-                    }
-                    g[i * m + j] = gv;
-                    controlled[i * m + j] = true;
-                }
-                for &(i, j) in &edges {
-                    if controlled[i * m + j] {
-                        channels.push(ChannelSpec::Ctrl { i, j, g: g[i * m + j] });
-                    } else if c.mu_mode == MuMode::Gain {
-                        channels.push(ChannelSpec::Ctrl { i, j, g: model.kij(i, j) });
-                    }
-                }
-                let lambda = model.lipschitz_bound();
-                let h = c.lookahead.unwrap_or(0.02 / (s * lambda));
-                if !(h.is_finite() && h > 0.0) {
-                    return Err(Error::invalid("control.lookahead", format!("must be positive, got {h}")));
-                }
-                let reference = Arc::new(solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())?);
-                let method = match c.method {
-                    MethodName::Extrande => Method::Extrande { h },
-                    MethodName::Frozen => Method::Frozen { h },
-                };
-                ctl = Some(Control { reference, lambda, method });
-            }
             for r in model.pair_reactions() {
                 let (i, j) = r.entry;
-                let is_ctrl = controlled[i * m + j] || (ctl.is_some() && control.as_ref().map(|c| c.mu_mode) == Some(MuMode::Gain));
-                if !is_ctrl {
-                    channels.push(ChannelSpec::Pair { c: pair_c(i, j)?, winner: r.winner, loser: r.loser });
+                if controlled[i * m + j] {
+                    channels.push(ChannelSpec::Ctrl {
+                        i,
+                        j,
+                        g: g[i * m + j],
+                    });
+                } else {
+                    channels.push(ChannelSpec::Pair {
+                        c: pair_c(i, j)?,
+                        winner: r.winner,
+                        loser: r.loser,
+                    });
                 }
             }
             TaskSsa::new(m, initial, &channels, s, floor, ctl)
@@ -357,7 +470,9 @@ fn task_plan(spec: &Spec, model: Model, t_end: f64, t_grid: Vec<f64>, late_from:
         CompareClock::Simulation => (t_grid.clone(), t_end),
     };
     let ref_traj: Trajectory = match spec.reference {
-        ReferenceKind::Replicator => solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())?,
+        ReferenceKind::Replicator => {
+            solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())?
+        }
         ReferenceKind::PairwiseMeanField => {
             let mf = model.pairwise_mean_field();
             solve_replicator(&mf.k, m, &model.y0, t_end, Tolerances::default())?
@@ -390,8 +505,17 @@ mod tests {
 
     #[test]
     fn largest_remainder() {
-        assert_eq!(counts_from_fractions(102, &[0.2, 0.2, 0.6]), vec![21, 20, 61]);
-        assert_eq!(counts_from_fractions(10, &[0.25, 0.25, 0.25, 0.25]), vec![3, 3, 2, 2]);
-        assert_eq!(counts_from_fractions(50, &[0.1, 0.2, 0.4, 0.3]), vec![5, 10, 20, 15]);
+        assert_eq!(
+            counts_from_fractions(102, &[0.2, 0.2, 0.6]),
+            vec![21, 20, 61]
+        );
+        assert_eq!(
+            counts_from_fractions(10, &[0.25, 0.25, 0.25, 0.25]),
+            vec![3, 3, 2, 2]
+        );
+        assert_eq!(
+            counts_from_fractions(50, &[0.1, 0.2, 0.4, 0.3]),
+            vec![5, 10, 20, 15]
+        );
     }
 }

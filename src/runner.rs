@@ -87,7 +87,13 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
             .ok()
             .and_then(|v| v.get("run_key").and_then(|k| k.as_str().map(String::from)));
         if done_key.as_deref() == Some(key.as_str()) && opts.resume {
-            return Ok(RunReport { trials_run: 0, trials_skipped: sw.n_trials(), failed: 0, wall_s: 0.0, finalized: true });
+            return Ok(RunReport {
+                trials_run: 0,
+                trials_skipped: sw.n_trials(),
+                failed: 0,
+                wall_s: 0.0,
+                finalized: true,
+            });
         }
         return Err(Error::invalid(
             "--out",
@@ -105,12 +111,28 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
             ));
         }
         if !opts.resume {
-            return Err(Error::invalid("--out", format!("{} holds an unfinished run of this sweep; pass --resume to finish it", out.display())));
+            return Err(Error::invalid(
+                "--out",
+                format!(
+                    "{} holds an unfinished run of this sweep; pass --resume to finish it",
+                    out.display()
+                ),
+            ));
         }
     }
     std::fs::create_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
-    let rf = RunFile { key, request: sw.request.clone(), shards: sn, block: sw.block_size() };
-    output::write_atomic(&run_path, serde_json::to_string_pretty(&rf).unwrap_or_default().as_bytes())?;
+    let rf = RunFile {
+        key,
+        request: sw.request.clone(),
+        shards: sn,
+        block: sw.block_size(),
+    };
+    output::write_atomic(
+        &run_path,
+        serde_json::to_string_pretty(&rf)
+            .unwrap_or_default()
+            .as_bytes(),
+    )?;
 
     let total = sw.n_trials();
     let block = sw.block_size();
@@ -133,13 +155,19 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
         .map_err(|e| Error::invalid("--threads", e.to_string()))?;
     let todo: u64 = pending
         .iter()
-        .map(|&b| ((b * block)..((b + 1) * block).min(total)).filter(|t| t % sn == si).count() as u64)
+        .map(|&b| {
+            ((b * block)..((b + 1) * block).min(total))
+                .filter(|t| t % sn == si)
+                .count() as u64
+        })
         .sum();
     let progress = Progress::new(todo, opts.quiet);
     let mut ran = 0u64;
     let mut failed = 0u64;
     for &b in &pending {
-        let trials: Vec<u64> = ((b * block)..((b + 1) * block).min(total)).filter(|t| t % sn == si).collect();
+        let trials: Vec<u64> = ((b * block)..((b + 1) * block).min(total))
+            .filter(|t| t % sn == si)
+            .collect();
         let rows: Vec<TrialRow> = pool.install(|| {
             trials
                 .par_iter()
@@ -154,7 +182,11 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
         ran += rows.len() as u64;
         if sw.request.timeseries {
             let mut ts = timeseries_frame(sw, &rows)?;
-            output::write_parquet(&parts.join(part_name(b, (si, sn), "timeseries")), &mut ts, None)?;
+            output::write_parquet(
+                &parts.join(part_name(b, (si, sn), "timeseries")),
+                &mut ts,
+                None,
+            )?;
         }
         let mut df = trials_frame(sw, &rows)?;
         output::write_parquet(&parts.join(part_name(b, (si, sn), "trials")), &mut df, None)?;
@@ -162,9 +194,21 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
     progress.finish();
     if sn == 1 {
         let fin = finalize(sw, out, &rf, opts.threads, start)?;
-        return Ok(RunReport { trials_run: ran, trials_skipped: skipped, failed: fin, wall_s: start.elapsed().as_secs_f64(), finalized: true });
+        return Ok(RunReport {
+            trials_run: ran,
+            trials_skipped: skipped,
+            failed: fin,
+            wall_s: start.elapsed().as_secs_f64(),
+            finalized: true,
+        });
     }
-    Ok(RunReport { trials_run: ran, trials_skipped: skipped, failed, wall_s: start.elapsed().as_secs_f64(), finalized: false })
+    Ok(RunReport {
+        trials_run: ran,
+        trials_skipped: skipped,
+        failed,
+        wall_s: start.elapsed().as_secs_f64(),
+        finalized: false,
+    })
 }
 
 /// Run one trial (seeded from the master seed, the cell key and the replicate).
@@ -188,7 +232,15 @@ pub fn run_trial(sw: &Sweep, t: u64, sc: &mut Scratch) -> TrialRow {
     } else {
         None
     };
-    TrialRow { cell_id: cell.id, replicate, seed, outcome, tracking, wall_s, counts }
+    TrialRow {
+        cell_id: cell.id,
+        replicate,
+        seed,
+        outcome,
+        tracking,
+        wall_s,
+        counts,
+    }
 }
 
 /// Merge the parts of a sharded run in `dir` into the final tables.
@@ -202,10 +254,19 @@ pub fn merge(dir: &Path, threads: usize) -> Result<RunReport> {
     let rf: RunFile = serde_json::from_str(&text).map_err(|e| Error::table(&run_path, e))?;
     let sw = Sweep::resolve(rf.request.clone())?;
     if sw.run_key(rf.shards) != rf.key {
-        return Err(Error::table(&run_path, "the parts were written by a different build or spec; rerun the shards"));
+        return Err(Error::table(
+            &run_path,
+            "the parts were written by a different build or spec; rerun the shards",
+        ));
     }
     let failed = finalize(&sw, dir, &rf, threads, start)?;
-    Ok(RunReport { trials_run: 0, trials_skipped: sw.n_trials(), failed, wall_s: start.elapsed().as_secs_f64(), finalized: true })
+    Ok(RunReport {
+        trials_run: 0,
+        trials_skipped: sw.n_trials(),
+        failed,
+        wall_s: start.elapsed().as_secs_f64(),
+        finalized: true,
+    })
 }
 
 struct CellAcc {
@@ -241,7 +302,10 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
     let sn = rf.shards;
     for b in 0..n_blocks {
         for si in 0..sn {
-            for what in ["trials"].into_iter().chain(sw.request.timeseries.then_some("timeseries")) {
+            for what in ["trials"]
+                .into_iter()
+                .chain(sw.request.timeseries.then_some("timeseries"))
+            {
                 let p = parts.join(part_name(b, (si, sn), what));
                 if !p.exists() {
                     return Err(Error::table(&p, "missing part: a shard has not finished (run it, with --resume, then merge)"));
@@ -253,7 +317,10 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
     let trials_path = out.join("trials.parquet");
     let mut tw = StreamWriter::create(&trials_path, Some(meta.clone()))?;
     let mut tsw = if sw.request.timeseries {
-        Some(StreamWriter::create(&out.join("timeseries.parquet"), Some(meta.clone()))?)
+        Some(StreamWriter::create(
+            &out.join("timeseries.parquet"),
+            Some(meta.clone()),
+        )?)
     } else {
         None
     };
@@ -269,8 +336,16 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
             extinct: 0,
             metrics: vec![Moments::default(); names.len()],
             rmse: Vec::new(),
-            mean_sum: if sw.request.timeseries && sw.task_model { vec![0.0; k1 * m] } else { Vec::new() },
-            mean_n: if sw.request.timeseries && sw.task_model { vec![0; k1] } else { Vec::new() },
+            mean_sum: if sw.request.timeseries && sw.task_model {
+                vec![0.0; k1 * m]
+            } else {
+                Vec::new()
+            },
+            mean_n: if sw.request.timeseries && sw.task_model {
+                vec![0; k1]
+            } else {
+                Vec::new()
+            },
         })
         .collect();
     let mut failed = 0u64;
@@ -282,16 +357,26 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
             .and_then(|c| c.cast(&DataType::String))
             .map_err(|e| Error::table(&trials_path, e))?;
         let stop = stop.str().map_err(|e| Error::table(&trials_path, e))?;
-        let cols: Vec<Vec<f64>> = names.iter().map(|n| f64_col(&df, n)).collect::<Result<_>>()?;
+        let cols: Vec<Vec<f64>> = names
+            .iter()
+            .map(|n| f64_col(&df, n))
+            .collect::<Result<_>>()?;
         let ext = if sw.task_model {
-            Some(df.column("extinct").and_then(|c| c.bool().cloned()).map_err(|e| Error::table(&trials_path, e))?)
+            Some(
+                df.column("extinct")
+                    .and_then(|c| c.bool().cloned())
+                    .map_err(|e| Error::table(&trials_path, e))?,
+            )
         } else {
             None
         };
         for r in 0..df.height() {
             let a = &mut acc[cells[r] as usize];
             a.n += 1;
-            let reason = stop.get(r).and_then(StopReason::parse).unwrap_or(StopReason::NonFinite);
+            let reason = stop
+                .get(r)
+                .and_then(StopReason::parse)
+                .unwrap_or(StopReason::NonFinite);
             if reason.failed() {
                 a.failed += 1;
                 failed += 1;
@@ -338,26 +423,73 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
     let ids: Vec<u32> = sw.cells.iter().map(|c| c.id).collect();
     let mut cols: Vec<Column> = vec![Column::new("cell_id".into(), ids.clone())];
     cols.extend(sw.axis_columns(&ids)?);
-    cols.push(Column::new("n".into(), acc.iter().map(|a| a.n).collect::<Vec<u64>>()));
-    cols.push(Column::new("n_failed".into(), acc.iter().map(|a| a.failed).collect::<Vec<u64>>()));
+    cols.push(Column::new(
+        "n".into(),
+        acc.iter().map(|a| a.n).collect::<Vec<u64>>(),
+    ));
+    cols.push(Column::new(
+        "n_failed".into(),
+        acc.iter().map(|a| a.failed).collect::<Vec<u64>>(),
+    ));
     let opt = |v: f64| if v.is_finite() { Some(v) } else { None };
     for (q, name) in names.iter().enumerate() {
         let mom: Vec<&Moments> = acc.iter().map(|a| &a.metrics[q]).collect();
-        cols.push(Column::new(format!("{name}_mean").into(), mom.iter().map(|m| opt(m.mean())).collect::<Vec<_>>()));
-        cols.push(Column::new(format!("{name}_sd").into(), mom.iter().map(|m| opt(m.sd())).collect::<Vec<_>>()));
-        cols.push(Column::new(format!("{name}_se").into(), mom.iter().map(|m| opt(m.se())).collect::<Vec<_>>()));
-        cols.push(Column::new(format!("{name}_ci95_lo").into(), mom.iter().map(|m| opt(m.ci95().0)).collect::<Vec<_>>()));
-        cols.push(Column::new(format!("{name}_ci95_hi").into(), mom.iter().map(|m| opt(m.ci95().1)).collect::<Vec<_>>()));
+        cols.push(Column::new(
+            format!("{name}_mean").into(),
+            mom.iter().map(|m| opt(m.mean())).collect::<Vec<_>>(),
+        ));
+        cols.push(Column::new(
+            format!("{name}_sd").into(),
+            mom.iter().map(|m| opt(m.sd())).collect::<Vec<_>>(),
+        ));
+        cols.push(Column::new(
+            format!("{name}_se").into(),
+            mom.iter().map(|m| opt(m.se())).collect::<Vec<_>>(),
+        ));
+        cols.push(Column::new(
+            format!("{name}_ci95_lo").into(),
+            mom.iter().map(|m| opt(m.ci95().0)).collect::<Vec<_>>(),
+        ));
+        cols.push(Column::new(
+            format!("{name}_ci95_hi").into(),
+            mom.iter().map(|m| opt(m.ci95().1)).collect::<Vec<_>>(),
+        ));
     }
     if sw.task_model {
-        cols.push(Column::new("p_extinct".into(), acc.iter().map(|a| a.extinct as f64 / a.n.max(1) as f64).collect::<Vec<f64>>()));
-        cols.push(Column::new("p_extinct_ci95_lo".into(), acc.iter().map(|a| wilson95(a.extinct, a.n).0).collect::<Vec<f64>>()));
-        cols.push(Column::new("p_extinct_ci95_hi".into(), acc.iter().map(|a| wilson95(a.extinct, a.n).1).collect::<Vec<f64>>()));
+        cols.push(Column::new(
+            "p_extinct".into(),
+            acc.iter()
+                .map(|a| a.extinct as f64 / a.n.max(1) as f64)
+                .collect::<Vec<f64>>(),
+        ));
+        cols.push(Column::new(
+            "p_extinct_ci95_lo".into(),
+            acc.iter()
+                .map(|a| wilson95(a.extinct, a.n).0)
+                .collect::<Vec<f64>>(),
+        ));
+        cols.push(Column::new(
+            "p_extinct_ci95_hi".into(),
+            acc.iter()
+                .map(|a| wilson95(a.extinct, a.n).1)
+                .collect::<Vec<f64>>(),
+        ));
         for a in acc.iter_mut() {
             a.rmse.sort_by(f64::total_cmp);
         }
-        for (p, label) in [(0.05, "q05"), (0.25, "q25"), (0.5, "q50"), (0.75, "q75"), (0.95, "q95")] {
-            cols.push(Column::new(format!("rmse_{label}").into(), acc.iter().map(|a| opt(quantile_sorted(&a.rmse, p))).collect::<Vec<_>>()));
+        for (p, label) in [
+            (0.05, "q05"),
+            (0.25, "q25"),
+            (0.5, "q50"),
+            (0.75, "q75"),
+            (0.95, "q95"),
+        ] {
+            cols.push(Column::new(
+                format!("rmse_{label}").into(),
+                acc.iter()
+                    .map(|a| opt(quantile_sorted(&a.rmse, p)))
+                    .collect::<Vec<_>>(),
+            ));
         }
         let rom: Vec<Option<f64>> = acc
             .iter()
@@ -415,7 +547,12 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
             "timeseries": if sw.request.timeseries { Some("timeseries.parquet") } else { None },
         },
     });
-    output::write_atomic(&out.join("manifest.json"), serde_json::to_string_pretty(&manifest).unwrap_or_default().as_bytes())?;
+    output::write_atomic(
+        &out.join("manifest.json"),
+        serde_json::to_string_pretty(&manifest)
+            .unwrap_or_default()
+            .as_bytes(),
+    )?;
     std::fs::remove_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
     Ok(failed)
 }

@@ -102,7 +102,10 @@ impl Sweep {
         }
         let base = spec::typed(&table, &origin)?;
         let grid = Grid::from_table(&table).map_err(|e| spec_err(&origin, e))?;
-        let replicates = request.replicates.or(base.replicates).unwrap_or(DEFAULT_REPLICATES);
+        let replicates = request
+            .replicates
+            .or(base.replicates)
+            .unwrap_or(DEFAULT_REPLICATES);
         if replicates == 0 {
             return Err(Error::Spec {
                 path: origin,
@@ -145,16 +148,28 @@ impl Sweep {
             for (k, v) in &point.assignments {
                 spec::set_dotted(&mut t, k, v.clone()).map_err(|e| spec_err(&origin, e))?;
             }
-            let cell_origin = if key.is_empty() { origin.clone() } else { format!("{origin} (cell {key})") };
+            let cell_origin = if key.is_empty() {
+                origin.clone()
+            } else {
+                format!("{origin} (cell {key})")
+            };
             let typed = spec::typed(&t, &cell_origin)?;
             let plan = CellPlan::new(&typed).map_err(|e| spec_err(&cell_origin, e))?;
-            cells.push(Cell { id: id as u32, point, key, plan });
+            cells.push(Cell {
+                id: id as u32,
+                point,
+                key,
+                plan,
+            });
         }
         let first = &cells[0].plan;
         let task_model = first.model.is_some();
         let species = first.species.clone();
         for c in &cells {
-            if c.plan.species != species || c.plan.model.is_some() != task_model || c.plan.t_grid != first.t_grid {
+            if c.plan.species != species
+                || c.plan.model.is_some() != task_model
+                || c.plan.t_grid != first.t_grid
+            {
                 return Err(Error::Spec {
                     path: origin,
                     msg: format!(
@@ -251,7 +266,13 @@ impl Sweep {
                 };
                 let name: PlSmallStr = key.as_str().into();
                 let col = if vals.iter().all(|v| v.is_integer()) {
-                    Column::new(name, cell_ids.iter().map(|&c| value_of(c).as_integer().unwrap_or_default()).collect::<Vec<i64>>())
+                    Column::new(
+                        name,
+                        cell_ids
+                            .iter()
+                            .map(|&c| value_of(c).as_integer().unwrap_or_default())
+                            .collect::<Vec<i64>>(),
+                    )
                 } else if vals.iter().all(|v| v.is_integer() || v.is_float()) {
                     Column::new(
                         name,
@@ -265,7 +286,13 @@ impl Sweep {
                             .collect::<Vec<f64>>(),
                     )
                 } else if vals.iter().all(|v| v.is_bool()) {
-                    Column::new(name, cell_ids.iter().map(|&c| value_of(c).as_bool().unwrap_or_default()).collect::<Vec<bool>>())
+                    Column::new(
+                        name,
+                        cell_ids
+                            .iter()
+                            .map(|&c| value_of(c).as_bool().unwrap_or_default())
+                            .collect::<Vec<bool>>(),
+                    )
                 } else if vals.iter().all(|v| v.is_str()) {
                     let mut cats: Vec<&str> = Vec::new();
                     for v in &vals {
@@ -274,9 +301,22 @@ impl Sweep {
                             cats.push(s);
                         }
                     }
-                    enum_column(key, cell_ids.iter().map(|&c| value_of(c).as_str().unwrap_or_default()).collect(), &cats)?
+                    enum_column(
+                        key,
+                        cell_ids
+                            .iter()
+                            .map(|&c| value_of(c).as_str().unwrap_or_default())
+                            .collect(),
+                        &cats,
+                    )?
                 } else {
-                    Column::new(name, cell_ids.iter().map(|&c| canonical_value(value_of(c))).collect::<Vec<String>>())
+                    Column::new(
+                        name,
+                        cell_ids
+                            .iter()
+                            .map(|&c| canonical_value(value_of(c)))
+                            .collect::<Vec<String>>(),
+                    )
                 };
                 cols.push(col);
             }
@@ -304,7 +344,13 @@ pub struct TrialRow {
     pub counts: Option<Vec<i64>>,
 }
 
-const STOP_NAMES: [&str; 5] = ["t_end", "absorbing", "max_events", "wall_budget", "non_finite"];
+const STOP_NAMES: [&str; 5] = [
+    "t_end",
+    "absorbing",
+    "max_events",
+    "wall_budget",
+    "non_finite",
+];
 
 /// Engine names for the `engine` column.
 pub const ENGINE_NAMES: [&str; 3] = ["ssa", "micro", "tank"];
@@ -317,9 +363,19 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
     let ids: Vec<u32> = rows.iter().map(|r| r.cell_id).collect();
     let mut cols: Vec<Column> = vec![
         Column::new("cell_id".into(), ids.clone()),
-        Column::new("replicate".into(), rows.iter().map(|r| r.replicate).collect::<Vec<u32>>()),
-        Column::new("seed".into(), rows.iter().map(|r| r.seed).collect::<Vec<u64>>()),
-        enum_column("engine", rows.iter().map(|_| sw.engine()).collect(), &ENGINE_NAMES)?,
+        Column::new(
+            "replicate".into(),
+            rows.iter().map(|r| r.replicate).collect::<Vec<u32>>(),
+        ),
+        Column::new(
+            "seed".into(),
+            rows.iter().map(|r| r.seed).collect::<Vec<u64>>(),
+        ),
+        enum_column(
+            "engine",
+            rows.iter().map(|_| sw.engine()).collect(),
+            &ENGINE_NAMES,
+        )?,
     ];
     cols.extend(sw.axis_columns(&ids)?);
     let m = sw.species.len();
@@ -332,36 +388,79 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         cols.push(Column::new("mae".into(), tr(&|t| t.mae)));
         cols.push(Column::new("max_abs_err".into(), tr(&|t| t.max_abs_err)));
         for i in 0..m {
-            cols.push(Column::new(format!("rmse_task_{i}").into(), tr(&|t| t.rmse_task[i])));
+            cols.push(Column::new(
+                format!("rmse_task_{i}").into(),
+                tr(&|t| t.rmse_task[i]),
+            ));
         }
     }
-    cols.push(Column::new("blocked_events".into(), rows.iter().map(|r| r.outcome.blocked_events).collect::<Vec<u64>>()));
+    cols.push(Column::new(
+        "blocked_events".into(),
+        rows.iter()
+            .map(|r| r.outcome.blocked_events)
+            .collect::<Vec<u64>>(),
+    ));
     if sw.task_model {
-        cols.push(Column::new("extinct".into(), rows.iter().map(|r| r.outcome.t_extinct.is_some()).collect::<Vec<bool>>()));
-        cols.push(Column::new("t_extinct".into(), rows.iter().map(|r| r.outcome.t_extinct).collect::<Vec<Option<f64>>>()));
+        cols.push(Column::new(
+            "extinct".into(),
+            rows.iter()
+                .map(|r| r.outcome.t_extinct.is_some())
+                .collect::<Vec<bool>>(),
+        ));
+        cols.push(Column::new(
+            "t_extinct".into(),
+            rows.iter()
+                .map(|r| r.outcome.t_extinct)
+                .collect::<Vec<Option<f64>>>(),
+        ));
         cols.push(Column::new(
             "extinct_task".into(),
-            rows.iter().map(|r| r.outcome.extinct_task.map(|t| t as u32)).collect::<Vec<Option<u32>>>(),
+            rows.iter()
+                .map(|r| r.outcome.extinct_task.map(|t| t as u32))
+                .collect::<Vec<Option<u32>>>(),
         ));
     }
-    cols.push(Column::new("events".into(), rows.iter().map(|r| r.outcome.events).collect::<Vec<u64>>()));
-    cols.push(Column::new("thinned_events".into(), rows.iter().map(|r| r.outcome.thinned).collect::<Vec<u64>>()));
+    cols.push(Column::new(
+        "events".into(),
+        rows.iter().map(|r| r.outcome.events).collect::<Vec<u64>>(),
+    ));
+    cols.push(Column::new(
+        "thinned_events".into(),
+        rows.iter().map(|r| r.outcome.thinned).collect::<Vec<u64>>(),
+    ));
     cols.push(enum_column(
         "stop_reason",
-        rows.iter().map(|r| STOP_NAMES[StopReason::ALL.iter().position(|&s| s == r.outcome.stop).unwrap_or(0)]).collect(),
+        rows.iter()
+            .map(|r| {
+                STOP_NAMES[StopReason::ALL
+                    .iter()
+                    .position(|&s| s == r.outcome.stop)
+                    .unwrap_or(0)]
+            })
+            .collect(),
         &STOP_NAMES,
     )?);
-    cols.push(Column::new("wall_s".into(), rows.iter().map(|r| r.wall_s).collect::<Vec<f64>>()));
+    cols.push(Column::new(
+        "wall_s".into(),
+        rows.iter().map(|r| r.wall_s).collect::<Vec<f64>>(),
+    ));
     if sw.task_model {
         for i in 0..m {
             cols.push(Column::new(
                 format!("frac_time_at_one_task_{i}").into(),
-                rows.iter().map(|r| r.outcome.time_at_one.get(i).copied()).collect::<Vec<Option<f64>>>(),
+                rows.iter()
+                    .map(|r| r.outcome.time_at_one.get(i).copied())
+                    .collect::<Vec<Option<f64>>>(),
             ));
         }
     }
     for (q, name) in sw.species.iter().enumerate() {
-        cols.push(Column::new(format!("final_{name}").into(), rows.iter().map(|r| r.outcome.final_state[q]).collect::<Vec<i64>>()));
+        cols.push(Column::new(
+            format!("final_{name}").into(),
+            rows.iter()
+                .map(|r| r.outcome.final_state[q])
+                .collect::<Vec<i64>>(),
+        ));
     }
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("trials", e))
 }
@@ -372,8 +471,15 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
 /// Polars failures.
 pub fn timeseries_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
     let m = sw.species.len();
-    let (mut cell, mut rep, mut t, mut task, mut count, mut frac, mut reference) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut cell, mut rep, mut t, mut task, mut count, mut frac, mut reference) = (
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+    );
     for r in rows {
         let Some(c) = &r.counts else { continue };
         let plan = &sw.cells[r.cell_id as usize].plan;
@@ -405,7 +511,11 @@ pub fn timeseries_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         cols.push(Column::new("task".into(), task));
     } else {
         let names: Vec<&str> = sw.species.iter().map(|s| s.as_str()).collect();
-        cols.push(enum_column("species", task.iter().map(|&i| names[i as usize]).collect(), &names)?);
+        cols.push(enum_column(
+            "species",
+            task.iter().map(|&i| names[i as usize]).collect(),
+            &names,
+        )?);
     }
     cols.push(Column::new("count".into(), count));
     cols.push(Column::new("fraction".into(), frac));

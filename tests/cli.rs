@@ -51,7 +51,12 @@ fn assert_same_tables(a: &Path, b: &Path) {
     for t in ["trials.parquet", "summary.parquet"] {
         let x = without_timing(&a.join(t));
         let y = without_timing(&b.join(t));
-        assert!(x.equals_missing(&y), "{t} differs between {} and {}:\n{x}\n{y}", a.display(), b.display());
+        assert!(
+            x.equals_missing(&y),
+            "{t} differs between {} and {}:\n{x}\n{y}",
+            a.display(),
+            b.display()
+        );
     }
     if a.join("timeseries.parquet").exists() {
         let x = read_parquet(&a.join("timeseries.parquet")).unwrap();
@@ -62,7 +67,10 @@ fn assert_same_tables(a: &Path, b: &Path) {
 
 #[test]
 fn analyze_json_has_the_documented_fields() {
-    let out = bin().args(["analyze", "example1", "--json"]).output().unwrap();
+    let out = bin()
+        .args(["analyze", "example1", "--json"])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["interior"], true);
@@ -73,27 +81,87 @@ fn analyze_json_has_the_documented_fields() {
     assert_eq!(v["eigenvalues"]["full"].as_array().unwrap().len(), 3);
     assert_eq!(v["eigenvalues"]["transverse"].as_array().unwrap().len(), 2);
     assert!(v["mean_fitness"].is_number());
-    let out = bin().args(["analyze", "--payoff", "[[0,1,-0.5],[0,0,1],[1,0,0]]", "--json"]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = bin()
+        .args([
+            "analyze",
+            "--payoff",
+            "[[0,1,-0.5],[0,0,1],[1,0,0]]",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
 fn ode_writes_columns_and_rejects_bad_y0() {
-    let out = bin().args(["ode", "example2", "--y0", "0.1,0.2,0.4,0.3", "--t-end", "1", "--dt-out", "0.5"]).output().unwrap();
+    let out = bin()
+        .args([
+            "ode",
+            "example2",
+            "--y0",
+            "0.1,0.2,0.4,0.3",
+            "--t-end",
+            "1",
+            "--dt-out",
+            "0.5",
+        ])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines[0], "t,y_0,y_1,y_2,y_3");
     assert_eq!(lines.len(), 4);
-    bin().args(["ode", "example1", "--y0", "0.5,0.5,0.5"]).assert().code(2).stderr(predicate::str::contains("--y0").and(predicate::str::contains("sum to")));
-    bin().args(["ode", "example1", "--y0", "0.5,0.5"]).assert().code(2).stderr(predicate::str::contains("3 tasks"));
-    bin().args(["ode", "example1", "--y0", "1.5,-0.5,0"]).assert().code(2).stderr(predicate::str::contains("non-negative"));
-    bin().args(["analyze", "--payoff", "[[0,1],[1]]"]).assert().code(2).stderr(predicate::str::contains("not square"));
-    bin().args(["analyze", "--payoff", "[[0,1,0],[1,0,0],[0,0,0]]"]).assert().code(2).stderr(predicate::str::contains("not connected"));
-    bin().args(["analyze", "example1", "--param", "k99=1"]).assert().code(2).stderr(predicate::str::contains("model.params.k99"));
+    bin()
+        .args(["ode", "example1", "--y0", "0.5,0.5,0.5"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("--y0").and(predicate::str::contains("sum to")));
+    bin()
+        .args(["ode", "example1", "--y0", "0.5,0.5"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("3 tasks"));
+    bin()
+        .args(["ode", "example1", "--y0", "1.5,-0.5,0"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("non-negative"));
+    bin()
+        .args(["analyze", "--payoff", "[[0,1],[1]]"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("not square"));
+    bin()
+        .args(["analyze", "--payoff", "[[0,1,0],[1,0,0],[0,0,0]]"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("not connected"));
+    bin()
+        .args(["analyze", "example1", "--param", "k99=1"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("model.params.k99"));
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("y.parquet");
-    bin().args(["ode", "example1", "--mean-field", "pairwise", "--format", "parquet", "--out"]).arg(&p).assert().success();
+    bin()
+        .args([
+            "ode",
+            "example1",
+            "--mean-field",
+            "pairwise",
+            "--format",
+            "parquet",
+            "--out",
+        ])
+        .arg(&p)
+        .assert()
+        .success();
     let df = read_parquet(&p).unwrap();
     assert_eq!(df.width(), 4);
     assert_eq!(df.height(), 1001);
@@ -108,7 +176,14 @@ fn simulate_accepts_a_general_network() {
         "engine = \"ssa\"\nt_end = 50.0\ndt_out = 1.0\n[network]\nspecies = [\"X\"]\ninitial = { X = 100 }\n[[network.reaction]]\nreactants = { X = 1 }\nproducts = { X = 2 }\nrate = 0.01\n",
     );
     let out = dir.path().join("out");
-    bin().arg("simulate").arg(&spec).args(["--replicates", "200", "--out"]).arg(&out).assert().success().stdout(predicate::str::contains("mean final counts"));
+    bin()
+        .arg("simulate")
+        .arg(&spec)
+        .args(["--replicates", "200", "--out"])
+        .arg(&out)
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("mean final counts"));
     let trials = read_parquet(&out.join("trials.parquet")).unwrap();
     assert_eq!(trials.height(), 200);
     let fin = f64_col(&trials, "final_X").unwrap();
@@ -116,7 +191,10 @@ fn simulate_accepts_a_general_network() {
     let sd = (fin.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / 199.0).sqrt();
     // Yule process: E[X(50)] = 100 e^{0.5}.
     let want = 100.0 * 0.5f64.exp();
-    assert!((mean - want).abs() < 4.5 * sd / 200f64.sqrt(), "mean {mean} want {want} sd {sd}");
+    assert!(
+        (mean - want).abs() < 4.5 * sd / 200f64.sqrt(),
+        "mean {mean} want {want} sd {sd}"
+    );
     let ts = read_parquet(&out.join("timeseries.parquet")).unwrap();
     assert_eq!(ts.height(), 200 * 51);
 }
@@ -147,13 +225,23 @@ fn bad_specs_are_named_and_leave_nothing() {
             .arg(&out)
             .assert()
             .code(2)
-            .stderr(predicate::str::contains(needle).and(predicate::str::contains(format!("{name}.toml"))));
+            .stderr(
+                predicate::str::contains(needle)
+                    .and(predicate::str::contains(format!("{name}.toml"))),
+            );
         assert!(!out.exists(), "{name}: output folder was created");
     }
     // An unwritable --out: exit 3, no tables.
     let spec = write(dir.path(), "ok.toml", SMALL);
     let blocker = write(dir.path(), "file", "x");
-    bin().arg("sweep").arg(&spec).arg("--out").arg(blocker.join("sub")).assert().code(3).stderr(predicate::str::contains("file/sub"));
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .arg("--out")
+        .arg(blocker.join("sub"))
+        .assert()
+        .code(3)
+        .stderr(predicate::str::contains("file/sub"));
 }
 
 #[test]
@@ -162,14 +250,42 @@ fn threads_do_not_change_the_tables() {
     let spec = write(dir.path(), "small.toml", SMALL);
     let a = dir.path().join("t1");
     let b = dir.path().join("t2");
-    bin().arg("sweep").arg(&spec).args(["--threads", "1", "--timeseries", "--out"]).arg(&a).assert().success();
-    bin().arg("sweep").arg(&spec).args(["--threads", "2", "--timeseries", "--out"]).arg(&b).assert().success();
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .args(["--threads", "1", "--timeseries", "--out"])
+        .arg(&a)
+        .assert()
+        .success();
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .args(["--threads", "2", "--timeseries", "--out"])
+        .arg(&b)
+        .assert()
+        .success();
     assert_same_tables(&a, &b);
     let t = read_parquet(&a.join("trials.parquet")).unwrap();
     assert_eq!(t.height(), 28);
     // Rerunning into a finished folder is refused without --resume and a no-op with it.
-    bin().arg("sweep").arg(&spec).arg("--out").arg(&a).arg("--timeseries").assert().code(2).stderr(predicate::str::contains("already holds"));
-    bin().arg("sweep").arg(&spec).arg("--out").arg(&a).arg("--timeseries").arg("--resume").assert().success();
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .arg("--out")
+        .arg(&a)
+        .arg("--timeseries")
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("already holds"));
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .arg("--out")
+        .arg(&a)
+        .arg("--timeseries")
+        .arg("--resume")
+        .assert()
+        .success();
 }
 
 #[test]
@@ -177,7 +293,13 @@ fn rmse_recomputed_from_timeseries_matches() {
     let dir = tempfile::tempdir().unwrap();
     let spec = write(dir.path(), "small.toml", SMALL);
     let a = dir.path().join("o");
-    bin().arg("sweep").arg(&spec).args(["--timeseries", "--out"]).arg(&a).assert().success();
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .args(["--timeseries", "--out"])
+        .arg(&a)
+        .assert()
+        .success();
     let t = read_parquet(&a.join("trials.parquet")).unwrap();
     let ts = read_parquet(&a.join("timeseries.parquet")).unwrap();
     let (cell, rep, frac, rf) = (
@@ -192,12 +314,22 @@ fn rmse_recomputed_from_timeseries_matches() {
         e.0 += (frac[q] - rf[q]).powi(2);
         e.1 += 1;
     }
-    let (tc, tr, rmse) = (u64_col(&t, "cell_id").unwrap(), u64_col(&t, "replicate").unwrap(), f64_col(&t, "rmse").unwrap());
+    let (tc, tr, rmse) = (
+        u64_col(&t, "cell_id").unwrap(),
+        u64_col(&t, "replicate").unwrap(),
+        f64_col(&t, "rmse").unwrap(),
+    );
     assert_eq!(sums.len(), t.height());
     for q in 0..t.height() {
         let (s, n) = sums[&(tc[q], tr[q])];
         let r = (s / n as f64).sqrt();
-        assert!((r - rmse[q]).abs() < 1e-12, "trial ({}, {}): {r} vs {}", tc[q], tr[q], rmse[q]);
+        assert!(
+            (r - rmse[q]).abs() < 1e-12,
+            "trial ({}, {}): {r} vs {}",
+            tc[q],
+            tr[q],
+            rmse[q]
+        );
     }
 }
 
@@ -206,33 +338,80 @@ fn shards_merge_into_the_unsharded_tables() {
     let dir = tempfile::tempdir().unwrap();
     let spec = write(dir.path(), "small.toml", SMALL);
     let whole = dir.path().join("whole");
-    bin().arg("sweep").arg(&spec).args(["--timeseries", "--out"]).arg(&whole).assert().success();
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .args(["--timeseries", "--out"])
+        .arg(&whole)
+        .assert()
+        .success();
     let sharded = dir.path().join("sharded");
     for i in 0..3 {
-        bin().arg("sweep").arg(&spec).args(["--timeseries", "--shard", &format!("{i}/3"), "--out"]).arg(&sharded).arg("--resume").assert().success();
+        bin()
+            .arg("sweep")
+            .arg(&spec)
+            .args(["--timeseries", "--shard", &format!("{i}/3"), "--out"])
+            .arg(&sharded)
+            .arg("--resume")
+            .assert()
+            .success();
         if i < 2 {
             // Merging before every shard is done names the missing part.
-            bin().arg("merge").arg(&sharded).assert().code(3).stderr(predicate::str::contains("missing part"));
+            bin()
+                .arg("merge")
+                .arg(&sharded)
+                .assert()
+                .code(3)
+                .stderr(predicate::str::contains("missing part"));
         }
     }
     // Rerunning a finished shard does nothing.
-    bin().arg("sweep").arg(&spec).args(["--timeseries", "--shard", "1/3", "--resume", "--out"]).arg(&sharded).assert().success().stderr(predicate::str::contains("0 trials run"));
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .args(["--timeseries", "--shard", "1/3", "--resume", "--out"])
+        .arg(&sharded)
+        .assert()
+        .success()
+        .stderr(predicate::str::contains("0 trials run"));
     bin().arg("merge").arg(&sharded).assert().success();
     assert_same_tables(&whole, &sharded);
-    bin().arg("sweep").arg(&spec).args(["--shard", "3/3"]).assert().code(2).stderr(predicate::str::contains("--shard"));
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .args(["--shard", "3/3"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("--shard"));
 }
 
 #[test]
 fn kill_9_then_resume_gives_the_same_tables() {
     let dir = tempfile::tempdir().unwrap();
     // Enough trials for several part files (4096 trials each).
-    let text = SMALL.replace("replicates = 7", "replicates = 6000").replace("t_end = 20.0", "t_end = 10.0");
+    let text = SMALL
+        .replace("replicates = 7", "replicates = 6000")
+        .replace("t_end = 20.0", "t_end = 10.0");
     let spec = write(dir.path(), "big.toml", &text);
     let whole = dir.path().join("whole");
-    bin().arg("sweep").arg(&spec).arg("--out").arg(&whole).assert().success();
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .arg("--out")
+        .arg(&whole)
+        .assert()
+        .success();
     let cut = dir.path().join("cut");
     let exe = assert_cmd::cargo::cargo_bin("ensemble");
-    let mut child = std::process::Command::new(&exe).arg("sweep").arg(&spec).arg("--out").arg(&cut).arg("--threads").arg("1").spawn().unwrap();
+    let mut child = std::process::Command::new(&exe)
+        .arg("sweep")
+        .arg(&spec)
+        .arg("--out")
+        .arg(&cut)
+        .arg("--threads")
+        .arg("1")
+        .spawn()
+        .unwrap();
     let first = cut.join(".parts").join("b0000000.s0of1.trials.parquet");
     let t0 = std::time::Instant::now();
     while !first.exists() && t0.elapsed().as_secs() < 120 {
@@ -241,9 +420,26 @@ fn kill_9_then_resume_gives_the_same_tables() {
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     assert!(first.exists(), "no part was written before the kill");
-    assert!(!cut.join("manifest.json").exists(), "the run finished before it could be killed; make the test sweep larger");
-    bin().arg("sweep").arg(&spec).arg("--out").arg(&cut).assert().code(2).stderr(predicate::str::contains("--resume"));
-    bin().arg("sweep").arg(&spec).arg("--out").arg(&cut).arg("--resume").assert().success();
+    assert!(
+        !cut.join("manifest.json").exists(),
+        "the run finished before it could be killed; make the test sweep larger"
+    );
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .arg("--out")
+        .arg(&cut)
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("--resume"));
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .arg("--out")
+        .arg(&cut)
+        .arg("--resume")
+        .assert()
+        .success();
     assert_same_tables(&whole, &cut);
 }
 
@@ -252,10 +448,21 @@ fn tables_open_in_duckdb() {
     let dir = tempfile::tempdir().unwrap();
     let spec = write(dir.path(), "small.toml", SMALL);
     let out = dir.path().join("o");
-    bin().arg("sweep").arg(&spec).args(["--timeseries", "--out"]).arg(&out).assert().success();
-    let probe = std::process::Command::new("python3").args(["-c", "import duckdb"]).output();
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .args(["--timeseries", "--out"])
+        .arg(&out)
+        .assert()
+        .success();
+    let probe = std::process::Command::new("python3")
+        .args(["-c", "import duckdb"])
+        .output();
     if !matches!(&probe, Ok(o) if o.status.success()) {
-        assert!(std::env::var_os("CI").is_none(), "CI must install duckdb (pip install duckdb) for this test");
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must install duckdb (pip install duckdb) for this test"
+        );
         eprintln!("duckdb is not installed: skipping the DuckDB reading check (CI runs it)");
         return;
     }
@@ -274,6 +481,14 @@ fn tables_open_in_duckdb() {
          print('duckdb ok')\n",
         out.display()
     );
-    let o = std::process::Command::new("python3").args(["-c", &script]).output().unwrap();
-    assert!(o.status.success(), "duckdb check failed: {}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let o = std::process::Command::new("python3")
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "duckdb check failed: {}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

@@ -521,10 +521,11 @@ fn load_case(id: &'static str) -> Case {
 // Simulation and statistics.
 // ---------------------------------------------------------------------------
 
-/// Exact per-(time, species) sums of the counts and their squares.
+/// Exact per-(time, species) power sums of `d = count - shift`, `d^1..d^4`,
+/// where `shift` is the exact mean rounded (keeps the f64 moments accurate).
 struct Sums {
-    s1: Vec<i128>,
-    s2: Vec<i128>,
+    shift: Vec<i64>,
+    s: Vec<[i128; 4]>,
 }
 
 /// Run `n` trials of a case on the grid t = 0..=T_END, on all cores. The sums
@@ -532,20 +533,24 @@ struct Sums {
 fn simulate(case: &Case, master: u64, n: u64) -> Sums {
     let grid = Arc::new((0..=T_END).map(|t| t as f64).collect::<Vec<_>>());
     let ns = case.network.n_species();
-    let cells = grid.len() * ns;
+    let mut shift = vec![0i64; grid.len() * ns];
+    for (q, name) in case.network.species.iter().enumerate() {
+        if let Some(mu) = case.mean.get(name) {
+            for t in 0..=T_END {
+                shift[t * ns + q] = mu[t].round() as i64;
+            }
+        }
+    }
     let key = format!("dsmts-{}", case.id);
     let threads = std::thread::available_parallelism().map_or(1, |p| p.get()) as u64;
-    let parts: Vec<Sums> = std::thread::scope(|scope| {
+    let parts: Vec<Vec<[i128; 4]>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|w| {
-                let (grid, key) = (grid.clone(), key.as_str());
+                let (grid, key, shift) = (grid.clone(), key.as_str(), &shift);
                 scope.spawn(move || {
                     let mut rec = Recorder::new(grid, ns);
                     let mut props = Vec::new();
-                    let mut sums = Sums {
-                        s1: vec![0; cells],
-                        s2: vec![0; cells],
-                    };
+                    let mut sums = vec![[0i128; 4]; shift.len()];
                     let budget = Budget {
                         max_events: u64::MAX,
                         wall_s: None,
@@ -569,9 +574,13 @@ fn simulate(case: &Case, master: u64, n: u64) -> Sums {
                             rec.len(),
                             "{key} replicate {rep}: grid not filled"
                         );
-                        for (c, &x) in rec.counts.iter().enumerate() {
-                            sums.s1[c] += x as i128;
-                            sums.s2[c] += (x as i128) * (x as i128);
+                        for ((acc, &x), &x0) in sums.iter_mut().zip(&rec.counts).zip(shift) {
+                            let d = (x - x0) as i128;
+                            let d2 = d * d;
+                            acc[0] += d;
+                            acc[1] += d2;
+                            acc[2] += d2 * d;
+                            acc[3] += d2 * d2;
                         }
                     }
                     sums
@@ -583,17 +592,49 @@ fn simulate(case: &Case, master: u64, n: u64) -> Sums {
             .map(|h| h.join().expect("simulation thread panicked"))
             .collect()
     });
-    let mut total = Sums {
-        s1: vec![0; cells],
-        s2: vec![0; cells],
-    };
+    let mut s = vec![[0i128; 4]; shift.len()];
     for p in parts {
-        for c in 0..cells {
-            total.s1[c] += p.s1[c];
-            total.s2[c] += p.s2[c];
+        for (acc, v) in s.iter_mut().zip(p) {
+            for k in 0..4 {
+                acc[k] += v[k];
+            }
         }
     }
-    total
+    Sums { shift, s }
+}
+
+/// The statistics at one point (t, species) with sigma > 0.
+#[derive(Clone, Copy)]
+struct Point {
+    t: usize,
+    mean: f64,
+    sd: f64,
+    mu: f64,
+    sigma: f64,
+    /// The sample kurtosis m4 / m2^2.
+    kurtosis: f64,
+    z: f64,
+    y: f64,
+    /// `y` divided by its null sd for the sample kurtosis, sqrt((kurtosis - 1) / 2).
+    y_adj: f64,
+}
+
+/// Excursions of a case's series `m_t` (the largest |statistic| over the
+/// species at time t) above `high`: one excursion lasts until `m_t` falls
+/// back below `low`, so one slow fluctuation of the ensemble mean, seen at
+/// many neighbouring times and in dependent species (P and P2 = (P(0) - P)/2),
+/// counts once.
+fn excursions(m: &[f64], high: f64, low: f64) -> usize {
+    let (mut count, mut inside) = (0, false);
+    for &v in m {
+        if !inside && v > high {
+            count += 1;
+            inside = true;
+        } else if inside && v < low {
+            inside = false;
+        }
+    }
+    count
 }
 
 /// The verdict on one case.
@@ -602,20 +643,20 @@ struct Report {
     n: u64,
     points: usize,
     z3: usize,
+    z3_exc: usize,
     y5: usize,
+    y5_exc: usize,
+    ya5: usize,
+    ya5_exc: usize,
     z_max: f64,
     y_max: f64,
-    /// Hard failures: |Z| > Z_HARD, or a sigma = 0 point not reproduced.
-    hard: usize,
-    /// One line per outlier or hard failure.
+    ya_max: f64,
+    kurtosis_max: f64,
+    /// Points with sigma = 0 not reproduced exactly.
+    exact_fail: usize,
+    /// One line per outlier.
     details: String,
     seconds: f64,
-}
-
-impl Report {
-    fn passes(&self, check_y: bool) -> bool {
-        self.hard == 0 && self.z3 <= MAX_Z3 && (!check_y || self.y5 <= MAX_Y5)
-    }
 }
 
 fn run_case(id: &'static str, master: u64, n: u64) -> Report {
@@ -625,69 +666,112 @@ fn run_case(id: &'static str, master: u64, n: u64) -> Report {
     let sums = simulate(&case, master, n);
     let seconds = start.elapsed().as_secs_f64();
     let ns = case.network.n_species();
-    let mut report = Report {
-        id,
-        n,
-        points: 0,
-        z3: 0,
-        y5: 0,
-        z_max: 0.0,
-        y_max: 0.0,
-        hard: 0,
-        details: String::new(),
-        seconds,
-    };
     let nf = n as f64;
+    let mut details = String::new();
+    let mut exact_fail = 0;
+    let mut series: Vec<(String, Vec<Point>)> = Vec::new();
     for (name, mu_col) in &case.mean {
         let q = case.network.species.iter().position(|s| s == name).unwrap();
-        let sigma_col = &case.sd[name];
+        let mut points = Vec::new();
         for t in 0..=T_END {
-            let (mu, sigma) = (mu_col[t], sigma_col[t]);
-            let (s1, s2) = (sums.s1[t * ns + q], sums.s2[t * ns + q]);
-            let mean = s1 as f64 / nf;
-            // Exact: n * sum x^2 - (sum x)^2 >= 0 in integers.
+            let (mu, sigma) = (mu_col[t], case.sd[name][t]);
+            let c = t * ns + q;
+            let [s1, s2, s3, s4] = sums.s[c];
+            let a = s1 as f64 / nf;
+            let mean = sums.shift[c] as f64 + a;
+            // Exact: n * sum d^2 - (sum d)^2 >= 0 in integers.
             let var = (n as i128 * s2 - s1 * s1) as f64 / (nf * (nf - 1.0));
-            let line = |what: &str, z: f64, y: f64| {
-                format!(
-                    "  {what}: case {id} t={t} species {name}: mean {mean:.5} (exact {mu:.5}), \
-                     sd {:.5} (exact {sigma:.5}), Z={z:+.3}, Y={y:+.3}\n",
-                    var.sqrt()
-                )
-            };
+            let m2 = var * (nf - 1.0) / nf;
+            let m4 = s4 as f64 / nf - 4.0 * a * s3 as f64 / nf + 6.0 * a * a * s2 as f64 / nf
+                - 3.0 * a.powi(4);
             if sigma == 0.0 {
                 // Deterministic point (t = 0, boundary species): every run must hit it.
                 if (mean - mu).abs() > 1e-9 * mu.abs().max(1.0) || var != 0.0 {
-                    report.hard += 1;
-                    report.details +=
-                        &line("deterministic point not reproduced", f64::NAN, f64::NAN);
+                    exact_fail += 1;
+                    let _ = writeln!(
+                        details,
+                        "  exact point not reproduced: case {id} t={t} species {name}: mean {mean} \
+                         (exact {mu}), sd {} (exact 0)",
+                        var.sqrt()
+                    );
                 }
                 continue;
             }
-            report.points += 1;
+            let kurtosis = if m2 > 0.0 { m4 / (m2 * m2) } else { f64::NAN };
             let z = nf.sqrt() * (mean - mu) / sigma;
             let y = (nf / 2.0).sqrt() * (var / (sigma * sigma) - 1.0);
-            report.z_max = report.z_max.max(z.abs());
-            report.y_max = report.y_max.max(y.abs());
-            if z.abs() > 3.0 {
-                report.z3 += 1;
-                if z.abs() > Z_HARD {
-                    report.hard += 1;
-                    report.details += &line(&format!("|Z| > {Z_HARD}"), z, y);
-                } else {
-                    report.details += &line("|Z| > 3", z, y);
-                }
-            }
-            if y.abs() > 5.0 {
-                report.y5 += 1;
-                report.details += &line("|Y| > 5", z, y);
-            }
+            let y_adj = if kurtosis > 1.0 {
+                y / ((kurtosis - 1.0) / 2.0).sqrt()
+            } else {
+                y
+            };
+            points.push(Point {
+                t,
+                mean,
+                sd: var.sqrt(),
+                mu,
+                sigma,
+                kurtosis,
+                z,
+                y,
+                y_adj,
+            });
+        }
+        series.push((name.clone(), points));
+    }
+    let all = || {
+        series
+            .iter()
+            .flat_map(|(name, p)| p.iter().map(move |p| (name, p)))
+    };
+    let count = |f: &dyn Fn(&Point) -> bool| all().filter(|(_, p)| f(p)).count();
+    let max = |f: &dyn Fn(&Point) -> f64| all().map(|(_, p)| f(p)).fold(0.0, f64::max);
+    let per_time = |f: &dyn Fn(&Point) -> f64| -> Vec<f64> {
+        let mut m = vec![0.0f64; T_END + 1];
+        for (_, p) in all() {
+            m[p.t] = m[p.t].max(f(p));
+        }
+        m
+    };
+    for (name, p) in all() {
+        if p.z.abs() > 3.0 || p.y.abs() > 5.0 || p.y_adj.abs() > 5.0 {
+            let _ = writeln!(
+                details,
+                "  case {id} t={} species {name}: mean {:.5} (exact {:.5}), sd {:.5} (exact {:.5}), \
+                 Z={:+.3}, Y={:+.3}, kurtosis {:.2}, Y/sqrt((kurtosis-1)/2)={:+.3}",
+                p.t, p.mean, p.mu, p.sd, p.sigma, p.z, p.y, p.kurtosis, p.y_adj
+            );
         }
     }
-    assert!(
-        report.points > 0,
-        "case {id}: no point with sigma > 0 was checked"
-    );
-    report
+    let points = all().count();
+    assert!(points > 0, "case {id}: no point with sigma > 0 was checked");
+    Report {
+        id,
+        n,
+        points,
+        z3: count(&|p| p.z.abs() > 3.0),
+        z3_exc: excursions(&per_time(&|p| p.z.abs()), 3.0, 2.0),
+        y5: count(&|p| p.y.abs() > 5.0),
+        y5_exc: excursions(&per_time(&|p| p.y.abs()), 5.0, 3.0),
+        ya5: count(&|p| p.y_adj.abs() > 5.0),
+        ya5_exc: excursions(&per_time(&|p| p.y_adj.abs()), 5.0, 3.0),
+        z_max: max(&|p| p.z.abs()),
+        y_max: max(&|p| p.y.abs()),
+        ya_max: max(&|p| p.y_adj.abs()),
+        kurtosis_max: max(&|p| p.kurtosis),
+        exact_fail,
+        details,
+        seconds,
+    }
+}
+
+impl Report {
+    fn passes(&self, check_y: bool) -> bool {
+        self.exact_fail == 0
+            && self.z_max <= Z_HARD
+            && self.z3_exc <= MAX_Z3
+            && (!check_y || self.ya5_exc <= MAX_Y5)
+    }
 }
 
 /// Run the cases, print a table, and fail with every outlier if any case fails.
@@ -697,22 +781,29 @@ fn run_suite(plan: &[(&'static str, u64)], master: u64, check_y: bool) {
         .map(|&(id, n)| run_case(id, master, n))
         .collect();
     let mut table = format!(
-        "DSMTS (master seed {master:#x}; pass: |Z|>3 <= {MAX_Z3}, {}no |Z|>{Z_HARD}, sigma=0 points exact)\n\
-         case      runs  points |Z|>3 |Y|>5  max|Z|  max|Y|  hard  seconds  verdict\n",
-        if check_y { format!("|Y|>5 <= {MAX_Y5}, ") } else { "|Y| not checked, ".to_string() }
+        "DSMTS, master seed {master:#x}. Pass: no |Z| > {Z_HARD}, at most {MAX_Z3} excursions of |Z| > 3, {}\
+         every sigma = 0 point exact.\n\
+         Columns: points with |stat| > 3 or 5 / excursions; Ya = Y / sqrt((kurtosis - 1) / 2).\n\
+         case      runs points    |Z|>3    |Y|>5   |Ya|>5  max|Z|  max|Y| max|Ya| max kurt  seconds  verdict\n",
+        if check_y { format!("at most {MAX_Y5} excursions of |Ya| > 5, ") } else { "Y not checked, ".into() }
     );
     for r in &reports {
         let _ = writeln!(
             table,
-            "{:<7} {:>6} {:>7} {:>5} {:>5} {:>7.3} {:>7.3} {:>5} {:>8.2}  {}",
+            "{:<7} {:>6} {:>6} {:>5}/{:<2} {:>5}/{:<2} {:>5}/{:<2} {:>7.3} {:>7.3} {:>7.3} {:>8.1} {:>8.2}  {}",
             r.id,
             r.n,
             r.points,
             r.z3,
+            r.z3_exc,
             r.y5,
+            r.y5_exc,
+            r.ya5,
+            r.ya5_exc,
             r.z_max,
             r.y_max,
-            r.hard,
+            r.ya_max,
+            r.kurtosis_max,
             r.seconds,
             if r.passes(check_y) { "ok" } else { "FAIL" }
         );
@@ -819,10 +910,13 @@ fn dsmts_full_10000_runs() {
 #[test]
 #[ignore]
 fn tmp_probe() {
-    let id: &'static str = Box::leak(std::env::var("CASE").unwrap().into_boxed_str());
     let n: u64 = std::env::var("N").unwrap().parse().unwrap();
-    for seed in 0..std::env::var("SEEDS").unwrap().parse::<u64>().unwrap() {
-        let r = run_case(id, 1000 + seed, n);
-        eprintln!("{id} seed {seed} n {n}: z3 {} y5 {} zmax {:.3} ymax {:.3} {:.2}s", r.z3, r.y5, r.z_max, r.y_max, r.seconds);
+    let seeds: u64 = std::env::var("SEEDS").unwrap().parse().unwrap();
+    for c in std::env::var("CASE").unwrap().split(',') {
+        let id: &'static str = Box::leak(c.to_string().into_boxed_str());
+        for seed in 0..seeds {
+            let r = run_case(id, 1000 + seed, n);
+            eprintln!("PROBE {id} {seed} {n} z3 {} {} {:.3} y5 {} {} {:.3} ya5 {} {} {:.3} k {:.1} ex {} {:.2}s", r.z3, r.z3_exc, r.z_max, r.y5, r.y5_exc, r.y_max, r.ya5, r.ya5_exc, r.ya_max, r.kurtosis_max, r.exact_fail, r.seconds);
+        }
     }
 }

@@ -6,7 +6,10 @@ use ensemble::model::ode::{solve_replicator, Tolerances};
 use ensemble::model::{Model, ModelSpec};
 
 fn preset(name: &str, params: &[(&str, f64)]) -> Model {
-    let mut s = ModelSpec { preset: Some(name.into()), ..Default::default() };
+    let mut s = ModelSpec {
+        preset: Some(name.into()),
+        ..Default::default()
+    };
     for (k, v) in params {
         s.params.insert((*k).into(), *v);
     }
@@ -37,14 +40,21 @@ fn example1_first_integral_is_conserved() {
 
 #[test]
 fn simplex_and_faces_are_invariant() {
-    for (name, y0) in [("example1", vec![0.2, 0.2, 0.6]), ("example2", vec![0.1, 0.2, 0.4, 0.3])] {
+    for (name, y0) in [
+        ("example1", vec![0.2, 0.2, 0.6]),
+        ("example2", vec![0.1, 0.2, 0.4, 0.3]),
+    ] {
         let m = preset(name, &[]);
         let tr = solve_replicator(&m.k, m.m, &y0, 100.0, Tolerances::default()).unwrap();
         let mut y = vec![0.0; m.m];
         for q in 0..=2000 {
             tr.eval(q as f64 * 0.05, &mut y);
             let s: f64 = y.iter().sum();
-            assert!((s - 1.0).abs() < 1e-10, "{name}: sum Y = {s} at t = {}", q as f64 * 0.05);
+            assert!(
+                (s - 1.0).abs() < 1e-10,
+                "{name}: sum Y = {s} at t = {}",
+                q as f64 * 0.05
+            );
         }
     }
     // A face: task 1 absent stays absent, exactly.
@@ -64,7 +74,11 @@ fn example1_equilibrium_and_spectrum() {
     let a = analyze(&m.k, 3).unwrap();
     let want = [4.0 / 59.0, 15.0 / 59.0, 40.0 / 59.0];
     for i in 0..3 {
-        assert!((a.equilibrium[i] - want[i]).abs() < 1e-12, "{:?}", a.equilibrium);
+        assert!(
+            (a.equilibrium[i] - want[i]).abs() < 1e-12,
+            "{:?}",
+            a.equilibrium
+        );
     }
     assert!(a.interior);
     let omega = want[0] * (2.0f64 * 1.5).sqrt();
@@ -94,11 +108,18 @@ fn example2_spectra_for_several_mu() {
         for v in &a.equilibrium {
             assert!((v - 0.25).abs() < 1e-12);
         }
-        let mut want = [[mu / 4.0, 0.25], [mu / 4.0, -0.25], [-(1.0 + mu) / 4.0, 0.0]];
+        let mut want = [
+            [mu / 4.0, 0.25],
+            [mu / 4.0, -0.25],
+            [-(1.0 + mu) / 4.0, 0.0],
+        ];
         want.sort_by(|a, b| b[0].total_cmp(&a[0]).then(b[1].total_cmp(&a[1])));
         let got = &a.eigenvalues.simplex;
         for (g, w) in got.iter().zip(&want) {
-            assert!((g[0] - w[0]).abs() < 1e-10 && (g[1] - w[1]).abs() < 1e-10, "mu = {mu}: got {got:?}, want {want:?}");
+            assert!(
+                (g[0] - w[0]).abs() < 1e-10 && (g[1] - w[1]).abs() < 1e-10,
+                "mu = {mu}: got {got:?}, want {want:?}"
+            );
         }
         assert!((a.eigenvalues.transverse[0] - (mu - 1.0) / 4.0).abs() < 1e-12);
         assert_eq!(a.eigenvalues.full.len(), 4);
@@ -156,23 +177,57 @@ fn example1_orbit_period() {
 #[test]
 fn bad_models_are_named() {
     let err = |s: ModelSpec| Model::from_spec(&s).unwrap_err().to_string();
-    let e = err(ModelSpec { payoff: Some(vec![vec![0.0, 1.0], vec![1.0]]), ..Default::default() });
-    assert!(e.contains("model.payoff") && e.contains("not square"), "{e}");
-    let e = err(ModelSpec { payoff: Some(vec![vec![0.0, f64::NAN], vec![1.0, 0.0]]), ..Default::default() });
-    assert!(e.contains("not finite"), "{e}");
     let e = err(ModelSpec {
-        payoff: Some(vec![vec![0.0, 1.0, 0.0], vec![1.0, 0.0, 0.0], vec![0.0, 0.0, 0.0]]),
+        payoff: Some(vec![vec![0.0, 1.0], vec![1.0]]),
         ..Default::default()
     });
-    assert!(e.contains("not connected") && e.contains("task(s) 2"), "{e}");
-    let e = err(ModelSpec { preset: Some("example1".into()), y0: Some(vec![0.5, 0.2, 0.2]), ..Default::default() });
+    assert!(
+        e.contains("model.payoff") && e.contains("not square"),
+        "{e}"
+    );
+    let e = err(ModelSpec {
+        payoff: Some(vec![vec![0.0, f64::NAN], vec![1.0, 0.0]]),
+        ..Default::default()
+    });
+    assert!(e.contains("not finite"), "{e}");
+    let e = err(ModelSpec {
+        payoff: Some(vec![
+            vec![0.0, 1.0, 0.0],
+            vec![1.0, 0.0, 0.0],
+            vec![0.0, 0.0, 0.0],
+        ]),
+        ..Default::default()
+    });
+    assert!(
+        e.contains("not connected") && e.contains("task(s) 2"),
+        "{e}"
+    );
+    let e = err(ModelSpec {
+        preset: Some("example1".into()),
+        y0: Some(vec![0.5, 0.2, 0.2]),
+        ..Default::default()
+    });
     assert!(e.contains("model.y0") && e.contains("sum to"), "{e}");
-    let e = err(ModelSpec { preset: Some("example1".into()), y0: Some(vec![1.2, -0.2, 0.0]), ..Default::default() });
+    let e = err(ModelSpec {
+        preset: Some("example1".into()),
+        y0: Some(vec![1.2, -0.2, 0.0]),
+        ..Default::default()
+    });
     assert!(e.contains("model.y0") && e.contains("non-negative"), "{e}");
-    let e = err(ModelSpec { preset: Some("example1".into()), y0: Some(vec![0.5, 0.5]), ..Default::default() });
+    let e = err(ModelSpec {
+        preset: Some("example1".into()),
+        y0: Some(vec![0.5, 0.5]),
+        ..Default::default()
+    });
     assert!(e.contains("model.y0") && e.contains("3 tasks"), "{e}");
-    let e = err(ModelSpec { payoff: Some(vec![vec![1.0]]), ..Default::default() });
+    let e = err(ModelSpec {
+        payoff: Some(vec![vec![1.0]]),
+        ..Default::default()
+    });
     assert!(e.contains("at least 2 tasks"), "{e}");
-    let e = err(ModelSpec { preset: Some("example9".into()), ..Default::default() });
+    let e = err(ModelSpec {
+        preset: Some("example9".into()),
+        ..Default::default()
+    });
     assert!(e.contains("unknown preset"), "{e}");
 }

@@ -64,7 +64,10 @@ fn agreement(plan: &CellPlan, mean: &[f64], se: &[f64], ode: &[f64], slack: f64)
             let z = ((mean[q] - ode[q]).abs() - slack).max(0.0) / se[q].max(1e-12);
             if z > worst {
                 worst = z;
-                at = format!("t = {t}, task {i}: mean {:.5}, ODE {:.5}, SE {:.2e}, slack {slack:.1e}", mean[q], ode[q], se[q]);
+                at = format!(
+                    "t = {t}, task {i}: mean {:.5}, ODE {:.5}, SE {:.2e}, slack {slack:.1e}",
+                    mean[q], ode[q], se[q]
+                );
             }
         }
     }
@@ -97,7 +100,10 @@ fn pairwise_follows_the_antisymmetric_mean_field() {
         let (mean, se) = ensemble_stats(plan, 200, 17);
         let mf = sample(&model.pairwise_mean_field().k, model.m, &y0, &plan.t_grid);
         let (z, at) = agreement(plan, &mean, &se, &mf, 0.0);
-        assert!(z <= 4.0, "{name}: pairwise SSA vs K - K^T mean field: {z:.2} SE at {at}");
+        assert!(
+            z <= 4.0,
+            "{name}: pairwise SSA vs K - K^T mean field: {z:.2} SE at {at}"
+        );
         // And it is far from the replicator with K (the paper's claim fails).
         let rep = sample(&model.k, model.m, &y0, &plan.t_grid);
         let (zr, at) = agreement(plan, &mean, &se, &rep, 0.0);
@@ -119,7 +125,10 @@ fn triadic_follows_the_replicator() {
         let (mean, se) = ensemble_stats(plan, 200, 23);
         let rep = sample(&model.k, model.m, &y0, &plan.t_grid);
         let (z, at) = agreement(plan, &mean, &se, &rep, 2.0 / 5000.0);
-        assert!(z <= 4.0, "{name}: triadic SSA vs replicator: {z:.2} SE beyond 2/N at {at}");
+        assert!(
+            z <= 4.0,
+            "{name}: triadic SSA vs replicator: {z:.2} SE beyond 2/N at {at}"
+        );
     }
 }
 
@@ -130,7 +139,11 @@ fn triadic_with_replacement_has_the_exact_drift_at_small_n() {
     let sw = sweep(text, &[]);
     let plan = &sw.cells[0].plan;
     let model = plan.model.as_ref().unwrap();
-    let y0: Vec<f64> = ensemble::plan::initial_counts(&sw.spec, model).unwrap().iter().map(|&c| c as f64 / 60.0).collect();
+    let y0: Vec<f64> = ensemble::plan::initial_counts(&sw.spec, model)
+        .unwrap()
+        .iter()
+        .map(|&c| c as f64 / 60.0)
+        .collect();
     let (mean, se) = ensemble_stats(plan, 4000, 5);
     let rep = sample(&model.k, model.m, &y0, &plan.t_grid);
     // Only the first output step is a pure drift test (nonlinearity enters later).
@@ -138,7 +151,13 @@ fn triadic_with_replacement_has_the_exact_drift_at_small_n() {
     for i in 0..m {
         let q = m + i; // t = 0.5
         let z = (mean[q] - rep[q]).abs() / se[q];
-        assert!(z < 4.5, "task {i} at t = 0.5: mean {:.5} ODE {:.5} SE {:.2e} ({z:.2} SE)", mean[q], rep[q], se[q]);
+        assert!(
+            z < 4.5,
+            "task {i} at t = 0.5: mean {:.5} ODE {:.5} SE {:.2e} ({z:.2} SE)",
+            mean[q],
+            rep[q],
+            se[q]
+        );
     }
 }
 
@@ -146,7 +165,8 @@ fn triadic_with_replacement_has_the_exact_drift_at_small_n() {
 fn first_event_time_is_exponential_with_rate_a0() {
     // From the fixed state [2, 50, 50] of SSA1 the total propensity is
     // a0 = sum_c c * n_i n_j; the first event time must be Exp(a0) (KS test).
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/ssa1.toml")).unwrap();
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/ssa1.toml")).unwrap();
     let sw = sweep(&text, &["t_end=1.0", "dt_out=0.1", "ssa.floor=\"off\""]);
     let plan = &sw.cells[0].plan;
     let (n0, n1, n2) = (2.0, 50.0, 50.0);
@@ -164,12 +184,23 @@ fn first_event_time_is_exponential_with_rate_a0() {
     let nf = runs as f64;
     let mut d = 0.0f64;
     for (q, &t) in times.iter().enumerate() {
-        let cdf = if t.is_finite() { 1.0 - (-a0 * t).exp() } else { 1.0 };
-        d = d.max((cdf - q as f64 / nf).abs()).max(((q + 1) as f64 / nf - cdf).abs());
+        let cdf = if t.is_finite() {
+            1.0 - (-a0 * t).exp()
+        } else {
+            1.0
+        };
+        d = d
+            .max((cdf - q as f64 / nf).abs())
+            .max(((q + 1) as f64 / nf - cdf).abs());
     }
     // Critical value at alpha = 0.001: 1.95 / sqrt(n).
     let crit = 1.95 / nf.sqrt();
-    assert!(d < crit, "KS distance {d:.4} >= {crit:.4} (a0 = {a0}, mean first time {:.4} vs 1/a0 = {:.4})", times.iter().filter(|t| t.is_finite()).sum::<f64>() / nf, 1.0 / a0);
+    assert!(
+        d < crit,
+        "KS distance {d:.4} >= {crit:.4} (a0 = {a0}, mean first time {:.4} vs 1/a0 = {:.4})",
+        times.iter().filter(|t| t.is_finite()).sum::<f64>() / nf,
+        1.0 / a0
+    );
 }
 
 #[test]
@@ -190,8 +221,15 @@ fn counts_stay_non_negative_and_n_is_conserved() {
             let out = plan.run(&mut rng, &mut sc);
             let rec = recorder(&sc);
             for row in rec.counts.chunks(3) {
-                assert!(row.iter().all(|&c| c >= 0), "{sets:?}: negative count {row:?}");
-                assert_eq!(row.iter().sum::<i64>(), 20, "{sets:?}: N not conserved {row:?}");
+                assert!(
+                    row.iter().all(|&c| c >= 0),
+                    "{sets:?}: negative count {row:?}"
+                );
+                assert_eq!(
+                    row.iter().sum::<i64>(),
+                    20,
+                    "{sets:?}: N not conserved {row:?}"
+                );
                 if row.iter().any(|&c| c == 0) {
                     floor_violations += 1;
                 }
@@ -203,7 +241,10 @@ fn counts_stay_non_negative_and_n_is_conserved() {
             }
         }
         if !sets.iter().any(|s| s.contains("off")) {
-            assert_eq!(floor_violations, 0, "{sets:?}: a task reached 0 under the floor");
+            assert_eq!(
+                floor_violations, 0,
+                "{sets:?}: a task reached 0 under the floor"
+            );
         }
     }
 }
@@ -211,17 +252,27 @@ fn counts_stay_non_negative_and_n_is_conserved() {
 #[test]
 fn reject_and_mask_floors_agree_in_law() {
     // A rejected event is a self-loop: the state process is the same in law.
-    let text = "t_end = 20.0\ndt_out = 1.0\n[model]\npreset = \"example1\"\n[init]\ncounts = [2, 5, 13]\n";
+    let text =
+        "t_end = 20.0\ndt_out = 1.0\n[model]\npreset = \"example1\"\n[init]\ncounts = [2, 5, 13]\n";
     let mut means = Vec::new();
     for floor in ["reject", "mask"] {
         let sw = sweep(text, &[&format!("ssa.floor=\"{floor}\"")]);
-        let (mean, se) = ensemble_stats(&sw.cells[0].plan, 3000, if floor == "reject" { 1 } else { 2 });
+        let (mean, se) = ensemble_stats(
+            &sw.cells[0].plan,
+            3000,
+            if floor == "reject" { 1 } else { 2 },
+        );
         means.push((mean, se));
     }
     for q in 0..means[0].0.len() {
         let d = (means[0].0[q] - means[1].0[q]).abs();
         let s = (means[0].1[q].powi(2) + means[1].1[q].powi(2)).sqrt();
-        assert!(d <= 4.5 * s.max(1e-9), "point {q}: reject {:.4} mask {:.4} (SE {s:.2e})", means[0].0[q], means[1].0[q]);
+        assert!(
+            d <= 4.5 * s.max(1e-9),
+            "point {q}: reject {:.4} mask {:.4} (SE {s:.2e})",
+            means[0].0[q],
+            means[1].0[q]
+        );
     }
 }
 
@@ -230,22 +281,41 @@ fn controlled_extrande_tracks_its_mean_field_at_n_1020() {
     // MODEL.md §6.4: SSA1c gains at N = 1020 (G = 1020 alpha), n0 = [20, 500, 500],
     // 50 runs, grid 0.5: RMSE of the ensemble mean against the controlled
     // pairwise mean-field ODE about 3e-4; we require < 0.01 and report frozen.
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/ssa1c.toml")).unwrap();
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/ssa1c.toml")).unwrap();
     let mut rmse = Vec::new();
     for method in ["extrande", "frozen"] {
-        let sw = sweep(&text, &["init.counts=[20,500,500]", "dt_out=0.5", &format!("control.method=\"{method}\"")]);
+        let sw = sweep(
+            &text,
+            &[
+                "init.counts=[20,500,500]",
+                "dt_out=0.5",
+                &format!("control.method=\"{method}\""),
+            ],
+        );
         let plan = &sw.cells[0].plan;
         let model = plan.model.as_ref().unwrap();
         let (mean, _se) = ensemble_stats(plan, 50, 31);
         let m = 3;
-        let reference = solve_replicator(&model.k, m, &model.y0, 100.0, Tolerances::default()).unwrap();
+        let reference =
+            solve_replicator(&model.k, m, &model.y0, 100.0, Tolerances::default()).unwrap();
         let alpha = [(1, 0, 0.03), (1, 2, 0.003), (2, 0, 0.0225), (2, 1, 0.006)];
         let mut g = vec![0.0; 9];
         for (i, j, a) in alpha {
             g[i * 3 + j] = 1020.0 * a;
         }
         let y0 = [20.0 / 1020.0, 500.0 / 1020.0, 500.0 / 1020.0];
-        let mf = solve_closed_loop(ClosedLoop::PairwiseMeanField, &[0.0; 9], &g, m, &reference, &y0, 100.0, Tolerances::default()).unwrap();
+        let mf = solve_closed_loop(
+            ClosedLoop::PairwiseMeanField,
+            &[0.0; 9],
+            &g,
+            m,
+            &reference,
+            &y0,
+            100.0,
+            Tolerances::default(),
+        )
+        .unwrap();
         let mut s = 0.0;
         let mut y = [0.0; 3];
         for (k, &t) in plan.t_grid.iter().enumerate() {
@@ -257,12 +327,18 @@ fn controlled_extrande_tracks_its_mean_field_at_n_1020() {
         rmse.push((s / (plan.t_grid.len() * m) as f64).sqrt());
     }
     eprintln!("ensemble-mean RMSE against the controlled pairwise mean field at N = 1020: extrande {:.2e}, frozen {:.2e}", rmse[0], rmse[1]);
-    assert!(rmse[0] < 0.01, "extrande RMSE {:.2e} >= 0.01 (frozen: {:.2e})", rmse[0], rmse[1]);
+    assert!(
+        rmse[0] < 0.01,
+        "extrande RMSE {:.2e} >= 0.01 (frozen: {:.2e})",
+        rmse[0],
+        rmse[1]
+    );
 }
 
 #[test]
 fn same_seed_same_trajectory() {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/ssa1c.toml")).unwrap();
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/ssa1c.toml")).unwrap();
     let sw = sweep(&text, &[]);
     let plan = &sw.cells[0].plan;
     let mut a = Scratch::default();
@@ -273,4 +349,54 @@ fn same_seed_same_trajectory() {
     let ob = plan.run(&mut trial_rng(12345), &mut b);
     assert_eq!(oa, ob);
     assert_eq!(recorder(&a).counts, recorder(&b).counts);
+}
+
+#[test]
+fn controlled_triadic_tracks_the_controlled_replicator() {
+    // The controlled triadic network's mean field is the controlled replicator
+    // (§5, §6.2), up to the O(1/N) finite-size terms of §5.
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/ssa1c.toml")).unwrap();
+    let sw = sweep(
+        &text,
+        &[
+            "init.counts=[20,500,500]",
+            "dt_out=0.5",
+            "ssa.network=\"triadic\"",
+            "t_end=50.0",
+        ],
+    );
+    let plan = &sw.cells[0].plan;
+    let model = plan.model.as_ref().unwrap();
+    let (mean, _se) = ensemble_stats(plan, 50, 41);
+    let reference = solve_replicator(&model.k, 3, &model.y0, 50.0, Tolerances::default()).unwrap();
+    let mut g = vec![0.0; 9];
+    for (i, j, a) in [(1, 0, 0.03), (1, 2, 0.003), (2, 0, 0.0225), (2, 1, 0.006)] {
+        g[i * 3 + j] = 1020.0 * a;
+    }
+    let y0 = [20.0 / 1020.0, 500.0 / 1020.0, 500.0 / 1020.0];
+    let cl = solve_closed_loop(
+        ClosedLoop::Replicator,
+        &[0.0; 9],
+        &g,
+        3,
+        &reference,
+        &y0,
+        50.0,
+        Tolerances::default(),
+    )
+    .unwrap();
+    let mut s = 0.0;
+    let mut y = [0.0; 3];
+    for (k, &t) in plan.t_grid.iter().enumerate() {
+        cl.eval(t, &mut y);
+        for i in 0..3 {
+            s += (mean[k * 3 + i] - y[i]).powi(2);
+        }
+    }
+    let rmse = (s / (plan.t_grid.len() * 3) as f64).sqrt();
+    eprintln!(
+        "controlled triadic vs controlled replicator at N = 1020: RMSE of the mean {rmse:.2e}"
+    );
+    assert!(rmse < 0.01, "RMSE {rmse:.2e}");
 }

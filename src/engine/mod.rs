@@ -124,7 +124,8 @@ impl Recorder {
     pub fn before(&mut self, t: f64, state: &[i64]) {
         while self.next < self.grid.len() && self.grid[self.next] < t {
             let k = self.next;
-            self.counts[k * self.species..(k + 1) * self.species].copy_from_slice(&state[..self.species]);
+            self.counts[k * self.species..(k + 1) * self.species]
+                .copy_from_slice(&state[..self.species]);
             self.next += 1;
         }
     }

@@ -75,19 +75,28 @@ impl Network {
     /// rate, order > 3, negative initial counts; the message names the entry.
     pub fn from_spec(spec: &NetworkSpec) -> Result<Network> {
         if spec.species.is_empty() {
-            return Err(Error::invalid("network.species", "no species: list at least one"));
+            return Err(Error::invalid(
+                "network.species",
+                "no species: list at least one",
+            ));
         }
         let mut index = BTreeMap::new();
         for (q, s) in spec.species.iter().enumerate() {
             if index.insert(s.clone(), q).is_some() {
-                return Err(Error::invalid("network.species", format!("species `{s}` is listed twice")));
+                return Err(Error::invalid(
+                    "network.species",
+                    format!("species `{s}` is listed twice"),
+                ));
             }
         }
         let find = |name: &str, topic: &str| -> Result<usize> {
             index.get(name).copied().ok_or_else(|| {
                 Error::invalid(
                     format!("{topic}.{name}"),
-                    format!("unknown species `{name}`; species are {}", spec.species.join(", ")),
+                    format!(
+                        "unknown species `{name}`; species are {}",
+                        spec.species.join(", ")
+                    ),
                 )
             })
         };
@@ -95,7 +104,10 @@ impl Network {
         for (name, &v) in &spec.initial {
             let q = find(name, "network.initial")?;
             if v < 0 {
-                return Err(Error::invalid(format!("network.initial.{name}"), format!("count {v} is negative")));
+                return Err(Error::invalid(
+                    format!("network.initial.{name}"),
+                    format!("count {v} is negative"),
+                ));
             }
             initial[q] = v;
         }
@@ -107,7 +119,10 @@ impl Network {
         for (r, rs) in spec.reaction.iter().enumerate() {
             let topic = format!("network.reaction[{r}]");
             if !rs.rate.is_finite() || rs.rate < 0.0 {
-                return Err(Error::invalid(format!("{topic}.rate"), format!("rate {} must be finite and non-negative", rs.rate)));
+                return Err(Error::invalid(
+                    format!("{topic}.rate"),
+                    format!("rate {} must be finite and non-negative", rs.rate),
+                ));
             }
             let mut change = vec![0i64; spec.species.len()];
             let mut reactants = Vec::new();
@@ -121,7 +136,10 @@ impl Network {
                 }
             }
             if order > 3 {
-                return Err(Error::invalid(format!("{topic}.reactants"), format!("order {order} > 3 is not supported")));
+                return Err(Error::invalid(
+                    format!("{topic}.reactants"),
+                    format!("order {order} > 3 is not supported"),
+                ));
             }
             for (name, &k) in &rs.products {
                 let q = find(name, &format!("{topic}.products"))?;
@@ -133,7 +151,11 @@ impl Network {
                 .filter(|&(q, &d)| d != 0 && !constant[q])
                 .map(|(q, &d)| (q, d))
                 .collect();
-            reactions.push(Reaction { reactants, delta, rate: rs.rate });
+            reactions.push(Reaction {
+                reactants,
+                delta,
+                rate: rs.rate,
+            });
         }
         Ok(Network {
             species: spec.species.clone(),
@@ -174,7 +196,14 @@ impl Network {
     }
 
     /// Simulate one trial to simulation time `t_end` (direct method).
-    pub fn simulate(&self, t_end: f64, budget: Budget, rng: &mut TrialRng, rec: &mut Recorder, props: &mut Vec<f64>) -> Outcome {
+    pub fn simulate(
+        &self,
+        t_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        props: &mut Vec<f64>,
+    ) -> Outcome {
         rec.reset();
         let mut n = self.initial.clone();
         props.clear();

@@ -61,6 +61,8 @@ enum Rate {
     Ctrl { i: usize, j: usize, g: f64 },
     /// Triadic l -> i, with the weights row of (i, l).
     Triad { i: usize, l: usize, w: usize },
+    /// Controlled triadic l -> i (payoff K^c(t, n/N) of §6.1 in §5's channel).
+    TriadCtrl { i: usize, l: usize },
 }
 
 /// A task-model SSA, prepared once per cell and shared by its trials.
@@ -77,6 +79,10 @@ pub struct TaskSsa {
     floor: Floor,
     s: f64,
     control: Option<Control>,
+    /// Controlled triadic: signed gains (0 off C), the mask of C, fixed K0.
+    tri_g: Vec<f64>,
+    tri_c: Vec<bool>,
+    tri_k0: Vec<f64>,
 }
 
 /// A channel spec for [`TaskSsa::new`].
@@ -141,11 +147,20 @@ impl TaskSsa {
             floor,
             s,
             control,
+            tri_g: Vec::new(),
+            tri_c: Vec::new(),
+            tri_k0: Vec::new(),
         }
     }
 
     /// The triadic imitation network of `model` (MODEL.md §5).
-    pub fn triadic(model: &Model, initial: Vec<i64>, s: f64, floor: Floor, with_replacement: bool) -> TaskSsa {
+    pub fn triadic(
+        model: &Model,
+        initial: Vec<i64>,
+        s: f64,
+        floor: Floor,
+        with_replacement: bool,
+    ) -> TaskSsa {
         let m = model.m;
         let n_total: i64 = initial.iter().sum();
         let mut weights = Vec::new();
@@ -159,7 +174,11 @@ impl TaskSsa {
                     .map(|j| s * (model.kij(i, j) - model.kij(l, j)).max(0.0))
                     .collect();
                 if row.iter().any(|&w| w > 0.0) {
-                    chans.push(Rate::Triad { i, l, w: weights.len() });
+                    chans.push(Rate::Triad {
+                        i,
+                        l,
+                        w: weights.len(),
+                    });
                     weights.extend(row);
                 }
             }
@@ -181,7 +200,116 @@ impl TaskSsa {
             floor,
             s,
             control: None,
+            tri_g: Vec::new(),
+            tri_c: Vec::new(),
+            tri_k0: Vec::new(),
         }
+    }
+
+    /// The controlled triadic network: §5's channels with the payoff K^c(t, n/N)
+    /// of §6.1. `g` holds the signed gains (ODE units) of the controlled
+    /// entries, `controlled` their mask; the other entries of `model` stay
+    /// fixed. In counts, `n_i n_l (K^c_ij - K^c_lj) = n_l A_ij - n_i A_lj` with
+    /// `A_ij = g_ij (N Y*_i - n_i)` on controlled entries and `n_i K_ij`
+    /// elsewhere, so the 1/Y_i of the controller cancels; `[n_i >= 1]` is
+    /// required as in §6.3 (an empty task has no robot to imitate).
+    #[allow(clippy::too_many_arguments)]
+    pub fn triadic_controlled(
+        model: &Model,
+        initial: Vec<i64>,
+        s: f64,
+        floor: Floor,
+        with_replacement: bool,
+        g: Vec<f64>,
+        controlled: Vec<bool>,
+        control: Control,
+    ) -> TaskSsa {
+        let m = model.m;
+        let mut t = TaskSsa::triadic(model, initial, s, floor, with_replacement);
+        t.chans = (0..m)
+            .flat_map(|i| {
+                (0..m)
+                    .filter(move |&l| l != i)
+                    .map(move |l| Rate::TriadCtrl { i, l })
+            })
+            .collect();
+        t.weights.clear();
+        t.tri_k0 = (0..m * m)
+            .map(|q| if controlled[q] { 0.0 } else { model.k[q] })
+            .collect();
+        t.tri_g = g;
+        t.tri_c = controlled;
+        t.control = Some(control);
+        t
+    }
+
+    /// `sum_j (n_l A_ij - n_i A_lj)_+ w_j` for the controlled triadic channel,
+    /// at `ystar` or (with `bounds`) its maximum over the box `[lo, hi]`.
+    #[inline]
+    fn triad_ctrl(
+        &self,
+        i: usize,
+        l: usize,
+        n: &[i64],
+        ystar: &[f64],
+        bounds: Option<(&[f64], &[f64])>,
+    ) -> f64 {
+        if n[i] < 1 || n[l] < 1 {
+            return 0.0;
+        }
+        let m = self.m;
+        let nf = self.n_total as f64;
+        let (ni, nl) = (n[i] as f64, n[l] as f64);
+        let distinct = matches!(
+            self.kind,
+            NetworkKind::Triadic {
+                with_replacement: false
+            }
+        );
+        let pick_y = |q: usize, coef: f64| -> f64 {
+            match bounds {
+                None => ystar[q],
+                Some((lo, hi)) => {
+                    if coef > 0.0 {
+                        hi[q]
+                    } else {
+                        lo[q]
+                    }
+                }
+            }
+        };
+        let mut acc = 0.0;
+        for j in 0..m {
+            let w = if distinct {
+                n[j] - (j == i) as i64 - (j == l) as i64
+            } else {
+                n[j]
+            };
+            if w <= 0 {
+                continue;
+            }
+            // x = n_l A_ij - n_i A_lj = c0 + ci Y*_i + cl Y*_l
+            let (mut c0, mut ci, mut cl) = (0.0, 0.0, 0.0);
+            let qi = i * m + j;
+            if self.tri_c[qi] {
+                ci += nl * self.tri_g[qi] * nf;
+                c0 -= nl * self.tri_g[qi] * ni;
+            } else {
+                c0 += nl * ni * self.tri_k0[qi];
+            }
+            let ql = l * m + j;
+            if self.tri_c[ql] {
+                cl -= ni * self.tri_g[ql] * nf;
+                c0 += ni * self.tri_g[ql] * nl;
+            } else {
+                c0 -= ni * nl * self.tri_k0[ql];
+            }
+            let x = c0 + ci * pick_y(i, ci) + cl * pick_y(l, cl);
+            if x > 0.0 {
+                acc += x * w as f64;
+            }
+        }
+        self.s * acc * self.triadic_norm
     }
 
     /// Number of tasks.
@@ -205,12 +333,20 @@ impl TaskSsa {
     /// channels) into cumulative sums; returns a0. `bound` replaces
     /// `|N Y*_i - n_i|` by its maximum over `[lo, hi]` (Extrande).
     #[inline]
-    fn eval(&self, n: &[i64], ystar: &[f64], bounds: Option<(&[f64], &[f64])>, sc: &mut Scratch) -> f64 {
+    fn eval(
+        &self,
+        n: &[i64],
+        ystar: &[f64],
+        bounds: Option<(&[f64], &[f64])>,
+        sc: &mut Scratch,
+    ) -> f64 {
         let nf = self.n_total as f64;
         let mut a0 = 0.0;
         for (q, ch) in self.chans.iter().enumerate() {
             let (a, w, l) = match *ch {
-                Rate::Pair { c, winner, loser } => (c * (n[winner] * n[loser]) as f64, winner, loser),
+                Rate::Pair { c, winner, loser } => {
+                    (c * (n[winner] * n[loser]) as f64, winner, loser)
+                }
                 Rate::Ctrl { i, j, g } => {
                     if n[i] < 1 {
                         (0.0, i, j)
@@ -221,7 +357,9 @@ impl TaskSsa {
                                 let d = nf * ystar[i] - ni;
                                 (d.abs(), d)
                             }
-                            Some((lo, hi)) => ((nf * lo[i] - ni).abs().max((nf * hi[i] - ni).abs()), 0.0),
+                            Some((lo, hi)) => {
+                                ((nf * lo[i] - ni).abs().max((nf * hi[i] - ni).abs()), 0.0)
+                            }
                         };
                         let a = g.abs() * mag * n[j] as f64 / nf;
                         if g * d >= 0.0 {
@@ -235,7 +373,9 @@ impl TaskSsa {
                     let row = &self.weights[w..w + self.m];
                     let mut acc = 0.0;
                     match self.kind {
-                        NetworkKind::Triadic { with_replacement: true } => {
+                        NetworkKind::Triadic {
+                            with_replacement: true,
+                        } => {
                             for (jj, &wt) in row.iter().enumerate() {
                                 acc += wt * n[jj] as f64;
                             }
@@ -249,9 +389,14 @@ impl TaskSsa {
                     }
                     ((n[i] * n[l]) as f64 * acc * self.triadic_norm, i, l)
                 }
+                Rate::TriadCtrl { i, l } => (self.triad_ctrl(i, l, n, ystar, bounds), i, l),
             };
             // Mask floor: a channel whose loser has count 1 cannot fire.
-            let a = if self.floor == Floor::Mask && bounds.is_none() && n[l] <= 1 { 0.0 } else { a };
+            let a = if self.floor == Floor::Mask && bounds.is_none() && n[l] <= 1 {
+                0.0
+            } else {
+                a
+            };
             a0 += a;
             sc.cum[q] = a0;
             sc.win[q] = w;
@@ -261,7 +406,14 @@ impl TaskSsa {
     }
 
     /// Simulate one trial to simulation time `tau_end`.
-    pub fn simulate(&self, tau_end: f64, budget: Budget, rng: &mut TrialRng, rec: &mut Recorder, sc: &mut Scratch) -> Outcome {
+    pub fn simulate(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut Scratch,
+    ) -> Outcome {
         let m = self.m;
         let nc = self.chans.len();
         sc.cum.resize(nc, 0.0);
@@ -289,8 +441,12 @@ impl TaskSsa {
         let stop = match &self.control {
             None => self.run_direct(tau_end, budget, rng, rec, sc, &mut st, start),
             Some(ctl) => match ctl.method {
-                Method::Extrande { h } => self.run_extrande(ctl, h, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint),
-                Method::Frozen { h } => self.run_frozen(ctl, h, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint),
+                Method::Extrande { h } => self.run_extrande(
+                    ctl, h, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint,
+                ),
+                Method::Frozen { h } => self.run_frozen(
+                    ctl, h, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint,
+                ),
             },
         };
         // Dwell at count 1 up to the end of the simulated interval.
@@ -379,7 +535,11 @@ impl TaskSsa {
                 hi[i] = (ystar[i] + spread).min(1.0);
             }
             let b = self.eval(&st.n, &ystar, Some((&lo, &hi)), sc);
-            let dt = if b > 0.0 { exp_rate(rng, b) } else { f64::INFINITY };
+            let dt = if b > 0.0 {
+                exp_rate(rng, b)
+            } else {
+                f64::INFINITY
+            };
             if dt > win {
                 st.t += win;
                 if st.t >= tau_end {
@@ -393,7 +553,10 @@ impl TaskSsa {
             st.t = tn;
             ctl.reference.eval_hint(s * tn, &mut ystar, hint);
             let a0 = self.eval(&st.n, &ystar, None, sc);
-            debug_assert!(a0 <= b * (1.0 + 1e-9) + 1e-12, "Extrande bound violated: a0 = {a0} > B = {b}");
+            debug_assert!(
+                a0 <= b * (1.0 + 1e-9) + 1e-12,
+                "Extrande bound violated: a0 = {a0} > B = {b}"
+            );
             let u = unit01(rng) * b;
             if u < a0 {
                 let q = pick(&sc.cum, u);
@@ -523,7 +686,11 @@ impl State {
     }
 
     #[inline]
-    fn check_budget(&self, budget: Budget, start: Option<std::time::Instant>) -> Option<StopReason> {
+    fn check_budget(
+        &self,
+        budget: Budget,
+        start: Option<std::time::Instant>,
+    ) -> Option<StopReason> {
         if self.selections >= budget.max_events {
             return Some(StopReason::MaxEvents);
         }

@@ -48,7 +48,9 @@ pub struct Spectra {
 
 /// The full Jacobian `J_ik = d_ik (f_i - phi) + Y_i (K_ik - ((K + K^T) Y)_k)`.
 pub fn jacobian(k: &[f64], m: usize, y: &[f64]) -> Vec<f64> {
-    let f: Vec<f64> = (0..m).map(|i| (0..m).map(|j| k[i * m + j] * y[j]).sum()).collect();
+    let f: Vec<f64> = (0..m)
+        .map(|i| (0..m).map(|j| k[i * m + j] * y[j]).sum())
+        .collect();
     let phi: f64 = (0..m).map(|i| y[i] * f[i]).sum();
     let s: Vec<f64> = (0..m)
         .map(|q| (0..m).map(|l| (k[q * m + l] + k[l * m + q]) * y[l]).sum())

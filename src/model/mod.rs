@@ -77,7 +77,10 @@ pub fn parse_entry_key(key: &str, m: usize, topic: &str) -> Result<(usize, usize
         )
     };
     let (i, j) = if let Some((a, b)) = key.split_once(',') {
-        (a.trim().parse::<usize>().map_err(|_| bad())?, b.trim().parse::<usize>().map_err(|_| bad())?)
+        (
+            a.trim().parse::<usize>().map_err(|_| bad())?,
+            b.trim().parse::<usize>().map_err(|_| bad())?,
+        )
     } else {
         let d: Vec<char> = key.chars().collect();
         if d.len() != 2 || m > 10 {
@@ -130,7 +133,10 @@ impl Model {
                         if r.len() != m {
                             return Err(Error::invalid(
                                 "model.payoff",
-                                format!("matrix is not square: {m} rows but row {i} has {} entries", r.len()),
+                                format!(
+                                    "matrix is not square: {m} rows but row {i} has {} entries",
+                                    r.len()
+                                ),
                             ));
                         }
                     }
@@ -183,7 +189,13 @@ impl Model {
                 format!("{} names for {m} tasks", tasks.len()),
             ));
         }
-        let model = Model { m, k, y0, tasks, origin };
+        let model = Model {
+            m,
+            k,
+            y0,
+            tasks,
+            origin,
+        };
         model.check_connected()?;
         Ok(model)
     }
@@ -310,18 +322,27 @@ pub fn validate_simplex(y: &[f64], m: usize, topic: &str) -> Result<()> {
     Ok(())
 }
 
-fn preset(name: &str, params: &BTreeMap<String, f64>) -> Result<(Vec<f64>, usize, String, Vec<f64>)> {
+fn preset(
+    name: &str,
+    params: &BTreeMap<String, f64>,
+) -> Result<(Vec<f64>, usize, String, Vec<f64>)> {
     let take = |allowed: &[(&str, f64)]| -> Result<Vec<f64>> {
         for (key, v) in params {
             if !allowed.iter().any(|(n, _)| n == key) {
                 let names: Vec<&str> = allowed.iter().map(|(n, _)| *n).collect();
                 return Err(Error::invalid(
                     format!("model.params.{key}"),
-                    format!("unknown parameter of preset `{name}`; it has {}", names.join(", ")),
+                    format!(
+                        "unknown parameter of preset `{name}`; it has {}",
+                        names.join(", ")
+                    ),
                 ));
             }
             if !v.is_finite() {
-                return Err(Error::invalid(format!("model.params.{key}"), "must be finite"));
+                return Err(Error::invalid(
+                    format!("model.params.{key}"),
+                    "must be finite",
+                ));
             }
         }
         Ok(allowed

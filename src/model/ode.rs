@@ -154,7 +154,13 @@ impl DenseSolution {
 ///
 /// # Errors
 /// Step-size underflow, a non-finite state, or more than 10^7 steps.
-pub fn integrate<F>(mut f: F, t0: f64, x0: &[f64], t_end: f64, tol: Tolerances) -> Result<DenseSolution>
+pub fn integrate<F>(
+    mut f: F,
+    t0: f64,
+    x0: &[f64],
+    t_end: f64,
+    tol: Tolerances,
+) -> Result<DenseSolution>
 where
     F: FnMut(f64, &[f64], &mut [f64]),
 {
@@ -194,7 +200,11 @@ where
         .sum::<f64>()
         / d as f64)
         .sqrt();
-    let mut h = if d0 < 1e-5 || d1 < 1e-5 { 1e-6 } else { 0.01 * d0 / d1 };
+    let mut h = if d0 < 1e-5 || d1 < 1e-5 {
+        1e-6
+    } else {
+        0.01 * d0 / d1
+    };
     h = h.min(t_end - t0);
     let mut t = t0;
     let mut last_fac_err = 1e-4_f64;
@@ -226,16 +236,19 @@ where
         }
         f(t + C5 * h, &xs, &mut k5);
         for q in 0..d {
-            xs[q] = x[q] + h * (A61 * k1[q] + A62 * k2[q] + A63 * k3[q] + A64 * k4[q] + A65 * k5[q]);
+            xs[q] =
+                x[q] + h * (A61 * k1[q] + A62 * k2[q] + A63 * k3[q] + A64 * k4[q] + A65 * k5[q]);
         }
         f(t + h, &xs, &mut k6);
         for q in 0..d {
-            x1[q] = x[q] + h * (A71 * k1[q] + A73 * k3[q] + A74 * k4[q] + A75 * k5[q] + A76 * k6[q]);
+            x1[q] =
+                x[q] + h * (A71 * k1[q] + A73 * k3[q] + A74 * k4[q] + A75 * k5[q] + A76 * k6[q]);
         }
         f(t + h, &x1, &mut k7);
         let mut err = 0.0;
         for q in 0..d {
-            let e = h * (E1 * k1[q] + E3 * k3[q] + E4 * k4[q] + E5 * k5[q] + E6 * k6[q] + E7 * k7[q]);
+            let e =
+                h * (E1 * k1[q] + E3 * k3[q] + E4 * k4[q] + E5 * k5[q] + E6 * k6[q] + E7 * k7[q]);
             let sc = tol.atol + tol.rtol * x[q].abs().max(x1[q].abs());
             err += (e / sc) * (e / sc);
         }
@@ -362,7 +375,11 @@ impl Trajectory {
         let mut out = vec![0.0; n * self.m];
         let mut hint = 0;
         for k in 0..n {
-            self.eval_hint(k as f64 * dt, &mut out[k * self.m..(k + 1) * self.m], &mut hint);
+            self.eval_hint(
+                k as f64 * dt,
+                &mut out[k * self.m..(k + 1) * self.m],
+                &mut hint,
+            );
         }
         out
     }
@@ -377,9 +394,18 @@ pub const MAX_TASKS: usize = 64;
 ///
 /// # Errors
 /// Bad dimensions, or an integration failure.
-pub fn solve_replicator(k: &[f64], m: usize, y0: &[f64], t_end: f64, tol: Tolerances) -> Result<Trajectory> {
+pub fn solve_replicator(
+    k: &[f64],
+    m: usize,
+    y0: &[f64],
+    t_end: f64,
+    tol: Tolerances,
+) -> Result<Trajectory> {
     if m > MAX_TASKS {
-        return Err(Error::invalid("model", format!("at most {MAX_TASKS} tasks are supported")));
+        return Err(Error::invalid(
+            "model",
+            format!("at most {MAX_TASKS} tasks are supported"),
+        ));
     }
     let active: Vec<usize> = (0..m).filter(|&i| y0[i] > 0.0).collect();
     let z0: Vec<f64> = active.iter().map(|&i| y0[i].ln()).collect();
@@ -495,7 +521,10 @@ mod tests {
             0.0,
             &[1.0, 1.0],
             5.0,
-            Tolerances { rtol: 1e-11, atol: 1e-13 },
+            Tolerances {
+                rtol: 1e-11,
+                atol: 1e-13,
+            },
         )
         .unwrap();
         let mut out = [0.0; 2];
@@ -510,7 +539,14 @@ mod tests {
 
     #[test]
     fn hint_and_search_agree() {
-        let sol = integrate(|t, _x, dx| dx[0] = t.cos(), 0.0, &[0.0], 20.0, Tolerances::default()).unwrap();
+        let sol = integrate(
+            |t, _x, dx| dx[0] = t.cos(),
+            0.0,
+            &[0.0],
+            20.0,
+            Tolerances::default(),
+        )
+        .unwrap();
         let mut hint = 0;
         let mut a = [0.0];
         let mut b = [0.0];

@@ -28,7 +28,10 @@ pub fn enum_column(name: &str, values: Vec<&str>, categories: &[&str]) -> Result
 
 /// The temporary sibling of a final path.
 pub fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
     name.push(".tmp");
     path.with_file_name(name)
 }
@@ -53,7 +56,9 @@ fn writer(f: File, meta: Option<&TableMeta>) -> ParquetWriter<File> {
         .with_statistics(StatisticsOptions::default())
         .set_parallel(false);
     match meta {
-        Some(m) if !m.pairs.is_empty() => w.with_key_value_metadata(Some(KeyValueMetadata::from_static(m.pairs.clone()))),
+        Some(m) if !m.pairs.is_empty() => {
+            w.with_key_value_metadata(Some(KeyValueMetadata::from_static(m.pairs.clone())))
+        }
         _ => w,
     }
 }
@@ -149,7 +154,9 @@ impl StreamWriter {
 /// Missing or malformed file.
 pub fn read_parquet(path: &Path) -> Result<DataFrame> {
     let f = File::open(path).map_err(|e| Error::io(path, e))?;
-    ParquetReader::new(f).finish().map_err(|e| Error::table(path, e))
+    ParquetReader::new(f)
+        .finish()
+        .map_err(|e| Error::table(path, e))
 }
 
 /// Read the key-value metadata of a Parquet file.

@@ -60,7 +60,10 @@ pub fn canonical_value(v: &toml::Value) -> String {
             a.iter().map(canonical_value).collect::<Vec<_>>().join(",")
         ),
         toml::Value::Table(t) => {
-            let mut kv: Vec<String> = t.iter().map(|(k, v)| format!("{k}={}", canonical_value(v))).collect();
+            let mut kv: Vec<String> = t
+                .iter()
+                .map(|(k, v)| format!("{k}={}", canonical_value(v)))
+                .collect();
             kv.sort();
             format!("{{{}}}", kv.join(","))
         }
@@ -91,7 +94,12 @@ fn expand_range(t: &toml::Table, topic: &str) -> Result<Vec<toml::Value>> {
     let round = match t.get("round") {
         None => false,
         Some(toml::Value::Boolean(b)) => *b,
-        Some(_) => return Err(Error::invalid(format!("{topic}.round"), "must be true or false")),
+        Some(_) => {
+            return Err(Error::invalid(
+                format!("{topic}.round"),
+                "must be true or false",
+            ))
+        }
     };
     let (kind, spec) = if let Some(v) = t.get("linspace") {
         ("linspace", v)
@@ -106,27 +114,50 @@ fn expand_range(t: &toml::Table, topic: &str) -> Result<Vec<toml::Value>> {
     };
     let arr = match spec {
         toml::Value::Array(a) if a.len() == 3 => a,
-        _ => return Err(Error::invalid(format!("{topic}.{kind}"), "must be [start, stop, count]")),
+        _ => {
+            return Err(Error::invalid(
+                format!("{topic}.{kind}"),
+                "must be [start, stop, count]",
+            ))
+        }
     };
     let a = num(&arr[0], topic)?;
     let b = num(&arr[1], topic)?;
     let n = match &arr[2] {
         toml::Value::Integer(n) if *n >= 1 => *n as usize,
-        _ => return Err(Error::invalid(format!("{topic}.{kind}"), "count must be an integer >= 1")),
+        _ => {
+            return Err(Error::invalid(
+                format!("{topic}.{kind}"),
+                "count must be an integer >= 1",
+            ))
+        }
     };
     if kind == "logspace" && (a <= 0.0 || b <= 0.0) {
-        return Err(Error::invalid(format!("{topic}.logspace"), "bounds must be positive"));
+        return Err(Error::invalid(
+            format!("{topic}.logspace"),
+            "bounds must be positive",
+        ));
     }
     let mut out = Vec::with_capacity(n);
     for q in 0..n {
-        let f = if n == 1 { 0.0 } else { q as f64 / (n - 1) as f64 };
+        let f = if n == 1 {
+            0.0
+        } else {
+            q as f64 / (n - 1) as f64
+        };
         let x = if kind == "linspace" {
             a + (b - a) * f
         } else {
             (a.ln() + (b.ln() - a.ln()) * f).exp()
         };
         // Clean the end points of rounding noise.
-        let x = if q == 0 { a } else if q + 1 == n { b } else { x };
+        let x = if q == 0 {
+            a
+        } else if q + 1 == n {
+            b
+        } else {
+            x
+        };
         out.push(if round {
             toml::Value::Integer(x.round() as i64)
         } else {
@@ -137,9 +168,18 @@ fn expand_range(t: &toml::Table, topic: &str) -> Result<Vec<toml::Value>> {
 }
 
 /// Flatten nested tables into (dotted key, list of values).
-fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, Vec<toml::Value>)>, topic: &str) -> Result<()> {
+fn flatten(
+    prefix: &str,
+    t: &toml::Table,
+    out: &mut Vec<(String, Vec<toml::Value>)>,
+    topic: &str,
+) -> Result<()> {
     for (k, v) in t {
-        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
         match v {
             toml::Value::Array(a) => out.push((key, a.clone())),
             toml::Value::Table(inner) if is_range(inner) => {
@@ -173,7 +213,10 @@ impl Grid {
             flatten("", g, &mut flat, "grid")?;
             for (k, vals) in flat {
                 if vals.is_empty() {
-                    return Err(Error::invalid(format!("grid.{k}"), "empty list: an axis needs at least one value"));
+                    return Err(Error::invalid(
+                        format!("grid.{k}"),
+                        "empty list: an axis needs at least one value",
+                    ));
                 }
                 axes.push(Axis {
                     keys: vec![k],
@@ -197,18 +240,27 @@ impl Grid {
                 }
                 let len = flat[0].1.len();
                 if len == 0 {
-                    return Err(Error::invalid(format!("{topic}.{}", flat[0].0), "empty list"));
+                    return Err(Error::invalid(
+                        format!("{topic}.{}", flat[0].0),
+                        "empty list",
+                    ));
                 }
                 for (k, v) in &flat {
                     if v.len() != len {
                         return Err(Error::invalid(
                             format!("{topic}.{k}"),
-                            format!("has {} values but {} has {len}; zipped axes move together", v.len(), flat[0].0),
+                            format!(
+                                "has {} values but {} has {len}; zipped axes move together",
+                                v.len(),
+                                flat[0].0
+                            ),
                         ));
                     }
                 }
                 let keys: Vec<String> = flat.iter().map(|(k, _)| k.clone()).collect();
-                let values = (0..len).map(|p| flat.iter().map(|(_, v)| v[p].clone()).collect()).collect();
+                let values = (0..len)
+                    .map(|p| flat.iter().map(|(_, v)| v[p].clone()).collect())
+                    .collect();
                 axes.push(Axis { keys, values });
             }
         }
@@ -216,7 +268,10 @@ impl Grid {
         for a in &axes {
             for k in &a.keys {
                 if !seen.insert(k.clone()) {
-                    return Err(Error::invalid(format!("grid.{k}"), "the key is on two axes"));
+                    return Err(Error::invalid(
+                        format!("grid.{k}"),
+                        "the key is on two axes",
+                    ));
                 }
             }
         }
@@ -225,7 +280,10 @@ impl Grid {
 
     /// All dotted keys, in column order.
     pub fn keys(&self) -> Vec<String> {
-        self.axes.iter().flat_map(|a| a.keys.iter().cloned()).collect()
+        self.axes
+            .iter()
+            .flat_map(|a| a.keys.iter().cloned())
+            .collect()
     }
 
     /// Number of cells.
@@ -275,19 +333,26 @@ mod tests {
         assert_eq!(g.keys(), vec!["control.gains.10", "init.N", "a.x", "a.y"]);
         assert_eq!(g.n_cells(), 12);
         let c = g.cell(0);
-        assert_eq!(c.canonical_key(), "a.x=1;a.y=\"p\";control.gains.10=1.0;init.N=10");
+        assert_eq!(
+            c.canonical_key(),
+            "a.x=1;a.y=\"p\";control.gains.10=1.0;init.N=10"
+        );
         let c = g.cell(11);
         assert_eq!(c.assignments[0].1, toml::Value::Float(2.0));
         assert_eq!(c.assignments[1].1, toml::Value::Integer(30));
         assert_eq!(c.assignments[3].1, toml::Value::String("q".into()));
         // Every cell distinct.
-        let keys: std::collections::BTreeSet<String> = (0..12).map(|i| g.cell(i).canonical_key()).collect();
+        let keys: std::collections::BTreeSet<String> =
+            (0..12).map(|i| g.cell(i).canonical_key()).collect();
         assert_eq!(keys.len(), 12);
     }
 
     #[test]
     fn ranges() {
-        let g = grid("[grid]\nx = { linspace = [0, 1, 5] }\ny = { logspace = [1, 100, 3], round = true }").unwrap();
+        let g = grid(
+            "[grid]\nx = { linspace = [0, 1, 5] }\ny = { logspace = [1, 100, 3], round = true }",
+        )
+        .unwrap();
         assert_eq!(g.axes[0].values.len(), 5);
         assert_eq!(g.axes[0].values[4][0], toml::Value::Float(1.0));
         assert_eq!(g.axes[1].values[1][0], toml::Value::Integer(10));
@@ -295,9 +360,18 @@ mod tests {
 
     #[test]
     fn bad_grids() {
-        assert!(grid("[grid]\nx = []").unwrap_err().to_string().contains("grid.x"));
-        assert!(grid("[[zip]]\na = [1,2]\nb = [1]").unwrap_err().to_string().contains("zip[0].b"));
-        assert!(grid("[grid]\nx = 3").unwrap_err().to_string().contains("grid.x"));
+        assert!(grid("[grid]\nx = []")
+            .unwrap_err()
+            .to_string()
+            .contains("grid.x"));
+        assert!(grid("[[zip]]\na = [1,2]\nb = [1]")
+            .unwrap_err()
+            .to_string()
+            .contains("zip[0].b"));
+        assert!(grid("[grid]\nx = 3")
+            .unwrap_err()
+            .to_string()
+            .contains("grid.x"));
     }
 
     #[test]

@@ -246,7 +246,9 @@ pub fn parse_table(text: &str, origin: &str) -> Result<toml::Table> {
 /// Parse a `--set` value: TOML if it parses, else a bare string.
 pub fn parse_value(raw: &str) -> toml::Value {
     match format!("v = {raw}").parse::<toml::Table>() {
-        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(raw.to_string())),
         Err(_) => toml::Value::String(raw.to_string()),
     }
 }
@@ -258,7 +260,10 @@ pub fn parse_value(raw: &str) -> toml::Value {
 pub fn set_dotted(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<()> {
     let parts: Vec<&str> = key.split('.').collect();
     if parts.iter().any(|p| p.is_empty()) {
-        return Err(Error::invalid(format!("--set {key}"), "empty segment in dotted key"));
+        return Err(Error::invalid(
+            format!("--set {key}"),
+            "empty segment in dotted key",
+        ));
     }
     let mut cur = table;
     for (q, p) in parts.iter().enumerate() {
