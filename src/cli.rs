@@ -306,6 +306,9 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                 None => m.k.clone(),
             };
             let traj = solve_replicator(&k, m.m, &y0, t_end, Tolerances::default())?;
+            if t_end / dt_out > 1e7 {
+                return Err(usage("--dt-out", "more than 10^7 output times"));
+            }
             let n = (t_end / dt_out + 1e-9).floor() as usize + 1;
             let rows = traj.sample(dt_out, n);
             write_ode(m.m, dt_out, n, &rows, format, out)?;

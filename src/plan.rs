@@ -19,6 +19,8 @@ use std::sync::Arc;
 pub const DEFAULT_T_END: f64 = 100.0;
 /// Default output spacing (reference clock), MODEL.md §8.
 pub const DEFAULT_DT_OUT: f64 = 0.1;
+/// Largest fleet: keeps every product of two counts within i64.
+pub const MAX_FLEET: i64 = 1_000_000_000;
 /// Default event budget per trial.
 pub const DEFAULT_MAX_EVENTS: u64 = 1_000_000_000;
 
@@ -221,13 +223,22 @@ pub fn initial_counts(spec: &Spec, model: &Model) -> Result<Vec<i64>> {
         if c.iter().sum::<i64>() < 1 {
             return Err(Error::invalid("init.counts", "the fleet is empty"));
         }
+        if c.iter().sum::<i64>() > MAX_FLEET {
+            return Err(Error::invalid(
+                "init.counts",
+                format!("a fleet of more than {MAX_FLEET} robots is not supported"),
+            ));
+        }
         return Ok(c.clone());
     }
     let n = init
         .n
         .ok_or_else(|| Error::invalid("init", "give `counts` or `N`"))?;
-    if n < 1 {
-        return Err(Error::invalid("init.N", format!("must be >= 1, got {n}")));
+    if !(1..=MAX_FLEET).contains(&n) {
+        return Err(Error::invalid(
+            "init.N",
+            format!("must be in 1..={MAX_FLEET}, got {n}"),
+        ));
     }
     let y = init.fractions.clone().unwrap_or_else(|| model.y0.clone());
     validate_simplex(&y, m, "init.fractions")?;

@@ -208,7 +208,7 @@ where
     h = h.min(t_end - t0);
     let mut t = t0;
     let mut last_fac_err = 1e-4_f64;
-    let max_steps = 10_000_000usize;
+    let max_steps = 2_000_000usize;
     while t < t_end {
         if sol.accepted + sol.rejected > max_steps {
             return Err(Error::Numerical {
