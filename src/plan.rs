@@ -111,6 +111,12 @@ impl CellPlan {
             }
         }
         let late_at = spec.late_from.unwrap_or(t_end / 2.0);
+        if !(late_at.is_finite() && (0.0..=t_end).contains(&late_at)) {
+            return Err(Error::invalid(
+                "late_from",
+                format!("must be in [0, t_end = {t_end}], got {late_at}"),
+            ));
+        }
         let late_from = t_grid.partition_point(|&t| t < late_at - 1e-12 * t_end);
         match (&spec.network, &spec.model) {
             (Some(_), Some(_)) => Err(Error::invalid(
@@ -266,6 +272,40 @@ pub fn counts_from_fractions(n: i64, y: &[f64]) -> Vec<i64> {
     c
 }
 
+/// Parse a table of matrix entries keyed "ij" or "i,j": each must be an edge,
+/// finite, and named once (two spellings of one entry are an error).
+fn entries(
+    map: &std::collections::BTreeMap<String, f64>,
+    m: usize,
+    edges: &[(usize, usize)],
+    topic: &str,
+) -> Result<Vec<(usize, usize, f64, String)>> {
+    let mut out: Vec<(usize, usize, f64, String)> = Vec::new();
+    for (key, &v) in map {
+        let (i, j) = parse_entry_key(key, m, topic)?;
+        if !edges.contains(&(i, j)) {
+            return Err(Error::invalid(
+                format!("{topic}.{key}"),
+                format!("({i},{j}) is not an edge of the task graph (K_ij = 0)"),
+            ));
+        }
+        if !v.is_finite() {
+            return Err(Error::invalid(
+                format!("{topic}.{key}"),
+                format!("must be finite, got {v}"),
+            ));
+        }
+        if let Some(prev) = out.iter().find(|e| (e.0, e.1) == (i, j)) {
+            return Err(Error::invalid(
+                format!("{topic}.{key}"),
+                format!("entry ({i},{j}) is also given as `{}`", prev.3),
+            ));
+        }
+        out.push((i, j, v, key.clone()));
+    }
+    Ok(out)
+}
+
 fn task_plan(
     spec: &Spec,
     model: Model,
@@ -281,105 +321,19 @@ fn task_plan(
     let ssa = spec.ssa.clone().unwrap_or_default();
     let mut notes = Vec::new();
     let edges = model.edges();
-    // Explicit per-pair rates.
-    let mut explicit = vec![f64::NAN; m * m];
-    if ssa.rates == RateMode::Explicit {
-        for (key, &c) in &ssa.pair_rates {
-            let (i, j) = parse_entry_key(key, m, "ssa.pair_rates")?;
-            if !edges.contains(&(i, j)) {
-                return Err(Error::invalid(
-                    format!("ssa.pair_rates.{key}"),
-                    format!("({i},{j}) is not an edge of the task graph (K_ij = 0)"),
-                ));
-            }
-            if !(c.is_finite() && c >= 0.0) {
-                return Err(Error::invalid(
-                    format!("ssa.pair_rates.{key}"),
-                    format!("rate {c} must be finite and non-negative"),
-                ));
-            }
-            explicit[i * m + j] = c;
-        }
-    } else if let Some(k) = ssa.pair_rates.keys().next() {
-        return Err(Error::invalid(
-            format!("ssa.pair_rates.{k}"),
-            "per-pair rates need ssa.rates = \"explicit\"",
-        ));
-    }
-    let control = spec.control.clone().filter(|c| c.enabled != Some(false));
-    // Time scale.
-    let s = match ssa.time_scale {
-        Some(s) if !(s.is_finite() && s > 0.0) => {
-            return Err(Error::invalid(
-                "ssa.time_scale",
-                format!("must be positive, got {s}"),
-            ))
-        }
-        Some(s) => s,
-        None if ssa.rates == RateMode::Explicit => {
-            let implied: Vec<f64> = edges
-                .iter()
-                .filter(|&&(i, j)| {
-                    explicit[i * m + j].is_finite()
-                        && control.as_ref().is_none_or(|c| {
-                            !c.gains
-                                .keys()
-                                .any(|k| parse_entry_key(k, m, "").ok() == Some((i, j)))
-                        })
-                })
-                .map(|&(i, j)| nf * explicit[i * m + j] / model.kij(i, j).abs())
-                .collect();
-            if implied.is_empty() {
-                1.0
-            } else {
-                let s0 = implied[0];
-                if implied.iter().any(|&v| (v - s0).abs() > 1e-6 * s0.abs()) {
-                    return Err(Error::invalid(
-                        "ssa.pair_rates",
-                        format!("the implied time scales N c_ij / |K_ij| differ ({implied:?}); set ssa.time_scale"),
-                    ));
-                }
-                notes.push(format!("implied time scale s = N c / |K| = {s0:.6}"));
-                s0
-            }
-        }
-        None => 1.0,
-    };
-    let pair_c = |i: usize, j: usize| -> Result<f64> {
-        if ssa.rates == RateMode::Explicit {
-            let c = explicit[i * m + j];
-            if c.is_nan() {
-                return Err(Error::invalid(
-                    format!("ssa.pair_rates.{i}{j}"),
-                    "missing: explicit rates need a per-pair value for every uncontrolled edge",
-                ));
-            }
-            Ok(c)
+    let entry_name = |i: usize, j: usize| {
+        if m <= 10 {
+            format!("{i}{j}")
         } else {
-            Ok(s * model.kij(i, j).abs() / nf)
+            format!("{i},{j}")
         }
     };
-    let floor: Floor = ssa.floor;
-    // The controller, shared by both networks.
-    let mut ctl = None;
+    // Gains (checked even when the controller is switched off).
     let mut controlled = vec![false; m * m];
     let mut g = vec![0.0; m * m];
-    if let Some(c) = &control {
-        if c.gains.is_empty() {
-            return Err(Error::invalid(
-                "control.gains",
-                "no gains: give at least one, keyed \"ij\", or set control.enabled = false",
-            ));
-        }
-        for (key, &v) in &c.gains {
-            let (i, j) = parse_entry_key(key, m, "control.gains")?;
-            if !edges.contains(&(i, j)) {
-                return Err(Error::invalid(
-                    format!("control.gains.{key}"),
-                    format!("({i},{j}) is not an edge of the task graph (K_ij = 0)"),
-                ));
-            }
-            if !(v.is_finite() && v >= 0.0) {
+    if let Some(c) = &spec.control {
+        for (i, j, v, key) in entries(&c.gains, m, &edges, "control.gains")? {
+            if v < 0.0 {
                 return Err(Error::invalid(
                     format!("control.gains.{key}"),
                     format!("gains are non-negative, got {v}"),
@@ -404,6 +358,99 @@ fn task_plan(
                     controlled[i * m + j] = true;
                 }
             }
+        }
+    }
+    let control = spec.control.clone().filter(|c| c.enabled != Some(false));
+    if control.is_none() {
+        controlled.iter_mut().for_each(|c| *c = false);
+    }
+    // Explicit per-pair rates, for the uncontrolled edges.
+    let mut explicit = vec![f64::NAN; m * m];
+    if ssa.rates == RateMode::Explicit {
+        for (i, j, c, key) in entries(&ssa.pair_rates, m, &edges, "ssa.pair_rates")? {
+            if c < 0.0 {
+                return Err(Error::invalid(
+                    format!("ssa.pair_rates.{key}"),
+                    format!("rate {c} must be non-negative"),
+                ));
+            }
+            if controlled[i * m + j] {
+                return Err(Error::invalid(
+                    format!("ssa.pair_rates.{key}"),
+                    "the edge is controlled: its rate comes from control.gains",
+                ));
+            }
+            explicit[i * m + j] = c;
+        }
+    } else if let Some(k) = ssa.pair_rates.keys().next() {
+        return Err(Error::invalid(
+            format!("ssa.pair_rates.{k}"),
+            "per-pair rates need ssa.rates = \"explicit\"",
+        ));
+    }
+    // Time scale.
+    let s = match ssa.time_scale {
+        Some(s) if !(s.is_finite() && s > 0.0) => {
+            return Err(Error::invalid(
+                "ssa.time_scale",
+                format!("must be positive, got {s}"),
+            ))
+        }
+        Some(s) => s,
+        None if ssa.rates == RateMode::Explicit => {
+            let implied: Vec<f64> = edges
+                .iter()
+                .filter(|&&(i, j)| explicit[i * m + j].is_finite())
+                .map(|&(i, j)| nf * explicit[i * m + j] / model.kij(i, j).abs())
+                .collect();
+            if implied.is_empty() {
+                1.0
+            } else {
+                let s0 = implied[0];
+                if implied.iter().any(|&v| (v - s0).abs() > 1e-6 * s0.abs()) {
+                    return Err(Error::invalid(
+                        "ssa.pair_rates",
+                        format!("the implied time scales N c_ij / |K_ij| differ ({implied:?}); set ssa.time_scale"),
+                    ));
+                }
+                notes.push(format!("implied time scale s = N c / |K| = {s0:.6}"));
+                s0
+            }
+        }
+        None => 1.0,
+    };
+    if spec.compare_clock == CompareClock::Simulation
+        && control.is_some()
+        && (s - 1.0).abs() > 1e-12
+    {
+        return Err(Error::invalid(
+            "compare_clock",
+            "\"simulation\" compares Y(tau) with Y*(tau), but the controller tracks Y*(s tau): with control, use the reference clock or ssa.time_scale = 1",
+        ));
+    }
+    let pair_c = |i: usize, j: usize| -> Result<f64> {
+        if ssa.rates == RateMode::Explicit {
+            let c = explicit[i * m + j];
+            if c.is_nan() {
+                return Err(Error::invalid(
+                    format!("ssa.pair_rates.{}", entry_name(i, j)),
+                    "missing: explicit rates need a per-pair value for every uncontrolled edge",
+                ));
+            }
+            Ok(c)
+        } else {
+            Ok(s * model.kij(i, j).abs() / nf)
+        }
+    };
+    let floor: Floor = ssa.floor;
+    // The controller, shared by both networks.
+    let mut ctl = None;
+    if let Some(c) = &control {
+        if c.gains.is_empty() {
+            return Err(Error::invalid(
+                "control.gains",
+                "no gains: give at least one, keyed \"ij\", or set control.enabled = false",
+            ));
         }
         let lambda = model.lipschitz_bound();
         let h = c.lookahead.unwrap_or(0.02 / (s * lambda));

@@ -110,7 +110,8 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
                 format!("{} holds parts of a different sweep (spec, overrides, seed, replicates, shard count or build differ); choose another --out", out.display()),
             ));
         }
-        if !opts.resume {
+        // Shards of one sweep share the folder: each may start without --resume.
+        if !opts.resume && sn == 1 {
             return Err(Error::invalid(
                 "--out",
                 format!(

@@ -214,6 +214,13 @@ fn bad_specs_are_named_and_leave_nothing() {
         ("unknown_species", "[network]\nspecies = [\"X\"]\n[[network.reaction]]\nreactants = { Y = 1 }\nrate = 1.0\n".into(), "unknown species `Y`"),
         ("order4", "[network]\nspecies = [\"X\"]\n[[network.reaction]]\nreactants = { X = 4 }\nrate = 1.0\n".into(), "order 4"),
         ("no_species", "[network]\nspecies = []\n".into(), "no species"),
+        ("dup_tasks", SMALL.replace("preset = \"example1\"", "preset = \"example1\"\ntasks = [\"a\", \"a\", \"b\"]"), "distinct"),
+        ("sweep_key_axis", SMALL.replace("[grid]", "[grid]\nseed = [1, 2]"), "grid.seed"),
+        ("two_spellings", SMALL.replace("\"10\" = 0.03", "\"10\" = 0.03, \"1,0\" = 0.02"), "also given"),
+        ("repeated_value", SMALL.replace("[\"extrande\", \"frozen\"]", "[\"extrande\", \"extrande\"]"), "appears twice"),
+        ("rate_on_controlled", SMALL.replace("[control]", "[ssa]\nrates = \"explicit\"\npair_rates = { \"10\" = 0.1 }\n[control]"), "controlled"),
+        ("clock", SMALL.replace("[control]", "compare_clock = \"simulation\"\n[control]").replace("[model]", "compare_clock = \"simulation\"\n[model]").replace("compare_clock = \"simulation\"\n[control]", "[ssa]\ntime_scale = 0.5\n[control]"), "compare_clock"),
+        ("late", SMALL.replace("seed = 5", "seed = 5\nlate_from = 99.0"), "late_from"),
     ];
     for (name, text, needle) in cases {
         let spec = write(dir.path(), &format!("{name}.toml"), &text);

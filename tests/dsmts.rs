@@ -493,7 +493,11 @@ fn load_case(id: &'static str) -> Case {
     let mod_path = dir.join(format!("{stem}.mod"));
     let text = std::fs::read_to_string(&mod_path)
         .unwrap_or_else(|e| panic!("cannot read DSMTS model {}: {e}", mod_path.display()));
-    let spec = parse_mod(&text, &mod_path.display().to_string());
+    let mut spec = parse_mod(&text, &mod_path.display().to_string());
+    if let Ok(v) = std::env::var("TMP_SCALE") {
+        let (r, f) = v.split_once(':').unwrap();
+        spec.reaction[r.parse::<usize>().unwrap()].rate *= f.parse::<f64>().unwrap();
+    }
     let network = Network::from_spec(&spec)
         .unwrap_or_else(|e| panic!("{stem}: the engine rejects the parsed spec {spec:?}: {e}"));
     let mean = read_csv(&dir.join(format!("{stem}-mean.csv")));

@@ -189,6 +189,14 @@ impl Model {
                 format!("{} names for {m} tasks", tasks.len()),
             ));
         }
+        for (a, name) in tasks.iter().enumerate() {
+            if name.is_empty() || tasks[..a].contains(name) {
+                return Err(Error::invalid(
+                    "model.tasks",
+                    format!("task names must be distinct and non-empty; `{name}` is not"),
+                ));
+            }
+        }
         let model = Model {
             m,
             k,

@@ -26,13 +26,14 @@ pub fn enum_column(name: &str, values: Vec<&str>, categories: &[&str]) -> Result
     Ok(s.into_column())
 }
 
-/// The temporary sibling of a final path.
+/// The temporary sibling of a final path (unique per process, so concurrent
+/// shards never share one).
 pub fn tmp_path(path: &Path) -> PathBuf {
     let mut name = path
         .file_name()
         .map(|n| n.to_os_string())
         .unwrap_or_default();
-    name.push(".tmp");
+    name.push(format!(".{}.tmp", std::process::id()));
     path.with_file_name(name)
 }
 

@@ -1,6 +1,8 @@
 //! Grid expansion: `[grid]` axes (lists or ranges) and `[[zip]]` groups whose
-//! keys move together, expanded as a cartesian product in file order (the
-//! first axis varies slowest). Each cell is a list of (dotted key, value)
+//! keys move together, expanded as a cartesian product: the `[grid]` axes in
+//! the order of the TOML table (unquoted dotted keys are grouped under their
+//! first segment, as TOML nests them), then the `[[zip]]` groups in order; the
+//! first axis varies slowest. Each cell is a list of (dotted key, value)
 //! assignments; its canonical key (sorted assignments) feeds the seeds.
 
 use crate::error::{Error, Result};
@@ -71,8 +73,13 @@ pub fn canonical_value(v: &toml::Value) -> String {
 }
 
 fn is_range(t: &toml::Table) -> bool {
-    t.contains_key("linspace") || t.contains_key("logspace") || t.contains_key("values")
+    ["linspace", "logspace", "values", "round"]
+        .iter()
+        .any(|k| t.contains_key(*k))
 }
+
+/// Keys that apply to the whole sweep and cannot vary between cells.
+const SWEEP_KEYS: [&str; 5] = ["name", "description", "engine", "replicates", "seed"];
 
 fn num(v: &toml::Value, topic: &str) -> Result<f64> {
     match v {
@@ -90,6 +97,22 @@ fn expand_range(t: &toml::Table, topic: &str) -> Result<Vec<toml::Value>> {
                 "unknown key in a range; use linspace = [a, b, n], logspace = [a, b, n], values = [...], round = true",
             ));
         }
+    }
+    let kinds = ["linspace", "logspace", "values"]
+        .iter()
+        .filter(|k| t.contains_key(**k))
+        .count();
+    if kinds != 1 {
+        return Err(Error::invalid(
+            topic,
+            "a range table needs exactly one of linspace = [a, b, n], logspace = [a, b, n], values = [...]",
+        ));
+    }
+    if t.contains_key("values") && t.contains_key("round") {
+        return Err(Error::invalid(
+            format!("{topic}.round"),
+            "round applies to linspace and logspace only",
+        ));
     }
     let round = match t.get("round") {
         None => false,
@@ -148,7 +171,9 @@ fn expand_range(t: &toml::Table, topic: &str) -> Result<Vec<toml::Value>> {
         let x = if kind == "linspace" {
             a + (b - a) * f
         } else {
-            (a.ln() + (b.ln() - a.ln()) * f).exp()
+            // Strip the last-bit noise of exp/ln (10^0 must be 1, not 1.0000000000000004).
+            let x = (a.ln() + (b.ln() - a.ln()) * f).exp();
+            format!("{x:.13e}").parse().unwrap_or(x)
         };
         // Clean the end points of rounding noise.
         let x = if q == 0 {
@@ -271,6 +296,26 @@ impl Grid {
                     return Err(Error::invalid(
                         format!("grid.{k}"),
                         "the key is on two axes",
+                    ));
+                }
+                let root = k.split('.').next().unwrap_or_default();
+                if SWEEP_KEYS.contains(&root) || root == "grid" || root == "zip" {
+                    return Err(Error::invalid(
+                        format!("grid.{k}"),
+                        "applies to the whole sweep and cannot be a grid axis (run one sweep per value)",
+                    ));
+                }
+            }
+            let texts: Vec<String> = a
+                .values
+                .iter()
+                .map(|v| v.iter().map(canonical_value).collect::<Vec<_>>().join(","))
+                .collect();
+            for (q, t) in texts.iter().enumerate() {
+                if texts[..q].contains(t) {
+                    return Err(Error::invalid(
+                        format!("grid.{}", a.keys.join("+")),
+                        format!("the value {t} appears twice: two cells would be identical"),
                     ));
                 }
             }

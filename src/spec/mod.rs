@@ -1,5 +1,5 @@
-//! The spec file: one TOML format for `simulate`, `sweep`, `baseline` and the
-//! model commands. Raw text -> TOML table -> `--set` overrides -> grid of cells
+//! The spec file: one TOML format for `simulate`, `sweep` and the model
+//! commands. Raw text -> TOML table -> `--set` overrides -> grid of cells
 //! -> one typed, validated [`CellConfig`] per cell.
 //!
 //! Every table denies unknown keys; errors carry the file and the dotted key.
@@ -264,6 +264,12 @@ pub fn set_dotted(table: &mut toml::Table, key: &str, value: toml::Value) -> Res
             format!("--set {key}"),
             "empty segment in dotted key",
         ));
+    }
+    // `--set grid.init.N=...` replaces a quoted `"init.N"` axis of the file.
+    if parts.len() > 1 && parts[0] == "grid" {
+        if let Some(toml::Value::Table(g)) = table.get_mut("grid") {
+            g.remove(&parts[1..].join("."));
+        }
     }
     let mut cur = table;
     for (q, p) in parts.iter().enumerate() {
