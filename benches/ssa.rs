@@ -175,6 +175,8 @@ struct Tally {
     events: u64,
     blocked: u64,
     thinned: u64,
+    /// Sum over trials of steps^2 (for the standard error of the mean).
+    steps_sq: f64,
 }
 
 impl Tally {
@@ -182,6 +184,18 @@ impl Tally {
     fn steps(&self) -> u64 {
         self.events + self.blocked
     }
+}
+
+/// Mean and standard error from a count, a sum and a sum of squares.
+fn mean_se(n: u64, sum: u64, sum_sq: f64) -> (f64, f64) {
+    let n = n as f64;
+    let mean = sum as f64 / n;
+    let var = if n > 1.0 {
+        ((sum_sq - n * mean * mean) / (n - 1.0)).max(0.0)
+    } else {
+        0.0
+    };
+    (mean, (var / n).sqrt())
 }
 
 /// One batch of our trials.
@@ -194,6 +208,7 @@ fn run_ours(plan: &CellPlan, seeds: &[u64], scratch: &mut Scratch) -> Tally {
         t.events += o.events;
         t.blocked += o.blocked_events;
         t.thinned += o.thinned;
+        t.steps_sq += ((o.events + o.blocked_events) as f64).powi(2);
     }
     t
 }
@@ -263,9 +278,10 @@ impl Rebop {
         sum
     }
 
-    /// The counting twin over the same seeds: (events, checksum).
-    fn count(&self, seeds: &[u64], tau_end: f64) -> (u64, i64) {
-        let (mut events, mut sum) = (0u64, 0i64);
+    /// The counting twin over the same seeds: (events, sum of squared
+    /// events per trial, checksum).
+    fn count(&self, seeds: &[u64], tau_end: f64) -> (u64, f64, i64) {
+        let (mut events, mut sq, mut sum) = (0u64, 0f64, 0i64);
         match self {
             Rebop::Ex1(_, init) => {
                 for &s in seeds {
@@ -273,6 +289,7 @@ impl Rebop {
                     p.seed(s);
                     p.advance_until(tau_end);
                     events += p.E as u64;
+                    sq += (p.E as f64).powi(2);
                     sum += (p.Y0 + 3 * p.Y1) as i64;
                 }
             }
@@ -282,11 +299,12 @@ impl Rebop {
                     p.seed(s);
                     p.advance_until(tau_end);
                     events += p.E as u64;
+                    sq += (p.E as f64).powi(2);
                     sum += (p.Y0 + 3 * p.Y1 + 7 * p.Y2) as i64;
                 }
             }
         }
-        (events, sum)
+        (events, sq, sum)
     }
 }
 
@@ -412,7 +430,7 @@ fn criterion_benches(c: &mut Criterion, pairs: &[Pair], ctl: &[(String, CellPlan
         bench_ours(&mut group, "ensemble_reject", &p.reject, &seeds);
         bench_ours(&mut group, "ensemble_off", &p.off, &seeds);
         let tau_end = p.off.tau_end;
-        let (events, check) = p.rebop.count(&seeds, tau_end);
+        let (events, _, check) = p.rebop.count(&seeds, tau_end);
         assert_eq!(
             check,
             p.rebop.run(&seeds, tau_end),
@@ -439,18 +457,17 @@ fn criterion_benches(c: &mut Criterion, pairs: &[Pair], ctl: &[(String, CellPlan
 }
 
 /// Plain timing of ours (`floor = "off"`) against rebop, interleaved, best of
-/// `rounds`; prints the ratio of events per second.
-fn ratios(pairs: &[Pair], rounds: usize, shrink: usize) {
+/// `rounds`; prints the ratio of events per second. `scale` multiplies the
+/// batches (`SSA_BENCH_RATIO_SCALE`, default 1; `--test` runs 1/20 of them).
+fn ratios(pairs: &[Pair], rounds: usize, scale: f64) {
     println!("\nensemble (floor = \"off\") vs rebop define_system!, best of {rounds} interleaved rounds:");
     for p in pairs {
-        let seeds = seeds(
-            (p.ratio_batch / shrink).max(1),
-            &format!("ratio {}", p.label),
-        );
+        let n = ((p.ratio_batch as f64 * scale).round() as usize).max(1);
+        let seeds = seeds(n, &format!("ratio {}", p.label));
         let tau_end = p.off.tau_end;
         let mut scratch = Scratch::default();
         let ours = run_ours(&p.off, &seeds, &mut scratch);
-        let (theirs, _) = p.rebop.count(&seeds, tau_end);
+        let (theirs, theirs_sq, _) = p.rebop.count(&seeds, tau_end);
         let (mut t_ours, mut t_theirs) = (f64::INFINITY, f64::INFINITY);
         for _ in 0..rounds {
             let t0 = Instant::now();
@@ -462,17 +479,13 @@ fn ratios(pairs: &[Pair], rounds: usize, shrink: usize) {
         }
         let eps_ours = ours.steps() as f64 / t_ours;
         let eps_theirs = theirs as f64 / t_theirs;
-        let n = seeds.len() as f64;
+        let (m_ours, se_ours) = mean_se(ours.trials, ours.steps(), ours.steps_sq);
+        let (m_theirs, se_theirs) = mean_se(seeds.len() as u64, theirs, theirs_sq);
         println!(
-            "  {}: {} trials; ensemble {:.1} events/trial, {:.3e} events/s ({:.3} s); rebop {:.1} events/trial, {:.3e} events/s ({:.3} s)",
+            "  {}: {} trials; ensemble {m_ours:.1} +- {se_ours:.1} events/trial, {eps_ours:.3e} events/s ({t_ours:.3} s); \
+             rebop {m_theirs:.1} +- {se_theirs:.1} events/trial, {eps_theirs:.3e} events/s ({t_theirs:.3} s)",
             p.label,
             seeds.len(),
-            ours.steps() as f64 / n,
-            eps_ours,
-            t_ours,
-            theirs as f64 / n,
-            eps_theirs,
-            t_theirs,
         );
         println!(
             "ratio ensemble/rebop {}: {:.2}",
@@ -493,10 +506,15 @@ fn main() {
     let mut c = Criterion::default().configure_from_args();
     criterion_benches(&mut c, &pairs, &ctl);
     if !listing {
+        let scale: f64 = std::env::var("SSA_BENCH_RATIO_SCALE")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .filter(|v: &f64| *v > 0.0)
+            .unwrap_or(1.0);
         if quick {
-            ratios(&pairs, 1, 20);
+            ratios(&pairs, 1, scale / 20.0);
         } else {
-            ratios(&pairs, 3, 1);
+            ratios(&pairs, 5, scale);
         }
         println!("total bench time {:.1} s", start.elapsed().as_secs_f64());
     }

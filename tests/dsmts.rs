@@ -15,9 +15,34 @@
 //! statistics are
 //!   `Z_t = sqrt(n) (mean_t - mu_t) / sigma_t` and
 //!   `Y_t = sqrt(n / 2) (S_t^2 / sigma_t^2 - 1)`.
-//! A case passes with at most [`MAX_Z3`] points with `|Z_t| > 3`, at most
-//! [`MAX_Y5`] with `|Y_t| > 5`, none with `|Z_t| > 5`, and every point with
-//! `sigma_t = 0` (t = 0, boundary species) reproduced exactly by every run.
+//! Every point with `sigma_t = 0` (t = 0, boundary species) must be
+//! reproduced exactly by every run.
+//!
+//! The pass rule, per case (all counts are printed in a table):
+//! - no `|Z_t| > 5` anywhere ([`Z_HARD`]);
+//! - at most [`MAX_Z3`] *excursions* of `|Z_t| > 3`, where an excursion is a
+//!   stretch of times in which the largest `|Z_t|` over the species exceeds 3
+//!   and has not yet fallen back below 2. The time course of one run is
+//!   strongly autocorrelated (and P, P2 in 003-0x are exactly dependent), so
+//!   one chance fluctuation of the ensemble mean shows as a cluster of
+//!   neighbouring outliers: counting *points*, as a 0.0027-per-point
+//!   independence argument would, failed a correct engine in 10 of 30 suite
+//!   runs at n = 10,000 (e.g. 18 points |Z| > 3 in one run of 001-04 at
+//!   n = 2000); counting excursions failed none of 360 case runs;
+//! - the variance test uses `Ya_t = Y_t / sqrt((k_t - 1) / 2)`, with `k_t`
+//!   the sample kurtosis: `Y_t` has null sd `sqrt((k_t - 1) / 2)`, which is 1
+//!   only for normal data. In 001-03 (`Lambda = 1, Mu = 1.1`, mostly extinct
+//!   by t = 50) the kurtosis reaches ~170, the raw `|Y_t|` reached 15 for a
+//!   correct engine and the raw rule failed half of 30 runs; `|Ya_t|` stayed
+//!   below 4 in all of them. Pass: no `|Ya_t| > 7` ([`YA_HARD`]) and at most
+//!   [`MAX_Y5`] excursions of `|Ya_t| > 5` (ending below 3).
+//!
+//! Sensitivity at n = 10,000 (three seeds each): a 1% error in either rate
+//! constant of 001-01 or 002-02, or in k1 of 003-01/003-02, gives max `|Z_t|`
+//! 5 to 16 (a failure); a 2% error in Lambda or Mu gives 20 to 32. The
+//! dissociation constant k2 of 003-0x is weakly identified: 1% gives 2 to 5,
+//! a 2% decrease 4.7 to 9.4. A missing combinatorial factor 1/2 in
+//! `2P -> P2` gives `|Z_t|` ~ 300.
 //!
 //! `dsmts_fast_subset` runs in a plain `cargo test`; the suite's recommended
 //! 10,000 runs per case are in the ignored `dsmts_full_10000_runs`:
@@ -44,12 +69,14 @@ const CASES: [&str; 14] = [
 /// End of the time courses (the CSVs hold t = 0, 1, ..., T_END).
 const T_END: usize = 50;
 
-/// Allowed points with `|Z_t| > 3` per case (expected ~0.0027 per point).
+/// Allowed excursions of `|Z_t| > 3` per case.
 const MAX_Z3: usize = 2;
-/// Allowed points with `|Y_t| > 5` per case.
-const MAX_Y5: usize = 2;
 /// No point may have `|Z_t|` above this.
 const Z_HARD: f64 = 5.0;
+/// Allowed excursions of `|Ya_t| > 5` per case.
+const MAX_Y5: usize = 2;
+/// No point may have `|Ya_t|` above this.
+const YA_HARD: f64 = 7.0;
 
 /// Master seeds (fixed; the two tests use independent streams).
 const FAST_MASTER: u64 = 0x0D53_7500_0000_0001;
@@ -493,11 +520,7 @@ fn load_case(id: &'static str) -> Case {
     let mod_path = dir.join(format!("{stem}.mod"));
     let text = std::fs::read_to_string(&mod_path)
         .unwrap_or_else(|e| panic!("cannot read DSMTS model {}: {e}", mod_path.display()));
-    let mut spec = parse_mod(&text, &mod_path.display().to_string());
-    if let Ok(v) = std::env::var("TMP_SCALE") {
-        let (r, f) = v.split_once(':').unwrap();
-        spec.reaction[r.parse::<usize>().unwrap()].rate *= f.parse::<f64>().unwrap();
-    }
+    let spec = parse_mod(&text, &mod_path.display().to_string());
     let network = Network::from_spec(&spec)
         .unwrap_or_else(|e| panic!("{stem}: the engine rejects the parsed spec {spec:?}: {e}"));
     let mean = read_csv(&dir.join(format!("{stem}-mean.csv")));
@@ -677,8 +700,7 @@ fn run_case(id: &'static str, master: u64, n: u64) -> Report {
     for (name, mu_col) in &case.mean {
         let q = case.network.species.iter().position(|s| s == name).unwrap();
         let mut points = Vec::new();
-        for t in 0..=T_END {
-            let (mu, sigma) = (mu_col[t], case.sd[name][t]);
+        for (t, (&mu, &sigma)) in mu_col.iter().zip(&case.sd[name]).enumerate() {
             let c = t * ns + q;
             let [s1, s2, s3, s4] = sums.s[c];
             let a = s1 as f64 / nf;
@@ -770,26 +792,27 @@ fn run_case(id: &'static str, master: u64, n: u64) -> Report {
 }
 
 impl Report {
-    fn passes(&self, check_y: bool) -> bool {
+    fn passes(&self) -> bool {
         self.exact_fail == 0
             && self.z_max <= Z_HARD
             && self.z3_exc <= MAX_Z3
-            && (!check_y || self.ya5_exc <= MAX_Y5)
+            && self.ya_max <= YA_HARD
+            && self.ya5_exc <= MAX_Y5
     }
 }
 
 /// Run the cases, print a table, and fail with every outlier if any case fails.
-fn run_suite(plan: &[(&'static str, u64)], master: u64, check_y: bool) {
+fn run_suite(plan: &[(&'static str, u64)], master: u64) {
     let reports: Vec<Report> = plan
         .iter()
         .map(|&(id, n)| run_case(id, master, n))
         .collect();
     let mut table = format!(
-        "DSMTS, master seed {master:#x}. Pass: no |Z| > {Z_HARD}, at most {MAX_Z3} excursions of |Z| > 3, {}\
-         every sigma = 0 point exact.\n\
-         Columns: points with |stat| > 3 or 5 / excursions; Ya = Y / sqrt((kurtosis - 1) / 2).\n\
-         case      runs points    |Z|>3    |Y|>5   |Ya|>5  max|Z|  max|Y| max|Ya| max kurt  seconds  verdict\n",
-        if check_y { format!("at most {MAX_Y5} excursions of |Ya| > 5, ") } else { "Y not checked, ".into() }
+        "DSMTS, master seed {master:#x}. Pass: every sigma = 0 point exact, \
+         no |Z| > {Z_HARD}, at most {MAX_Z3} excursions of |Z| > 3, \
+         no |Ya| > {YA_HARD}, at most {MAX_Y5} excursions of |Ya| > 5.\n\
+         Counts are points/excursions; Ya = Y / sqrt((kurtosis - 1) / 2); raw Y is not judged.\n\
+         case      runs points    |Z|>3    |Y|>5   |Ya|>5  max|Z|  max|Y| max|Ya| max kurt  seconds  verdict\n"
     );
     for r in &reports {
         let _ = writeln!(
@@ -809,11 +832,11 @@ fn run_suite(plan: &[(&'static str, u64)], master: u64, check_y: bool) {
             r.ya_max,
             r.kurtosis_max,
             r.seconds,
-            if r.passes(check_y) { "ok" } else { "FAIL" }
+            if r.passes() { "ok" } else { "FAIL" }
         );
     }
     eprintln!("{table}");
-    let failed: Vec<&Report> = reports.iter().filter(|r| !r.passes(check_y)).collect();
+    let failed: Vec<&Report> = reports.iter().filter(|r| !r.passes()).collect();
     assert!(
         failed.is_empty(),
         "DSMTS cases failed: {}\n{table}\n{}",
@@ -878,28 +901,26 @@ fn dsmts_parser_rejects_non_mass_action() {
     parse_mod(text, "bad.mod");
 }
 
-/// Every case with 2,000 runs, in a plain `cargo test`, both Z and Y.
+/// Runs per case in `dsmts_fast_subset`.
 ///
-/// Runtime (dev profile): 001-05 (X(0) = 10,000, ~1e5 events per run) and
-/// 002-04 (Alpha = 1000, X up to ~10,000, ~1e5 events per run) dominate;
-/// they run 500 times here, which still tests them at the same thresholds
-/// (the statistics are normalised by sqrt(n)). All others run 2,000 times.
+/// 001-05 (X(0) = 10,000) and 002-04 (Alpha = 1000, X rising to ~10,000)
+/// take ~1e5 events per run, ~2 ms per run in the dev profile: at 2,000 runs
+/// they alone would take ~7 s of the test, so they run 500 times (the same
+/// thresholds apply, since Z and Y are normalised by sqrt(n)); the others,
+/// at most ~3e3 events per run, run 2,000 times (~1 s for all twelve).
+fn fast_runs(id: &str) -> u64 {
+    if matches!(id, "001-05" | "002-04") {
+        500
+    } else {
+        2000
+    }
+}
+
+/// Every case, Z and Y, in a plain `cargo test` (a few seconds).
 #[test]
 fn dsmts_fast_subset() {
-    let plan: Vec<(&'static str, u64)> = CASES
-        .iter()
-        .map(|&id| {
-            (
-                id,
-                if matches!(id, "001-05" | "002-04") {
-                    500
-                } else {
-                    2000
-                },
-            )
-        })
-        .collect();
-    run_suite(&plan, FAST_MASTER, true);
+    let plan: Vec<(&'static str, u64)> = CASES.iter().map(|&id| (id, fast_runs(id))).collect();
+    run_suite(&plan, FAST_MASTER);
 }
 
 /// The suite's recommended 10,000 runs per case, Z and Y:
@@ -908,19 +929,5 @@ fn dsmts_fast_subset() {
 #[ignore = "slow: 10,000 runs per case; run with --release -- --ignored"]
 fn dsmts_full_10000_runs() {
     let plan: Vec<(&'static str, u64)> = CASES.iter().map(|&id| (id, 10_000)).collect();
-    run_suite(&plan, FULL_MASTER, true);
-}
-
-#[test]
-#[ignore]
-fn tmp_probe() {
-    let n: u64 = std::env::var("N").unwrap().parse().unwrap();
-    let seeds: u64 = std::env::var("SEEDS").unwrap().parse().unwrap();
-    for c in std::env::var("CASE").unwrap().split(',') {
-        let id: &'static str = Box::leak(c.to_string().into_boxed_str());
-        for seed in 0..seeds {
-            let r = run_case(id, 1000 + seed, n);
-            eprintln!("PROBE {id} {seed} {n} z3 {} {} {:.3} y5 {} {} {:.3} ya5 {} {} {:.3} k {:.1} ex {} {:.2}s", r.z3, r.z3_exc, r.z_max, r.y5, r.y5_exc, r.y_max, r.ya5, r.ya5_exc, r.ya_max, r.kurtosis_max, r.exact_fail, r.seconds);
-        }
-    }
+    run_suite(&plan, FULL_MASTER);
 }

@@ -279,11 +279,11 @@ impl TaskSsa {
             }
         };
         let mut acc = 0.0;
-        for j in 0..m {
+        for (j, &nj) in n.iter().enumerate().take(m) {
             let w = if distinct {
-                n[j] - (j == i) as i64 - (j == l) as i64
+                nj - (j == i) as i64 - (j == l) as i64
             } else {
-                n[j]
+                nj
             };
             if w <= 0 {
                 continue;
