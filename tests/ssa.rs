@@ -230,7 +230,7 @@ fn counts_stay_non_negative_and_n_is_conserved() {
                     20,
                     "{sets:?}: N not conserved {row:?}"
                 );
-                if row.iter().any(|&c| c == 0) {
+                if row.contains(&0) {
                     floor_violations += 1;
                 }
             }
