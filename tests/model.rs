@@ -1,5 +1,6 @@
 //! Foundation: the replicator ODE and the equilibrium analysis against closed
 //! forms (MODEL.md §2-3).
+#![allow(clippy::needless_range_loop)]
 
 use ensemble::model::analysis::analyze;
 use ensemble::model::ode::{solve_replicator, Tolerances};
