@@ -50,3 +50,18 @@ memory:
 # Install the binary into ~/.cargo/bin.
 install:
     cargo install --locked --path .
+
+# Store a shipped sweep's tables as a committed baseline: `just baseline smoke`.
+baseline NAME:
+    cargo run --release -- baseline sweeps/{{NAME}}.toml --name {{NAME}} --force
+
+# The statistical gate: reseeded smoke sweep against its baseline, then the exact rerun.
+check:
+    cargo run --release -- sweep sweeps/smoke.toml --seed 20261213 --out target/check/smoke-reseeded --quiet
+    cargo run --release -- check --baseline results/baselines/smoke --candidate target/check/smoke-reseeded
+    cargo run --release -- sweep sweeps/smoke.toml --out target/check/smoke-same --quiet
+    cargo run --release -- check --baseline results/baselines/smoke --candidate target/check/smoke-same --exact
+
+# False alarms of the gate: 100 reseeded smoke candidates at alpha = 0.01.
+false-alarms:
+    cargo test --release --test check -- --ignored --nocapture

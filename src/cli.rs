@@ -73,6 +73,60 @@ enum Command {
         #[arg(long)]
         shard: Option<String>,
     },
+    /// Regression check: does a candidate sweep differ from a baseline?
+    ///
+    /// Per cell and metric, Welch's t test on the means (and Fisher's exact
+    /// test on extinction counts, optionally KS on the rmse distribution), with
+    /// Holm-Bonferroni over all tests. Exit 1 on a regression.
+    Check {
+        /// The baseline's folder (e.g. results/baselines/NAME/).
+        #[arg(long)]
+        baseline: PathBuf,
+        /// The candidate sweep's folder.
+        #[arg(long)]
+        candidate: PathBuf,
+        /// Family-wise error rate.
+        #[arg(long, default_value_t = 0.01)]
+        alpha: f64,
+        /// Metrics to test (columns of trials.parquet), comma-separated.
+        #[arg(long, value_delimiter = ',')]
+        metrics: Vec<String>,
+        /// Also test the rmse distribution with Kolmogorov-Smirnov.
+        #[arg(long)]
+        ks: bool,
+        /// Require identical tables instead (same seeds, same code).
+        #[arg(long)]
+        exact: bool,
+    },
+    /// Run a spec and store its tables as a baseline under results/baselines/NAME/.
+    Baseline {
+        /// The spec file (TOML).
+        spec: PathBuf,
+        /// Baseline name.
+        #[arg(long)]
+        name: String,
+        /// Folder of baselines.
+        #[arg(long, default_value = "results/baselines")]
+        dir: PathBuf,
+        /// Replace an existing baseline of that name.
+        #[arg(long)]
+        force: bool,
+        /// Replicates per cell (overrides the spec).
+        #[arg(long)]
+        replicates: Option<u64>,
+        /// Master seed (overrides the spec).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Override a key (TOML value).
+        #[arg(long = "set", value_name = "KEY=VALUE", allow_hyphen_values = true)]
+        sets: Vec<String>,
+        /// Also store timeseries.parquet.
+        #[arg(long)]
+        timeseries: bool,
+        /// Worker threads (0 = all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+    },
     /// Join the parts of a sharded sweep into its final tables.
     Merge {
         /// The sweep's output folder.
@@ -386,6 +440,95 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             }
             finish(&report)
         }
+        Command::Check {
+            baseline,
+            candidate,
+            alpha,
+            metrics,
+            ks,
+            exact,
+        } => {
+            if exact {
+                let diffs = ensemble::check::compare_exact(&baseline, &candidate)?;
+                if diffs.is_empty() {
+                    println!(
+                        "exact: the tables of {} and {} are identical (timing columns aside)",
+                        candidate.display(),
+                        baseline.display()
+                    );
+                    return Ok(exit::OK);
+                }
+                println!("exact: the tables differ:");
+                for d in &diffs {
+                    println!("  {d}");
+                }
+                return Ok(exit::TRIALS_FAILED);
+            }
+            if !(alpha > 0.0 && alpha < 1.0) {
+                return Err(usage("--alpha", format!("must be in (0, 1), got {alpha}")));
+            }
+            let report = ensemble::check::compare(
+                &baseline,
+                &candidate,
+                &ensemble::check::CheckOptions { alpha, metrics, ks },
+            )?;
+            print_check(&report);
+            Ok(if report.regressions().next().is_some() {
+                exit::TRIALS_FAILED
+            } else {
+                exit::OK
+            })
+        }
+        Command::Baseline {
+            spec,
+            name,
+            dir,
+            force,
+            replicates,
+            seed,
+            sets,
+            timeseries,
+            threads,
+        } => {
+            if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+                return Err(usage("--name", format!("`{name}` cannot be a folder name")));
+            }
+            let run = RunArgs {
+                spec,
+                out: None,
+                replicates,
+                seed,
+                threads,
+                sets,
+                resume: false,
+                quiet: true,
+            };
+            let (sw, mut opts) = resolve_run(&run, timeseries, None)?;
+            let dest = dir.join(&name);
+            if dest.exists() && !force {
+                return Err(usage(
+                    "--name",
+                    format!("{} exists; pass --force to replace it", dest.display()),
+                ));
+            }
+            let staging = dir.join(format!(".{name}.new"));
+            if staging.exists() {
+                std::fs::remove_dir_all(&staging).map_err(|e| Error::io(&staging, e))?;
+            }
+            opts.out = staging.clone();
+            let report = runner::run(&sw, &opts)?;
+            if dest.exists() {
+                std::fs::remove_dir_all(&dest).map_err(|e| Error::io(&dest, e))?;
+            }
+            std::fs::rename(&staging, &dest).map_err(|e| Error::io(&dest, e))?;
+            eprintln!(
+                "baseline {name}: {} cells x {} replicates in {}",
+                sw.cells.len(),
+                sw.replicates,
+                dest.display()
+            );
+            finish(&report)
+        }
         Command::Merge { dir, threads } => {
             let report = runner::merge(&dir, threads)?;
             eprintln!(
@@ -395,6 +538,43 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             );
             finish(&report)
         }
+    }
+}
+
+fn print_check(r: &ensemble::check::CheckReport) {
+    let moved: Vec<_> = r.regressions().collect();
+    println!(
+        "check: {} tests, family-wise alpha = {} (Holm-Bonferroni)",
+        r.tests.len(),
+        r.alpha
+    );
+    if moved.is_empty() {
+        let min_p = r.tests.iter().map(|t| t.p).fold(1.0, f64::min);
+        println!("no cell moved (smallest raw p = {min_p:.3e})");
+        return;
+    }
+    println!("{} moved:", moved.len());
+    println!(
+        "  {:<40} {:<14} {:<6} {:>12} {:>12} {:>12} {:>27} {:>10}",
+        "cell", "metric", "test", "baseline", "candidate", "difference", "95% CI", "p"
+    );
+    for t in moved {
+        let ci = if t.ci.0.is_finite() {
+            format!("[{:+.4e}, {:+.4e}]", t.ci.0, t.ci.1)
+        } else {
+            "-".into()
+        };
+        println!(
+            "  {:<40} {:<14} {:<6} {:>12.5e} {:>12.5e} {:>+12.4e} {:>27} {:>10.3e}",
+            t.cell,
+            t.metric,
+            t.test,
+            t.baseline,
+            t.candidate,
+            t.candidate - t.baseline,
+            ci,
+            t.p
+        );
     }
 }
 

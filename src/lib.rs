@@ -6,6 +6,7 @@
 // rejected together with the non-positive values.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod check;
 pub mod engine;
 pub mod error;
 pub mod metrics;

@@ -1,0 +1,460 @@
+//! Statistical regression checks between two sweeps of the same grid: per
+//! cell and metric a two-sample test (Welch's t on means, Fisher's exact test
+//! on extinction counts, optionally Kolmogorov-Smirnov on the rmse
+//! distribution), Holm-Bonferroni over all tests; or, with `exact`, identical
+//! tables. Pure functions of the tables; printing is the caller's.
+
+use crate::error::{Error, Result};
+use crate::output::{f64_col, read_parquet, u64_col};
+use polars::prelude::*;
+use statrs::distribution::{ContinuousCDF, Discrete, Hypergeometric, StudentsT};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// What to test.
+#[derive(Debug, Clone)]
+pub struct CheckOptions {
+    /// Family-wise error rate.
+    pub alpha: f64,
+    /// Metrics (columns of trials.parquet); empty = the defaults.
+    pub metrics: Vec<String>,
+    /// Also run a KS test on the rmse distribution of each cell.
+    pub ks: bool,
+}
+
+/// One test.
+#[derive(Debug, Clone)]
+pub struct TestRow {
+    /// Cell label (its axis values).
+    pub cell: String,
+    /// Metric (or `p_extinct`, `rmse_ks`).
+    pub metric: String,
+    /// Test name.
+    pub test: &'static str,
+    /// Baseline estimate.
+    pub baseline: f64,
+    /// Candidate estimate.
+    pub candidate: f64,
+    /// 95% interval of candidate - baseline (NaN where not defined).
+    pub ci: (f64, f64),
+    /// Raw p-value.
+    pub p: f64,
+    /// Rejected after Holm-Bonferroni.
+    pub rejected: bool,
+    /// Sample sizes.
+    pub n: (usize, usize),
+}
+
+/// The result of a check.
+#[derive(Debug, Clone)]
+pub struct CheckReport {
+    /// Every test, in cell then metric order.
+    pub tests: Vec<TestRow>,
+    /// The alpha used.
+    pub alpha: f64,
+}
+
+impl CheckReport {
+    /// Tests rejected after correction.
+    pub fn regressions(&self) -> impl Iterator<Item = &TestRow> {
+        self.tests.iter().filter(|t| t.rejected)
+    }
+}
+
+/// Columns that identify a trial or describe the run, never tested.
+const ID_COLUMNS: [&str; 5] = ["cell_id", "replicate", "seed", "engine", "stop_reason"];
+
+/// Default metrics: the tracking errors (task models) or the final counts.
+fn default_metrics(df: &DataFrame) -> Vec<String> {
+    let names: Vec<String> = df
+        .get_column_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let tracking: Vec<String> = ["rmse", "rmse_late", "mae", "max_abs_err"]
+        .iter()
+        .filter(|m| names.iter().any(|n| n == *m))
+        .map(|m| m.to_string())
+        .collect();
+    if !tracking.is_empty() {
+        return tracking;
+    }
+    names
+        .into_iter()
+        .filter(|n| n.starts_with("final_"))
+        .collect()
+}
+
+fn axis_columns(df: &DataFrame) -> Vec<String> {
+    // Axis columns sit between `engine` and the first metric.
+    let names: Vec<String> = df
+        .get_column_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let start = names
+        .iter()
+        .position(|n| n == "engine")
+        .map(|p| p + 1)
+        .unwrap_or(0);
+    let stop = names
+        .iter()
+        .position(|n| n == "rmse" || n == "blocked_events")
+        .unwrap_or(names.len());
+    names[start..stop.max(start)].to_vec()
+}
+
+fn cell_labels(df: &DataFrame, axes: &[String], path: &Path) -> Result<Vec<String>> {
+    let mut labels = vec![String::new(); df.height()];
+    for a in axes {
+        let c = df
+            .column(a)
+            .and_then(|c| c.cast(&DataType::String))
+            .map_err(|e| Error::table(path, e))?;
+        let s = c.str().map_err(|e| Error::table(path, e))?;
+        for (q, l) in labels.iter_mut().enumerate() {
+            if !l.is_empty() {
+                l.push_str(", ");
+            }
+            l.push_str(&format!("{a}={}", s.get(q).unwrap_or("null")));
+        }
+    }
+    Ok(labels)
+}
+
+struct Sample {
+    groups: BTreeMap<String, Vec<usize>>,
+    df: DataFrame,
+}
+
+fn load(dir: &Path) -> Result<(Sample, Vec<String>)> {
+    let path = dir.join("trials.parquet");
+    let df = read_parquet(&path)?;
+    let axes = axis_columns(&df);
+    let labels = cell_labels(&df, &axes, &path)?;
+    let cells = u64_col(&df, "cell_id")?;
+    let mut groups: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    for (q, l) in labels.into_iter().enumerate() {
+        let key = if l.is_empty() {
+            format!("cell {}", cells[q])
+        } else {
+            l
+        };
+        groups.entry(key).or_default().push(q);
+    }
+    Ok((Sample { groups, df }, axes))
+}
+
+/// Welch's two-sample t test: (diff, 95% CI, p).
+pub fn welch(a: &[f64], b: &[f64]) -> (f64, (f64, f64), f64) {
+    let n1 = a.len() as f64;
+    let n2 = b.len() as f64;
+    let m1 = a.iter().sum::<f64>() / n1;
+    let m2 = b.iter().sum::<f64>() / n2;
+    let v1 = a.iter().map(|x| (x - m1).powi(2)).sum::<f64>() / (n1 - 1.0);
+    let v2 = b.iter().map(|x| (x - m2).powi(2)).sum::<f64>() / (n2 - 1.0);
+    let diff = m2 - m1;
+    let se2 = v1 / n1 + v2 / n2;
+    if !(se2 > 0.0) {
+        let p = if diff == 0.0 { 1.0 } else { 0.0 };
+        return (diff, (diff, diff), p);
+    }
+    let se = se2.sqrt();
+    let df = se2 * se2 / ((v1 / n1).powi(2) / (n1 - 1.0) + (v2 / n2).powi(2) / (n2 - 1.0));
+    let t = StudentsT::new(0.0, 1.0, df).expect("df > 0");
+    let p = 2.0 * t.sf((diff / se).abs());
+    let q = t.inverse_cdf(0.975);
+    (diff, (diff - q * se, diff + q * se), p.clamp(0.0, 1.0))
+}
+
+/// Fisher's exact test (two-sided) for k1 of n1 against k2 of n2.
+pub fn fisher(k1: u64, n1: u64, k2: u64, n2: u64) -> f64 {
+    let total = n1 + n2;
+    let succ = k1 + k2;
+    if succ == 0 || succ == total {
+        return 1.0;
+    }
+    let Ok(h) = Hypergeometric::new(total, succ, n1) else {
+        return 1.0;
+    };
+    let p_obs = h.pmf(k1);
+    let lo = succ.saturating_sub(n2);
+    let hi = succ.min(n1);
+    let mut p = 0.0;
+    for k in lo..=hi {
+        let pk = h.pmf(k);
+        if pk <= p_obs * (1.0 + 1e-7) {
+            p += pk;
+        }
+    }
+    p.min(1.0)
+}
+
+/// Two-sample Kolmogorov-Smirnov test, asymptotic p-value: (D, p).
+pub fn ks(a: &[f64], b: &[f64]) -> (f64, f64) {
+    let mut x = a.to_vec();
+    let mut y = b.to_vec();
+    x.sort_by(f64::total_cmp);
+    y.sort_by(f64::total_cmp);
+    let (n1, n2) = (x.len(), y.len());
+    let (mut i, mut j, mut d) = (0usize, 0usize, 0.0f64);
+    while i < n1 && j < n2 {
+        let v = x[i].min(y[j]);
+        while i < n1 && x[i] <= v {
+            i += 1;
+        }
+        while j < n2 && y[j] <= v {
+            j += 1;
+        }
+        d = d.max((i as f64 / n1 as f64 - j as f64 / n2 as f64).abs());
+    }
+    let ne = (n1 * n2) as f64 / (n1 + n2) as f64;
+    let lambda = (ne.sqrt() + 0.12 + 0.11 / ne.sqrt()) * d;
+    let mut p = 0.0;
+    for k in 1..=100 {
+        let kf = k as f64;
+        p += 2.0 * if k % 2 == 1 { 1.0 } else { -1.0 } * (-2.0 * kf * kf * lambda * lambda).exp();
+    }
+    (d, p.clamp(0.0, 1.0))
+}
+
+/// Holm-Bonferroni: which p-values are rejected at family-wise level `alpha`.
+pub fn holm(p: &[f64], alpha: f64) -> Vec<bool> {
+    let m = p.len();
+    let mut order: Vec<usize> = (0..m).collect();
+    order.sort_by(|&a, &b| p[a].total_cmp(&p[b]));
+    let mut rejected = vec![false; m];
+    for (rank, &q) in order.iter().enumerate() {
+        if p[q] <= alpha / (m - rank) as f64 {
+            rejected[q] = true;
+        } else {
+            break;
+        }
+    }
+    rejected
+}
+
+/// Compare a candidate sweep with a baseline.
+///
+/// # Errors
+/// Missing or malformed tables (exit 3); different grids or unknown metrics
+/// (exit 2).
+pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result<CheckReport> {
+    let (base, base_axes) = load(baseline)?;
+    let (cand, cand_axes) = load(candidate)?;
+    if base_axes != cand_axes {
+        return Err(Error::invalid(
+            "--candidate",
+            format!("the grids differ: baseline axes {base_axes:?}, candidate axes {cand_axes:?}"),
+        ));
+    }
+    let base_cells: Vec<&String> = base.groups.keys().collect();
+    let cand_cells: Vec<&String> = cand.groups.keys().collect();
+    if base_cells != cand_cells {
+        return Err(Error::invalid(
+            "--candidate",
+            format!("the cells differ: baseline {base_cells:?}, candidate {cand_cells:?}"),
+        ));
+    }
+    let metrics = if opts.metrics.is_empty() {
+        default_metrics(&base.df)
+    } else {
+        opts.metrics.clone()
+    };
+    let mut cols = Vec::new();
+    for m in &metrics {
+        if ID_COLUMNS.contains(&m.as_str()) {
+            return Err(Error::invalid(format!("--metrics {m}"), "not a metric"));
+        }
+        let b = f64_col(&base.df, m).map_err(|_| {
+            Error::invalid(
+                format!("--metrics {m}"),
+                "no such column in the baseline trials table",
+            )
+        })?;
+        let c = f64_col(&cand.df, m).map_err(|_| {
+            Error::invalid(
+                format!("--metrics {m}"),
+                "no such column in the candidate trials table",
+            )
+        })?;
+        cols.push((m.clone(), b, c));
+    }
+    let ext = |df: &DataFrame| -> Option<Vec<bool>> {
+        let c = df.column("extinct").ok()?.bool().ok()?.clone();
+        Some(c.iter().map(|v| v.unwrap_or(false)).collect())
+    };
+    let (be, ce) = (ext(&base.df), ext(&cand.df));
+    let b_rmse = f64_col(&base.df, "rmse").ok();
+    let c_rmse = f64_col(&cand.df, "rmse").ok();
+    let mut tests = Vec::new();
+    for (cell, bi) in &base.groups {
+        let ci = &cand.groups[cell];
+        for (m, b, c) in &cols {
+            let x: Vec<f64> = bi.iter().map(|&q| b[q]).filter(|v| v.is_finite()).collect();
+            let y: Vec<f64> = ci.iter().map(|&q| c[q]).filter(|v| v.is_finite()).collect();
+            if x.len() < 2 || y.len() < 2 {
+                continue;
+            }
+            let (d, int, p) = welch(&x, &y);
+            let mb = x.iter().sum::<f64>() / x.len() as f64;
+            tests.push(TestRow {
+                cell: cell.clone(),
+                metric: m.clone(),
+                test: "welch",
+                baseline: mb,
+                candidate: mb + d,
+                ci: int,
+                p,
+                rejected: false,
+                n: (x.len(), y.len()),
+            });
+        }
+        if let (Some(be), Some(ce)) = (&be, &ce) {
+            let k1 = bi.iter().filter(|&&q| be[q]).count() as u64;
+            let k2 = ci.iter().filter(|&&q| ce[q]).count() as u64;
+            if k1 + k2 > 0 {
+                let (n1, n2) = (bi.len() as u64, ci.len() as u64);
+                let p = fisher(k1, n1, k2, n2);
+                let (p1, p2) = (k1 as f64 / n1 as f64, k2 as f64 / n2 as f64);
+                tests.push(TestRow {
+                    cell: cell.clone(),
+                    metric: "p_extinct".into(),
+                    test: "fisher",
+                    baseline: p1,
+                    candidate: p2,
+                    ci: (f64::NAN, f64::NAN),
+                    p,
+                    rejected: false,
+                    n: (n1 as usize, n2 as usize),
+                });
+            }
+        }
+        if opts.ks {
+            if let (Some(b), Some(c)) = (&b_rmse, &c_rmse) {
+                let x: Vec<f64> = bi.iter().map(|&q| b[q]).filter(|v| v.is_finite()).collect();
+                let y: Vec<f64> = ci.iter().map(|&q| c[q]).filter(|v| v.is_finite()).collect();
+                if !x.is_empty() && !y.is_empty() {
+                    let (d, p) = ks(&x, &y);
+                    tests.push(TestRow {
+                        cell: cell.clone(),
+                        metric: "rmse_ks".into(),
+                        test: "ks",
+                        baseline: 0.0,
+                        candidate: d,
+                        ci: (f64::NAN, f64::NAN),
+                        p,
+                        rejected: false,
+                        n: (x.len(), y.len()),
+                    });
+                }
+            }
+        }
+    }
+    let p: Vec<f64> = tests.iter().map(|t| t.p).collect();
+    for (t, r) in tests.iter_mut().zip(holm(&p, opts.alpha)) {
+        t.rejected = r;
+    }
+    Ok(CheckReport {
+        tests,
+        alpha: opts.alpha,
+    })
+}
+
+/// Compare the tables of two sweeps exactly (timing columns aside). Returns
+/// the differences found, empty when identical.
+///
+/// # Errors
+/// Missing or malformed tables.
+pub fn compare_exact(baseline: &Path, candidate: &Path) -> Result<Vec<String>> {
+    let mut diffs = Vec::new();
+    for t in ["trials.parquet", "summary.parquet", "timeseries.parquet"] {
+        let (bp, cp) = (baseline.join(t), candidate.join(t));
+        match (bp.exists(), cp.exists()) {
+            (false, false) => continue,
+            (true, false) | (false, true) => {
+                diffs.push(format!("{t}: present in only one of the two folders"));
+                continue;
+            }
+            _ => {}
+        }
+        let strip = |df: DataFrame| -> Result<DataFrame> {
+            let keep: Vec<PlSmallStr> = df
+                .get_column_names()
+                .into_iter()
+                .filter(|n| !n.starts_with("wall_s"))
+                .cloned()
+                .collect();
+            df.select(keep).map_err(|e| Error::table(t, e))
+        };
+        let b = strip(read_parquet(&bp)?)?;
+        let c = strip(read_parquet(&cp)?)?;
+        if b.get_column_names() != c.get_column_names() {
+            diffs.push(format!("{t}: columns differ"));
+            continue;
+        }
+        if b.height() != c.height() {
+            diffs.push(format!("{t}: {} rows against {}", b.height(), c.height()));
+            continue;
+        }
+        for name in b.get_column_names() {
+            let x = b.column(name).map_err(|e| Error::table(t, e))?;
+            let y = c.column(name).map_err(|e| Error::table(t, e))?;
+            if !x
+                .as_materialized_series()
+                .equals_missing(y.as_materialized_series())
+            {
+                let first = (0..b.height()).find(|&q| x.get(q).ok() != y.get(q).ok());
+                diffs.push(match first {
+                    Some(q) => format!(
+                        "{t}: column {name} differs first at row {q}: {:?} against {:?}",
+                        x.get(q).ok(),
+                        y.get(q).ok()
+                    ),
+                    None => format!("{t}: column {name} differs"),
+                });
+            }
+        }
+    }
+    Ok(diffs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn holm_steps_down() {
+        assert_eq!(holm(&[0.001, 0.02, 0.04], 0.05), vec![true, false, false]);
+        assert_eq!(holm(&[0.01, 0.02, 0.03], 0.1), vec![true, true, true]);
+        assert_eq!(holm(&[0.5, 0.001], 0.01), vec![false, true]);
+    }
+
+    #[test]
+    fn fisher_known_value() {
+        // Classic tea-tasting table [[3,1],[1,3]]: two-sided p = 0.4857.
+        let p = fisher(3, 4, 1, 4);
+        assert!((p - 0.485714).abs() < 1e-5, "{p}");
+        assert_eq!(fisher(0, 10, 0, 10), 1.0);
+    }
+
+    #[test]
+    fn welch_matches_a_hand_computation() {
+        let a = [1.0, 2.0, 3.0, 4.0];
+        let b = [2.0, 4.0, 6.0, 8.0];
+        let (d, ci, p) = welch(&a, &b);
+        assert!((d - 2.5).abs() < 1e-12);
+        // t = 2.5 / sqrt(1.6667/4 + 6.6667/4) = 1.7321, df = 4.41; p ~ 0.151.
+        assert!((p - 0.151).abs() < 0.01, "{p}");
+        assert!(ci.0 < 0.0 && ci.1 > 2.5);
+    }
+
+    #[test]
+    fn ks_detects_a_shift_and_not_noise() {
+        let a: Vec<f64> = (0..500).map(|i| (i as f64 + 0.5) / 500.0).collect();
+        let b: Vec<f64> = a.iter().map(|x| x + 0.2).collect();
+        assert!(ks(&a, &b).1 < 1e-6);
+        let c: Vec<f64> = (0..400).map(|i| (i as f64 + 0.25) / 400.0).collect();
+        assert!(ks(&a, &c).1 > 0.5);
+    }
+}

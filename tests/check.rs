@@ -1,0 +1,241 @@
+//! `ensemble check` and `ensemble baseline`: power against real regressions,
+//! exactness, and (slow, ignored) the false-alarm rate under reseeding.
+
+use assert_cmd::Command;
+use ensemble::check::{compare, CheckOptions};
+use predicates::prelude::*;
+use std::path::Path;
+
+fn bin() -> Command {
+    Command::cargo_bin("ensemble").unwrap()
+}
+
+fn spec(name: &str) -> String {
+    format!("{}/sweeps/{name}.toml", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn sweep(spec: &str, out: &Path, extra: &[&str]) {
+    bin()
+        .args(["sweep", spec, "--quiet", "--out"])
+        .arg(out)
+        .args(extra)
+        .assert()
+        .success();
+}
+
+#[test]
+fn halved_gains_and_frozen_rates_are_caught() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path().join("base");
+    let ssa1c = spec("ssa1c");
+    bin()
+        .args([
+            "baseline",
+            &ssa1c,
+            "--name",
+            "ssa1c",
+            "--replicates",
+            "100",
+            "--dir",
+        ])
+        .arg(&base)
+        .assert()
+        .success();
+    let b = base.join("ssa1c");
+    // Halved gains, new seeds.
+    let half = dir.path().join("half");
+    sweep(
+        &ssa1c,
+        &half,
+        &[
+            "--replicates",
+            "100",
+            "--seed",
+            "77",
+            "--set",
+            "control.gains.10=0.015",
+            "--set",
+            "control.gains.12=0.0015",
+            "--set",
+            "control.gains.20=0.01125",
+            "--set",
+            "control.gains.21=0.003",
+        ],
+    );
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&b)
+        .arg("--candidate")
+        .arg(&half)
+        .assert()
+        .code(1)
+        .stdout(predicate::str::contains("moved"));
+    // The paper's frozen rates, new seeds.
+    let frozen = dir.path().join("frozen");
+    sweep(
+        &ssa1c,
+        &frozen,
+        &[
+            "--replicates",
+            "100",
+            "--seed",
+            "78",
+            "--set",
+            "control.method=\"frozen\"",
+        ],
+    );
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&b)
+        .arg("--candidate")
+        .arg(&frozen)
+        .assert()
+        .code(1);
+    // The same process with other seeds passes.
+    let again = dir.path().join("again");
+    sweep(&ssa1c, &again, &["--replicates", "100", "--seed", "79"]);
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&b)
+        .arg("--candidate")
+        .arg(&again)
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("no cell moved"));
+}
+
+#[test]
+fn exact_passes_on_a_rerun_and_fails_when_one_seed_changes() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path().join("b");
+    let smoke = spec("smoke");
+    bin()
+        .args(["baseline", &smoke, "--name", "smoke", "--dir"])
+        .arg(&base)
+        .assert()
+        .success();
+    // An existing baseline is not replaced without --force.
+    bin()
+        .args(["baseline", &smoke, "--name", "smoke", "--dir"])
+        .arg(&base)
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("--force"));
+    let b = base.join("smoke");
+    let rerun = dir.path().join("rerun");
+    sweep(&smoke, &rerun, &[]);
+    bin()
+        .args(["check", "--exact", "--baseline"])
+        .arg(&b)
+        .arg("--candidate")
+        .arg(&rerun)
+        .assert()
+        .success();
+    // Change one trial's seed in a copy of the trials table.
+    let one = dir.path().join("one");
+    std::fs::create_dir_all(&one).unwrap();
+    let mut df = ensemble::output::read_parquet(&rerun.join("trials.parquet")).unwrap();
+    let mut seeds = ensemble::output::u64_col(&df, "seed").unwrap();
+    seeds[3] ^= 1;
+    {
+        df.replace("seed", polars::prelude::Column::new("seed".into(), seeds))
+            .unwrap();
+    }
+    ensemble::output::write_parquet(&one.join("trials.parquet"), &mut df, None).unwrap();
+    std::fs::copy(rerun.join("summary.parquet"), one.join("summary.parquet")).unwrap();
+    bin()
+        .args(["check", "--exact", "--baseline"])
+        .arg(&b)
+        .arg("--candidate")
+        .arg(&one)
+        .assert()
+        .code(1)
+        .stdout(predicate::str::contains(
+            "column seed differs first at row 3",
+        ));
+    // And with another master seed everything differs, but statistically nothing moved.
+    let other = dir.path().join("other");
+    sweep(&smoke, &other, &["--seed", "4242"]);
+    bin()
+        .args(["check", "--exact", "--baseline"])
+        .arg(&b)
+        .arg("--candidate")
+        .arg(&other)
+        .assert()
+        .code(1);
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&b)
+        .arg("--candidate")
+        .arg(&other)
+        .assert()
+        .success();
+}
+
+#[test]
+fn mismatched_grids_and_metrics_are_usage_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("a");
+    let c = dir.path().join("c");
+    sweep(&spec("smoke"), &a, &[]);
+    sweep(&spec("ssa1c"), &c, &["--replicates", "3"]);
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&a)
+        .arg("--candidate")
+        .arg(&c)
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("differ"));
+    bin()
+        .args(["check", "--metrics", "nope", "--baseline"])
+        .arg(&a)
+        .arg("--candidate")
+        .arg(&a)
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("--metrics nope"));
+    bin()
+        .args(["check", "--baseline"])
+        .arg(dir.path().join("missing"))
+        .arg("--candidate")
+        .arg(&a)
+        .assert()
+        .code(3);
+}
+
+/// The false-alarm rate: 100 reseeded candidates of the smoke baseline at
+/// alpha = 0.01 must fail at most 3 times. Slow: `just false-alarms`.
+#[test]
+#[ignore]
+fn false_alarms_under_reseeding() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path().join("b");
+    let smoke = spec("smoke");
+    bin()
+        .args(["baseline", &smoke, "--name", "smoke", "--dir"])
+        .arg(&base)
+        .assert()
+        .success();
+    let b = base.join("smoke");
+    let opts = CheckOptions {
+        alpha: 0.01,
+        metrics: Vec::new(),
+        ks: false,
+    };
+    let mut fails = 0;
+    for k in 0..100u64 {
+        let c = dir.path().join(format!("c{k}"));
+        sweep(&smoke, &c, &["--seed", &(1000 + k).to_string()]);
+        let r = compare(&b, &c, &opts).unwrap();
+        if r.regressions().next().is_some() {
+            fails += 1;
+        }
+        std::fs::remove_dir_all(&c).unwrap();
+    }
+    eprintln!("false alarms: {fails} of 100 reseeded candidates at alpha = 0.01");
+    assert!(
+        fails <= 3,
+        "{fails} of 100 reseeded candidates failed (expected about 1 or fewer)"
+    );
+}
