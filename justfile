@@ -57,6 +57,7 @@ baseline NAME:
 
 # The statistical gate: reseeded smoke sweep against its baseline, then the exact rerun.
 check:
+    rm -rf target/check
     cargo run --release -- sweep sweeps/smoke.toml --seed 20261213 --out target/check/smoke-reseeded --quiet
     cargo run --release -- check --baseline results/baselines/smoke --candidate target/check/smoke-reseeded
     cargo run --release -- sweep sweeps/smoke.toml --out target/check/smoke-same --quiet
@@ -65,3 +66,8 @@ check:
 # False alarms of the gate: 100 reseeded smoke candidates at alpha = 0.01.
 false-alarms:
     cargo test --release --test check -- --ignored --nocapture
+
+# Slurm end to end on a local single-node cluster (root; installs Debian's Slurm).
+slurm-test:
+    cargo build
+    bash scripts/slurm-ci.sh target/debug/ensemble

@@ -127,6 +127,41 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         threads: usize,
     },
+    /// Write (and with --submit, submit) a Slurm job array of shards plus a merge job.
+    Slurm {
+        /// The spec file (TOML).
+        spec: PathBuf,
+        /// Number of shards (array tasks).
+        #[arg(long)]
+        shards: u64,
+        /// Output folder of the sweep (default results/<name>/), on a shared file system.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Slurm partition.
+        #[arg(long)]
+        partition: Option<String>,
+        /// Time limit per shard (Slurm syntax).
+        #[arg(long)]
+        time: Option<String>,
+        /// CPUs per shard (its worker threads).
+        #[arg(long, default_value_t = 1)]
+        cpus_per_task: u32,
+        /// Submit both jobs with sbatch and print their ids.
+        #[arg(long)]
+        submit: bool,
+        /// Replicates per cell (overrides the spec).
+        #[arg(long)]
+        replicates: Option<u64>,
+        /// Master seed (overrides the spec).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Override a key (TOML value).
+        #[arg(long = "set", value_name = "KEY=VALUE", allow_hyphen_values = true)]
+        sets: Vec<String>,
+        /// Also write timeseries.parquet.
+        #[arg(long)]
+        timeseries: bool,
+    },
     /// Join the parts of a sharded sweep into its final tables.
     Merge {
         /// The sweep's output folder.
@@ -528,6 +563,85 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                 dest.display()
             );
             finish(&report)
+        }
+        Command::Slurm {
+            spec,
+            shards,
+            out,
+            partition,
+            time,
+            cpus_per_task,
+            submit,
+            replicates,
+            seed,
+            sets,
+            timeseries,
+        } => {
+            if shards == 0 {
+                return Err(usage("--shards", "must be at least 1"));
+            }
+            if cpus_per_task == 0 {
+                return Err(usage("--cpus-per-task", "must be at least 1"));
+            }
+            // Validate the spec now, before anything reaches the queue.
+            let run = RunArgs {
+                spec: spec.clone(),
+                out,
+                replicates,
+                seed,
+                threads: 0,
+                sets: sets.clone(),
+                resume: false,
+                quiet: true,
+            };
+            let (sw, opts) = resolve_run(&run, timeseries, None)?;
+            let abs = |p: &std::path::Path| -> anyhow::Result<PathBuf> {
+                Ok(if p.is_absolute() {
+                    p.to_path_buf()
+                } else {
+                    std::env::current_dir()
+                        .map_err(|e| Error::io(".", e))?
+                        .join(p)
+                })
+            };
+            let mut forward = Vec::new();
+            for s in &sets {
+                forward.push("--set".to_string());
+                forward.push(s.clone());
+            }
+            if let Some(r) = replicates {
+                forward.extend(["--replicates".to_string(), r.to_string()]);
+            }
+            if let Some(s) = seed {
+                forward.extend(["--seed".to_string(), s.to_string()]);
+            }
+            if timeseries {
+                forward.push("--timeseries".into());
+            }
+            let job = ensemble::slurm::SlurmJob {
+                name: sw.name.clone(),
+                exe: std::env::current_exe().map_err(|e| Error::io("ensemble executable", e))?,
+                spec: abs(&spec)?,
+                out: abs(&opts.out)?,
+                shards,
+                partition,
+                time,
+                cpus_per_task,
+                forward,
+            };
+            let (a, m) = ensemble::slurm::write_scripts(&job)?;
+            println!("wrote {} and {}", a.display(), m.display());
+            if submit {
+                let (ja, jm) = ensemble::slurm::submit(&a, &m)?;
+                println!(
+                    "submitted array job {ja} ({shards} shards) and merge job {jm} (afterok:{ja})"
+                );
+                println!("array_job_id={ja}");
+                println!("merge_job_id={jm}");
+            } else {
+                println!("submit with: jid=$(sbatch --parsable {}) && sbatch --dependency=afterok:$jid --kill-on-invalid-dep=yes {}", a.display(), m.display());
+            }
+            Ok(exit::OK)
         }
         Command::Merge { dir, threads } => {
             let report = runner::merge(&dir, threads)?;

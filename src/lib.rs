@@ -16,6 +16,7 @@ pub mod plan;
 pub mod progress;
 pub mod rng;
 pub mod runner;
+pub mod slurm;
 pub mod spec;
 pub mod stats;
 pub mod sweep;

@@ -2,6 +2,7 @@
 //! and a [`Recorder`], and returns an [`Outcome`]. Engines know nothing of
 //! sweeps, files, threads or progress bars.
 
+pub mod micro;
 pub mod network;
 pub mod task;
 
@@ -163,6 +164,9 @@ pub struct Outcome {
     pub final_state: Vec<i64>,
     /// Simulation time of the first selected event (diagnostics and tests).
     pub t_first_event: Option<f64>,
+    /// Engine-specific counters, named by the engine (e.g.
+    /// [`micro::Micro::counter_names`]); empty for the SSA engines.
+    pub counters: Vec<u64>,
 }
 
 impl Recorder {

@@ -270,6 +270,7 @@ impl Network {
             time_at_one: Vec::new(),
             final_state: n,
             t_first_event: t_first,
+            counters: Vec::new(),
         }
     }
 }

@@ -463,6 +463,7 @@ impl TaskSsa {
             time_at_one: st.at_one.iter().map(|&d| d / span).collect(),
             final_state: st.n,
             t_first_event: st.t_first,
+            counters: Vec::new(),
         }
     }
 

@@ -1,0 +1,1 @@
+//! Microscopic point-robot engine (MODEL.md §7): work in progress.
