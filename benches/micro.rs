@@ -1,1 +1,241 @@
-fn main() {}
+//! Cost of the microscopic engine (MODEL.md §7) in nanoseconds per
+//! agent-step, for N = 100, 1,000, 10,000 and 100,000 robots at the paper's
+//! density (N = 52 in 18 x 18, so the arena's side is `18 sqrt(N / 52)`),
+//! with global and with local (R = 5) estimation.
+//!
+//! Run with `cargo bench --bench micro` (`-- --test` runs every benchmark
+//! once; `MICRO_BENCH_QUICK=1` skips criterion and prints only the table).
+//!
+//! * The workload is Example 1 under feedback control (MIC1 of §1): payoff
+//!   K = [[0,0,0],[2,0,-0.2],[-1.5,0.4,0]], gains G =
+//!   [[0,0,0],[2,0,0.2],[1.5,0.4,0]] in ODE units on all four edges, the
+//!   reference `Y*` from `solve_replicator(K, Y*(0) = [0.2,0.2,0.6])`, time
+//!   scale s = 1, crossing rule, consistent calibration, floor `reject`.
+//! * Two starts: `mic1`, the caption's counts [2,25,25] scaled to N (task 0
+//!   far below its reference, so the controller asks for large radii at
+//!   first), and `track`, the counts `round(N Y*(0))` (the team starts on its
+//!   reference, the regime of a long run).
+//! * One iteration is one trial over simulation times [0, 2] (200 steps of
+//!   dt = 0.01) with a fixed seed, so every iteration simulates the same
+//!   trajectory; criterion's throughput is agent-steps per second.
+//! * After criterion, a plain timing (best of three) prints
+//!   `ns/agent-step` per case and the growth from N = 1,000 to 100,000.
+//!   Targets (one core): <= 40 ns per agent-step at N = 1,000 with global
+//!   estimation, and at most 1.5x growth from N = 1,000 to 100,000.
+
+use criterion::{Criterion, Throughput};
+use ensemble::engine::micro::{Estimation, Micro, MicroScratch, MicroSpec};
+use ensemble::engine::{Budget, Floor, Recorder};
+use ensemble::model::ode::{solve_replicator, Tolerances};
+use ensemble::rng::trial_rng;
+use std::hint::black_box;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+const K: [f64; 9] = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
+const G: [f64; 9] = [0.0, 0.0, 0.0, 2.0, 0.0, 0.2, 1.5, 0.4, 0.0];
+const Y0: [f64; 3] = [0.2, 0.2, 0.6];
+const TAU: f64 = 2.0;
+const DT: f64 = 0.01;
+const SIZES: [usize; 4] = [100, 1_000, 10_000, 100_000];
+
+#[derive(Clone, Copy, PartialEq)]
+enum Start {
+    Mic1,
+    Track,
+}
+
+impl Start {
+    fn name(self) -> &'static str {
+        match self {
+            Start::Mic1 => "mic1",
+            Start::Track => "track",
+        }
+    }
+    fn counts(self, n: usize) -> Vec<i64> {
+        let n = n as i64;
+        match self {
+            Start::Mic1 => {
+                let n0 = ((2 * n + 26) / 52).max(1);
+                let n1 = (n - n0) / 2;
+                vec![n0, n1, n - n0 - n1]
+            }
+            Start::Track => {
+                let n0 = (n as f64 * Y0[0]).round() as i64;
+                let n1 = (n as f64 * Y0[1]).round() as i64;
+                vec![n0, n1, n - n0 - n1]
+            }
+        }
+    }
+}
+
+struct Case {
+    name: String,
+    n: usize,
+    local: bool,
+    start: Start,
+    micro: Micro,
+}
+
+fn case(n: usize, local: bool, start: Start) -> Case {
+    let side = 18.0 * (n as f64 / 52.0).sqrt();
+    let spec = MicroSpec {
+        lx: Some(side),
+        ly: Some(side),
+        estimation: if local {
+            Estimation::Local
+        } else {
+            Estimation::Global
+        },
+        sensing_radius: local.then_some(5.0),
+        ..MicroSpec::default()
+    };
+    let reference = solve_replicator(&K, 3, &Y0, 10.0, Tolerances::default()).expect("reference");
+    let controlled: Vec<bool> = G.iter().map(|&g| g != 0.0).collect();
+    let micro = Micro::new(
+        &spec,
+        3,
+        &K,
+        start.counts(n),
+        1.0,
+        Floor::Reject,
+        G.to_vec(),
+        controlled,
+        Some(Arc::new(reference)),
+    )
+    .expect("valid micro cell");
+    let est = if local { "local_R5" } else { "global" };
+    Case {
+        name: format!("{}/{est}/N={n}", start.name()),
+        n,
+        local,
+        start,
+        micro,
+    }
+}
+
+fn cases() -> Vec<Case> {
+    // `MICRO_BENCH_ONLY=substring` keeps the matching cases (profiling).
+    let only = std::env::var("MICRO_BENCH_ONLY").ok();
+    let mut v = Vec::new();
+    for start in [Start::Mic1, Start::Track] {
+        for local in [false, true] {
+            for &n in &SIZES {
+                let c = case(n, local, start);
+                if only.as_deref().is_none_or(|o| c.name.contains(o)) {
+                    v.push(c);
+                }
+            }
+        }
+    }
+    v
+}
+
+fn run(c: &Case, rec: &mut Recorder, sc: &mut MicroScratch) -> u64 {
+    let budget = Budget {
+        max_events: u64::MAX,
+        wall_s: None,
+    };
+    let mut rng = trial_rng(7);
+    let o = c.micro.simulate(TAU, budget, &mut rng, rec, sc);
+    black_box(o.events)
+}
+
+fn recorder() -> Recorder {
+    let grid: Vec<f64> = (0..=20).map(|k| k as f64 * 0.1).collect();
+    Recorder::new(Arc::new(grid), 3)
+}
+
+fn criterion_benches(c: &mut Criterion, cases: &[Case]) {
+    let mut g = c.benchmark_group("micro");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_secs(2));
+    let steps = (TAU / DT).round() as u64;
+    for cs in cases {
+        g.throughput(Throughput::Elements(cs.n as u64 * steps));
+        let mut rec = recorder();
+        let mut sc = MicroScratch::default();
+        g.bench_function(&cs.name, |b| b.iter(|| run(cs, &mut rec, &mut sc)));
+    }
+    g.finish();
+}
+
+/// CPU time of this thread in seconds (Linux `schedstat`), which leaves out
+/// the time the thread waited for a core on a shared machine; wall-clock
+/// time elsewhere.
+fn cpu_s() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
+}
+
+/// Best-of-`rounds` ns per agent-step for every case, and the growth ratios.
+fn table(cases: &[Case], rounds: usize) {
+    let steps = (TAU / DT).round();
+    println!(
+        "\nns per agent-step (best of {rounds}, thread CPU time; one core; simulation times [0, {TAU}])"
+    );
+    let mut ns = Vec::new();
+    for cs in cases {
+        let mut rec = recorder();
+        let mut sc = MicroScratch::default();
+        run(cs, &mut rec, &mut sc); // warm the buffers
+                                    // Batches of trials of at least 0.2 s, so that the CPU clock's
+                                    // granularity does not matter.
+        let t0 = Instant::now();
+        run(cs, &mut rec, &mut sc);
+        let reps = ((0.2 / t0.elapsed().as_secs_f64()).ceil() as usize).clamp(1, 10_000);
+        let mut best = f64::INFINITY;
+        for _ in 0..rounds {
+            let (t0, c0) = (Instant::now(), cpu_s());
+            for _ in 0..reps {
+                run(cs, &mut rec, &mut sc);
+            }
+            let t = match (c0, cpu_s()) {
+                (Some(a), Some(b)) => b - a,
+                _ => t0.elapsed().as_secs_f64(),
+            };
+            best = best.min(t / reps as f64);
+        }
+        let v = best * 1e9 / (cs.n as f64 * steps);
+        println!("  {:<24} {v:8.1}", cs.name);
+        ns.push(v);
+    }
+    for start in [Start::Mic1, Start::Track] {
+        for local in [false, true] {
+            let pick = |n: usize| {
+                cases
+                    .iter()
+                    .zip(&ns)
+                    .find(|(c, _)| c.n == n && c.local == local && c.start == start)
+                    .map(|(_, &v)| v)
+            };
+            if let (Some(a), Some(b)) = (pick(1_000), pick(100_000)) {
+                println!(
+                    "  growth N=1,000 -> 100,000 {}/{}: {:.2}x",
+                    start.name(),
+                    if local { "local_R5" } else { "global" },
+                    b / a
+                );
+            }
+        }
+    }
+}
+
+fn main() {
+    let start = Instant::now();
+    let args: Vec<String> = std::env::args().collect();
+    let has = |f: &str| args.iter().any(|a| a == f);
+    let quick_env = std::env::var("MICRO_BENCH_QUICK").is_ok();
+    let cases = cases();
+    let mut c = Criterion::default().configure_from_args();
+    if !quick_env {
+        criterion_benches(&mut c, &cases);
+    }
+    if !has("--list") {
+        table(&cases, if has("--test") { 1 } else { 5 });
+        println!("total bench time {:.1} s", start.elapsed().as_secs_f64());
+    }
+    c.final_summary();
+}

@@ -425,7 +425,8 @@ mod tests {
 
     #[test]
     fn holm_steps_down() {
-        assert_eq!(holm(&[0.001, 0.02, 0.04], 0.05), vec![true, false, false]);
+        assert_eq!(holm(&[0.001, 0.03, 0.04], 0.05), vec![true, false, false]);
+        assert_eq!(holm(&[0.001, 0.02, 0.04], 0.05), vec![true, true, true]);
         assert_eq!(holm(&[0.01, 0.02, 0.03], 0.1), vec![true, true, true]);
         assert_eq!(holm(&[0.5, 0.001], 0.01), vec![false, true]);
     }

@@ -2,6 +2,7 @@
 //! output grid on both clocks, the reference samples for the metrics, budgets.
 //! Prepared once per cell and shared (read-only) by the cell's trials.
 
+use crate::engine::micro::{Micro, MicroScratch};
 use crate::engine::network::Network;
 use crate::engine::task::{ChannelSpec, Control, Method, TaskSsa};
 use crate::engine::{Budget, Floor, Outcome, Recorder};
@@ -10,8 +11,8 @@ use crate::model::ode::{solve_replicator, Tolerances, Trajectory};
 use crate::model::{parse_entry_key, validate_simplex, Model};
 use crate::rng::TrialRng;
 use crate::spec::{
-    CompareClock, GainUnits, MethodName, MuMode, RateMode, ReferenceKind, Sampling, SignMode, Spec,
-    SsaNetwork,
+    CompareClock, EngineName, GainUnits, MethodName, MuMode, RateMode, ReferenceKind, Sampling,
+    SignMode, Spec, SsaNetwork,
 };
 use std::sync::Arc;
 
@@ -31,6 +32,8 @@ pub enum EnginePlan {
     Task(TaskSsa),
     /// A general reaction network.
     Network(Network),
+    /// Point-particle robots.
+    Micro(Micro),
 }
 
 /// Per-worker scratch for any engine.
@@ -38,6 +41,7 @@ pub enum EnginePlan {
 pub struct Scratch {
     task: crate::engine::task::Scratch,
     props: Vec<f64>,
+    micro: MicroScratch,
     rec: Option<Recorder>,
 }
 
@@ -68,6 +72,8 @@ pub struct CellPlan {
     pub budget: Budget,
     /// Facts worth reporting (implied time scale, ...).
     pub notes: Vec<String>,
+    /// Names of the engine's counters (`Outcome::counters`), for table columns.
+    pub counters: Vec<String>,
 }
 
 impl CellPlan {
@@ -142,6 +148,7 @@ impl CellPlan {
                 }
                 let network = Network::from_spec(net)?;
                 Ok(CellPlan {
+                    counters: Vec::new(),
                     species: network.species.clone(),
                     engine: EnginePlan::Network(network),
                     model: None,
@@ -186,6 +193,9 @@ impl CellPlan {
             }
             EnginePlan::Network(n) => {
                 n.simulate(self.tau_end, self.budget, rng, rec, &mut scratch.props)
+            }
+            EnginePlan::Micro(mi) => {
+                mi.simulate(self.tau_end, self.budget, rng, rec, &mut scratch.micro)
             }
         }
     }
@@ -319,6 +329,25 @@ fn task_plan(
     let n_total: i64 = initial.iter().sum();
     let nf = n_total as f64;
     let ssa = spec.ssa.clone().unwrap_or_default();
+    let micro_spec = match spec.engine {
+        EngineName::Micro => {
+            if spec.ssa.is_some() {
+                return Err(Error::invalid("ssa", "[ssa] applies to engine = \"ssa\"; the micro engine takes time_scale and floor in [micro]"));
+            }
+            Some(spec.micro.clone().unwrap_or_default())
+        }
+        EngineName::Ssa => {
+            if spec.micro.is_some() {
+                return Err(Error::invalid("micro", "[micro] needs engine = \"micro\""));
+            }
+            None
+        }
+    };
+    let scale_topic = if micro_spec.is_some() {
+        "micro.time_scale"
+    } else {
+        "ssa.time_scale"
+    };
     let mut notes = Vec::new();
     let edges = model.edges();
     let entry_name = |i: usize, j: usize| {
@@ -389,10 +418,14 @@ fn task_plan(
         ));
     }
     // Time scale.
-    let s = match ssa.time_scale {
+    let time_scale = match &micro_spec {
+        Some(ms) => ms.time_scale,
+        None => ssa.time_scale,
+    };
+    let s = match time_scale {
         Some(s) if !(s.is_finite() && s > 0.0) => {
             return Err(Error::invalid(
-                "ssa.time_scale",
+                scale_topic,
                 format!("must be positive, got {s}"),
             ))
         }
@@ -477,50 +510,75 @@ fn task_plan(
             method,
         });
     }
-    let engine = match ssa.network {
-        SsaNetwork::Triadic => {
-            if ssa.rates == RateMode::Explicit {
-                return Err(Error::invalid(
-                    "ssa.rates",
-                    "explicit per-pair rates apply to the pairwise network",
-                ));
-            }
-            let wr = ssa.triadic_sampling == Sampling::WithReplacement;
-            if !wr && n_total < 3 {
-                return Err(Error::invalid(
-                    "init",
-                    format!(
+    let floor = match &micro_spec {
+        Some(ms) => ms.floor.unwrap_or_default(),
+        None => floor,
+    };
+    let mut counters: Vec<String> = Vec::new();
+    let engine = if let Some(ms) = &micro_spec {
+        let reference = ctl.map(|c| c.reference);
+        let micro = Micro::new(ms, m, &model.k, initial, s, floor, g, controlled, reference)
+            .map_err(|e| match e {
+                Error::Invalid { topic, msg }
+                    if !topic.starts_with("micro") && topic != "model" =>
+                {
+                    Error::invalid(format!("micro.{topic}"), msg)
+                }
+                other => other,
+            })?;
+        counters = micro
+            .counter_names()
+            .iter()
+            .map(|n| n.to_string())
+            .collect();
+        notes.extend(micro.notes());
+        EnginePlan::Micro(micro)
+    } else {
+        EnginePlan::Task(match ssa.network {
+            SsaNetwork::Triadic => {
+                if ssa.rates == RateMode::Explicit {
+                    return Err(Error::invalid(
+                        "ssa.rates",
+                        "explicit per-pair rates apply to the pairwise network",
+                    ));
+                }
+                let wr = ssa.triadic_sampling == Sampling::WithReplacement;
+                if !wr && n_total < 3 {
+                    return Err(Error::invalid(
+                        "init",
+                        format!(
                         "the triadic network with distinct sampling needs N >= 3, got {n_total}"
                     ),
-                ));
-            }
-            match ctl {
-                None => TaskSsa::triadic(&model, initial, s, floor, wr),
-                Some(ctl) => {
-                    TaskSsa::triadic_controlled(&model, initial, s, floor, wr, g, controlled, ctl)
+                    ));
+                }
+                match ctl {
+                    None => TaskSsa::triadic(&model, initial, s, floor, wr),
+                    Some(ctl) => TaskSsa::triadic_controlled(
+                        &model, initial, s, floor, wr, g, controlled, ctl,
+                    ),
                 }
             }
-        }
-        SsaNetwork::Pairwise => {
-            let mut channels = Vec::new();
-            for r in model.pair_reactions() {
-                let (i, j) = r.entry;
-                if controlled[i * m + j] {
-                    channels.push(ChannelSpec::Ctrl {
-                        i,
-                        j,
-                        g: g[i * m + j],
-                    });
-                } else {
-                    channels.push(ChannelSpec::Pair {
-                        c: pair_c(i, j)?,
-                        winner: r.winner,
-                        loser: r.loser,
-                    });
+            SsaNetwork::Pairwise => {
+                let mut channels = Vec::new();
+                for r in model.pair_reactions() {
+                    let (i, j) = r.entry;
+                    if controlled[i * m + j] {
+                        channels.push(ChannelSpec::Ctrl {
+                            i,
+                            j,
+                            g: g[i * m + j],
+                        });
+                    } else {
+                        channels.push(ChannelSpec::Pair {
+                            c: pair_c(i, j)?,
+                            winner: r.winner,
+                            loser: r.loser,
+                        });
+                    }
                 }
+                TaskSsa::new(m, initial, &channels, s, floor, ctl)
             }
-            TaskSsa::new(m, initial, &channels, s, floor, ctl)
-        }
+        })
     };
     // Clocks and reference samples.
     let (tau_grid, tau_end) = match spec.compare_clock {
@@ -541,9 +599,13 @@ fn task_plan(
     for (k, &t) in t_grid.iter().enumerate() {
         ref_traj.eval_hint(t, &mut reference[k * m..(k + 1) * m], &mut hint);
     }
+    if let EnginePlan::Micro(mi) = &engine {
+        mi.check_grid(&tau_grid)?;
+    }
     Ok(CellPlan {
+        counters,
         species: model.tasks.clone(),
-        engine: EnginePlan::Task(engine),
+        engine,
         model: Some(model),
         n_total,
         s,

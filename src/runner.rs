@@ -288,6 +288,13 @@ fn summary_metrics(sw: &Sweep) -> Vec<String> {
         v.push("t_extinct".into());
     }
     v.extend(["blocked_events", "events", "thinned_events", "wall_s"].map(String::from));
+    v.extend(
+        sw.cells[0]
+            .plan
+            .counters
+            .iter()
+            .map(|c| format!("{}_{c}", sw.engine())),
+    );
     if sw.task_model {
         v.extend((0..sw.species.len()).map(|i| format!("frac_time_at_one_task_{i}")));
     }

@@ -428,6 +428,14 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         "thinned_events".into(),
         rows.iter().map(|r| r.outcome.thinned).collect::<Vec<u64>>(),
     ));
+    for (q, name) in sw.cells[0].plan.counters.iter().enumerate() {
+        cols.push(Column::new(
+            format!("{}_{name}", sw.engine()).into(),
+            rows.iter()
+                .map(|r| r.outcome.counters.get(q).copied().unwrap_or(0))
+                .collect::<Vec<u64>>(),
+        ));
+    }
     cols.push(enum_column(
         "stop_reason",
         rows.iter()

@@ -131,6 +131,33 @@ impl Recorder {
         }
     }
 
+    /// [`Recorder::before`] for exactly `M` species: each row is one fixed-size
+    /// copy. Returns [`Recorder::next_time`] afterwards, so that an engine can
+    /// keep it in a register and call this only when an event passes it.
+    #[inline]
+    pub fn before_fixed<const M: usize>(&mut self, t: f64, state: &[i64; M]) -> f64 {
+        assert_eq!(M, self.species, "row width");
+        let grid = &self.grid[..];
+        let mut k = self.next;
+        while k < grid.len() && grid[k] < t {
+            self.counts[k * M..(k + 1) * M].copy_from_slice(state);
+            k += 1;
+        }
+        self.next = k;
+        grid.get(k).copied().unwrap_or(f64::INFINITY)
+    }
+
+    /// [`Recorder::fill`] for exactly `M` species.
+    #[inline]
+    pub fn fill_fixed<const M: usize>(&mut self, state: &[i64; M]) {
+        assert_eq!(M, self.species, "row width");
+        let start = self.next.min(self.grid.len());
+        for row in self.counts[start * M..self.grid.len() * M].chunks_exact_mut(M) {
+            row.copy_from_slice(state);
+        }
+        self.next = self.grid.len();
+    }
+
     /// Record `state` at every remaining grid time.
     pub fn fill(&mut self, state: &[i64]) {
         self.before(f64::INFINITY, state);

@@ -83,6 +83,17 @@ pub struct TaskSsa {
     tri_g: Vec<f64>,
     tri_c: Vec<bool>,
     tri_k0: Vec<f64>,
+    /// The open-loop pairwise channels in plain arrays, for the fast path.
+    pair: Option<PairTable>,
+}
+
+/// Open-loop pairwise channels (every channel `Rate::Pair`), in channel
+/// order: per-pair constant, winner and loser.
+#[derive(Debug, Clone)]
+struct PairTable {
+    c: Vec<f64>,
+    win: Vec<usize>,
+    lose: Vec<usize>,
 }
 
 /// A channel spec for [`TaskSsa::new`].
@@ -129,13 +140,30 @@ impl TaskSsa {
         floor: Floor,
         control: Option<Control>,
     ) -> TaskSsa {
-        let chans = channels
+        let chans: Vec<Rate> = channels
             .iter()
             .map(|c| match *c {
                 ChannelSpec::Pair { c, winner, loser } => Rate::Pair { c, winner, loser },
                 ChannelSpec::Ctrl { i, j, g } => Rate::Ctrl { i, j, g: s * g },
             })
             .collect();
+        let mut pair = PairTable {
+            c: Vec::new(),
+            win: Vec::new(),
+            lose: Vec::new(),
+        };
+        for ch in &chans {
+            if let Rate::Pair { c, winner, loser } = *ch {
+                assert!(winner < m && loser < m, "channel task out of range");
+                pair.c.push(c);
+                pair.win.push(winner);
+                pair.lose.push(loser);
+            }
+        }
+        let all_pair = control.is_none()
+            && pair.c.len() == chans.len()
+            && !chans.is_empty()
+            && pair.win.iter().zip(&pair.lose).all(|(w, l)| w != l);
         TaskSsa {
             m,
             n_total: initial.iter().sum(),
@@ -150,6 +178,7 @@ impl TaskSsa {
             tri_g: Vec::new(),
             tri_c: Vec::new(),
             tri_k0: Vec::new(),
+            pair: all_pair.then_some(pair),
         }
     }
 
@@ -203,6 +232,7 @@ impl TaskSsa {
             tri_g: Vec::new(),
             tri_c: Vec::new(),
             tri_k0: Vec::new(),
+            pair: None,
         }
     }
 
@@ -341,7 +371,6 @@ impl TaskSsa {
         sc: &mut Scratch,
     ) -> f64 {
         let nf = self.n_total as f64;
-        let mut a0 = 0.0;
         for (q, ch) in self.chans.iter().enumerate() {
             let (a, w, l) = match *ch {
                 Rate::Pair { c, winner, loser } => {
@@ -397,12 +426,11 @@ impl TaskSsa {
             } else {
                 a
             };
-            a0 += a;
-            sc.cum[q] = a0;
+            sc.cum[q] = a;
             sc.win[q] = w;
             sc.lose[q] = l;
         }
-        a0
+        prefix_sums(&mut sc.cum[..self.chans.len()])
     }
 
     /// Simulate one trial to simulation time `tau_end`.
@@ -413,6 +441,20 @@ impl TaskSsa {
         rng: &mut TrialRng,
         rec: &mut Recorder,
         sc: &mut Scratch,
+    ) -> Outcome {
+        self.simulate_with(tau_end, budget, rng, rec, sc, true)
+    }
+
+    /// [`TaskSsa::simulate`]; `fast = false` keeps open-loop pairwise networks
+    /// on the general path (the reference of the fast path's tests).
+    fn simulate_with(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut Scratch,
+        fast: bool,
     ) -> Outcome {
         let m = self.m;
         let nc = self.chans.len();
@@ -433,13 +475,18 @@ impl TaskSsa {
             t_extinct: None,
             extinct_task: None,
             at_one: vec![0.0; m],
-            last: 0.0,
+            enter: vec![0.0; m],
             t_first: None,
         };
         let start = budget.wall_s.map(|_| std::time::Instant::now());
         let mut hint = 0usize;
         let stop = match &self.control {
-            None => self.run_direct(tau_end, budget, rng, rec, sc, &mut st, start),
+            None => match (&self.pair, fast) {
+                (Some(tab), true) => {
+                    self.run_pair(tab, tau_end, budget, rng, rec, sc, &mut st, start)
+                }
+                _ => self.run_direct(tau_end, budget, rng, rec, sc, &mut st, start),
+            },
             Some(ctl) => match ctl.method {
                 Method::Extrande { h } => self.run_extrande(
                     ctl, h, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint,
@@ -451,7 +498,7 @@ impl TaskSsa {
         };
         // Dwell at count 1 up to the end of the simulated interval.
         let t_stop = if stop.failed() { st.t } else { tau_end };
-        st.dwell(t_stop);
+        st.close_dwell(t_stop);
         let span = t_stop.max(f64::MIN_POSITIVE);
         Outcome {
             events: st.events,
@@ -494,7 +541,6 @@ impl TaskSsa {
                 return StopReason::TEnd;
             }
             rec.before(tn, &st.n);
-            st.dwell(tn);
             st.t = tn;
             let q = pick(&sc.cum, unit01(rng) * a0);
             self.apply(st, sc.win[q], sc.lose[q]);
@@ -502,6 +548,217 @@ impl TaskSsa {
                 return r;
             }
         }
+    }
+
+    /// The open-loop pairwise network on the fast path: [`TaskSsa::run_pair_k`]
+    /// for up to 4 tasks, else the general path (same law, same draws).
+    #[allow(clippy::too_many_arguments)]
+    fn run_pair(
+        &self,
+        tab: &PairTable,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut Scratch,
+        st: &mut State,
+        start: Option<std::time::Instant>,
+    ) -> StopReason {
+        let mask = self.floor == Floor::Mask;
+        macro_rules! fixed {
+            ($($m:literal: [$($c:literal),*]),*) => {
+                match (self.m, tab.c.len(), mask) {
+                    $($(
+                        ($m, $c, false) => {
+                            return self.run_pair_k::<$m, $c, false>(tab, tau_end, budget, rng, rec, st, start)
+                        }
+                        ($m, $c, true) => {
+                            return self.run_pair_k::<$m, $c, true>(tab, tau_end, budget, rng, rec, st, start)
+                        }
+                    )*)*
+                    _ => {}
+                }
+            };
+        }
+        fixed!(2: [1, 2], 3: [1, 2, 3, 4, 5, 6], 4: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]);
+        self.run_direct(tau_end, budget, rng, rec, sc, st, start)
+    }
+
+    /// The direct method (§4) for `M` tasks and `C` pairwise channels in
+    /// fixed-size arrays. The same draws, propensities, cumulative sums and
+    /// inversion as [`TaskSsa::run_direct`] with [`TaskSsa::eval`], bit for
+    /// bit, arranged for a short dependency chain from one event to the next
+    /// (the chain, not the work, bounds the speed of a single trial):
+    ///
+    /// * the counts are `f64` in registers (exact: the product of two counts
+    ///   rounds once, as the `i64` product converted to `f64` does) and move
+    ///   by a row of a table of per-channel changes;
+    /// * the channel is the number of cumulative sums `<= target`, without
+    ///   branches; the floor test of every channel is done beforehand;
+    /// * the generator is a local copy (so its state can stay in registers);
+    /// * recording, time at count 1 and extinction of an event are done one
+    ///   event later, from its time and pre-event state: their branches then
+    ///   depend on values known early, and a mispredicted one does not hold up
+    ///   the chain. The order of recorder calls and of the dwell sums is that
+    ///   of the general path.
+    #[allow(clippy::too_many_arguments)]
+    #[allow(unused_assignments)] // `settle!` before a `break` updates `next_rec`
+    #[inline(never)]
+    fn run_pair_k<const M: usize, const C: usize, const MASK: bool>(
+        &self,
+        tab: &PairTable,
+        tau_end: f64,
+        budget: Budget,
+        rng_out: &mut TrialRng,
+        rec: &mut Recorder,
+        st: &mut State,
+        start: Option<std::time::Instant>,
+    ) -> StopReason {
+        let mut c = [0.0f64; C];
+        let mut win = [0usize; C];
+        let mut lose = [0usize; C];
+        let mut del = [[0.0f64; M]; C];
+        for q in 0..C {
+            c[q] = tab.c[q];
+            // In range (checked in `new`); `% M` lets the compiler drop the
+            // bounds checks below.
+            win[q] = tab.win[q] % M;
+            lose[q] = tab.lose[q] % M;
+            del[q][win[q]] += 1.0;
+            del[q][lose[q]] -= 1.0;
+        }
+        let floor_on = self.floor != Floor::Off;
+        let mut rng = rng_out.clone();
+        let mut n = [0.0f64; M];
+        for (v, &k) in n.iter_mut().zip(&st.n) {
+            *v = k as f64;
+        }
+        let counts = |n: &[f64; M]| n.map(|v| v as i64);
+        let ones = |n: &[f64; M]| {
+            n.iter()
+                .enumerate()
+                .fold(0u32, |a, (i, &v)| a | ((v == 1.0) as u32) << i)
+        };
+        let zeros = |n: &[f64; M]| {
+            n.iter()
+                .enumerate()
+                .fold(0u32, |a, (i, &v)| a | ((v == 0.0) as u32) << i)
+        };
+        let mut at_one = [0.0f64; M];
+        let mut enter = [0.0f64; M];
+        at_one.copy_from_slice(&st.at_one);
+        enter.copy_from_slice(&st.enter);
+        let mut t = st.t;
+        let (mut selections, mut events, mut blocked) = (st.selections, st.events, st.blocked);
+        let mut t_first = st.t_first;
+        let mut extinct = st.t_extinct.zip(st.extinct_task);
+        let mut next_rec = rec.next_time();
+        // The last selected event not yet settled: its time and pre-event
+        // counts (no event yet: -inf, and nothing to settle).
+        let mut prev_t = f64::NEG_INFINITY;
+        let mut prev_pre = n;
+        // Settle the event (prev_t, prev_pre) whose post-event counts are
+        // `$post`: record the rows before it, and its changes at count 1 and 0.
+        macro_rules! settle {
+            ($post:expr) => {{
+                let post: [f64; M] = $post;
+                if next_rec < prev_t {
+                    next_rec = rec.before_fixed(prev_t, &counts(&prev_pre));
+                }
+                let (o0, o1) = (ones(&prev_pre), ones(&post));
+                if o0 != o1 {
+                    let mut d = o0 ^ o1;
+                    while d != 0 {
+                        let i = d.trailing_zeros() as usize % M;
+                        d &= d - 1;
+                        if o1 >> i & 1 != 0 {
+                            enter[i] = prev_t;
+                        } else {
+                            at_one[i] += prev_t - enter[i];
+                        }
+                    }
+                }
+                let z = zeros(&post) & !zeros(&prev_pre);
+                if z != 0 && extinct.is_none() {
+                    extinct = Some((prev_t, z.trailing_zeros() as usize));
+                }
+            }};
+        }
+        let reason = loop {
+            let mut cum = [0.0f64; C];
+            let mut stuck = 0u32;
+            for q in 0..C {
+                let nl = n[lose[q]];
+                stuck |= ((nl <= 1.0 && (floor_on || nl <= 0.0)) as u32) << q;
+                let nl = if MASK && nl <= 1.0 { 0.0 } else { nl };
+                cum[q] = c[q] * (n[win[q]] * nl);
+            }
+            let a0 = prefix_sums(&mut cum);
+            if !(a0 > 0.0) {
+                settle!(n);
+                if a0.is_nan() {
+                    break StopReason::NonFinite;
+                }
+                rec.fill_fixed(&counts(&n));
+                break StopReason::Absorbing;
+            }
+            let tn = t + exp_rate(&mut rng, a0);
+            if tn > tau_end {
+                settle!(n);
+                rec.fill_fixed(&counts(&n));
+                break StopReason::TEnd;
+            }
+            // The smallest q with cum[q] > target (or the last channel): cum is
+            // non-decreasing, so this is the number of cum[k] <= target, k < C-1.
+            let target = unit01(&mut rng) * a0;
+            let mut q = 0usize;
+            for &v in &cum[..C - 1] {
+                q += (v <= target) as usize;
+            }
+            let pre = n;
+            selections += 1;
+            if t_first.is_none() {
+                t_first = Some(tn);
+            }
+            if stuck >> q & 1 != 0 {
+                blocked += 1;
+            } else {
+                for (v, d) in n.iter_mut().zip(&del[q % C]) {
+                    *v += d;
+                }
+                events += 1;
+            }
+            // The previous event, now that its post-event counts are `pre`.
+            settle!(pre);
+            prev_t = tn;
+            prev_pre = pre;
+            t = tn;
+            if selections >= budget.max_events {
+                settle!(n);
+                break StopReason::MaxEvents;
+            }
+            if selections % 4096 == 0 {
+                if let (Some(s), Some(wall)) = (start, budget.wall_s) {
+                    if s.elapsed().as_secs_f64() > wall {
+                        settle!(n);
+                        break StopReason::WallBudget;
+                    }
+                }
+            }
+        };
+        *rng_out = rng;
+        for (k, v) in st.n.iter_mut().zip(n) {
+            *k = v as i64;
+        }
+        st.at_one.copy_from_slice(&at_one);
+        st.enter.copy_from_slice(&enter);
+        st.t = t;
+        st.selections = selections;
+        st.events = events;
+        st.blocked = blocked;
+        st.t_first = t_first;
+        (st.t_extinct, st.extinct_task) = extinct.unzip();
+        reason
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -550,7 +807,6 @@ impl TaskSsa {
             }
             let tn = st.t + dt;
             rec.before(tn, &st.n);
-            st.dwell(tn);
             st.t = tn;
             ctl.reference.eval_hint(s * tn, &mut ystar, hint);
             let a0 = self.eval(&st.n, &ystar, None, sc);
@@ -612,7 +868,6 @@ impl TaskSsa {
                 break StopReason::TEnd;
             }
             rec.before(tn, &st.n);
-            st.dwell(tn);
             st.t = tn;
             let q = pick(&sc.cum, unit01(rng) * a0);
             self.apply(st, sc.win[q], sc.lose[q]);
@@ -638,14 +893,32 @@ impl TaskSsa {
             st.blocked += 1;
             return;
         }
-        st.n[lose] -= 1;
-        st.n[win] += 1;
-        st.events += 1;
-        if st.n[lose] == 0 && st.t_extinct.is_none() {
-            st.t_extinct = Some(st.t);
-            st.extinct_task = Some(lose);
-        }
+        st.moved(win, lose);
     }
+}
+
+/// Propensities into cumulative sums, in place; returns the total a0. The sums
+/// run in blocks of 4 channels: serially within a block, and each block is
+/// offset by the total of the blocks before it. Up to 4 channels this is the
+/// plain serial sum; beyond, the chain of dependent additions is shorter (for
+/// 8 channels, 4 instead of 7). The sums are non-decreasing, as inversion
+/// needs. Every engine of this module sums this way, so that the fast
+/// pairwise path and the general path agree bit for bit.
+#[inline(always)]
+fn prefix_sums(cum: &mut [f64]) -> f64 {
+    let mut off = 0.0;
+    for (b, blk) in cum.chunks_mut(4).enumerate() {
+        for k in 1..blk.len() {
+            blk[k] += blk[k - 1];
+        }
+        if b > 0 {
+            for v in blk.iter_mut() {
+                *v += off;
+            }
+        }
+        off = blk[blk.len() - 1];
+    }
+    off
 }
 
 /// The smallest index with cumulative sum > target (inversion, §4 step 3).
@@ -667,22 +940,62 @@ struct State {
     selections: u64,
     t_extinct: Option<f64>,
     extinct_task: Option<usize>,
+    /// Time spent at count 1 by each task, over its finished stays.
     at_one: Vec<f64>,
-    last: f64,
+    /// When each task at count 1 reached it (meaningless for the others).
+    enter: Vec<f64>,
     t_first: Option<f64>,
 }
 
+/// The dwell bookkeeping of one fired event at time `t`, from the counts
+/// before it (`ow` of the winner, `ol` of the loser): a stay at count 1 starts
+/// when a count reaches 1 and is added to `at_one` when it leaves 1, so that
+/// only the two tasks of an event are looked at (every engine of this module
+/// uses this one function, so their `time_at_one` agree bit for bit).
+#[inline(always)]
+fn dwell_moved(
+    at_one: &mut [f64],
+    enter: &mut [f64],
+    t: f64,
+    win: usize,
+    lose: usize,
+    ow: i64,
+    ol: i64,
+) {
+    if ol == 2 {
+        enter[lose] = t;
+    } else if ol == 1 {
+        at_one[lose] += t - enter[lose];
+    }
+    if ow == 1 {
+        at_one[win] += t - enter[win];
+    } else if ow == 0 {
+        enter[win] = t;
+    }
+}
+
 impl State {
+    /// Fire "a `lose` robot becomes `win`" at `self.t` (the floor already
+    /// passed): counts, dwell at count 1, first extinction.
     #[inline]
-    fn dwell(&mut self, t: f64) {
-        let dt = t - self.last;
-        if dt > 0.0 {
-            for (a, &c) in self.at_one.iter_mut().zip(&self.n) {
-                if c == 1 {
-                    *a += dt;
-                }
+    fn moved(&mut self, win: usize, lose: usize) {
+        let (ow, ol) = (self.n[win], self.n[lose]);
+        dwell_moved(&mut self.at_one, &mut self.enter, self.t, win, lose, ow, ol);
+        self.n[lose] = ol - 1;
+        self.n[win] += 1;
+        self.events += 1;
+        if ol == 1 && self.t_extinct.is_none() {
+            self.t_extinct = Some(self.t);
+            self.extinct_task = Some(lose);
+        }
+    }
+
+    /// Close the stays at count 1 still open at `t_stop`.
+    fn close_dwell(&mut self, t_stop: f64) {
+        for ((a, &e), &c) in self.at_one.iter_mut().zip(&self.enter).zip(&self.n) {
+            if c == 1 {
+                *a += t_stop - e;
             }
-            self.last = t;
         }
     }
 
@@ -703,5 +1016,214 @@ impl State {
             }
         }
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::{trial_rng, trial_seed};
+
+    /// Pairwise channels from a payoff matrix (rows of `k`), in the engine's
+    /// order, with per-pair constants `|K_ij| / n`.
+    fn pairwise(k: &[f64], m: usize, n: f64) -> Vec<ChannelSpec> {
+        let mut out = Vec::new();
+        for i in 0..m {
+            for j in 0..m {
+                let v = k[i * m + j];
+                if i != j && v != 0.0 {
+                    let (winner, loser) = if v > 0.0 { (i, j) } else { (j, i) };
+                    out.push(ChannelSpec::Pair {
+                        c: v.abs() / n,
+                        winner,
+                        loser,
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    const EX1: [f64; 9] = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
+    const EX2: [f64; 16] = [
+        0.0, 1.0, -0.05, 0.0, 0.0, 0.0, 1.0, -0.05, -0.05, 0.0, 0.0, 1.0, 1.0, -0.05, 0.0, 0.0,
+    ];
+
+    /// Networks of 2 to 5 tasks (5: the general fallback) with 1 to 12 channels.
+    fn networks() -> Vec<(String, usize, Vec<i64>, Vec<ChannelSpec>)> {
+        let mut out = vec![
+            ("ex1".into(), 3, vec![2, 50, 50], pairwise(&EX1, 3, 102.0)),
+            (
+                "ex2".into(),
+                4,
+                vec![5, 10, 15, 20],
+                pairwise(&EX2, 4, 50.0),
+            ),
+            (
+                "two tasks".into(),
+                2,
+                vec![3, 7],
+                pairwise(&[0.0, 1.0, -0.5, 0.0], 2, 10.0),
+            ),
+            (
+                "one channel".into(),
+                3,
+                vec![4, 4, 4],
+                vec![ChannelSpec::Pair {
+                    c: 0.1,
+                    winner: 2,
+                    loser: 0,
+                }],
+            ),
+        ];
+        // A dense 4-task matrix (12 channels) and a 5-task one.
+        let k4: Vec<f64> = (0..16)
+            .map(|q| {
+                if q % 5 == 0 {
+                    0.0
+                } else {
+                    ((q * 7 % 11) as f64 - 5.0) / 3.0
+                }
+            })
+            .collect();
+        out.push((
+            "dense4".into(),
+            4,
+            vec![3, 8, 2, 12],
+            pairwise(&k4, 4, 25.0),
+        ));
+        let k5: Vec<f64> = (0..25)
+            .map(|q| {
+                if q % 6 == 0 {
+                    0.0
+                } else {
+                    ((q * 5 % 9) as f64 - 4.0) / 2.0
+                }
+            })
+            .collect();
+        out.push((
+            "dense5".into(),
+            5,
+            vec![2, 5, 9, 4, 10],
+            pairwise(&k5, 5, 30.0),
+        ));
+        out
+    }
+
+    fn grid(tau_end: f64, k: usize) -> Arc<Vec<f64>> {
+        Arc::new((0..=k).map(|i| i as f64 * tau_end / k as f64).collect())
+    }
+
+    #[test]
+    fn fast_pairwise_path_draws_the_general_paths_trajectories() {
+        let tau_end = 60.0;
+        let g = grid(tau_end, 300);
+        for (name, m, init, chans) in networks() {
+            for floor in [Floor::Reject, Floor::Mask, Floor::Off] {
+                let ssa = TaskSsa::new(m, init.clone(), &chans, 1.0, floor, None);
+                assert!(ssa.pair.is_some(), "{name}: open-loop pairwise");
+                for max_events in [u64::MAX, 37] {
+                    let budget = Budget {
+                        max_events,
+                        wall_s: None,
+                    };
+                    let (mut sa, mut sb) = (Scratch::default(), Scratch::default());
+                    let mut ra = Recorder::new(g.clone(), m);
+                    let mut rb = Recorder::new(g.clone(), m);
+                    let mut stops = std::collections::HashSet::new();
+                    for r in 0..40 {
+                        let seed = trial_seed(5, &name, r);
+                        let a = ssa.simulate_with(
+                            tau_end,
+                            budget,
+                            &mut trial_rng(seed),
+                            &mut ra,
+                            &mut sa,
+                            true,
+                        );
+                        let b = ssa.simulate_with(
+                            tau_end,
+                            budget,
+                            &mut trial_rng(seed),
+                            &mut rb,
+                            &mut sb,
+                            false,
+                        );
+                        assert_eq!(a, b, "{name} {floor:?} seed {r}");
+                        assert_eq!(ra.recorded(), rb.recorded());
+                        assert_eq!(ra.counts, rb.counts, "{name} {floor:?} seed {r}");
+                        stops.insert(a.stop);
+                    }
+                    if max_events == 37 && floor == Floor::Reject {
+                        assert!(stops.contains(&StopReason::MaxEvents), "{name} {floor:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fast_pairwise_path_has_the_general_paths_law() {
+        // Independent seeds: the ensemble means of the counts at every output
+        // time, and of the selected events, agree within 5 standard errors of
+        // their difference. About 400 statistics are compared, some skewed (a
+        // count held at the floor), so 5 SE keeps the family-wise false alarm
+        // rate near 1e-4 (at 4 SE it would be a few percent; a calibration over
+        // 300 seed pairs gave tail counts as for normal z-scores). The 5-task
+        // network runs the general path on both sides, so it is left out.
+        let tau_end = 40.0;
+        let g = grid(tau_end, 8);
+        let runs = 1500u64;
+        for (name, m, init, chans) in networks().into_iter().filter(|n| n.1 <= 4) {
+            for floor in [Floor::Reject, Floor::Off] {
+                let ssa = TaskSsa::new(m, init.clone(), &chans, 1.0, floor, None);
+                let budget = Budget {
+                    max_events: u64::MAX,
+                    wall_s: None,
+                };
+                let width = g.len() * m + 1;
+                let mut stats = [vec![0.0; width], vec![0.0; width]];
+                let mut sq = [vec![0.0; width], vec![0.0; width]];
+                for (p, fast) in [(0, true), (1, false)] {
+                    let mut sc = Scratch::default();
+                    let mut rec = Recorder::new(g.clone(), m);
+                    for r in 0..runs {
+                        let seed = trial_seed(11 + p as u64, &name, r);
+                        let o = ssa.simulate_with(
+                            tau_end,
+                            budget,
+                            &mut trial_rng(seed),
+                            &mut rec,
+                            &mut sc,
+                            fast,
+                        );
+                        let sel = (o.events + o.blocked_events) as f64;
+                        for (q, v) in rec
+                            .counts
+                            .iter()
+                            .map(|&c| c as f64)
+                            .chain([sel])
+                            .enumerate()
+                        {
+                            stats[p][q] += v;
+                            sq[p][q] += v * v;
+                        }
+                    }
+                }
+                let nf = runs as f64;
+                for q in 0..width {
+                    let mean = |p: usize| stats[p][q] / nf;
+                    let var = |p: usize| (sq[p][q] / nf - mean(p).powi(2)).max(0.0) / (nf - 1.0);
+                    let se = (var(0) + var(1)).sqrt();
+                    let d = (mean(0) - mean(1)).abs();
+                    assert!(
+                        d <= 5.0 * se + 1e-12,
+                        "{name} {floor:?} statistic {q}: {} vs {} (se {se})",
+                        mean(0),
+                        mean(1)
+                    );
+                }
+            }
+        }
     }
 }

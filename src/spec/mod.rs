@@ -21,6 +21,8 @@ pub enum EngineName {
     /// Gillespie SSA (task models or a general `[network]`).
     #[default]
     Ssa,
+    /// Point-particle robots in an arena (`[micro]`).
+    Micro,
 }
 
 impl EngineName {
@@ -28,6 +30,7 @@ impl EngineName {
     pub fn as_str(self) -> &'static str {
         match self {
             EngineName::Ssa => "ssa",
+            EngineName::Micro => "micro",
         }
     }
 }
@@ -95,6 +98,8 @@ pub struct Spec {
     pub control: Option<ControlSpec>,
     /// `[network]`.
     pub network: Option<NetworkSpec>,
+    /// `[micro]` (engine = "micro").
+    pub micro: Option<crate::engine::micro::MicroSpec>,
 }
 
 /// `[init]`: initial counts.
