@@ -42,6 +42,8 @@
 //!   `ratio ensemble/rebop <example> N=<n>: X.XX`, the ratio of events per
 //!   second (above 1: ours is faster), together with the mean events per trial
 //!   of both engines (equal up to noise, since they simulate the same chain).
+// rebop's define_system! generates constructors with one argument per rate.
+#![allow(clippy::too_many_arguments)]
 #![allow(non_snake_case)]
 
 use criterion::{BenchmarkGroup, Criterion, SamplingMode, Throughput};
@@ -505,7 +507,9 @@ fn main() {
     let ctl = controlled();
     let mut c = Criterion::default().configure_from_args();
     criterion_benches(&mut c, &pairs, &ctl);
-    if !listing {
+    // `SSA_BENCH_NO_RATIOS=1` skips the plain timing (for profiling one
+    // criterion benchmark with `--profile-time`).
+    if !listing && std::env::var_os("SSA_BENCH_NO_RATIOS").is_none() {
         let scale: f64 = std::env::var("SSA_BENCH_RATIO_SCALE")
             .ok()
             .and_then(|v| v.parse().ok())

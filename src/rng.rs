@@ -313,7 +313,7 @@ mod tests {
         }
         let nf = n as f64;
         for (k, &b) in xs.iter().enumerate() {
-            let p = (-b as f64).exp();
+            let p = (-b).exp();
             let se = (p * (1.0 - p) / nf).sqrt();
             let got = above[k] as f64 / nf;
             assert!(

@@ -832,6 +832,26 @@ impl Micro {
             }
             Calibration::Paper => {
                 notes.push("micro: calibration = paper (AMB-14): per-channel radii from the paper's formulas, reproduction only".into());
+                let nf = self.n_total as f64;
+                for ch in &self.chans {
+                    if let ChanKind::Fixed { .. } = ch.kind {
+                        let e = Est {
+                            yi: self.initial[ch.i] as f64 / nf,
+                            ci: self.initial[ch.i] as f64,
+                            cj: self.initial[ch.j] as f64,
+                            size: nf,
+                        };
+                        let (a, ..) = self.eval_chan(ch, e, &[]);
+                        let r = (a / PI).sqrt();
+                        notes.push(format!(
+                            "micro: paper calibration, channel ({},{}) at the initial counts: a = {a:.4}, r = {:.4}{}",
+                            ch.i,
+                            ch.j,
+                            r.min(self.r_cap),
+                            if r > self.r_cap { " (capped)" } else { "" }
+                        ));
+                    }
+                }
                 if self.interaction != Interaction::Proximity {
                     notes.push(format!(
                         "micro: calibration = paper with interaction = {:?}; the paper's rule is proximity",
