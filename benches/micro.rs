@@ -3,23 +3,28 @@
 //! density (N = 52 in 18 x 18, so the arena's side is `18 sqrt(N / 52)`),
 //! with global and with local (R = 5) estimation.
 //!
-//! Run with `cargo bench --bench micro` (`-- --test` runs every benchmark
-//! once; `MICRO_BENCH_QUICK=1` skips criterion and prints only the table).
+//! Run with `cargo bench --bench micro` (about two minutes on a quiet
+//! core). `-- --test` runs every benchmark once; `MICRO_BENCH_QUICK=1` skips
+//! criterion and prints only the table; `MICRO_BENCH_ONLY=substring` keeps
+//! the cases whose name contains it (for profiling).
 //!
 //! * The workload is Example 1 under feedback control (MIC1 of §1): payoff
 //!   K = [[0,0,0],[2,0,-0.2],[-1.5,0.4,0]], gains G =
 //!   [[0,0,0],[2,0,0.2],[1.5,0.4,0]] in ODE units on all four edges, the
 //!   reference `Y*` from `solve_replicator(K, Y*(0) = [0.2,0.2,0.6])`, time
 //!   scale s = 1, crossing rule, consistent calibration, floor `reject`.
-//! * Two starts: `mic1`, the caption's counts [2,25,25] scaled to N (task 0
-//!   far below its reference, so the controller asks for large radii at
-//!   first), and `track`, the counts `round(N Y*(0))` (the team starts on its
-//!   reference, the regime of a long run).
-//! * One iteration is one trial over simulation times [0, 2] (200 steps of
+//! * Two starts: `mic1`, the caption's counts [2,25,25] scaled to N (the
+//!   team starts far from its reference), and `track`, the counts
+//!   `round(N Y*(0))` (the team starts on its reference, the regime of a long
+//!   run).
+//! * One iteration is one trial over simulation times [0, 1] (100 steps of
 //!   dt = 0.01) with a fixed seed, so every iteration simulates the same
 //!   trajectory; criterion's throughput is agent-steps per second.
-//! * After criterion, a plain timing (best of three) prints
-//!   `ns/agent-step` per case and the growth from N = 1,000 to 100,000.
+//! * After criterion, a plain timing prints `ns/agent-step` per case (the
+//!   best of 5 batches of at least 0.2 s, 3 at N = 100,000, in thread CPU
+//!   time, which leaves out waits for a core on a shared machine) and the
+//!   growth from N = 1,000 to 100,000. Local estimation at N = 100,000 is in
+//!   the table only (criterion's ten samples would take a minute).
 //!   Targets (one core): <= 40 ns per agent-step at N = 1,000 with global
 //!   estimation, and at most 1.5x growth from N = 1,000 to 100,000.
 
@@ -35,7 +40,7 @@ use std::time::{Duration, Instant};
 const K: [f64; 9] = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
 const G: [f64; 9] = [0.0, 0.0, 0.0, 2.0, 0.0, 0.2, 1.5, 0.4, 0.0];
 const Y0: [f64; 3] = [0.2, 0.2, 0.6];
-const TAU: f64 = 2.0;
+const TAU: f64 = 1.0;
 const DT: f64 = 0.01;
 const SIZES: [usize; 4] = [100, 1_000, 10_000, 100_000];
 
@@ -150,9 +155,14 @@ fn criterion_benches(c: &mut Criterion, cases: &[Case]) {
     let mut g = c.benchmark_group("micro");
     g.sample_size(10)
         .warm_up_time(Duration::from_millis(300))
-        .measurement_time(Duration::from_secs(2));
+        .measurement_time(Duration::from_secs(1));
     let steps = (TAU / DT).round() as u64;
     for cs in cases {
+        // Local estimation at N = 100,000 (about 2.5 s per trial) is timed in
+        // the table only, to keep the bench short.
+        if cs.local && cs.n >= 100_000 {
+            continue;
+        }
         g.throughput(Throughput::Elements(cs.n as u64 * steps));
         let mut rec = recorder();
         let mut sc = MicroScratch::default();
@@ -174,7 +184,7 @@ fn cpu_s() -> Option<f64> {
 fn table(cases: &[Case], rounds: usize) {
     let steps = (TAU / DT).round();
     println!(
-        "\nns per agent-step (best of {rounds}, thread CPU time; one core; simulation times [0, {TAU}])"
+        "\nns per agent-step (best of {rounds}, 3 at N = 100,000; thread CPU time; one core; simulation times [0, {TAU}])"
     );
     let mut ns = Vec::new();
     for cs in cases {
@@ -187,6 +197,11 @@ fn table(cases: &[Case], rounds: usize) {
         run(cs, &mut rec, &mut sc);
         let reps = ((0.2 / t0.elapsed().as_secs_f64()).ceil() as usize).clamp(1, 10_000);
         let mut best = f64::INFINITY;
+        let rounds = if cs.n >= 100_000 {
+            rounds.min(3)
+        } else {
+            rounds
+        };
         for _ in 0..rounds {
             let (t0, c0) = (Instant::now(), cpu_s());
             for _ in 0..reps {

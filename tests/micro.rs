@@ -240,11 +240,27 @@ fn calibration_crossing_rate_matches_target_precise() {
 /// few converted ones sit next to the B robot they met), so the reaction
 /// does not deplete the partners: the fit is the encounter rate.
 fn conversion_rate(r: f64, na: i64, nb: i64, trials: u64, seed: u64) -> (f64, f64, f64) {
+    conversion_rate_with(&MicroSpec::default(), r, na, nb, trials, seed)
+}
+
+/// [`conversion_rate`] for any rule: the target is the rule's calibrated
+/// rate at `r` (crossing or doi).
+fn conversion_rate_with(
+    spec: &MicroSpec,
+    r: f64,
+    na: i64,
+    nb: i64,
+    trials: u64,
+    seed: u64,
+) -> (f64, f64, f64) {
     let l = 18.0;
-    let kappa = calibration::crossing_rate(r, l, l, 1.0);
+    let kappa = match spec.interaction {
+        Interaction::Doi => calibration::doi_rate(r, l, l, 1.0, spec.doi_rate.unwrap_or(1.0)),
+        _ => calibration::crossing_rate(r, l, l, 1.0),
+    };
     let n = (na + nb) as f64;
     let k = [0.0, 0.0, kappa * n, 0.0]; // K_10 > 0: a 0-robot meeting a 1-robot becomes 1
-    let micro = uncontrolled(&MicroSpec::default(), 2, &k, vec![na, nb], 1.0, Floor::Off);
+    let micro = uncontrolled(spec, 2, &k, vec![na, nb], 1.0, Floor::Off);
     let dt = micro.dt();
     let steps = (3.0 / (nb as f64 * kappa) / dt).ceil() as usize;
     let tau = steps as f64 * dt;
@@ -301,6 +317,34 @@ fn calibration_conversion_rate_matches_target() {
         assert!(
             (ratio - 1.0).abs() < tol,
             "r = {r}: fitted per-pair rate / target = {ratio:.4}, expected 1 within {tol} (SE {se:.4})"
+        );
+    }
+}
+
+/// The `doi` calibration (§7.3) on reactive pairs: A + B -> 2B as above
+/// (10 A among 100 B, 2,000 trials, about 19,000 conversions, SE about
+/// 0.7%). The general formula `2 r E_w[w g(lambda r / w)] F(r) / (pi r^2)`
+/// is used at every radius (see `calibration`), and the fit matches it
+/// within 3%, where the reaction-limited shortcut `lambda F(r)` would
+/// overstate the rate by 11% to 32% here. Measured (release): lambda = 1,
+/// r = 0.25: 1.0036 (SE 0.0072); lambda = 1, r = 0.5: 1.0239 (0.0074);
+/// lambda = 0.2, r = 0.5: 0.9972 (0.0073). At lambda = 5 the fit is 11%
+/// above the formula: the pairs already inside at t = 0 react at rate
+/// lambda at once, a start-up burst the per-encounter formula leaves out.
+#[test]
+#[ignore]
+fn calibration_doi_rate_matches_target() {
+    for &(lam, r) in &[(1.0, 0.25), (1.0, 0.5), (0.2, 0.5)] {
+        let spec = MicroSpec {
+            interaction: Interaction::Doi,
+            doi_rate: Some(lam),
+            ..MicroSpec::default()
+        };
+        let (ratio, se, events) = conversion_rate_with(&spec, r, 10, 100, 2000, 4242);
+        println!("doi lambda = {lam}, r = {r}: fitted / target = {ratio:.4} (SE {se:.4}, {events} conversions)");
+        assert!(
+            (ratio - 1.0).abs() < 0.03,
+            "doi lambda = {lam}, r = {r}: fitted / target = {ratio:.4}, expected 1 within 3% (SE {se:.4})"
         );
     }
 }
@@ -691,7 +735,6 @@ fn invariants_of_every_variant() {
 }
 
 #[test]
-#[ignore = "doi calibration: r = 0.1066 where 0.1 is expected (6.5%); open in the micro issue"]
 fn paper_and_doi_radii() {
     // Paper calibration (AMB-14), channel (1,0) of Example 1 at [2, 25, 25]:
     // a = A |K| / (v n_1 n_0) = 324 * 2 / 50 = 12.96, r = sqrt(a / pi).
@@ -717,19 +760,19 @@ fn paper_and_doi_radii() {
     let micro = uncontrolled(&spec, 3, &K1, vec![2, 25, 25], 1.0, Floor::Reject);
     let a = 12.96 * std::f64::consts::PI / 4.0;
     assert!(micro.notes().join("\n").contains(&format!("a = {a:.4}")));
-    // Doi in the reaction-limited regime: kappa = lambda F(r), so
-    // r = sqrt(kappa A / (pi lambda)) for small r.
+    // Doi in the reaction-limited regime (lambda r / vbar = 0.003): kappa is
+    // lambda F(r), so r = sqrt(kappa A / (pi lambda)) for small r.
     let spec = MicroSpec {
         interaction: Interaction::Doi,
-        doi_rate: Some(1.0),
+        doi_rate: Some(0.02),
         ..MicroSpec::default()
     };
     let micro = uncontrolled(&spec, 3, &K1, vec![2, 25, 25], 1.0, Floor::Reject);
-    let kappa = std::f64::consts::PI * 0.1f64.powi(2) / 324.0;
+    let kappa = 0.02 * calibration::f_pair(0.2, 18.0, 18.0);
     let r = micro.radius_for_rate(kappa);
     assert!(
-        (r / 0.1 - 1.0).abs() < 0.01,
-        "doi radius {r}, expected about 0.1"
+        (r / 0.2 - 1.0).abs() < 0.01,
+        "doi radius {r}, expected about 0.2"
     );
 }
 
@@ -1022,4 +1065,12 @@ fn bad_fields_are_named() {
         .unwrap_err()
         .to_string()
         .starts_with("micro.dt"));
+}
+
+#[test]
+fn engine_is_shared_across_threads() {
+    fn send_sync<T: Send + Sync>() {}
+    send_sync::<Micro>();
+    fn send<T: Send>() {}
+    send::<MicroScratch>();
 }

@@ -74,6 +74,15 @@
 //! * `doi` under `calibration = paper`: the pair fires with probability
 //!   `1 - exp(-lambda_D dt)` when at least one channel has the pair inside its
 //!   radius, and picks among those channels.
+//! * A robot switches at most once per step, and a robot whose task changed
+//!   has switched, so with the `switched` check first, `skipped_mismatch`
+//!   stays 0; it is kept as a defensive check of the pair's tasks.
+//! * Local estimation: with `estimator = regulated` or `other` each robot's
+//!   estimate gives the weights of the channels it sets (per robot, once per
+//!   step), and their maximum bounds every pair's radius; the candidates
+//!   (pairs within the cap radius) beyond that bound are not evaluated. With
+//!   `mean` every candidate is evaluated from both robots' estimates.
+//!   `saturated` then counts evaluated candidate pairs.
 //! * `floor = mask` acts like `reject` (no propensities to mask here): a pair
 //!   whose losing task has count 1 is skipped, counted in `skipped_floor` and
 //!   in `Outcome::blocked_events`.
@@ -83,6 +92,18 @@
 //!   pair with an active channel has both counts >= 1.
 //! * Budgets: `max_events` counts applied plus floor-blocked pairs, checked
 //!   after each step; the wall-clock budget is checked every 256 steps.
+//! * The step must divide the output spacing (§8); [`Micro::check_grid`]
+//!   checks a grid, and `v dt` must be below half the arena's side (one
+//!   reflection per step).
+//!
+//! # Accuracy and its limits
+//! The stationary encounter rate of the `crossing` rule matches its target
+//! within about 0.5% for r from 0.25 to 8 in 18 x 18 (tests/micro.rs). The
+//! well-mixed SSA is the limit of fast mixing and small radii: with
+//! `rho pi r^2` of order 0.3 or reactions faster than a robot crosses the
+//! arena, spatial correlations (recruits next to their recruiter; robots
+//! near walls meeting fewer partners) lower the effective rate by several
+//! percent (the depletion of §7.3).
 //! * Neighbour search: a uniform cell grid, rebuilt every step by a stable
 //!   counting sort that also reorders the robots' arrays (robots are
 //!   anonymous: only counts are recorded). The sort is fused with the move:
@@ -411,7 +432,7 @@ pub struct MicroScratch {
     /// `start[b + 1]`.
     start: Vec<u32>,
     /// Step number of the last switch of each robot (0 = none this trial).
-    stamp: Vec<u32>,
+    stamp: Vec<u64>,
     /// Robots switched in this step (layout indices), and their old tasks.
     switched: Vec<u32>,
     stamp_task: Vec<u8>,
@@ -867,11 +888,13 @@ impl Micro {
     /// `steps`; `fired` (firing pairs collected); `skipped_switched`,
     /// `skipped_mismatch`, `skipped_floor` (firing pairs skipped, by reason);
     /// `saturated` (radius evaluations whose target exceeded the cap: per
-    /// active task pair and step under global estimation, per candidate pair
-    /// under local); `saturated_steps` (steps with at least one);
-    /// `zero_estimate` (channel evaluations under the zero-estimate rule of
-    /// §7.4); `pairs_inside` (pair-steps with `d_now` below the pair's
-    /// largest radius); `candidates` (local: pairs within the cap radius).
+    /// active task pair and step under global estimation, per evaluated
+    /// candidate pair under local); `saturated_steps` (steps
+    /// with at least one); `zero_estimate` (channel evaluations under the
+    /// zero-estimate rule of §7.4: per robot and channel, or per pair with
+    /// `estimator = mean`); `pairs_inside` (pair-steps with `d_now` below the
+    /// pair's largest radius); `candidates` (local: pairs within the cap
+    /// radius).
     pub fn counter_names(&self) -> &'static [&'static str] {
         &COUNTER_NAMES
     }
@@ -977,7 +1000,7 @@ impl Micro {
                     *a += self.dt;
                 }
             }
-            if let Err(r) = self.step(step as u32, tau, rng, sc, &mut st) {
+            if let Err(r) = self.step(step, tau, rng, sc, &mut st) {
                 stop = r;
                 done = step;
                 break;
@@ -1138,7 +1161,7 @@ impl Micro {
     /// One time step (see the module docs). `Err` stops the trial.
     fn step(
         &self,
-        step: u32,
+        step: u64,
         tau: f64,
         rng: &mut TrialRng,
         sc: &mut MicroScratch,
@@ -1934,4 +1957,73 @@ struct RunState {
     t_first: Option<f64>,
     hint: usize,
     counts_changed: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::trial_rng;
+
+    /// The local estimation pass (§7.4): the mean neighbourhood size is
+    /// `1 + (N - 1) F(R)` (self included), and a task-0 robot of MIC1's
+    /// counts [2, 25, 25] estimates its own task at about 0.127 at R = 5
+    /// (true fraction 0.038), the self-inclusion bias of §7.4.
+    #[test]
+    fn local_estimates_match_section_7_4() {
+        let spec = MicroSpec {
+            estimation: Estimation::Local,
+            sensing_radius: Some(5.0),
+            ..MicroSpec::default()
+        };
+        let k = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
+        let micro = Micro::new(
+            &spec,
+            3,
+            &k,
+            vec![2, 25, 25],
+            0.01,
+            Floor::Reject,
+            vec![0.0; 9],
+            vec![false; 9],
+            None,
+        )
+        .unwrap();
+        let grid = Arc::new(vec![0.0, 0.01]);
+        let mut rec = Recorder::new(grid, 3);
+        let mut sc = MicroScratch::default();
+        let budget = Budget {
+            max_events: u64::MAX,
+            wall_s: None,
+        };
+        let (mut size, mut own, mut n_size, mut n_own) = (0.0, 0.0, 0.0, 0.0);
+        let trials = 4000;
+        for t in 0..trials {
+            let mut rng = trial_rng(t);
+            // One step: the estimates are those of the step's positions
+            // (tasks unchanged unless a pair fired, rare at s = 0.01).
+            micro.simulate(0.01, budget, &mut rng, &mut rec, &mut sc);
+            for a in 0..52 {
+                size += sc.est_size[a] as f64;
+                n_size += 1.0;
+                if sc.task[a] == 0 && sc.stamp[a] == 0 {
+                    own += sc.est_cnt[a * 3] as f64 / sc.est_size[a] as f64;
+                    n_own += 1.0;
+                }
+            }
+        }
+        let mean_size = size / n_size;
+        let expect = 1.0 + calibration::expected_neighbours(52, 5.0, 18.0, 18.0);
+        assert!(
+            (mean_size - expect).abs() < 0.05,
+            "mean neighbourhood {mean_size:.3}, expected 1 + (N-1)F(R) = {expect:.3}"
+        );
+        let own = own / n_own;
+        println!(
+            "neighbourhood {mean_size:.3} (expected {expect:.3}); task-0 self-estimate {own:.4}"
+        );
+        assert!(
+            (own - 0.127).abs() < 0.004,
+            "task 0 estimates itself at {own:.4}, expected about 0.127"
+        );
+    }
 }

@@ -138,9 +138,17 @@ impl Recorder {
     pub fn before_fixed<const M: usize>(&mut self, t: f64, state: &[i64; M]) -> f64 {
         assert_eq!(M, self.species, "row width");
         let grid = &self.grid[..];
-        let mut k = self.next;
-        while k < grid.len() && grid[k] < t {
-            self.counts[k * M..(k + 1) * M].copy_from_slice(state);
+        let start = self.next.min(grid.len());
+        let mut k = start;
+        // Rows and grid times zipped: no bounds check per row.
+        for (row, &g) in self.counts[start * M..grid.len() * M]
+            .chunks_exact_mut(M)
+            .zip(&grid[start..])
+        {
+            if !(g < t) {
+                break;
+            }
+            row.copy_from_slice(state);
             k += 1;
         }
         self.next = k;

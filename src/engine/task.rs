@@ -10,7 +10,7 @@
 use super::{Budget, Floor, Outcome, Recorder, StopReason};
 use crate::model::ode::Trajectory;
 use crate::model::Model;
-use crate::rng::{exp_rate, unit01, TrialRng};
+use crate::rng::{exp1, exp_rate, unit01, TrialRng};
 use std::sync::Arc;
 
 /// Which stochastic network realises the task model.
@@ -57,8 +57,9 @@ enum Rate {
     /// Mass action `c * n_winner * n_loser`.
     Pair { c: f64, winner: usize, loser: usize },
     /// Controlled entry (i, j) with signed gain `g` (already times s):
-    /// `|g| |N Y*_i - n_i| n_j / N [n_i >= 1]`.
-    Ctrl { i: usize, j: usize, g: f64 },
+    /// `|g| |N Y*_i - n_i| n_j / N [n_i >= 1]`, evaluated as
+    /// `gn |N Y*_i - n_i| n_j` with `gn = |g| / N`.
+    Ctrl { i: usize, j: usize, g: f64, gn: f64 },
     /// Triadic l -> i, with the weights row of (i, l).
     Triad { i: usize, l: usize, w: usize },
     /// Controlled triadic l -> i (payoff K^c(t, n/N) of §6.1 in §5's channel).
@@ -85,6 +86,39 @@ pub struct TaskSsa {
     tri_k0: Vec<f64>,
     /// The open-loop pairwise channels in plain arrays, for the fast path.
     pair: Option<PairTable>,
+    /// Extrande's bounds of the reference, piece by piece (simulation clock).
+    xtab: Option<Arc<ExtrandeTable>>,
+}
+
+/// Piecewise-constant bounds of Y* for Extrande ([`Trajectory::bound_pieces`]
+/// on the simulation clock): piece `k` ends at `ends[k]` (the last at
+/// infinity), with M lower and M upper bounds valid for every evaluation of
+/// the reference in it.
+#[derive(Debug)]
+struct ExtrandeTable {
+    ends: Vec<f64>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+}
+
+impl ExtrandeTable {
+    /// The table of `control` if it runs Extrande. With look-ahead `h`, the
+    /// Lipschitz bound of §6.4 spreads `s Λ h` on each side of Y*; the pieces
+    /// are as long as possible with bounds at most `s Λ h` wide (so at least as
+    /// tight), and no shorter than `h / 16`.
+    fn of(control: &Option<Control>, s: f64) -> Option<Arc<ExtrandeTable>> {
+        let ctl = control.as_ref()?;
+        let Method::Extrande { h } = ctl.method else {
+            return None;
+        };
+        let width = s * ctl.lambda * h;
+        let p = ctl.reference.bound_pieces(width, s * h / 16.0);
+        Some(Arc::new(ExtrandeTable {
+            ends: p.ends.iter().map(|&t| t / s).collect(),
+            lo: p.lo,
+            hi: p.hi,
+        }))
+    }
 }
 
 /// Open-loop pairwise channels (every channel `Rate::Pair`), in channel
@@ -140,11 +174,17 @@ impl TaskSsa {
         floor: Floor,
         control: Option<Control>,
     ) -> TaskSsa {
+        let nf = initial.iter().sum::<i64>() as f64;
         let chans: Vec<Rate> = channels
             .iter()
             .map(|c| match *c {
                 ChannelSpec::Pair { c, winner, loser } => Rate::Pair { c, winner, loser },
-                ChannelSpec::Ctrl { i, j, g } => Rate::Ctrl { i, j, g: s * g },
+                ChannelSpec::Ctrl { i, j, g } => Rate::Ctrl {
+                    i,
+                    j,
+                    g: s * g,
+                    gn: (s * g).abs() / nf,
+                },
             })
             .collect();
         let mut pair = PairTable {
@@ -160,6 +200,7 @@ impl TaskSsa {
                 pair.lose.push(loser);
             }
         }
+        let xtab = ExtrandeTable::of(&control, s);
         let all_pair = control.is_none()
             && pair.c.len() == chans.len()
             && !chans.is_empty()
@@ -179,6 +220,7 @@ impl TaskSsa {
             tri_c: Vec::new(),
             tri_k0: Vec::new(),
             pair: all_pair.then_some(pair),
+            xtab,
         }
     }
 
@@ -233,6 +275,7 @@ impl TaskSsa {
             tri_c: Vec::new(),
             tri_k0: Vec::new(),
             pair: None,
+            xtab: None,
         }
     }
 
@@ -270,6 +313,7 @@ impl TaskSsa {
         t.tri_g = g;
         t.tri_c = controlled;
         t.control = Some(control);
+        t.xtab = ExtrandeTable::of(&t.control, s);
         t
     }
 
@@ -359,6 +403,66 @@ impl TaskSsa {
         self.chans.len()
     }
 
+    /// The propensity of one channel and its direction (winner, loser) at
+    /// state `n` (and reference `ystar` for controlled channels); `bounds`
+    /// replaces `|N Y*_i - n_i|` by its maximum over `[lo, hi]` (Extrande).
+    #[inline(always)]
+    fn rate(
+        &self,
+        ch: &Rate,
+        n: &[i64],
+        ystar: &[f64],
+        bounds: Option<(&[f64], &[f64])>,
+    ) -> (f64, usize, usize) {
+        let nf = self.n_total as f64;
+        match *ch {
+            Rate::Pair { c, winner, loser } => (c * (n[winner] * n[loser]) as f64, winner, loser),
+            Rate::Ctrl { i, j, g, gn } => {
+                if n[i] < 1 {
+                    (0.0, i, j)
+                } else {
+                    let ni = n[i] as f64;
+                    let (mag, d) = match bounds {
+                        None => {
+                            let d = nf * ystar[i] - ni;
+                            (d.abs(), d)
+                        }
+                        Some((lo, hi)) => {
+                            ((nf * lo[i] - ni).abs().max((nf * hi[i] - ni).abs()), 0.0)
+                        }
+                    };
+                    let a = gn * mag * n[j] as f64;
+                    if g * d >= 0.0 {
+                        (a, i, j)
+                    } else {
+                        (a, j, i)
+                    }
+                }
+            }
+            Rate::Triad { i, l, w } => {
+                let row = &self.weights[w..w + self.m];
+                let mut acc = 0.0;
+                match self.kind {
+                    NetworkKind::Triadic {
+                        with_replacement: true,
+                    } => {
+                        for (jj, &wt) in row.iter().enumerate() {
+                            acc += wt * n[jj] as f64;
+                        }
+                    }
+                    _ => {
+                        for (jj, &wt) in row.iter().enumerate() {
+                            let nj = n[jj] - (jj == i) as i64 - (jj == l) as i64;
+                            acc += wt * nj.max(0) as f64;
+                        }
+                    }
+                }
+                ((n[i] * n[l]) as f64 * acc * self.triadic_norm, i, l)
+            }
+            Rate::TriadCtrl { i, l } => (self.triad_ctrl(i, l, n, ystar, bounds), i, l),
+        }
+    }
+
     /// Propensities at state `n` (and reference `ystar` for controlled
     /// channels) into cumulative sums; returns a0. `bound` replaces
     /// `|N Y*_i - n_i|` by its maximum over `[lo, hi]` (Extrande).
@@ -370,67 +474,32 @@ impl TaskSsa {
         bounds: Option<(&[f64], &[f64])>,
         sc: &mut Scratch,
     ) -> f64 {
-        let nf = self.n_total as f64;
-        for (q, ch) in self.chans.iter().enumerate() {
-            let (a, w, l) = match *ch {
-                Rate::Pair { c, winner, loser } => {
-                    (c * (n[winner] * n[loser]) as f64, winner, loser)
-                }
-                Rate::Ctrl { i, j, g } => {
-                    if n[i] < 1 {
-                        (0.0, i, j)
-                    } else {
-                        let ni = n[i] as f64;
-                        let (mag, d) = match bounds {
-                            None => {
-                                let d = nf * ystar[i] - ni;
-                                (d.abs(), d)
-                            }
-                            Some((lo, hi)) => {
-                                ((nf * lo[i] - ni).abs().max((nf * hi[i] - ni).abs()), 0.0)
-                            }
-                        };
-                        let a = g.abs() * mag * n[j] as f64 / nf;
-                        if g * d >= 0.0 {
-                            (a, i, j)
-                        } else {
-                            (a, j, i)
-                        }
-                    }
-                }
-                Rate::Triad { i, l, w } => {
-                    let row = &self.weights[w..w + self.m];
-                    let mut acc = 0.0;
-                    match self.kind {
-                        NetworkKind::Triadic {
-                            with_replacement: true,
-                        } => {
-                            for (jj, &wt) in row.iter().enumerate() {
-                                acc += wt * n[jj] as f64;
-                            }
-                        }
-                        _ => {
-                            for (jj, &wt) in row.iter().enumerate() {
-                                let nj = n[jj] - (jj == i) as i64 - (jj == l) as i64;
-                                acc += wt * nj.max(0) as f64;
-                            }
-                        }
-                    }
-                    ((n[i] * n[l]) as f64 * acc * self.triadic_norm, i, l)
-                }
-                Rate::TriadCtrl { i, l } => (self.triad_ctrl(i, l, n, ystar, bounds), i, l),
-            };
+        let mask = self.floor == Floor::Mask && bounds.is_none();
+        for (((ch, cum), win), lose) in self
+            .chans
+            .iter()
+            .zip(sc.cum.iter_mut())
+            .zip(sc.win.iter_mut())
+            .zip(sc.lose.iter_mut())
+        {
+            let (a, w, l) = self.rate(ch, n, ystar, bounds);
             // Mask floor: a channel whose loser has count 1 cannot fire.
-            let a = if self.floor == Floor::Mask && bounds.is_none() && n[l] <= 1 {
-                0.0
-            } else {
-                a
-            };
-            sc.cum[q] = a;
-            sc.win[q] = w;
-            sc.lose[q] = l;
+            *cum = if mask && n[l] <= 1 { 0.0 } else { a };
+            *win = w;
+            *lose = l;
         }
         prefix_sums(&mut sc.cum[..self.chans.len()])
+    }
+
+    /// Extrande's bound `B`: the total of the propensities with
+    /// `|N Y*_i - n_i|` at its maximum over `[lo, hi]`.
+    #[inline]
+    fn bound_total(&self, n: &[i64], lo: &[f64], hi: &[f64]) -> f64 {
+        let mut b = 0.0;
+        for ch in &self.chans {
+            b += self.rate(ch, n, lo, Some((lo, hi))).0;
+        }
+        b
     }
 
     /// Simulate one trial to simulation time `tau_end`.
@@ -488,8 +557,8 @@ impl TaskSsa {
                 _ => self.run_direct(tau_end, budget, rng, rec, sc, &mut st, start),
             },
             Some(ctl) => match ctl.method {
-                Method::Extrande { h } => self.run_extrande(
-                    ctl, h, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint,
+                Method::Extrande { .. } => self.run_extrande(
+                    ctl, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint,
                 ),
                 Method::Frozen { h } => self.run_frozen(
                     ctl, h, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint,
@@ -588,19 +657,25 @@ impl TaskSsa {
     /// fixed-size arrays. The same draws, propensities, cumulative sums and
     /// inversion as [`TaskSsa::run_direct`] with [`TaskSsa::eval`], bit for
     /// bit, arranged for a short dependency chain from one event to the next
-    /// (the chain, not the work, bounds the speed of a single trial):
+    /// (a single trial is bound by that chain, not by the work):
     ///
     /// * the counts are `f64` in registers (exact: the product of two counts
     ///   rounds once, as the `i64` product converted to `f64` does) and move
     ///   by a row of a table of per-channel changes;
-    /// * the channel is the number of cumulative sums `<= target`, without
-    ///   branches; the floor test of every channel is done beforehand;
-    /// * the generator is a local copy (so its state can stay in registers);
-    /// * recording, time at count 1 and extinction of an event are done one
-    ///   event later, from its time and pre-event state: their branches then
-    ///   depend on values known early, and a mispredicted one does not hold up
-    ///   the chain. The order of recorder calls and of the dwell sums is that
-    ///   of the general path.
+    /// * the channel is predicted from the previous event's cumulative sums
+    ///   (the counts moved by one robot, so the prediction is almost always
+    ///   right) and the counts are moved by the predicted channel at once; the
+    ///   true channel (the number of cumulative sums `<= target`) is computed
+    ///   from the current sums as always, and a wrong prediction is undone and
+    ///   redone ([`redo_pair`]). The processor then speculates through the
+    ///   check instead of waiting for the sums, and the trajectory is that of
+    ///   the true channel;
+    /// * the generator is a local copy (its state stays in registers);
+    /// * recording, time at count 1 and extinction of an event are settled
+    ///   one event later, from its time, channel and pre-event counts: their
+    ///   branches then depend on values known early, and a mispredicted one
+    ///   does not hold up the chain. The recorder calls and the dwell sums are
+    ///   those of the general path, in the same order.
     #[allow(clippy::too_many_arguments)]
     #[allow(unused_assignments)] // `settle!` before a `break` updates `next_rec`
     #[inline(never)]
@@ -634,16 +709,8 @@ impl TaskSsa {
             *v = k as f64;
         }
         let counts = |n: &[f64; M]| n.map(|v| v as i64);
-        let ones = |n: &[f64; M]| {
-            n.iter()
-                .enumerate()
-                .fold(0u32, |a, (i, &v)| a | ((v == 1.0) as u32) << i)
-        };
-        let zeros = |n: &[f64; M]| {
-            n.iter()
-                .enumerate()
-                .fold(0u32, |a, (i, &v)| a | ((v == 0.0) as u32) << i)
-        };
+        let props =
+            |n: &[f64; M], cum: &mut [f64; C]| pair_props::<M, C, MASK>(n, &c, &win, &lose, cum);
         let mut at_one = [0.0f64; M];
         let mut enter = [0.0f64; M];
         at_one.copy_from_slice(&st.at_one);
@@ -653,49 +720,37 @@ impl TaskSsa {
         let mut t_first = st.t_first;
         let mut extinct = st.t_extinct.zip(st.extinct_task);
         let mut next_rec = rec.next_time();
-        // The last selected event not yet settled: its time and pre-event
-        // counts (no event yet: -inf, and nothing to settle).
+        // The last selected event not yet settled: time, pre-event counts,
+        // channel, and whether it fired (none yet: time -inf, nothing fired).
         let mut prev_t = f64::NEG_INFINITY;
         let mut prev_pre = n;
-        // Settle the event (prev_t, prev_pre) whose post-event counts are
-        // `$post`: record the rows before it, and its changes at count 1 and 0.
+        let mut prev_q = 0usize;
+        let mut prev_fired = false;
+        // Settle the event (prev_t, prev_pre, prev_q, prev_fired): record the
+        // rows before it, and its changes at count 1 (and 0).
         macro_rules! settle {
-            ($post:expr) => {{
-                let post: [f64; M] = $post;
+            () => {{
                 if next_rec < prev_t {
                     next_rec = rec.before_fixed(prev_t, &counts(&prev_pre));
                 }
-                let (o0, o1) = (ones(&prev_pre), ones(&post));
-                if o0 != o1 {
-                    let mut d = o0 ^ o1;
-                    while d != 0 {
-                        let i = d.trailing_zeros() as usize % M;
-                        d &= d - 1;
-                        if o1 >> i & 1 != 0 {
-                            enter[i] = prev_t;
-                        } else {
-                            at_one[i] += prev_t - enter[i];
-                        }
+                if prev_fired {
+                    let (w, l) = (win[prev_q % C], lose[prev_q % C]);
+                    let (ow, ol) = (prev_pre[w], prev_pre[l]);
+                    dwell_moved(&mut at_one, &mut enter, prev_t, w, l, ow, ol);
+                    if ol == 1.0 && extinct.is_none() {
+                        extinct = Some((prev_t, l));
                     }
-                }
-                let z = zeros(&post) & !zeros(&prev_pre);
-                if z != 0 && extinct.is_none() {
-                    extinct = Some((prev_t, z.trailing_zeros() as usize));
                 }
             }};
         }
+        // The cumulative sums of the previous event, the predictor.
+        let mut pcum = [0.0f64; C];
+        let mut pa0 = props(&n, &mut pcum);
         let reason = loop {
             let mut cum = [0.0f64; C];
-            let mut stuck = 0u32;
-            for q in 0..C {
-                let nl = n[lose[q]];
-                stuck |= ((nl <= 1.0 && (floor_on || nl <= 0.0)) as u32) << q;
-                let nl = if MASK && nl <= 1.0 { 0.0 } else { nl };
-                cum[q] = c[q] * (n[win[q]] * nl);
-            }
-            let a0 = prefix_sums(&mut cum);
+            let a0 = props(&n, &mut cum);
             if !(a0 > 0.0) {
-                settle!(n);
+                settle!();
                 if a0.is_nan() {
                     break StopReason::NonFinite;
                 }
@@ -704,43 +759,63 @@ impl TaskSsa {
             }
             let tn = t + exp_rate(&mut rng, a0);
             if tn > tau_end {
-                settle!(n);
+                settle!();
                 rec.fill_fixed(&counts(&n));
                 break StopReason::TEnd;
             }
-            // The smallest q with cum[q] > target (or the last channel): cum is
-            // non-decreasing, so this is the number of cum[k] <= target, k < C-1.
-            let target = unit01(&mut rng) * a0;
+            let u = unit01(&mut rng);
+            // The channel: the smallest q with cum[q] > target (or the last):
+            // cum is non-decreasing, so the number of cum[k] <= target, k < C-1.
+            let target = u * a0;
             let mut q = 0usize;
             for &v in &cum[..C - 1] {
                 q += (v <= target) as usize;
             }
+            // Its prediction, from the previous sums.
+            let ptarget = u * pa0;
+            let mut qp = 0usize;
+            for &v in &pcum[..C - 1] {
+                qp += (v <= ptarget) as usize;
+            }
+            let qp = qp % C;
+            pcum = cum;
+            pa0 = a0;
             let pre = n;
             selections += 1;
             if t_first.is_none() {
                 t_first = Some(tn);
             }
-            if stuck >> q & 1 != 0 {
-                blocked += 1;
-            } else {
-                for (v, d) in n.iter_mut().zip(&del[q % C]) {
+            // Apply the predicted channel under the floor (see `apply`).
+            let ol = n[lose[qp]];
+            let mut fired = !(ol <= 1.0 && (floor_on || ol <= 0.0));
+            if fired {
+                for (v, d) in n.iter_mut().zip(&del[qp]) {
                     *v += d;
                 }
                 events += 1;
+            } else {
+                blocked += 1;
             }
-            // The previous event, now that its post-event counts are `pre`.
-            settle!(pre);
-            prev_t = tn;
-            prev_pre = pre;
+            if q != qp {
+                let f = redo_pair(&mut n, &pre, &del, &lose, q % C, floor_on);
+                (events, blocked) = (
+                    events + f as u64 - fired as u64,
+                    blocked + fired as u64 - f as u64,
+                );
+                fired = f;
+            }
+            // The previous event, now that the counts after it are `pre`.
+            settle!();
+            (prev_t, prev_pre, prev_q, prev_fired) = (tn, pre, q, fired);
             t = tn;
             if selections >= budget.max_events {
-                settle!(n);
+                settle!();
                 break StopReason::MaxEvents;
             }
             if selections % 4096 == 0 {
                 if let (Some(s), Some(wall)) = (start, budget.wall_s) {
                     if s.elapsed().as_secs_f64() > wall {
-                        settle!(n);
+                        settle!();
                         break StopReason::WallBudget;
                     }
                 }
@@ -761,11 +836,16 @@ impl TaskSsa {
         reason
     }
 
+    /// Extrande (§6.4) with the bounds of [`ExtrandeTable`]: a look-ahead
+    /// window runs to the end of the current piece (or to the next candidate),
+    /// with `B` from the piece's bounds of Y* and the current counts. One
+    /// Exp(1) variate is spent across windows (`B w` of it per empty window,
+    /// exact by memorylessness) and a fresh one is drawn after each candidate,
+    /// so an empty window costs one evaluation of `B` and no draw.
     #[allow(clippy::too_many_arguments)]
     fn run_extrande(
         &self,
         ctl: &Control,
-        h: f64,
         tau_end: f64,
         budget: Budget,
         rng: &mut TrialRng,
@@ -777,35 +857,42 @@ impl TaskSsa {
     ) -> StopReason {
         let s = self.s;
         let m = self.m;
+        let tab = self.xtab.as_deref().expect("Extrande has its table");
         let mut ystar = std::mem::take(&mut sc.ystar);
-        let mut lo = std::mem::take(&mut sc.lo);
-        let mut hi = std::mem::take(&mut sc.hi);
+        // The piece holding st.t.
+        let mut k = tab.ends.partition_point(|&e| e <= st.t);
+        let mut e = exp1(rng);
+        // B of the current piece and counts (NaN: to be evaluated).
+        let mut b = f64::NAN;
         let reason = loop {
             if st.t >= tau_end {
                 rec.fill(&st.n);
                 break StopReason::TEnd;
             }
-            let win = h.min(tau_end - st.t);
-            ctl.reference.eval_hint(s * st.t, &mut ystar, hint);
-            let spread = s * ctl.lambda * win;
-            for i in 0..m {
-                lo[i] = (ystar[i] - spread).max(0.0);
-                hi[i] = (ystar[i] + spread).min(1.0);
+            let w_end = tab.ends[k].min(tau_end);
+            if b.is_nan() {
+                let (lo, hi) = (&tab.lo[k * m..(k + 1) * m], &tab.hi[k * m..(k + 1) * m]);
+                b = self.bound_total(&st.n, lo, hi);
+                if b.is_nan() {
+                    // As a bound of 0: no candidate can be placed.
+                    b = 0.0;
+                }
             }
-            let b = self.eval(&st.n, &ystar, Some((&lo, &hi)), sc);
-            let dt = if b > 0.0 {
-                exp_rate(rng, b)
-            } else {
-                f64::INFINITY
-            };
-            if dt > win {
-                st.t += win;
-                if st.t >= tau_end {
-                    st.t = tau_end;
+            let mass = b * (w_end - st.t);
+            if !(b > 0.0) || !(e < mass) {
+                // No candidate before the end of the window.
+                if b > 0.0 {
+                    e -= mass;
+                }
+                st.t = w_end;
+                if tab.ends[k] <= tau_end {
+                    k += 1;
+                    b = f64::NAN;
                 }
                 continue;
             }
-            let tn = st.t + dt;
+            let tn = (st.t + e / b).min(w_end);
+            e = exp1(rng);
             rec.before(tn, &st.n);
             st.t = tn;
             ctl.reference.eval_hint(s * tn, &mut ystar, hint);
@@ -818,16 +905,17 @@ impl TaskSsa {
             if u < a0 {
                 let q = pick(&sc.cum, u);
                 self.apply(st, sc.win[q], sc.lose[q]);
+                // The counts (may) have changed.
+                b = f64::NAN;
                 if let Some(r) = st.check_budget(budget, start) {
                     break r;
                 }
             } else {
+                // Same counts, same piece: same B.
                 st.thinned += 1;
             }
         };
         sc.ystar = ystar;
-        sc.lo = lo;
-        sc.hi = hi;
         reason
     }
 
@@ -897,6 +985,49 @@ impl TaskSsa {
     }
 }
 
+/// The propensities `c_q n_w n_l` of [`TaskSsa::run_pair_k`] (`n_l` taken as
+/// 0 at count 1 under the mask floor), as cumulative sums; returns a0.
+#[inline(always)]
+fn pair_props<const M: usize, const C: usize, const MASK: bool>(
+    n: &[f64; M],
+    c: &[f64; C],
+    win: &[usize; C],
+    lose: &[usize; C],
+    cum: &mut [f64; C],
+) -> f64 {
+    for q in 0..C {
+        let nl = n[lose[q]];
+        let nl = if MASK && nl <= 1.0 { 0.0 } else { nl };
+        cum[q] = c[q] * (n[win[q]] * nl);
+    }
+    prefix_sums(cum)
+}
+
+/// Undo a wrongly predicted channel of [`TaskSsa::run_pair_k`]: back to the
+/// counts `pre`, then apply channel `q` under the floor. Returns whether it
+/// fired. Out of line (and cold), so that the compiler keeps the predicted
+/// path free of a data dependence on the true channel.
+#[cold]
+#[inline(never)]
+fn redo_pair<const M: usize, const C: usize>(
+    n: &mut [f64; M],
+    pre: &[f64; M],
+    del: &[[f64; M]; C],
+    lose: &[usize; C],
+    q: usize,
+    floor_on: bool,
+) -> bool {
+    *n = *pre;
+    let ol = n[lose[q]];
+    let fired = !(ol <= 1.0 && (floor_on || ol <= 0.0));
+    if fired {
+        for (v, d) in n.iter_mut().zip(&del[q]) {
+            *v += d;
+        }
+    }
+    fired
+}
+
 /// Propensities into cumulative sums, in place; returns the total a0. The sums
 /// run in blocks of 4 channels: serially within a block, and each block is
 /// offset by the total of the blocks before it. Up to 4 channels this is the
@@ -959,17 +1090,17 @@ fn dwell_moved(
     t: f64,
     win: usize,
     lose: usize,
-    ow: i64,
-    ol: i64,
+    ow: f64,
+    ol: f64,
 ) {
-    if ol == 2 {
+    if ol == 2.0 {
         enter[lose] = t;
-    } else if ol == 1 {
+    } else if ol == 1.0 {
         at_one[lose] += t - enter[lose];
     }
-    if ow == 1 {
+    if ow == 1.0 {
         at_one[win] += t - enter[win];
-    } else if ow == 0 {
+    } else if ow == 0.0 {
         enter[win] = t;
     }
 }
@@ -980,7 +1111,15 @@ impl State {
     #[inline]
     fn moved(&mut self, win: usize, lose: usize) {
         let (ow, ol) = (self.n[win], self.n[lose]);
-        dwell_moved(&mut self.at_one, &mut self.enter, self.t, win, lose, ow, ol);
+        dwell_moved(
+            &mut self.at_one,
+            &mut self.enter,
+            self.t,
+            win,
+            lose,
+            ow as f64,
+            ol as f64,
+        );
         self.n[lose] = ol - 1;
         self.n[win] += 1;
         self.events += 1;

@@ -150,6 +150,90 @@ impl DenseSolution {
     }
 }
 
+impl DenseSolution {
+    /// Bounds of every component over `t` in `[ta, tb]` within step `i`, as
+    /// [`DenseSolution::eval_hint`] evaluates it there (the same `theta`):
+    /// the hull of the Bernstein coefficients of the step's quartic in
+    /// `theta`, widened by a margin for the rounding of the evaluation.
+    fn step_hull(&self, i: usize, ta: f64, tb: f64, lo: &mut [f64], hi: &mut [f64]) {
+        let d = self.dim;
+        let th = |t: f64| ((t - self.starts[i]) / self.steps[i]).clamp(0.0, 1.0);
+        let (a, b) = (th(ta), th(tb));
+        let w = b - a;
+        let c = &self.coef[i * 5 * d..(i + 1) * 5 * d];
+        for k in 0..d {
+            let r = [c[k], c[d + k], c[2 * d + k], c[3 * d + k], c[4 * d + k]];
+            // r1 + u (r2 + (1-u) (r3 + u (r4 + (1-u) r5))) in powers of u.
+            let mut p = [
+                r[0],
+                r[1] + r[2],
+                -r[2] + r[3] + r[4],
+                -r[3] - 2.0 * r[4],
+                r[4],
+            ];
+            // Taylor shift to u = a + w v (Horner), then powers of v.
+            for j in 0..4 {
+                for q in (j..4).rev() {
+                    p[q] += a * p[q + 1];
+                }
+            }
+            let mut wk = 1.0;
+            for v in p.iter_mut() {
+                *v *= wk;
+                wk *= w;
+            }
+            // Bernstein coefficients of degree 4: b_i = sum_k C(i,k)/C(4,k) p_k.
+            const F: [[f64; 5]; 5] = [
+                [1.0, 0.0, 0.0, 0.0, 0.0],
+                [1.0, 0.25, 0.0, 0.0, 0.0],
+                [1.0, 0.5, 1.0 / 6.0, 0.0, 0.0],
+                [1.0, 0.75, 0.5, 0.25, 0.0],
+                [1.0, 1.0, 1.0, 1.0, 1.0],
+            ];
+            let (mut mn, mut mx) = (f64::INFINITY, f64::NEG_INFINITY);
+            for row in &F {
+                let bi: f64 = row.iter().zip(&p).map(|(f, v)| f * v).sum();
+                mn = mn.min(bi);
+                mx = mx.max(bi);
+            }
+            // The rounding of the evaluation and of the above: far below
+            // 1e-12 of the size of the terms.
+            let scale: f64 =
+                r.iter().map(|v| v.abs()).sum::<f64>() + p.iter().map(|v| v.abs()).sum::<f64>();
+            let margin = 1e-12 * scale + 1e-300;
+            lo[k] = mn - margin;
+            hi[k] = mx + margin;
+        }
+    }
+
+    /// Bounds of every component over `[ta, tb]` (clamped to the solution's
+    /// interval, as [`DenseSolution::eval`] clamps).
+    fn hull(&self, ta: f64, tb: f64, lo: &mut [f64], hi: &mut [f64]) {
+        let d = self.dim;
+        if self.starts.is_empty() {
+            lo[..d].copy_from_slice(&self.x0);
+            hi[..d].copy_from_slice(&self.x0);
+            return;
+        }
+        let ta = ta.clamp(self.t0, self.t_end);
+        let tb = tb.clamp(self.t0, self.t_end).max(ta);
+        let (i0, i1) = (self.step_index(ta), self.step_index(tb));
+        let mut l = [0.0f64; 64];
+        let mut h = [0.0f64; 64];
+        lo[..d].fill(f64::INFINITY);
+        hi[..d].fill(f64::NEG_INFINITY);
+        for i in i0..=i1 {
+            let a = if i == i0 { ta } else { self.starts[i] };
+            let b = if i == i1 { tb } else { self.starts[i + 1] };
+            self.step_hull(i, a, b, &mut l[..d], &mut h[..d]);
+            for k in 0..d {
+                lo[k] = lo[k].min(l[k]);
+                hi[k] = hi[k].max(h[k]);
+            }
+        }
+    }
+}
+
 /// Integrate `dx/dt = f(t, x)` from `t0` to `t_end` with dense output.
 ///
 /// # Errors
@@ -319,6 +403,19 @@ pub fn replicator_rhs(k: &[f64], m: usize, y: &[f64], dy: &mut [f64]) {
     }
 }
 
+/// Piecewise-constant bounds of a [`Trajectory`] ([`Trajectory::bound_pieces`]):
+/// piece `k` covers `[ends[k-1], ends[k])` (from 0; the last piece ends at
+/// infinity), with M lower and M upper bounds.
+#[derive(Debug, Clone)]
+pub struct BoundPieces {
+    /// End of each piece (reference clock).
+    pub ends: Vec<f64>,
+    /// Lower bounds, M per piece.
+    pub lo: Vec<f64>,
+    /// Upper bounds, M per piece.
+    pub hi: Vec<f64>,
+}
+
 /// A trajectory Y(t) on the simplex, evaluable at any t in `[0, t_end]`.
 #[derive(Debug, Clone)]
 pub struct Trajectory {
@@ -368,6 +465,88 @@ impl Trajectory {
         for (q, &i) in self.active.iter().enumerate() {
             y[i] = if self.log { z[q].exp() } else { z[q] };
         }
+    }
+
+    /// Bounds of Y(t) over `t` in `[ta, tb]`: `lo[i] <= Y_i(t) <= hi[i]` for
+    /// the values [`Trajectory::eval`] returns there, rounding included (the
+    /// Bernstein hull of each step's dense-output polynomial, with a margin).
+    pub fn bounds(&self, ta: f64, tb: f64, lo: &mut [f64], hi: &mut [f64]) {
+        let mut zl = [0.0f64; MAX_TASKS];
+        let mut zh = [0.0f64; MAX_TASKS];
+        let na = self.active.len();
+        self.sol.hull(ta, tb, &mut zl[..na], &mut zh[..na]);
+        lo[..self.m].fill(0.0);
+        hi[..self.m].fill(0.0);
+        for (q, &i) in self.active.iter().enumerate() {
+            if self.log {
+                // exp is monotone and within an ulp.
+                lo[i] = zl[q].exp() * (1.0 - 1e-12);
+                hi[i] = zh[q].exp() * (1.0 + 1e-12);
+            } else {
+                lo[i] = zl[q];
+                hi[i] = zh[q];
+            }
+        }
+    }
+
+    /// Piecewise-constant bounds of Y over `[0, t_end]`: every integration
+    /// step is halved until the bounds of each of its pieces are at most
+    /// `width` wide in every task, or a piece is shorter than `min_len`.
+    pub fn bound_pieces(&self, width: f64, min_len: f64) -> BoundPieces {
+        let m = self.m;
+        let mut out = BoundPieces {
+            ends: Vec::new(),
+            lo: Vec::new(),
+            hi: Vec::new(),
+        };
+        let (mut lo, mut hi) = (vec![0.0; m], vec![0.0; m]);
+        let push = |out: &mut BoundPieces, end: f64, lo: &[f64], hi: &[f64]| {
+            out.ends.push(end);
+            out.lo.extend_from_slice(lo);
+            out.hi.extend_from_slice(hi);
+        };
+        let starts = &self.sol.starts;
+        for (i, &a) in starts.iter().enumerate() {
+            let b = starts.get(i + 1).copied().unwrap_or(self.sol.t_end);
+            let mut parts = 1usize;
+            loop {
+                let len = (b - a) / parts as f64;
+                let mut ok = true;
+                for p in 0..parts {
+                    let pa = a + p as f64 * len;
+                    let pb = if p + 1 == parts {
+                        b
+                    } else {
+                        a + (p + 1) as f64 * len
+                    };
+                    self.bounds(pa, pb, &mut lo, &mut hi);
+                    if lo.iter().zip(&hi).any(|(l, h)| h - l > width) {
+                        ok = false;
+                        break;
+                    }
+                }
+                if ok || len <= min_len || parts >= 1 << 16 {
+                    break;
+                }
+                parts *= 2;
+            }
+            let len = (b - a) / parts as f64;
+            for p in 0..parts {
+                let pa = a + p as f64 * len;
+                let pb = if p + 1 == parts {
+                    b
+                } else {
+                    a + (p + 1) as f64 * len
+                };
+                self.bounds(pa, pb, &mut lo, &mut hi);
+                push(&mut out, pb, &lo, &hi);
+            }
+        }
+        // After the end, eval holds the value at t_end.
+        let te = self.sol.t_end;
+        self.bounds(te, te, &mut lo, &mut hi);
+        push(&mut out, f64::INFINITY, &lo, &hi);
+        out
     }
 
     /// Sample on `t = 0, dt, 2 dt, ...` up to `t_end`; rows of M values.
@@ -510,6 +689,61 @@ pub fn solve_closed_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bounds_hold_the_evaluated_trajectory() {
+        // Example 1's replicator and a linear-coordinates closed loop: every
+        // evaluated value lies in the bounds of any interval around it, and
+        // the bounds of a short interval are tight.
+        let k = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
+        let y0 = [0.02, 0.49, 0.49];
+        let tr = solve_replicator(&k, 3, &y0, 60.0, Tolerances::default()).unwrap();
+        let mut state = 0x1234_5678_9abc_def0u64;
+        let mut unit = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut lo, mut hi, mut y) = ([0.0; 3], [0.0; 3], [0.0; 3]);
+        for _ in 0..2000 {
+            let ta = unit() * 62.0 - 1.0;
+            let tb = ta + unit() * unit() * 5.0;
+            tr.bounds(ta, tb, &mut lo, &mut hi);
+            for _ in 0..20 {
+                let t = ta + unit() * (tb - ta);
+                tr.eval(t, &mut y);
+                for i in 0..3 {
+                    assert!(
+                        lo[i] <= y[i] && y[i] <= hi[i],
+                        "t {t} in [{ta}, {tb}]: {lo:?} {y:?} {hi:?}"
+                    );
+                }
+            }
+            tr.eval(ta, &mut y);
+            tr.bounds(ta, ta, &mut lo, &mut hi);
+            for i in 0..3 {
+                assert!(lo[i] <= y[i] && y[i] <= hi[i] && hi[i] - lo[i] < 1e-9);
+            }
+        }
+        let pieces = tr.bound_pieces(0.01, 1e-6);
+        assert_eq!(pieces.ends.last(), Some(&f64::INFINITY));
+        let mut a = 0.0;
+        for (p, &b) in pieces.ends.iter().enumerate().take(pieces.ends.len() - 1) {
+            assert!(b > a);
+            for i in 0..3 {
+                assert!(pieces.hi[p * 3 + i] - pieces.lo[p * 3 + i] <= 0.01);
+            }
+            for q in 0..=10 {
+                let t = a + (b - a) * q as f64 / 10.0;
+                tr.eval(t, &mut y);
+                for (i, &v) in y.iter().enumerate() {
+                    assert!(pieces.lo[p * 3 + i] <= v && v <= pieces.hi[p * 3 + i]);
+                }
+            }
+            a = b;
+        }
+    }
 
     #[test]
     fn dense_output_matches_exponential() {

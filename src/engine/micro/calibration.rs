@@ -27,8 +27,16 @@
 //!   `kappa(r) = 2 r E_w[w g(lambda r / w)] F(r) / (pi r^2)`, with the relative
 //!   speed `w = 2 v |sin(phi / 2)|`, `phi ~ U(0, 2 pi)` and
 //!   `g(c) = 1/2 int_{-1}^{1} (1 - exp(-2 c sqrt(1 - s^2))) ds`; it is
-//!   `lambda F(r)` in the reaction-limited regime and the crossing rate in the
-//!   diffusion-limited one.
+//!   `lambda F(r)` in the reaction-limited limit and the free-space
+//!   encounter flux `2 r vbar F(r) / (pi r^2)` in the diffusion-limited one.
+//!   MODEL.md §7.3 names the shortcut `lambda F(r)` for `lambda r / vbar <=
+//!   0.1`; this module uses the general formula at every radius instead. The
+//!   slow pairs (`w -> 0`) are diffusion-limited at any lambda, so the
+//!   shortcut is only the limit: at `lambda r / vbar = 0.1` it exceeds the
+//!   general formula by 15% (0.87 of it), and switching formulas there would
+//!   make `kappa(r)` jump and lose its inverse. On reactive pairs the
+//!   measured rate matches the general formula within 3% (tests/micro.rs,
+//!   `calibration_doi_rate_matches_target`).
 
 use crate::error::{Error, Result};
 use std::f64::consts::PI;
