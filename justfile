@@ -62,6 +62,10 @@ check:
     cargo run --release -- check --baseline results/baselines/smoke --candidate target/check/smoke-reseeded
     cargo run --release -- sweep sweeps/smoke.toml --out target/check/smoke-same --quiet
     cargo run --release -- check --baseline results/baselines/smoke --candidate target/check/smoke-same --exact
+    cargo run --release -- sweep sweeps/smoke_micro.toml --seed 20261213 --out target/check/micro-reseeded --quiet
+    cargo run --release -- check --baseline results/baselines/smoke_micro --candidate target/check/micro-reseeded
+    cargo run --release -- sweep sweeps/smoke_micro.toml --out target/check/micro-same --quiet
+    cargo run --release -- check --baseline results/baselines/smoke_micro --candidate target/check/micro-same --exact
 
 # False alarms of the gate: 100 reseeded smoke candidates at alpha = 0.01.
 false-alarms:
