@@ -162,6 +162,40 @@ enum Command {
         #[arg(long)]
         timeseries: bool,
     },
+    /// Plot a sweep's tables (trajectories, bands, heatmaps, extinction, tank replays) to PNG or SVG.
+    Plot(ensemble::plot::PlotArgs),
+    /// Replay logged tank runs (MCAP, tank log format v1) through the sweep's
+    /// metrics and tables: trials.parquet (engine "tank", one row per log),
+    /// timeseries.parquet, interactions.parquet and, with --events, the task
+    /// changes in the ground-truth layout.
+    Replay {
+        /// The logs.
+        #[arg(required = true)]
+        logs: Vec<PathBuf>,
+        /// Output folder (default results/replay-<first log's stem>/).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also write the task changes: events.parquet (one log) or
+        /// events/<stem>.parquet (several).
+        #[arg(long)]
+        events: bool,
+        /// Output spacing in seconds (default 0.1, or the recorded sweep's).
+        #[arg(long)]
+        dt_out: Option<f64>,
+        /// Override a key of the replay spec (TOML value), e.g. late_from=60.
+        #[arg(long = "set", value_name = "KEY=VALUE", allow_hyphen_values = true)]
+        sets: Vec<String>,
+        /// Extra interaction radius in metres for the encounter statistics
+        /// (repeatable; the experiment's sensing radius is always included).
+        #[arg(long = "radius")]
+        radii: Vec<f64>,
+        /// Accept a truncated log's readable prefix (flagged partial; exit 1).
+        #[arg(long)]
+        partial: bool,
+        /// Print nothing on success.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Join the parts of a sharded sweep into its final tables.
     Merge {
         /// The sweep's output folder.
@@ -226,6 +260,25 @@ struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Also record trials of the micro engine as tank logs (MCAP with
+    /// Foxglove scene topics) into DIR: DIR/cell<id>_rep<r>.mcap.
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
+    /// Replicates to record in every cell: "0,1" or "0-4".
+    #[arg(long, value_name = "LIST", default_value = "0", requires = "record")]
+    record_replicates: String,
+}
+
+/// `--record DIR`: write the chosen replicates of every cell as tank logs.
+fn record(run: &RunArgs, sw: &Sweep) -> anyhow::Result<()> {
+    if let Some(dir) = &run.record {
+        let reps = ensemble::tank::record::parse_replicates(&run.record_replicates)?;
+        let paths = ensemble::tank::record::record_sweep(sw, dir, &reps)?;
+        if !run.quiet {
+            eprintln!("recorded {} tank logs in {}", paths.len(), dir.display());
+        }
+    }
+    Ok(())
 }
 
 fn usage(topic: &str, msg: impl Into<String>) -> anyhow::Error {
@@ -438,6 +491,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             if sw.cells.len() > 1 {
                 return Err(usage("grid", format!("simulate runs one parameter point but the spec has {} cells; use `ensemble sweep`", sw.cells.len())));
             }
+            record(&run, &sw)?;
             let report = runner::run(&sw, &opts)?;
             print_simulate_summary(&sw, &opts.out)?;
             finish(&report)
@@ -453,6 +507,9 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             };
             let (sw, mut opts) = resolve_run(&run, timeseries, None)?;
             opts.shard = shard;
+            if shard.0 == 0 {
+                record(&run, &sw)?;
+            }
             let report = runner::run(&sw, &opts)?;
             if report.finalized {
                 eprintln!(
@@ -474,6 +531,65 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                 );
             }
             finish(&report)
+        }
+        Command::Replay {
+            logs,
+            out,
+            events,
+            dt_out,
+            sets,
+            radii,
+            partial,
+            quiet,
+        } => {
+            let out = out.unwrap_or_else(|| {
+                let stem = logs[0]
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "tank".into());
+                PathBuf::from("results").join(format!("replay-{stem}"))
+            });
+            let opts = ensemble::tank::replay::ReplayOptions {
+                out: out.clone(),
+                events,
+                dt_out,
+                sets,
+                radii,
+                allow_partial: partial,
+                contact_dt: 0.05,
+            };
+            let report = ensemble::tank::replay::replay(&logs, &opts)?;
+            let any_partial = report.logs.iter().any(|r| r.log.partial.is_some());
+            if !quiet || any_partial {
+                for r in &report.logs {
+                    let tr = r.row.tracking.as_ref();
+                    eprintln!(
+                        "{}: {} agents, {} task changes, {} messages{}; rmse {:.4}, rmse_late {:.4}, final counts {:?}",
+                        r.log.path.display(),
+                        r.log.n(),
+                        r.log.changes.len(),
+                        r.log.stats.messages,
+                        match &r.log.partial {
+                            Some(p) => format!(" (PARTIAL: {p})"),
+                            None => String::new(),
+                        },
+                        tr.map_or(f64::NAN, |t| t.rmse),
+                        tr.map_or(f64::NAN, |t| t.rmse_late),
+                        r.row.outcome.final_state,
+                    );
+                }
+                eprintln!("tables in {}", out.display());
+            }
+            Ok(if any_partial {
+                exit::TRIALS_FAILED
+            } else {
+                exit::OK
+            })
+        }
+        Command::Plot(args) => {
+            let out = ensemble::plot::run(&args)?;
+            eprintln!("wrote {}", out.display());
+            Ok(exit::OK)
         }
         Command::Check {
             baseline,
@@ -537,6 +653,8 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                 sets,
                 resume: false,
                 quiet: true,
+                record: None,
+                record_replicates: "0".into(),
             };
             let (sw, mut opts) = resolve_run(&run, timeseries, None)?;
             let dest = dir.join(&name);
@@ -593,6 +711,8 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                 sets: sets.clone(),
                 resume: false,
                 quiet: true,
+                record: None,
+                record_replicates: "0".into(),
             };
             let (sw, opts) = resolve_run(&run, timeseries, None)?;
             let abs = |p: &std::path::Path| -> anyhow::Result<PathBuf> {

@@ -40,6 +40,10 @@ pub enum Error {
     /// A numerical procedure failed (step size underflow, singular system).
     #[error("{topic}: {msg}")]
     Numerical { topic: String, msg: String },
+    /// A tank log (MCAP, tank log format v1) is malformed or violates the
+    /// format. `msg` names the record, topic or field.
+    #[error("{}: {msg}", path.display())]
+    Log { path: PathBuf, msg: String },
 }
 
 impl Error {
@@ -67,11 +71,19 @@ impl Error {
         }
     }
 
+    /// Shorthand for [`Error::Log`].
+    pub fn log(path: impl Into<PathBuf>, msg: impl std::fmt::Display) -> Self {
+        Error::Log {
+            path: path.into(),
+            msg: msg.to_string(),
+        }
+    }
+
     /// The exit code the binary uses for this error.
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Invalid { .. } | Error::Spec { .. } | Error::Numerical { .. } => exit::USAGE,
-            Error::Io { .. } | Error::Table { .. } => exit::IO,
+            Error::Io { .. } | Error::Table { .. } | Error::Log { .. } => exit::IO,
         }
     }
 }

@@ -420,10 +420,14 @@ pub struct MicroScratch {
     /// motion is not time-reversible (`paper_rot90`, rotational noise).
     prev: Vec<[f64; 2]>,
     task: Vec<u8>,
+    /// Robot identities (the index of each robot at the start of the trial),
+    /// permuted with the layout; kept only for an active [`MicroObserver`].
+    ids: Vec<u32>,
     // Double buffers of the counting sort.
     pos2: Vec<[f64; 2]>,
     vel2: Vec<[f32; 2]>,
     task2: Vec<u8>,
+    ids2: Vec<u32>,
     /// Robots per bin of their current position and task (the layout of the
     /// next step).
     hist: Vec<u32>,
@@ -455,6 +459,97 @@ struct RobotW {
     w: f64,
     winner: u8,
     loser: u8,
+}
+
+/// Watches a trial of [`Micro::simulate_observed`]: the initial state, then
+/// the state after every step. The engine only tracks robot identities, and
+/// only calls the observer, when [`MicroObserver::ACTIVE`] is true, so an
+/// inactive observer ([`NoObserver`]) compiles to the plain engine.
+pub trait MicroObserver {
+    /// Whether the engine tracks identities and calls [`MicroObserver::start`]
+    /// and [`MicroObserver::step`].
+    const ACTIVE: bool = true;
+    /// The initial state (step 0, `tau = 0`, no switches).
+    fn start(&mut self, _frame: &MicroFrame<'_>) {}
+    /// The state after step `frame.step` (moves and switches applied).
+    fn step(&mut self, _frame: &MicroFrame<'_>) {}
+}
+
+/// The observer of [`Micro::simulate`]: does nothing.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoObserver;
+
+impl MicroObserver for NoObserver {
+    const ACTIVE: bool = false;
+}
+
+/// One task switch of a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Switch {
+    /// The robot's identity (see [`MicroFrame::ids`]).
+    pub robot: u32,
+    /// Its task before the step.
+    pub from: u8,
+    /// Its task after the step.
+    pub to: u8,
+}
+
+/// The state of a trial seen by a [`MicroObserver`]. The robot arrays are in
+/// the engine's layout order, which changes every step; `ids` names the
+/// robots (their index at the start of the trial, `0..N`).
+#[derive(Debug, Clone, Copy)]
+pub struct MicroFrame<'a> {
+    /// Step number (0 for the initial state).
+    pub step: u64,
+    /// Simulation time at the end of the step (`step * dt`).
+    pub tau: f64,
+    /// Positions `[x, y]`.
+    pub positions: &'a [[f64; 2]],
+    /// Velocities `[vx, vy]` (single precision); the heading is their angle.
+    pub velocities: &'a [[f32; 2]],
+    /// Tasks.
+    pub tasks: &'a [u8],
+    /// Robot identities.
+    pub ids: &'a [u32],
+    /// Task counts.
+    pub counts: &'a [i64],
+    switched: &'a [u32],
+    stamp: &'a [u64],
+    stamp_task: &'a [u8],
+}
+
+impl<'a> MicroFrame<'a> {
+    /// The switches of this step, in the order the engine applied them.
+    pub fn switches(&self) -> impl Iterator<Item = Switch> + 'a {
+        let (step, stamp, stamp_task) = (self.step, self.stamp, self.stamp_task);
+        let (tasks, ids, switched) = (self.tasks, self.ids, self.switched);
+        // The list is only cleared in steps with firing pairs: entries of
+        // earlier steps carry older stamps.
+        switched
+            .iter()
+            .map(|&l| l as usize)
+            .filter(move |&l| step > 0 && stamp[l] == step)
+            .map(move |l| Switch {
+                robot: ids[l],
+                from: stamp_task[l],
+                to: tasks[l],
+            })
+    }
+
+    fn new(step: u64, tau: f64, n: usize, sc: &'a MicroScratch) -> MicroFrame<'a> {
+        MicroFrame {
+            step,
+            tau,
+            positions: &sc.pos[..n],
+            velocities: &sc.vel[..n],
+            tasks: &sc.task[..n],
+            ids: &sc.ids[..n],
+            counts: &sc.counts,
+            switched: &sc.switched,
+            stamp: &sc.stamp,
+            stamp_task: &sc.stamp_task,
+        }
+    }
 }
 
 impl MicroScratch {
@@ -917,6 +1012,37 @@ impl Micro {
     pub fn dt(&self) -> f64 {
         self.dt
     }
+    /// The initial counts (their sum is N).
+    pub fn initial_counts(&self) -> &[i64] {
+        &self.initial
+    }
+    /// The arena `[Lx, Ly]`.
+    pub fn arena(&self) -> [f64; 2] {
+        [self.lx, self.ly]
+    }
+    /// The time-scale factor s (reference time `t = s tau`).
+    pub fn time_scale(&self) -> f64 {
+        self.s
+    }
+    /// The population estimation.
+    pub fn estimation(&self) -> Estimation {
+        self.estimation
+    }
+    /// The sensing radius R (0 under global estimation unless given).
+    pub fn sensing_radius(&self) -> f64 {
+        self.r_sense
+    }
+    /// The controlled channels `(i, j)` with their signed gains (ODE units),
+    /// in row-major order.
+    pub fn gains(&self) -> Vec<((usize, usize), f64)> {
+        self.chans
+            .iter()
+            .filter_map(|c| match c.kind {
+                ChanKind::Ctrl { g } => Some(((c.i, c.j), g)),
+                ChanKind::Fixed { .. } => None,
+            })
+            .collect()
+    }
     /// The radius cap in use.
     pub fn r_cap(&self) -> f64 {
         self.r_cap
@@ -960,8 +1086,30 @@ impl Micro {
         rec: &mut Recorder,
         sc: &mut MicroScratch,
     ) -> Outcome {
+        self.simulate_observed(tau_end, budget, rng, rec, sc, &mut NoObserver)
+    }
+
+    /// [`Micro::simulate`] with an observer of the initial state and of the
+    /// state after every step. The trial (random numbers, outcome, recorded
+    /// counts) is the same with any observer.
+    pub fn simulate_observed<O: MicroObserver>(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut MicroScratch,
+        obs: &mut O,
+    ) -> Outcome {
         let start_wall = budget.wall_s.map(|_| std::time::Instant::now());
         self.prepare(sc);
+        if O::ACTIVE {
+            let n = self.n_total;
+            sc.ids.clear();
+            sc.ids.extend(0..n as u32);
+            sc.ids2.clear();
+            sc.ids2.resize(n, 0);
+        }
         self.init_robots(rng, sc);
         self.initial_bins(sc);
         rec.reset();
@@ -973,6 +1121,9 @@ impl Micro {
         sc.counters.clear();
         sc.counters.resize(COUNTER_NAMES.len(), 0);
         rec.before(0.5 * self.dt, &sc.counts);
+        if O::ACTIVE {
+            obs.start(&MicroFrame::new(0, 0.0, self.n_total, sc));
+        }
         let n_steps = if tau_end > 0.0 {
             (tau_end / self.dt - 1e-9).ceil().max(0.0) as u64
         } else {
@@ -1000,13 +1151,16 @@ impl Micro {
                     *a += self.dt;
                 }
             }
-            if let Err(r) = self.step(step, tau, rng, sc, &mut st) {
+            if let Err(r) = self.step::<O>(step, tau, rng, sc, &mut st) {
                 stop = r;
                 done = step;
                 break;
             }
             done = step;
             rec.before(tau + 0.5 * self.dt, &sc.counts);
+            if O::ACTIVE {
+                obs.step(&MicroFrame::new(step, tau, self.n_total, sc));
+            }
             if st.events + st.blocked >= budget.max_events {
                 stop = StopReason::MaxEvents;
                 break;
@@ -1159,7 +1313,7 @@ impl Micro {
     }
 
     /// One time step (see the module docs). `Err` stops the trial.
-    fn step(
+    fn step<O: MicroObserver>(
         &self,
         step: u64,
         tau: f64,
@@ -1167,7 +1321,7 @@ impl Micro {
         sc: &mut MicroScratch,
         st: &mut RunState,
     ) -> std::result::Result<(), StopReason> {
-        self.move_scatter(rng, sc);
+        self.move_scatter::<O>(rng, sc);
         if let Some(r) = &self.reference {
             r.eval_hint(self.s * tau, &mut sc.ystar, &mut st.hint);
             if sc.ystar.iter().any(|y| !y.is_finite()) {
@@ -1247,7 +1401,8 @@ impl Micro {
     /// the start of the step (a stable counting sort; `hist` holds the bin
     /// counts), move them (walls, noise) and count the bins of their new
     /// positions for the next step.
-    fn move_scatter(&self, rng: &mut TrialRng, sc: &mut MicroScratch) {
+    /// With an active observer the robots' identities move with them.
+    fn move_scatter<O: MicroObserver>(&self, rng: &mut TrialRng, sc: &mut MicroScratch) {
         let n = self.n_total;
         let nb = self.n_bins();
         let (lx, ly, dt) = (self.lx, self.ly, self.dt);
@@ -1262,6 +1417,8 @@ impl Micro {
             hist,
             start,
             prev,
+            ids,
+            ids2,
             ..
         } = sc;
         let hist = &mut hist[..nb];
@@ -1322,11 +1479,17 @@ impl Micro {
             p2[d] = [x, y];
             v2[d] = [vx as f32, vy as f32];
             t2[d] = t;
+            if O::ACTIVE {
+                ids2[d] = ids[a];
+            }
             hist[self.bin_of([x, y], t) as usize] += 1;
         }
         std::mem::swap(pos, pos2);
         std::mem::swap(vel, vel2);
         std::mem::swap(task, task2);
+        if O::ACTIVE {
+            std::mem::swap(ids, ids2);
+        }
         // The switch stamps are per layout index and only compared within a
         // step, after this pass: stale stamps hold earlier step numbers.
     }

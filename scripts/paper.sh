@@ -1,0 +1,120 @@
+#!/usr/bin/env bash
+# Regenerate results/paper/: run the shipped sweeps behind the paper's figures
+# (with trajectories) into results/paper/runs/NAME and plot them into
+# results/paper/*.png. See results/paper/README.md for what each figure shows.
+#
+#   scripts/paper.sh              # build the release binary, run everything
+#   ENSEMBLE=path/to/ensemble scripts/paper.sh   # use a given binary
+#   THREADS=4 scripts/paper.sh    # worker threads per sweep (default: all cores)
+#
+# Every sweep is rerun from scratch (its runs/ folder is replaced), with the
+# replicates of its spec. On two cores the sweeps and plots take under a
+# minute after the build (micro_sensing, about 20 s, is the longest).
+# paper_choices runs without --timeseries: its figures need only the trials.
+set -euo pipefail
+
+cd "$(dirname "$0")/.."
+OUT=results/paper
+RUNS=$OUT/runs
+THREADS=${THREADS:-0}
+
+if [ -n "${ENSEMBLE:-}" ]; then
+    BIN=$ENSEMBLE
+else
+    cargo build --release --quiet
+    BIN=target/release/ensemble
+fi
+if ! "$BIN" plot --help >/dev/null 2>&1; then
+    echo "paper.sh: \`$BIN plot\` is not available (the plot subcommand is not wired into this build)" >&2
+    exit 2
+fi
+
+mkdir -p "$RUNS"
+START=$(date +%s)
+
+step() { echo "== $*" >&2; }
+
+# sweep NAME SPEC [ARGS...]: a fresh sweep with timeseries into runs/NAME.
+sweep() {
+    local name=$1 spec=$2
+    shift 2
+    local t0
+    t0=$(date +%s)
+    rm -rf "${RUNS:?}/$name"
+    "$BIN" sweep "$spec" --timeseries --quiet --threads "$THREADS" --out "$RUNS/$name" "$@"
+    echo "   $name: $(( $(date +%s) - t0 )) s" >&2
+}
+
+# plot NAME.png DIR [ARGS...]
+plot() {
+    local file=$1 dir=$2
+    shift 2
+    "$BIN" plot "$dir" --out "$OUT/$file" "$@"
+}
+
+step "Figs. 2a, 2b: open-loop pairwise SSA with the captions' rates"
+sweep ssa1 sweeps/ssa1.toml
+plot fig2a.png "$RUNS/ssa1" --kind trajectories
+sweep ssa1_meanfield sweeps/ssa1.toml --set reference=pairwise_mean_field
+plot fig2a-meanfield.png "$RUNS/ssa1_meanfield" --kind trajectories
+sweep ssa2 sweeps/ssa2.toml
+plot fig2b.png "$RUNS/ssa2" --kind trajectories
+sweep ssa2_meanfield sweeps/ssa2.toml --set reference=pairwise_mean_field
+plot fig2b-meanfield.png "$RUNS/ssa2_meanfield" --kind trajectories
+
+step "Figs. 3a, 3b: controlled pairwise SSA (Extrande)"
+sweep ssa1c sweeps/ssa1c.toml
+plot fig3a.png "$RUNS/ssa1c" --kind trajectories
+sweep ssa2c sweeps/ssa2c.toml
+plot fig3b.png "$RUNS/ssa2c" --kind trajectories
+
+step "Figs. 4a, 4b, 5a, 5b: point robots under feedback"
+for f in fig4a fig4b fig5a fig5b; do
+    sweep "$f" "sweeps/$f.toml"
+    plot "$f.png" "$RUNS/$f" --kind trajectories
+done
+
+step "Mean field: pairwise vs triadic SSA against the replicator and K - K^T"
+sweep meanfield sweeps/meanfield.toml
+plot meanfield.png "$RUNS/meanfield" --kind heatmap --x ssa.network --y reference --metric rmse_of_mean
+plot meanfield-pairwise.png "$RUNS/meanfield" --kind band --cell 0
+plot meanfield-triadic.png "$RUNS/meanfield" --kind band --cell 2
+
+step "Paper choices: Extrande vs frozen rates, pairwise vs triadic, gain x N"
+rm -rf "${RUNS:?}/paper_choices"
+t0=$(date +%s)
+"$BIN" sweep sweeps/paper_choices.toml --quiet --threads "$THREADS" --out "$RUNS/paper_choices"
+echo "   paper_choices: $(( $(date +%s) - t0 )) s" >&2
+plot choices-method.png "$RUNS/paper_choices" --kind heatmap --x control.method --y init.N \
+    --where ssa.network=pairwise --where control.gains.10=3.06
+plot choices-gain.png "$RUNS/paper_choices" --kind heatmap --x control.gains.10 --y init.N \
+    --where ssa.network=pairwise --where control.method=extrande
+plot choices-network.png "$RUNS/paper_choices" --kind heatmap --x ssa.network --y init.N --metric rmse_late \
+    --where control.method=extrande --where control.gains.10=3.06
+
+step "Extinction without the floor: controlled Example 1, N x method"
+sweep extinction sweeps/paper_choices.toml --replicates 100 --set ssa.floor=off \
+    --set 'grid={"init.N"=[26,51,102,204],"control.method"=["extrande","frozen"]}' --set 'zip=[]' \
+    --set name=extinction
+plot extinction.png "$RUNS/extinction" --kind extinction --x init.N
+
+step "Local sensing: radius x fleet size"
+sweep micro_sensing sweeps/micro_sensing.toml
+plot sensing.png "$RUNS/micro_sensing" --kind heatmap --x micro.sensing_radius --y init.N
+
+step "Tank replay against a simulated ensemble of the same parameters"
+if "$BIN" replay --help >/dev/null 2>&1; then
+    rm -rf "${RUNS:?}/tank"
+    "$BIN" replay ../shared/fixtures/tank/ex1_centralized_s101.mcap --out "$RUNS/tank"
+    # Example 1 under feedback with the log's gains (ODE units), N = 10,
+    # counts [2, 4, 4], 120 s.
+    sweep tank_ensemble sweeps/ssa1c.toml --replicates 200 --set name=tank_ensemble \
+        --set 'init.counts=[2,4,4]' --set t_end=120.0 --set dt_out=0.5 \
+        --set control.gain_units=ode --set control.gains.10=2.0 --set control.gains.12=0.2 \
+        --set control.gains.20=1.5 --set control.gains.21=0.4
+    plot tank.png "$RUNS/tank" --kind tank --ensemble "$RUNS/tank_ensemble"
+else
+    echo "   skipped: \`ensemble replay\` is not available in this build" >&2
+fi
+
+echo "paper.sh: done in $(( $(date +%s) - START )) s; figures in $OUT/" >&2

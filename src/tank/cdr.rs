@@ -1,0 +1,254 @@
+//! CDR (ROS 2 serialization) decoding of the three message types of tank log
+//! format v1: `std_msgs/msg/Int32`, `std_msgs/msg/String` and
+//! `geometry_msgs/msg/PoseStamped`.
+//!
+//! A payload is a 4-byte encapsulation header (representation identifier in
+//! bytes 0-1, options in bytes 2-3) and a body. Only plain CDR little endian
+//! (`00 01`) is accepted. Every primitive is aligned to its own size relative
+//! to the start of the body, and every length is checked against the bytes
+//! that remain before it is used. Trailing bytes after the last field are
+//! ignored. Errors are plain strings naming the field; the caller adds the
+//! file, topic and record.
+
+/// A decoded `geometry_msgs/msg/PoseStamped`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseStamped<'a> {
+    pub stamp_sec: i32,
+    pub stamp_nanosec: u32,
+    pub frame_id: &'a [u8],
+    /// x, y, z.
+    pub position: [f64; 3],
+    /// x, y, z, w.
+    pub orientation: [f64; 4],
+}
+
+impl PoseStamped<'_> {
+    /// `header.stamp` in nanoseconds.
+    pub fn stamp_ns(&self) -> i64 {
+        i64::from(self.stamp_sec) * 1_000_000_000 + i64::from(self.stamp_nanosec)
+    }
+
+    /// Heading from +x towards +y, `atan2(2(w z + x y), 1 - 2(y^2 + z^2))`.
+    pub fn yaw(&self) -> f64 {
+        let [x, y, z, w] = self.orientation;
+        (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+    }
+}
+
+/// Checks the encapsulation header and returns the body.
+fn body<'a>(payload: &'a [u8], ty: &str, min_body: usize) -> Result<&'a [u8], String> {
+    let Some((head, body)) = payload.split_first_chunk::<4>() else {
+        return Err(format!(
+            "payload too short for {ty}: {} bytes, not even the 4-byte CDR header",
+            payload.len()
+        ));
+    };
+    match [head[0], head[1]] {
+        [0x00, 0x01] => {}
+        [0x00, 0x00] => {
+            return Err(format!(
+                "{ty} payload is big-endian CDR (representation identifier 00 00); only CDR little endian (00 01) is supported"
+            ))
+        }
+        [a, b] => {
+            return Err(format!(
+                "{ty} payload has unsupported CDR representation identifier {a:02x} {b:02x} (expected 00 01, CDR little endian)"
+            ))
+        }
+    }
+    if body.len() < min_body {
+        return Err(format!(
+            "payload too short for {ty}: {} bytes, at least {} needed",
+            payload.len(),
+            min_body + 4
+        ));
+    }
+    Ok(body)
+}
+
+/// A little-endian CDR body reader with alignment relative to the body start.
+struct Body<'a> {
+    buf: &'a [u8],
+    pos: usize,
+    ty: &'static str,
+}
+
+impl<'a> Body<'a> {
+    fn align(&mut self, n: usize) {
+        let r = self.pos % n;
+        if r != 0 {
+            self.pos = self.pos.saturating_add(n - r);
+        }
+    }
+
+    fn take<const N: usize>(&mut self, field: &str) -> Result<[u8; N], String> {
+        self.align(N);
+        let chunk = self
+            .pos
+            .checked_add(N)
+            .and_then(|end| self.buf.get(self.pos..end))
+            .ok_or_else(|| {
+                format!(
+                    "payload too short for {}: field `{field}` needs {N} bytes at body offset {} but the body has {}",
+                    self.ty,
+                    self.pos,
+                    self.buf.len()
+                )
+            })?;
+        let mut a = [0u8; N];
+        a.copy_from_slice(chunk);
+        self.pos += N;
+        Ok(a)
+    }
+
+    fn i32(&mut self, field: &str) -> Result<i32, String> {
+        Ok(i32::from_le_bytes(self.take(field)?))
+    }
+
+    fn u32(&mut self, field: &str) -> Result<u32, String> {
+        Ok(u32::from_le_bytes(self.take(field)?))
+    }
+
+    fn f64(&mut self, field: &str) -> Result<f64, String> {
+        Ok(f64::from_le_bytes(self.take(field)?))
+    }
+
+    /// A CDR string: uint32 length counting the terminating NUL, then the
+    /// bytes. Returns the bytes without the NUL.
+    fn string(&mut self, field: &str) -> Result<&'a [u8], String> {
+        let n = self.u32(field)?;
+        let left = self.buf.len().saturating_sub(self.pos);
+        let len = usize::try_from(n)
+            .ok()
+            .filter(|&n| n <= left)
+            .ok_or_else(|| {
+                format!(
+                    "{}: string `{field}` declares {n} bytes but only {left} remain in the payload",
+                    self.ty
+                )
+            })?;
+        let s = self
+            .buf
+            .get(self.pos..self.pos + len)
+            .ok_or_else(|| format!("{}: string `{field}` out of bounds", self.ty))?;
+        self.pos += len;
+        match s.split_last() {
+            Some((0, text)) => Ok(text),
+            Some(_) => Err(format!(
+                "{}: string `{field}` is not NUL-terminated",
+                self.ty
+            )),
+            None => Err(format!(
+                "{}: string `{field}` has length 0 (a CDR string counts its terminating NUL)",
+                self.ty
+            )),
+        }
+    }
+}
+
+/// Decodes `std_msgs/msg/Int32`.
+pub fn decode_int32(payload: &[u8]) -> Result<i32, String> {
+    const TY: &str = "std_msgs/msg/Int32";
+    let buf = body(payload, TY, 4)?;
+    let mut b = Body {
+        buf,
+        pos: 0,
+        ty: TY,
+    };
+    b.i32("data")
+}
+
+/// Decodes `std_msgs/msg/String`; the text must be UTF-8.
+pub fn decode_string(payload: &[u8]) -> Result<&str, String> {
+    const TY: &str = "std_msgs/msg/String";
+    let buf = body(payload, TY, 4)?;
+    let mut b = Body {
+        buf,
+        pos: 0,
+        ty: TY,
+    };
+    let s = b.string("data")?;
+    std::str::from_utf8(s).map_err(|e| format!("{TY}: `data` is not valid UTF-8 ({e})"))
+}
+
+/// Decodes `geometry_msgs/msg/PoseStamped`.
+pub fn decode_pose_stamped(payload: &[u8]) -> Result<PoseStamped<'_>, String> {
+    const TY: &str = "geometry_msgs/msg/PoseStamped";
+    let buf = body(payload, TY, 12)?;
+    let mut b = Body {
+        buf,
+        pos: 0,
+        ty: TY,
+    };
+    let stamp_sec = b.i32("header.stamp.sec")?;
+    let stamp_nanosec = b.u32("header.stamp.nanosec")?;
+    let frame_id = b.string("header.frame_id")?;
+    let position = [
+        b.f64("pose.position.x")?,
+        b.f64("pose.position.y")?,
+        b.f64("pose.position.z")?,
+    ];
+    let orientation = [
+        b.f64("pose.orientation.x")?,
+        b.f64("pose.orientation.y")?,
+        b.f64("pose.orientation.z")?,
+        b.f64("pose.orientation.w")?,
+    ];
+    Ok(PoseStamped {
+        stamp_sec,
+        stamp_nanosec,
+        frame_id,
+        position,
+        orientation,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose_bytes(frame: &[u8]) -> Vec<u8> {
+        let mut v = vec![0, 1, 0, 0];
+        v.extend_from_slice(&7i32.to_le_bytes());
+        v.extend_from_slice(&5u32.to_le_bytes());
+        v.extend_from_slice(&(frame.len() as u32 + 1).to_le_bytes());
+        v.extend_from_slice(frame);
+        v.push(0);
+        while (v.len() - 4) % 8 != 0 {
+            v.push(0);
+        }
+        for x in [1.0f64, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0] {
+            v.extend_from_slice(&x.to_le_bytes());
+        }
+        v
+    }
+
+    #[test]
+    fn pose_layout() {
+        let v = pose_bytes(b"tank");
+        assert_eq!(v.len(), 84);
+        let p = decode_pose_stamped(&v).unwrap();
+        assert_eq!(p.frame_id, b"tank");
+        assert_eq!(p.stamp_ns(), 7_000_000_005);
+        assert_eq!(p.position, [1.0, 2.0, 0.0]);
+        assert_eq!(p.yaw(), 0.0);
+        for cut in 0..v.len() {
+            assert!(decode_pose_stamped(&v[..cut]).is_err(), "cut {cut}");
+        }
+    }
+
+    #[test]
+    fn int32_and_string() {
+        assert_eq!(decode_int32(&[0, 1, 0, 0, 2, 0, 0, 0]).unwrap(), 2);
+        assert!(decode_int32(&[0, 1, 0, 0, 2, 0, 0]).is_err());
+        let e = decode_int32(&[0, 0, 0, 0, 0, 0, 0, 2]).unwrap_err();
+        assert!(e.contains("big-endian"), "{e}");
+        assert_eq!(
+            decode_string(&[0, 1, 0, 0, 3, 0, 0, 0, b'h', b'i', 0]).unwrap(),
+            "hi"
+        );
+        assert!(decode_string(&[0, 1, 0, 0, 0xff, 0xff, 0xff, 0xff, 0]).is_err());
+        assert!(decode_string(&[0, 1, 0, 0, 2, 0, 0, 0, b'h', b'i']).is_err());
+        assert!(decode_string(&[0, 1, 0, 0, 0, 0, 0, 0]).is_err());
+    }
+}

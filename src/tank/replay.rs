@@ -1,0 +1,798 @@
+//! Replay of tank logs through the sweep's metrics and tables.
+//!
+//! Each log becomes a one-cell sweep: a spec is built from its
+//! `/tank/experiment` document (the model preset with its parameters, `y0`,
+//! the initial counts, `t_end` and `dt_out`), `--set` overrides apply to it,
+//! and the cell's plan supplies the output grid, the reference `Y*(t)` and the
+//! `rmse_late` window exactly as for a simulation. A log written by
+//! `--record` carries its cell's spec under the document's `ensemble` key;
+//! replay then uses that spec, so a recorded trial is scored as its sweep
+//! scored it.
+//!
+//! Sampling (MODEL.md §8, right-continuous): the counts at output time `t_k`
+//! are those after every task message with
+//! `log_time_ns <= t0_ns + round(t_k * 1e9)`.
+//!
+//! Interaction statistics (the paper's "determine k_ij from data"): for each
+//! ordered pair of tasks (from, to), the switches from -> to, the exposure
+//! `∫ n_from n_to dt` and the mass-action estimate of the per-pair rate
+//! `switches / exposure` with its Poisson standard error; and, for each
+//! interaction radius, the encounters (a robot of one task coming within the
+//! radius of a robot of the other), the time such pairs spend in contact, and
+//! how many switches happened while the switching robot was within the radius
+//! of a robot of its new task.
+
+use crate::engine::{Outcome, StopReason};
+use crate::error::{Error, Result};
+use crate::metrics;
+use crate::output::{enum_column, write_atomic, write_parquet, TableMeta};
+use crate::sweep::{self, Request, Sweep, TrialRow, ENGINE_NAMES};
+use crate::tank::log::{read_tank_log, ReadOptions, ReferenceModel, TankLog};
+use polars::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// What to replay and where.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayOptions {
+    /// Output folder.
+    pub out: PathBuf,
+    /// Also write the task-change events (the ground-truth layout).
+    pub events: bool,
+    /// Output spacing (reference clock, s); `None`: the recorded spec's or 0.1 s.
+    pub dt_out: Option<f64>,
+    /// `--set key=value` overrides of the replay spec.
+    pub sets: Vec<String>,
+    /// Interaction radii (m) for the encounter statistics; the experiment's
+    /// sensing radius is always included.
+    pub radii: Vec<f64>,
+    /// Accept a truncated log's readable prefix (flagged `partial`).
+    pub allow_partial: bool,
+    /// Sampling step of the encounter statistics (s); 0 means 0.05 s.
+    pub contact_dt: f64,
+}
+
+/// One replayed log.
+#[derive(Debug)]
+pub struct Replayed {
+    /// The log as read.
+    pub log: TankLog,
+    /// Its one-cell sweep (spec, plan, reference).
+    pub sweep: Sweep,
+    /// The spec text it was scored with (before `--set`).
+    pub spec_text: String,
+    /// Counts on the output grid, `K+1` rows of `M`.
+    pub counts: Vec<i64>,
+    /// The row of trials.parquet.
+    pub row: TrialRow,
+    /// Interaction statistics.
+    pub interactions: Vec<InteractionRow>,
+}
+
+/// One row of interactions.parquet: an ordered pair of tasks at one radius.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InteractionRow {
+    /// Interaction radius (m).
+    pub radius_m: f64,
+    /// Task of the robot that switches.
+    pub from_task: u32,
+    /// Task it switches to (the task of the robot it met).
+    pub to_task: u32,
+    /// Switches from -> to in [0, t_end].
+    pub switches: u64,
+    /// ∫ n_from n_to dt over [0, t_end] (pair-seconds).
+    pub exposure_pair_s: f64,
+    /// switches / exposure: per ordered pair of robots (1/s).
+    pub rate_per_pair_per_s: f64,
+    /// Its Poisson standard error.
+    pub rate_per_pair_se: f64,
+    /// N * rate_per_pair: the rate in ODE units (1/s on the reference clock).
+    pub rate_ode_per_s: f64,
+    /// Encounters between a from-robot and a to-robot within the radius.
+    pub encounters: u64,
+    /// Time such pairs spent within the radius (pair-seconds).
+    pub contact_pair_s: f64,
+    /// Switches from -> to while a to-robot was within the radius.
+    pub switches_in_contact: u64,
+    /// switches_in_contact / contact_pair_s (1/s).
+    pub rate_in_contact_per_s: f64,
+}
+
+fn err(path: &Path, msg: impl std::fmt::Display) -> Error {
+    Error::log(path, msg)
+}
+
+/// The spec a log is scored with: the recorder's (if any) or one generated
+/// from the experiment document. The flag says which.
+fn spec_text_for(log: &TankLog, dt_out: Option<f64>) -> Result<(String, bool)> {
+    if let Some(s) = log
+        .experiment
+        .json
+        .get("ensemble")
+        .and_then(|e| e.get("spec"))
+        .and_then(|s| s.as_str())
+    {
+        return Ok((s.to_string(), true));
+    }
+    let e = &log.experiment;
+    let last_s = log.t_s(log.last_log_time_ns);
+    let dt = dt_out.unwrap_or(crate::plan::DEFAULT_DT_OUT);
+    if !(dt.is_finite() && dt > 0.0) {
+        return Err(Error::invalid(
+            "--dt-out",
+            format!("must be positive, got {dt}"),
+        ));
+    }
+    let k = (last_s / dt + 1e-9).floor();
+    if k < 1.0 {
+        return Err(err(
+            &log.path,
+            format!("the log covers {last_s:.3} s after t0, less than one output step of {dt} s"),
+        ));
+    }
+    let t_end = k * dt;
+    let (preset, params) = match e.model {
+        ReferenceModel::Example1 { k10, k12, k20, k21 } => (
+            "example1",
+            format!("k10 = {k10:?}, k12 = {k12:?}, k20 = {k20:?}, k21 = {k21:?}"),
+        ),
+        ReferenceModel::Example2 { mu } => ("example2", format!("mu = {mu:?}")),
+    };
+    let y0: Vec<String> = e.y0.iter().map(|v| format!("{v:?}")).collect();
+    let counts: Vec<String> = e.initial_counts.iter().map(|v| v.to_string()).collect();
+    let name = log
+        .path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .filter(|s| !s.is_empty() && !s.starts_with('.'))
+        .unwrap_or_else(|| "tank".into());
+    let text = format!(
+        "# Generated from the /tank/experiment document of {path}.\n\
+         name = {name:?}\n\
+         engine = \"ssa\"\n\
+         replicates = 1\n\
+         t_end = {t_end:?}\n\
+         dt_out = {dt:?}\n\
+         \n[model]\npreset = \"{preset}\"\nparams = {{ {params} }}\ny0 = [{y0}]\n\
+         \n[init]\ncounts = [{counts}]\n",
+        path = log.path.display(),
+        y0 = y0.join(", "),
+        counts = counts.join(", "),
+    );
+    Ok((text, false))
+}
+
+/// Each agent's task at t0; `usize::MAX` for an agent never heard from (a
+/// partial log), which then takes part in no encounter.
+fn initial_tasks(log: &TankLog) -> Vec<usize> {
+    log.initial_tasks
+        .iter()
+        .map(|t| t.unwrap_or(usize::MAX))
+        .collect()
+}
+
+/// Replay one log.
+///
+/// # Errors
+/// A bad log (exit code 3) or a bad override (exit code 2).
+pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
+    let start = std::time::Instant::now();
+    let log = read_tank_log(
+        path,
+        &ReadOptions {
+            allow_partial: opts.allow_partial,
+        },
+    )?;
+    let (spec_text, recorded) = spec_text_for(&log, opts.dt_out)?;
+    let mut sets = Vec::new();
+    if recorded {
+        if let Some(d) = opts.dt_out {
+            sets.push(format!("dt_out={d:?}"));
+        }
+    }
+    sets.extend(opts.sets.iter().cloned());
+    let sw = Sweep::resolve(Request {
+        origin: format!("{} (replay spec)", path.display()),
+        spec_text: spec_text.clone(),
+        sets,
+        replicates: Some(1),
+        seed: None,
+        timeseries: true,
+    })?;
+    if sw.cells.len() != 1 {
+        return Err(Error::invalid(
+            "--set",
+            format!(
+                "a replay scores one parameter point, but the spec gives {} cells",
+                sw.cells.len()
+            ),
+        ));
+    }
+    let plan = &sw.cells[0].plan;
+    let m = log.m();
+    if plan.n_species() != m || plan.model.is_none() {
+        return Err(err(
+            path,
+            format!(
+                "the replay spec has {} tasks but the log has {m}",
+                plan.n_species()
+            ),
+        ));
+    }
+    if plan.n_total != log.n() as i64 {
+        return Err(err(
+            path,
+            format!(
+                "the replay spec has N = {} robots but the experiment lists {} agents",
+                plan.n_total,
+                log.n()
+            ),
+        ));
+    }
+    let last_s = log.t_s(log.last_log_time_ns);
+    let t_end = plan.t_grid.last().copied().unwrap_or(0.0);
+    if t_end > last_s + 1e-9 && log.partial.is_none() {
+        return Err(Error::invalid(
+            "t_end",
+            format!(
+                "{}: the output grid ends at {t_end} s but the log's last tank message is at {last_s:.6} s",
+                path.display()
+            ),
+        ));
+    }
+    let counts = counts_on_grid(&log, &plan.t_grid);
+    let outcome = outcome_of(&log, t_end, &counts);
+    let tracking = metrics::tracking(plan, &counts, plan.t_grid.len());
+    let seed = log
+        .experiment
+        .json
+        .get("ensemble")
+        .and_then(|e| e.get("seed"))
+        .and_then(|s| s.as_u64())
+        .unwrap_or(0);
+    let mut radii = vec![log.experiment.sensing_radius];
+    for &r in &opts.radii {
+        if !(r.is_finite() && r > 0.0) {
+            return Err(Error::invalid(
+                "--radius",
+                format!("must be positive, got {r}"),
+            ));
+        }
+        if !radii.iter().any(|&x| (x - r).abs() < 1e-12) {
+            radii.push(r);
+        }
+    }
+    let h = if opts.contact_dt > 0.0 {
+        opts.contact_dt
+    } else {
+        0.05
+    };
+    let interactions = interaction_stats(&log, t_end, &radii, h);
+    let row = TrialRow {
+        cell_id: 0,
+        replicate: 0,
+        seed,
+        outcome,
+        tracking,
+        wall_s: start.elapsed().as_secs_f64(),
+        counts: Some(counts.clone()),
+    };
+    Ok(Replayed {
+        log,
+        sweep: sw,
+        spec_text,
+        counts,
+        row,
+        interactions,
+    })
+}
+
+/// The log time (ns) of reference time `t` (s).
+fn log_time_of(log: &TankLog, t: f64) -> i128 {
+    log.t0_ns as i128 + (t * 1e9).round() as i128
+}
+
+/// Counts after every task change with `log_time <= t0 + round(t_k 1e9)`,
+/// `t_grid.len()` rows of M.
+pub fn counts_on_grid(log: &TankLog, t_grid: &[f64]) -> Vec<i64> {
+    let mut c = log.experiment.initial_counts.clone();
+    let mut out = Vec::with_capacity(t_grid.len() * c.len());
+    let mut next = 0usize;
+    for &t in t_grid {
+        let thr = log_time_of(log, t);
+        while let Some(ch) = log.changes.get(next) {
+            if ch.log_time_ns as i128 > thr {
+                break;
+            }
+            c[ch.from] -= 1;
+            c[ch.to] += 1;
+            next += 1;
+        }
+        out.extend_from_slice(&c);
+    }
+    out
+}
+
+/// The engine-style outcome of a log on [0, t_end]: task changes as events,
+/// the first extinction, the time at count one, the final counts.
+fn outcome_of(log: &TankLog, t_end: f64, grid_counts: &[i64]) -> Outcome {
+    let m = log.m();
+    let mut c = log.experiment.initial_counts.clone();
+    let mut at_one = vec![0.0; m];
+    let mut t_prev = 0.0;
+    let mut events = 0u64;
+    let (mut t_extinct, mut extinct_task) = (None, None);
+    let mut t_first = None;
+    if let Some(i) = c.iter().position(|&v| v == 0) {
+        t_extinct = Some(0.0);
+        extinct_task = Some(i);
+    }
+    let end = log_time_of(log, t_end);
+    for ch in &log.changes {
+        if ch.log_time_ns as i128 > end {
+            break;
+        }
+        let t = log.t_s(ch.log_time_ns);
+        for (a, &v) in at_one.iter_mut().zip(&c) {
+            if v == 1 {
+                *a += t - t_prev;
+            }
+        }
+        t_prev = t;
+        c[ch.from] -= 1;
+        c[ch.to] += 1;
+        events += 1;
+        t_first.get_or_insert(t);
+        if t_extinct.is_none() && c[ch.from] == 0 {
+            t_extinct = Some(t);
+            extinct_task = Some(ch.from);
+        }
+    }
+    for (a, &v) in at_one.iter_mut().zip(&c) {
+        if v == 1 {
+            *a += (t_end - t_prev).max(0.0);
+        }
+    }
+    let span = t_end.max(f64::MIN_POSITIVE);
+    let final_state = if grid_counts.len() >= m {
+        grid_counts[grid_counts.len() - m..].to_vec()
+    } else {
+        c
+    };
+    Outcome {
+        events,
+        blocked_events: 0,
+        thinned: 0,
+        stop: StopReason::TEnd,
+        t_extinct,
+        extinct_task,
+        time_at_one: at_one.iter().map(|&d| (d / span).min(1.0)).collect(),
+        final_state,
+        t_first_event: t_first,
+        counters: Vec::new(),
+    }
+}
+
+/// Positions of every agent on the clock `0, h, 2h, ..` up to `t_end`,
+/// linearly interpolated between pose samples by measurement time
+/// (`header.stamp`); `None` before an agent's first sample or more than one
+/// step after its last.
+fn resample(log: &TankLog, t_end: f64, h: f64) -> (usize, Vec<Option<[f64; 2]>>) {
+    let n = log.n();
+    let steps = (t_end / h + 1e-9).floor() as usize + 1;
+    let mut pos = vec![None; steps * n];
+    for (a, track) in log.poses.iter().enumerate().take(n) {
+        let mut pts: Vec<(f64, f64, f64)> = track
+            .iter()
+            .map(|p| {
+                (
+                    (p.stamp_ns as i128 - log.t0_ns as i128) as f64 / 1e9,
+                    p.x,
+                    p.y,
+                )
+            })
+            .collect();
+        pts.sort_by(|p, q| p.0.total_cmp(&q.0));
+        let mut j = 0usize;
+        for k in 0..steps {
+            let t = k as f64 * h;
+            while j + 1 < pts.len() && pts[j + 1].0 <= t {
+                j += 1;
+            }
+            let Some(&p) = pts.get(j) else { break };
+            if p.0 > t {
+                continue;
+            }
+            let v = match pts.get(j + 1) {
+                Some(&q) if q.0 > p.0 => {
+                    let w = (t - p.0) / (q.0 - p.0);
+                    [p.1 + w * (q.1 - p.1), p.2 + w * (q.2 - p.2)]
+                }
+                Some(_) => [p.1, p.2],
+                None if t - p.0 <= h => [p.1, p.2],
+                None => continue,
+            };
+            pos[k * n + a] = Some(v);
+        }
+    }
+    (steps, pos)
+}
+
+/// Interaction statistics of one log on [0, t_end] (see the module docs),
+/// with positions sampled every `h` seconds.
+pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Vec<InteractionRow> {
+    let m = log.m();
+    let n = log.n();
+    let end = log_time_of(log, t_end);
+    // Mass-action part: switches and exposure per ordered (from, to).
+    let mut switches = vec![0u64; m * m];
+    let mut exposure = vec![0.0; m * m];
+    let add_exposure = |c: &[i64], dt: f64, exposure: &mut [f64]| {
+        for i in 0..m {
+            for j in 0..m {
+                if i != j {
+                    exposure[i * m + j] += (c[i] * c[j]) as f64 * dt;
+                }
+            }
+        }
+    };
+    let mut c = log.experiment.initial_counts.clone();
+    let mut t_prev = 0.0;
+    for ch in &log.changes {
+        if ch.log_time_ns as i128 > end {
+            break;
+        }
+        let t = log.t_s(ch.log_time_ns);
+        add_exposure(&c, t - t_prev, &mut exposure);
+        t_prev = t;
+        switches[ch.from * m + ch.to] += 1;
+        c[ch.from] -= 1;
+        c[ch.to] += 1;
+    }
+    add_exposure(&c, (t_end - t_prev).max(0.0), &mut exposure);
+
+    // Encounters on the contact clock.
+    let (steps, pos) = resample(log, t_end, h);
+    let mut task_now = initial_tasks(log);
+    let nr = radii.len();
+    let mut encounters = vec![0u64; nr * m * m];
+    let mut contact = vec![0.0; nr * m * m];
+    let mut in_contact = vec![0u64; nr * m * m];
+    let mut was_within = vec![false; nr * n * n];
+    let mut next = 0usize;
+    let mut switched: Vec<(usize, usize, usize)> = Vec::new();
+    for k in 0..steps {
+        let thr = log_time_of(log, k as f64 * h).min(end);
+        // The switches since the last sample are judged at this sample.
+        switched.clear();
+        while let Some(ch) = log.changes.get(next) {
+            if ch.log_time_ns as i128 > thr {
+                break;
+            }
+            switched.push((ch.agent, ch.from, ch.to));
+            task_now[ch.agent] = ch.to;
+            next += 1;
+        }
+        let row = &pos[k * n..(k + 1) * n];
+        for (ri, &r) in radii.iter().enumerate() {
+            let r2 = r * r;
+            let near = |a: usize, b: usize| -> Option<bool> {
+                let (pa, pb) = (row[a]?, row[b]?);
+                Some((pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2) <= r2)
+            };
+            for a in 0..n {
+                for b in (a + 1)..n {
+                    let Some(within) = near(a, b) else { continue };
+                    let w = &mut was_within[(ri * n + a) * n + b];
+                    let (ta, tb) = (task_now[a], task_now[b]);
+                    if within && ta != tb && ta < m && tb < m {
+                        contact[(ri * m + ta) * m + tb] += h;
+                        contact[(ri * m + tb) * m + ta] += h;
+                        if !*w {
+                            encounters[(ri * m + ta) * m + tb] += 1;
+                            encounters[(ri * m + tb) * m + ta] += 1;
+                        }
+                    }
+                    *w = within;
+                }
+            }
+            for &(a, from, to) in &switched {
+                let met = (0..n).any(|b| b != a && task_now[b] == to && near(a, b) == Some(true));
+                if met {
+                    in_contact[(ri * m + from) * m + to] += 1;
+                }
+            }
+        }
+    }
+    let big_n = n as f64;
+    let mut rows = Vec::with_capacity(nr * m * (m.saturating_sub(1)));
+    for (ri, &r) in radii.iter().enumerate() {
+        for i in 0..m {
+            for j in 0..m {
+                if i == j {
+                    continue;
+                }
+                let s = switches[i * m + j];
+                let ex = exposure[i * m + j];
+                let (rate, se) = if ex > 0.0 {
+                    (s as f64 / ex, (s as f64).sqrt() / ex)
+                } else {
+                    (f64::NAN, f64::NAN)
+                };
+                let q = (ri * m + i) * m + j;
+                let cs = contact[q];
+                rows.push(InteractionRow {
+                    radius_m: r,
+                    from_task: i as u32,
+                    to_task: j as u32,
+                    switches: s,
+                    exposure_pair_s: ex,
+                    rate_per_pair_per_s: rate,
+                    rate_per_pair_se: se,
+                    rate_ode_per_s: rate * big_n,
+                    encounters: encounters[q],
+                    contact_pair_s: cs,
+                    switches_in_contact: in_contact[q],
+                    rate_in_contact_per_s: if cs > 0.0 {
+                        in_contact[q] as f64 / cs
+                    } else {
+                        f64::NAN
+                    },
+                });
+            }
+        }
+    }
+    rows
+}
+
+/// What a replay wrote.
+#[derive(Debug)]
+pub struct ReplayReport {
+    /// The replayed logs, in argument order.
+    pub logs: Vec<Replayed>,
+    /// Files written.
+    pub files: Vec<PathBuf>,
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| p.display().to_string())
+}
+
+fn table_err(name: &str, e: PolarsError) -> Error {
+    Error::table(name, e)
+}
+
+fn stack(acc: Option<DataFrame>, df: DataFrame, what: &str, path: &Path) -> Result<DataFrame> {
+    match acc {
+        None => Ok(df),
+        Some(mut acc) => {
+            acc.vstack_mut(&df).map_err(|e| {
+                Error::table(
+                    what,
+                    format!(
+                        "{}: its table does not match the earlier logs' ({e}); replay logs with different numbers of tasks separately",
+                        path.display()
+                    ),
+                )
+            })?;
+            Ok(acc)
+        }
+    }
+}
+
+/// The trials table: the sweep's columns (engine "tank", cell_id = the log's
+/// position among the arguments) with the log's file name and facts after
+/// `engine`.
+fn trials_table(logs: &[Replayed]) -> Result<DataFrame> {
+    let mut out: Option<DataFrame> = None;
+    for (i, r) in logs.iter().enumerate() {
+        let mut sw = r.sweep.clone();
+        sw.cells[0].plan.counters.clear();
+        let mut df = sweep::trials_frame(&sw, std::slice::from_ref(&r.row))?;
+        let e = &r.log.experiment;
+        let n_phys = e.agents.iter().filter(|a| a.physical).count() as u32;
+        df.with_column(Column::new("cell_id".into(), [i as u32]))
+            .map_err(|e| table_err("trials", e))?;
+        df.with_column(enum_column("engine", vec!["tank"], &ENGINE_NAMES)?)
+            .map_err(|e| table_err("trials", e))?;
+        let extra = [
+            Column::new("log".into(), [file_name(&r.log.path)]),
+            Column::new("controller".into(), [e.controller.clone()]),
+            Column::new("sensing_radius_m".into(), [e.sensing_radius]),
+            Column::new("n_agents".into(), [r.log.n() as u32]),
+            Column::new("n_physical".into(), [n_phys]),
+            Column::new("task_messages".into(), [r.log.task_messages]),
+            Column::new("partial".into(), [r.log.partial.is_some()]),
+        ];
+        for (k, c) in extra.into_iter().enumerate() {
+            df.insert_column(4 + k, c)
+                .map_err(|e| table_err("trials", e))?;
+        }
+        out = Some(stack(out, df, "trials", &r.log.path)?);
+    }
+    out.ok_or_else(|| Error::invalid("replay", "no logs given"))
+}
+
+fn timeseries_table(logs: &[Replayed]) -> Result<DataFrame> {
+    let mut out: Option<DataFrame> = None;
+    for (i, r) in logs.iter().enumerate() {
+        let mut df = sweep::timeseries_frame(&r.sweep, std::slice::from_ref(&r.row))?;
+        let h = df.height();
+        df.with_column(Column::new("cell_id".into(), vec![i as u32; h]))
+            .map_err(|e| table_err("timeseries", e))?;
+        out = Some(stack(out, df, "timeseries", &r.log.path)?);
+    }
+    out.ok_or_else(|| Error::invalid("replay", "no logs given"))
+}
+
+/// The events table of one log, with exactly the ground-truth columns
+/// (`log_time_ns, t_s, agent, from_task, to_task, count_0 .. count_{M-1}`).
+///
+/// # Errors
+/// Polars failures.
+pub fn events_table(log: &TankLog) -> Result<DataFrame> {
+    let rows = log.count_rows();
+    let mut cols = vec![
+        Column::new(
+            "log_time_ns".into(),
+            rows.iter().map(|r| r.log_time_ns).collect::<Vec<u64>>(),
+        ),
+        Column::new(
+            "t_s".into(),
+            rows.iter().map(|r| r.t_s).collect::<Vec<f64>>(),
+        ),
+        Column::new(
+            "agent".into(),
+            rows.iter()
+                .map(|r| r.agent.clone())
+                .collect::<Vec<Option<String>>>(),
+        ),
+        Column::new(
+            "from_task".into(),
+            rows.iter()
+                .map(|r| r.from.map(|v| v as u32))
+                .collect::<Vec<Option<u32>>>(),
+        ),
+        Column::new(
+            "to_task".into(),
+            rows.iter()
+                .map(|r| r.to.map(|v| v as u32))
+                .collect::<Vec<Option<u32>>>(),
+        ),
+    ];
+    for i in 0..log.m() {
+        cols.push(Column::new(
+            format!("count_{i}").into(),
+            rows.iter().map(|r| r.counts[i]).collect::<Vec<i64>>(),
+        ));
+    }
+    DataFrame::new_infer_height(cols).map_err(|e| table_err("events", e))
+}
+
+fn interactions_table(logs: &[Replayed]) -> Result<DataFrame> {
+    let mut cell = Vec::new();
+    let mut name = Vec::new();
+    let mut rows: Vec<&InteractionRow> = Vec::new();
+    for (i, r) in logs.iter().enumerate() {
+        for x in &r.interactions {
+            cell.push(i as u32);
+            name.push(file_name(&r.log.path));
+            rows.push(x);
+        }
+    }
+    let f = |g: fn(&InteractionRow) -> f64| rows.iter().map(|r| g(r)).collect::<Vec<f64>>();
+    let u = |g: fn(&InteractionRow) -> u64| rows.iter().map(|r| g(r)).collect::<Vec<u64>>();
+    let t = |g: fn(&InteractionRow) -> u32| rows.iter().map(|r| g(r)).collect::<Vec<u32>>();
+    let cols = vec![
+        Column::new("cell_id".into(), cell),
+        Column::new("log".into(), name),
+        Column::new("radius_m".into(), f(|r| r.radius_m)),
+        Column::new("from_task".into(), t(|r| r.from_task)),
+        Column::new("to_task".into(), t(|r| r.to_task)),
+        Column::new("switches".into(), u(|r| r.switches)),
+        Column::new("exposure_pair_s".into(), f(|r| r.exposure_pair_s)),
+        Column::new("rate_per_pair_per_s".into(), f(|r| r.rate_per_pair_per_s)),
+        Column::new("rate_per_pair_se".into(), f(|r| r.rate_per_pair_se)),
+        Column::new("rate_ode_per_s".into(), f(|r| r.rate_ode_per_s)),
+        Column::new("encounters".into(), u(|r| r.encounters)),
+        Column::new("contact_pair_s".into(), f(|r| r.contact_pair_s)),
+        Column::new("switches_in_contact".into(), u(|r| r.switches_in_contact)),
+        Column::new(
+            "rate_in_contact_per_s".into(),
+            f(|r| r.rate_in_contact_per_s),
+        ),
+    ];
+    DataFrame::new_infer_height(cols).map_err(|e| table_err("interactions", e))
+}
+
+/// Replay logs and write the tables under `opts.out`.
+///
+/// # Errors
+/// The first bad log (exit code 3), a bad override (2) or an I/O failure (3).
+pub fn replay(paths: &[PathBuf], opts: &ReplayOptions) -> Result<ReplayReport> {
+    if paths.is_empty() {
+        return Err(Error::invalid("replay", "give at least one LOG.mcap"));
+    }
+    let mut logs = Vec::with_capacity(paths.len());
+    for p in paths {
+        logs.push(replay_one(p, opts)?);
+    }
+    let trials = trials_table(&logs)?;
+    let timeseries = timeseries_table(&logs)?;
+    let interactions = interactions_table(&logs)?;
+    let out = &opts.out;
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let mut pairs = vec![
+        (
+            "ensemble.version".to_string(),
+            env!("CARGO_PKG_VERSION").to_string(),
+        ),
+        (
+            "ensemble.git_rev".to_string(),
+            env!("ENSEMBLE_GIT_REV").to_string(),
+        ),
+        ("ensemble.engine".to_string(), "tank".to_string()),
+        ("ensemble.sets".to_string(), opts.sets.join("\n")),
+    ];
+    for (i, r) in logs.iter().enumerate() {
+        pairs.push((format!("ensemble.log.{i}"), file_name(&r.log.path)));
+        pairs.push((format!("ensemble.spec.{i}"), r.spec_text.clone()));
+    }
+    let meta = TableMeta { pairs };
+    let mut files = Vec::new();
+    let mut put = |name: &str, mut df: DataFrame| -> Result<()> {
+        let p = out.join(name);
+        write_parquet(&p, &mut df, Some(&meta))?;
+        files.push(p);
+        Ok(())
+    };
+    put("trials.parquet", trials)?;
+    put("timeseries.parquet", timeseries)?;
+    put("interactions.parquet", interactions)?;
+    if opts.events {
+        if let [one] = logs.as_slice() {
+            put("events.parquet", events_table(&one.log)?)?;
+        } else {
+            let dir = out.join("events");
+            std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+            let mut seen = std::collections::BTreeSet::new();
+            for r in &logs {
+                let stem = r
+                    .log
+                    .path
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                if !seen.insert(stem.clone()) {
+                    return Err(Error::invalid(
+                        "--events",
+                        format!("two logs share the file stem `{stem}`; their events files would collide"),
+                    ));
+                }
+                put(&format!("events/{stem}.parquet"), events_table(&r.log)?)?;
+            }
+        }
+    }
+    let manifest = serde_json::json!({
+        "kind": "replay",
+        "version": env!("CARGO_PKG_VERSION"),
+        "git_rev": env!("ENSEMBLE_GIT_REV"),
+        "sets": opts.sets,
+        "logs": logs.iter().map(|r| serde_json::json!({
+            "path": r.log.path.display().to_string(),
+            "bytes": r.log.stats.bytes,
+            "messages": r.log.stats.messages,
+            "task_changes": r.log.changes.len(),
+            "partial": r.log.partial,
+            "spec": r.spec_text,
+        })).collect::<Vec<_>>(),
+        "files": files.iter().map(|p| p.strip_prefix(out).unwrap_or(p).display().to_string()).collect::<Vec<_>>(),
+    });
+    let mp = out.join("manifest.json");
+    let text = serde_json::to_string_pretty(&manifest)
+        .map_err(|e| Error::table(&mp, format!("manifest: {e}")))?;
+    write_atomic(&mp, text.as_bytes())?;
+    files.push(mp);
+    Ok(ReplayReport { logs, files })
+}

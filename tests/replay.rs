@@ -1,0 +1,378 @@
+//! `ensemble replay` on the fixture tank logs: the events table against the
+//! ground truth, the reference against the fixtures' RK4 reference, the
+//! metrics against an independent computation from the CSV files, identities
+//! of the interaction statistics, and the exit codes of bad logs.
+
+use assert_cmd::Command;
+use ensemble::output::{f64_col, read_parquet, u64_col};
+use polars::prelude::*;
+use std::path::{Path, PathBuf};
+
+const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/tank");
+const LOGS: [&str; 2] = ["ex1_centralized_s101", "ex1_distributed_s102"];
+
+fn bin() -> Command {
+    Command::cargo_bin("ensemble").unwrap()
+}
+
+fn fixture(name: &str, ext: &str) -> PathBuf {
+    Path::new(FIX).join(format!("{name}.{ext}"))
+}
+
+/// Rows of a CSV file as strings (header dropped).
+fn csv_rows(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    text.lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.split(',').map(|s| s.to_string()).collect())
+        .collect()
+}
+
+fn replay(dir: &Path, log: &str, extra: &[&str]) -> PathBuf {
+    let out = dir.join(log);
+    bin()
+        .arg("replay")
+        .arg(fixture(log, "mcap"))
+        .arg("--out")
+        .arg(&out)
+        .args(extra)
+        .arg("--quiet")
+        .assert()
+        .success();
+    out
+}
+
+fn i64s(df: &DataFrame, name: &str) -> Vec<i64> {
+    df.column(name)
+        .unwrap()
+        .cast(&DataType::Int64)
+        .unwrap()
+        .i64()
+        .unwrap()
+        .into_no_null_iter()
+        .collect()
+}
+
+#[test]
+fn events_equal_the_ground_truth_row_for_row() {
+    let tmp = tempfile::tempdir().unwrap();
+    for log in LOGS {
+        let out = replay(tmp.path(), log, &["--events"]);
+        let ev = read_parquet(&out.join("events.parquet")).unwrap();
+        let truth = csv_rows(&fixture(log, "counts.csv"));
+        let names: Vec<String> = ev
+            .get_column_names()
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "log_time_ns",
+                "t_s",
+                "agent",
+                "from_task",
+                "to_task",
+                "count_0",
+                "count_1",
+                "count_2"
+            ],
+            "{log}: events.parquet columns"
+        );
+        assert_eq!(ev.height(), truth.len(), "{log}: number of rows");
+        let lt = u64_col(&ev, "log_time_ns").unwrap();
+        let ts = f64_col(&ev, "t_s").unwrap();
+        let agent = ev.column("agent").unwrap().str().unwrap().clone();
+        let from = ev.column("from_task").unwrap().u32().unwrap().clone();
+        let to = ev.column("to_task").unwrap().u32().unwrap().clone();
+        let counts: Vec<Vec<i64>> = (0..3).map(|i| i64s(&ev, &format!("count_{i}"))).collect();
+        for (r, row) in truth.iter().enumerate() {
+            assert_eq!(lt[r].to_string(), row[0], "{log} row {r}: log_time_ns");
+            assert_eq!(format!("{:.6}", ts[r]), row[1], "{log} row {r}: t_s");
+            assert_eq!(agent.get(r).unwrap_or(""), row[2], "{log} row {r}: agent");
+            let opt = |v: Option<u32>| v.map(|x| x.to_string()).unwrap_or_default();
+            assert_eq!(opt(from.get(r)), row[3], "{log} row {r}: from_task");
+            assert_eq!(opt(to.get(r)), row[4], "{log} row {r}: to_task");
+            for (i, c) in counts.iter().enumerate() {
+                assert_eq!(c[r].to_string(), row[5 + i], "{log} row {r}: count_{i}");
+            }
+        }
+    }
+}
+
+/// The replay's reference (our ODE from the experiment document) against the
+/// fixtures' RK4 (h = 1 ms) reference, and rmse against one computed here
+/// from the two CSV files alone.
+#[test]
+fn metrics_match_an_independent_computation_from_the_csv_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    for log in LOGS {
+        let out = replay(tmp.path(), log, &["--dt-out", "1"]);
+        let ts = read_parquet(&out.join("timeseries.parquet")).unwrap();
+        let t = f64_col(&ts, "t").unwrap();
+        let task = i64s(&ts, "task");
+        let reference = f64_col(&ts, "reference").unwrap();
+        let count = i64s(&ts, "count");
+        let refcsv = csv_rows(&fixture(log, "reference.csv"));
+        let truth = csv_rows(&fixture(log, "counts.csv"));
+        let t0: u64 = truth[0][0].parse().unwrap();
+        let mut max_ref_err = 0.0f64;
+        let mut sq = 0.0;
+        for (q, (&tq, &i)) in t.iter().zip(&task).enumerate() {
+            let k = tq.round() as usize;
+            assert!((tq - k as f64).abs() < 1e-9, "{log}: output time {tq}");
+            let r: f64 = refcsv[k][1 + i as usize].parse().unwrap();
+            max_ref_err = max_ref_err.max((reference[q] - r).abs());
+            // Counts from the ground truth: the last row with log time <= t.
+            let thr = t0 + (tq * 1e9).round() as u64;
+            let row = truth
+                .iter()
+                .rev()
+                .find(|row| row[0].parse::<u64>().unwrap() <= thr)
+                .unwrap();
+            let c: i64 = row[5 + i as usize].parse().unwrap();
+            assert_eq!(count[q], c, "{log}: count of task {i} at t = {tq}");
+            sq += (c as f64 / 10.0 - r).powi(2);
+        }
+        // The CSV has 9 decimals.
+        assert!(
+            max_ref_err < 2e-9,
+            "{log}: reference differs from the RK4 reference by {max_ref_err:e}"
+        );
+        let rmse_here = (sq / t.len() as f64).sqrt();
+        let tr = read_parquet(&out.join("trials.parquet")).unwrap();
+        let rmse = f64_col(&tr, "rmse").unwrap()[0];
+        assert!(
+            (rmse - rmse_here).abs() < 1e-8,
+            "{log}: rmse {rmse} in trials.parquet, {rmse_here} from the CSV files"
+        );
+        let engine = tr
+            .column("engine")
+            .unwrap()
+            .cast(&DataType::String)
+            .unwrap();
+        assert_eq!(engine.str().unwrap().get(0), Some("tank"));
+        let name = tr
+            .column("log")
+            .unwrap()
+            .str()
+            .unwrap()
+            .get(0)
+            .map(String::from);
+        assert_eq!(name, Some(format!("{log}.mcap")));
+        let changes = u64_col(&tr, "events").unwrap()[0];
+        let last_t = t.iter().cloned().fold(0.0, f64::max);
+        let expected = truth[1..]
+            .iter()
+            .filter(|row| row[0].parse::<u64>().unwrap() <= t0 + (last_t * 1e9).round() as u64)
+            .count() as u64;
+        assert_eq!(
+            changes, expected,
+            "{log}: task changes up to t_end = {last_t}"
+        );
+    }
+}
+
+/// Identities of interactions.parquet: switches sum to the task changes, and
+/// the exposures sum to ∫ (N² - Σ n_i²) dt computed from the ground truth.
+#[test]
+fn interaction_statistics_are_consistent_with_the_counts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = LOGS[1];
+    let out = replay(tmp.path(), log, &["--radius", "0.5"]);
+    let it = read_parquet(&out.join("interactions.parquet")).unwrap();
+    let tr = read_parquet(&out.join("trials.parquet")).unwrap();
+    let radius = f64_col(&it, "radius_m").unwrap();
+    let sw = u64_col(&it, "switches").unwrap();
+    let ex = f64_col(&it, "exposure_pair_s").unwrap();
+    let enc = u64_col(&it, "encounters").unwrap();
+    let inc = u64_col(&it, "switches_in_contact").unwrap();
+    let changes = u64_col(&tr, "events").unwrap()[0];
+    let mut radii: Vec<f64> = radius.clone();
+    radii.sort_by(f64::total_cmp);
+    radii.dedup();
+    assert_eq!(radii, vec![0.25, 0.5], "the sensing radius and --radius");
+    let truth = csv_rows(&fixture(log, "counts.csv"));
+    let t_end = f64_col(&read_parquet(&out.join("timeseries.parquet")).unwrap(), "t")
+        .unwrap()
+        .into_iter()
+        .fold(0.0, f64::max);
+    let mut integral = 0.0;
+    for w in 0..truth.len() {
+        let t_a: f64 = truth[w][1].parse().unwrap();
+        if t_a > t_end {
+            break;
+        }
+        let t_b = truth
+            .get(w + 1)
+            .map(|r| r[1].parse::<f64>().unwrap())
+            .unwrap_or(f64::INFINITY)
+            .min(t_end);
+        let c: Vec<f64> = (0..3).map(|i| truth[w][5 + i].parse().unwrap()).collect();
+        integral += (100.0 - c.iter().map(|x| x * x).sum::<f64>()) * (t_b - t_a);
+    }
+    for &r in &radii {
+        let rows: Vec<usize> = (0..radius.len()).filter(|&q| radius[q] == r).collect();
+        assert_eq!(rows.len(), 6, "ordered pairs of 3 tasks at radius {r}");
+        let s: u64 = rows.iter().map(|&q| sw[q]).sum();
+        assert_eq!(s, changes, "switches at radius {r} sum to the task changes");
+        let e: f64 = rows.iter().map(|&q| ex[q]).sum();
+        assert!(
+            (e - integral).abs() < 1e-6 * integral,
+            "exposure sum {e} vs ∫(N²-Σn²)dt = {integral} (t_s rounded to 1 µs in the CSV)"
+        );
+        for &q in &rows {
+            assert!(inc[q] <= sw[q], "switches in contact exceed switches");
+        }
+        assert!(
+            rows.iter().map(|&q| enc[q]).sum::<u64>() > 0,
+            "no encounters at radius {r}"
+        );
+    }
+    // A larger radius sees at least as many switches in contact.
+    let at = |r: f64| -> u64 {
+        (0..radius.len())
+            .filter(|&q| radius[q] == r)
+            .map(|q| inc[q])
+            .sum()
+    };
+    assert!(at(0.5) >= at(0.25), "{} < {}", at(0.5), at(0.25));
+}
+
+#[test]
+fn bad_logs_exit_3_with_the_file_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(fixture(LOGS[0], "mcap")).unwrap();
+    let trunc = tmp.path().join("truncated.mcap");
+    std::fs::write(&trunc, &bytes[..bytes.len() / 2]).unwrap();
+    let notmcap = tmp.path().join("notes.mcap");
+    std::fs::write(&notmcap, b"this is not an MCAP file at all").unwrap();
+    for p in [&trunc, &notmcap, &tmp.path().join("missing.mcap")] {
+        let a = bin()
+            .arg("replay")
+            .arg(p)
+            .arg("--out")
+            .arg(tmp.path().join("out"))
+            .assert()
+            .code(3);
+        let err = String::from_utf8_lossy(&a.get_output().stderr).to_string();
+        let name = p.file_name().unwrap().to_string_lossy().to_string();
+        assert!(err.contains(&name), "stderr names {name}: {err}");
+    }
+    assert!(
+        !tmp.path().join("out").exists(),
+        "nothing written for a bad log"
+    );
+    // The readable prefix of the truncated log, flagged partial: exit 1.
+    let a = bin()
+        .arg("replay")
+        .arg(&trunc)
+        .arg("--partial")
+        .arg("--out")
+        .arg(tmp.path().join("partial"))
+        .assert()
+        .code(1);
+    let err = String::from_utf8_lossy(&a.get_output().stderr).to_string();
+    assert!(err.contains("PARTIAL"), "{err}");
+    let tr = read_parquet(&tmp.path().join("partial/trials.parquet")).unwrap();
+    let partial = tr.column("partial").unwrap().bool().unwrap().get(0);
+    assert_eq!(partial, Some(true));
+    // An output grid past the end of the log is a usage error.
+    bin()
+        .arg("replay")
+        .arg(fixture(LOGS[0], "mcap"))
+        .arg("--set")
+        .arg("t_end=500")
+        .arg("--out")
+        .arg(tmp.path().join("long"))
+        .assert()
+        .code(2);
+}
+
+/// A recorded micro trial replays to the simulation's counts and metrics.
+#[test]
+fn a_recorded_micro_trial_replays_to_its_own_metrics() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = tmp.path().join("rec.toml");
+    std::fs::write(
+        &spec,
+        r#"
+name = "rec"
+engine = "micro"
+replicates = 3
+seed = 4
+t_end = 20.0
+dt_out = 0.5
+[model]
+preset = "example1"
+[init]
+counts = [2, 12, 12]
+[control]
+gains = { "10" = 2.0, "12" = 0.2, "20" = 1.5, "21" = 0.4 }
+[micro]
+lx = 10.0
+ly = 10.0
+estimation = "local"
+sensing_radius = 3.0
+"#,
+    )
+    .unwrap();
+    let run = tmp.path().join("run");
+    let rec = tmp.path().join("logs");
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .arg("--out")
+        .arg(&run)
+        .arg("--timeseries")
+        .arg("--record")
+        .arg(&rec)
+        .arg("--record-replicates")
+        .arg("0-2")
+        .arg("--quiet")
+        .assert()
+        .success();
+    let sim = read_parquet(&run.join("trials.parquet")).unwrap();
+    let sim_ts = read_parquet(&run.join("timeseries.parquet")).unwrap();
+    for r in 0..3u32 {
+        let log = rec.join(format!("cell0_rep{r}.mcap"));
+        let out = tmp.path().join(format!("replay{r}"));
+        bin()
+            .arg("replay")
+            .arg(&log)
+            .arg("--out")
+            .arg(&out)
+            .arg("--quiet")
+            .assert()
+            .success();
+        let tr = read_parquet(&out.join("trials.parquet")).unwrap();
+        for m in ["rmse", "rmse_late", "mae", "max_abs_err", "rmse_task_0"] {
+            let a = f64_col(&sim, m).unwrap()[r as usize];
+            let b = f64_col(&tr, m).unwrap()[0];
+            assert_eq!(a, b, "replicate {r}: {m} simulated {a}, replayed {b}");
+        }
+        for m in ["final_0", "final_1", "final_2"] {
+            let name = sim
+                .get_column_names()
+                .iter()
+                .find(|c| c.starts_with("final_") && c.ends_with(&m[6..]))
+                .map(|c| c.to_string())
+                .unwrap();
+            assert_eq!(i64s(&sim, &name)[r as usize], i64s(&tr, &name)[0], "{name}");
+        }
+        let ts = read_parquet(&out.join("timeseries.parquet")).unwrap();
+        let rep = i64s(&sim_ts, "replicate");
+        let sim_counts: Vec<i64> = i64s(&sim_ts, "count")
+            .into_iter()
+            .zip(&rep)
+            .filter(|(_, &q)| q == r as i64)
+            .map(|(c, _)| c)
+            .collect();
+        assert_eq!(
+            sim_counts,
+            i64s(&ts, "count"),
+            "replicate {r}: counts on the grid"
+        );
+    }
+}
