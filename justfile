@@ -29,19 +29,30 @@ sweep NAME *ARGS:
 smoke:
     cargo run --release -- sweep sweeps/smoke.toml --out results/smoke --resume
 
-# The paper's macro-discrete figures as sweeps (Figs. 2a, 2b, 3a, 3b) and the
-# mean-field comparison, with timeseries, under results/.
+# The paper's figures (2a-5b), the figures of the corrections and the tank
+# replay: sweeps under results/paper/runs/, figures in results/paper/
+# (index: results/paper/README.md).
 paper:
-    cargo run --release -- sweep sweeps/ssa1.toml --timeseries --out results/paper/ssa1 --resume
-    cargo run --release -- sweep sweeps/ssa2.toml --timeseries --out results/paper/ssa2 --resume
-    cargo run --release -- sweep sweeps/ssa1c.toml --timeseries --out results/paper/ssa1c --resume
-    cargo run --release -- sweep sweeps/ssa2c.toml --timeseries --out results/paper/ssa2c --resume
-    cargo run --release -- sweep sweeps/meanfield.toml --timeseries --out results/paper/meanfield --resume
-    cargo run --release -- sweep sweeps/paper_choices.toml --out results/paper/paper_choices --resume
+    bash scripts/paper.sh
+
+# Replay a tank log (MCAP) into results/replay-<stem>/: `just replay LOG.mcap`.
+replay LOG *ARGS:
+    cargo run --release -- replay {{LOG}} --events {{ARGS}}
+
+# Plot a results folder: `just plot results/ssa1c --kind band`.
+plot DIR *ARGS:
+    cargo run --release -- plot {{DIR}} {{ARGS}}
 
 # Criterion benches (events/s against rebop).
 bench:
     cargo bench --bench ssa
+
+# Replay speed (MB/s, messages/s) on the fixture logs, then the Python mcap
+# reader with mcap-ros2-support on the same files.
+bench-replay:
+    cargo bench --bench replay
+    python3 -m pip install --quiet mcap mcap-ros2-support
+    python3 scripts/replay_peer.py
 
 # Peak memory of a 10^6-trial sweep of the paper-size Example 1 (needs GNU time).
 memory:
@@ -66,6 +77,8 @@ check:
     cargo run --release -- check --baseline results/baselines/smoke_micro --candidate target/check/micro-reseeded
     cargo run --release -- sweep sweeps/smoke_micro.toml --out target/check/micro-same --quiet
     cargo run --release -- check --baseline results/baselines/smoke_micro --candidate target/check/micro-same --exact
+    cargo run --release -- replay ../shared/fixtures/tank/ex1_centralized_s101.mcap ../shared/fixtures/tank/ex1_distributed_s102.mcap --events --out target/check/tank --quiet
+    cargo run --release -- check --baseline results/baselines/tank --candidate target/check/tank --exact
 
 # False alarms of the gate: 100 reseeded smoke candidates at alpha = 0.01.
 false-alarms:

@@ -368,7 +368,31 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
 /// Missing or malformed tables.
 pub fn compare_exact(baseline: &Path, candidate: &Path) -> Result<Vec<String>> {
     let mut diffs = Vec::new();
-    for t in ["trials.parquet", "summary.parquet", "timeseries.parquet"] {
+    let mut tables: Vec<String> = [
+        "trials.parquet",
+        "summary.parquet",
+        "timeseries.parquet",
+        "interactions.parquet",
+        "events.parquet",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    // A replay of several logs keeps one events table per log.
+    let mut per_log = std::collections::BTreeSet::new();
+    for dir in [baseline, candidate] {
+        if let Ok(rd) = std::fs::read_dir(dir.join("events")) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.ends_with(".parquet") {
+                    per_log.insert(format!("events/{name}"));
+                }
+            }
+        }
+    }
+    tables.extend(per_log);
+    for t in &tables {
+        let t = t.as_str();
         let (bp, cp) = (baseline.join(t), candidate.join(t));
         match (bp.exists(), cp.exists()) {
             (false, false) => continue,
