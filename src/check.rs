@@ -92,16 +92,7 @@ fn axis_columns(df: &DataFrame) -> Vec<String> {
         .iter()
         .map(|s| s.to_string())
         .collect();
-    let start = names
-        .iter()
-        .position(|n| n == "engine")
-        .map(|p| p + 1)
-        .unwrap_or(0);
-    let stop = names
-        .iter()
-        .position(|n| n == "rmse" || n == "blocked_events")
-        .unwrap_or(names.len());
-    names[start..stop.max(start)].to_vec()
+    crate::sweep::trial_axis_names(&names)
 }
 
 fn cell_labels(df: &DataFrame, axes: &[String], path: &Path) -> Result<Vec<String>> {

@@ -355,6 +355,21 @@ const STOP_NAMES: [&str; 5] = [
 /// Engine names for the `engine` column.
 pub const ENGINE_NAMES: [&str; 3] = ["ssa", "micro", "tank"];
 
+/// The grid axes of a trials (or summary) table, from its column names: the
+/// columns between `engine` and the first metric.
+pub fn trial_axis_names(names: &[String]) -> Vec<String> {
+    let start = names
+        .iter()
+        .position(|n| n == "engine")
+        .map(|p| p + 1)
+        .unwrap_or(0);
+    let stop = names
+        .iter()
+        .position(|n| n == "rmse" || n == "blocked_events")
+        .unwrap_or(names.len());
+    names[start..stop.max(start)].to_vec()
+}
+
 /// The trials table of some rows (its schema is fixed by the sweep).
 ///
 /// # Errors

@@ -392,20 +392,7 @@ impl AxisColumn {
     }
 }
 
-/// The grid axes of a trials table: the columns between `engine` and the
-/// first metric.
-pub fn trial_axis_names(names: &[String]) -> Vec<String> {
-    let start = names
-        .iter()
-        .position(|n| n == "engine")
-        .map(|p| p + 1)
-        .unwrap_or(0);
-    let stop = names
-        .iter()
-        .position(|n| n == "rmse" || n == "blocked_events")
-        .unwrap_or(names.len());
-    names[start..stop.max(start)].to_vec()
-}
+pub use crate::sweep::trial_axis_names;
 
 /// The grid axes of a summary table: the columns between `cell_id` and `n`.
 pub fn summary_axis_names(names: &[String]) -> Vec<String> {
