@@ -1074,3 +1074,43 @@ fn engine_is_shared_across_threads() {
     fn send<T: Send>() {}
     send::<MicroScratch>();
 }
+
+/// Local estimation with a sensing radius beyond the arena's diagonal sees
+/// every robot, so it is global estimation: the same seed gives exactly the
+/// same trajectory, events and counters (MIC1 under feedback).
+#[test]
+fn local_estimation_beyond_the_diagonal_is_global() {
+    let s = 0.05;
+    let global = mic1(&MicroSpec::default(), vec![2, 25, 25], s);
+    let local_spec = MicroSpec {
+        estimation: Estimation::Local,
+        sensing_radius: Some(30.0),
+        ..MicroSpec::default()
+    };
+    let local = mic1(&local_spec, vec![2, 25, 25], s);
+    let g = grid(0.5 / s, 40);
+    let tau = 20.0 / s;
+    let mut rec = Recorder::new(g, 3);
+    let mut sc = MicroScratch::default();
+    let mut changed = 0u64;
+    for seed in 0..5u64 {
+        let a = run(&global, tau, &mut rec, &mut sc, 500 + seed);
+        let ca = rec.counts.clone();
+        let b = run(&local, tau, &mut rec, &mut sc, 500 + seed);
+        assert_eq!(
+            ca, rec.counts,
+            "seed {seed}: recorded counts differ (18 x 18 arena, R = 30 > diagonal 25.46)"
+        );
+        assert_eq!(a.events, b.events, "seed {seed}: events");
+        assert_eq!(
+            a.blocked_events, b.blocked_events,
+            "seed {seed}: blocked events"
+        );
+        assert_eq!(a.final_state, b.final_state, "seed {seed}: final state");
+        changed += a.events;
+    }
+    assert!(
+        changed > 0,
+        "the trials must switch tasks for the comparison to mean anything"
+    );
+}
