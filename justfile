@@ -54,6 +54,15 @@ bench-replay:
     python3 -m pip install --quiet mcap mcap-ros2-support
     python3 scripts/replay_peer.py
 
+# Fuzz the tank log reader for a bounded time (cargo-fuzz; `cargo install cargo-fuzz`).
+# On a stable toolchain this runs without sanitizers (RUSTC_BOOTSTRAP=1); with
+# nightly, `cd fuzz && cargo +nightly fuzz run tank_log` adds AddressSanitizer.
+# The first build rebuilds every dependency with coverage (about 20 min on 2 cores).
+fuzz seconds="60":
+    mkdir -p fuzz/corpus/tank_log
+    cp ../shared/fixtures/mcap-conformance/*.mcap fuzz/corpus/tank_log/
+    cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run tank_log --sanitizer none -- -max_total_time={{seconds}} -rss_limit_mb=512
+
 # Peak memory of a 10^6-trial sweep of the paper-size Example 1 (needs GNU time).
 memory:
     bash scripts/memory.sh
