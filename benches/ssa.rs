@@ -42,6 +42,10 @@
 //!   `ratio ensemble/rebop <example> N=<n>: X.XX`, the ratio of events per
 //!   second (above 1: ours is faster), together with the mean events per trial
 //!   of both engines (equal up to noise, since they simulate the same chain).
+//!   A second line, `ratio ensemble/rebop-with-output-grid`, times rebop on
+//!   the sweep workload: it also reads the state at every output time
+//!   (`advance_until` to each of the 1001 grid points), as a sweep needs the
+//!   trajectory on the output grid and our engine records it in every trial.
 // rebop's define_system! generates constructors with one argument per rate.
 #![allow(clippy::too_many_arguments)]
 #![allow(non_snake_case)]
@@ -280,6 +284,46 @@ impl Rebop {
         sum
     }
 
+    /// The sweep workload: like [`Rebop::run`], but the state is also read at
+    /// every output time (`advance_until` to each grid point), as a sweep
+    /// needs the trajectory on the output grid for its metrics, which our
+    /// engine records in every trial. Returns a checksum of the samples.
+    fn run_grid(&self, seeds: &[u64], grid: &[f64], buf: &mut Vec<i64>) -> i64 {
+        let mut sum = 0i64;
+        match self {
+            Rebop::Ex1(init, _) => {
+                for &s in seeds {
+                    let mut p = init.clone();
+                    p.seed(s);
+                    buf.clear();
+                    for &t in grid {
+                        p.advance_until(t);
+                        buf.extend_from_slice(&[p.Y0 as i64, p.Y1 as i64, p.Y2 as i64]);
+                    }
+                    sum += buf.iter().sum::<i64>();
+                }
+            }
+            Rebop::Ex2(init, _) => {
+                for &s in seeds {
+                    let mut p = init.clone();
+                    p.seed(s);
+                    buf.clear();
+                    for &t in grid {
+                        p.advance_until(t);
+                        buf.extend_from_slice(&[
+                            p.Y0 as i64,
+                            p.Y1 as i64,
+                            p.Y2 as i64,
+                            p.Y3 as i64,
+                        ]);
+                    }
+                    sum += buf.iter().sum::<i64>();
+                }
+            }
+        }
+        sum
+    }
+
     /// The counting twin over the same seeds: (events, sum of squared
     /// events per trial, checksum).
     fn count(&self, seeds: &[u64], tau_end: f64) -> (u64, f64, i64) {
@@ -470,7 +514,9 @@ fn ratios(pairs: &[Pair], rounds: usize, scale: f64) {
         let mut scratch = Scratch::default();
         let ours = run_ours(&p.off, &seeds, &mut scratch);
         let (theirs, theirs_sq, _) = p.rebop.count(&seeds, tau_end);
-        let (mut t_ours, mut t_theirs) = (f64::INFINITY, f64::INFINITY);
+        let grid = p.off.tau_grid.clone();
+        let mut buf = Vec::new();
+        let (mut t_ours, mut t_theirs, mut t_grid) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
         for _ in 0..rounds {
             let t0 = Instant::now();
             black_box(run_ours(&p.off, black_box(&seeds), &mut scratch));
@@ -478,6 +524,9 @@ fn ratios(pairs: &[Pair], rounds: usize, scale: f64) {
             let t0 = Instant::now();
             black_box(p.rebop.run(black_box(&seeds), tau_end));
             t_theirs = t_theirs.min(t0.elapsed().as_secs_f64());
+            let t0 = Instant::now();
+            black_box(p.rebop.run_grid(black_box(&seeds), &grid, &mut buf));
+            t_grid = t_grid.min(t0.elapsed().as_secs_f64());
         }
         let eps_ours = ours.steps() as f64 / t_ours;
         let eps_theirs = theirs as f64 / t_theirs;
@@ -493,6 +542,15 @@ fn ratios(pairs: &[Pair], rounds: usize, scale: f64) {
             "ratio ensemble/rebop {}: {:.2}",
             p.label,
             eps_ours / eps_theirs
+        );
+        // Both sides on the sweep workload: rebop also reads the state at
+        // every output time our engine records.
+        println!(
+            "ratio ensemble/rebop-with-output-grid {}: {:.2} (rebop sampling {} output times: {:.3} s)",
+            p.label,
+            eps_ours / (theirs as f64 / t_grid),
+            grid.len(),
+            t_grid
         );
     }
 }
