@@ -102,6 +102,11 @@ step "Local sensing: radius x fleet size"
 sweep micro_sensing sweeps/micro_sensing.toml
 plot sensing.png "$RUNS/micro_sensing" --kind heatmap --x micro.sensing_radius --y init.N
 
+step "Interaction calibration and rule: consistent vs paper, crossing vs proximity"
+sweep calibration sweeps/calibration.toml
+plot calibration.png "$RUNS/calibration" --kind heatmap --x micro.calibration --y micro.interaction
+plot calibration-fired.png "$RUNS/calibration" --kind heatmap --x micro.calibration --y micro.interaction --metric micro_fired
+
 step "Tank replay against a simulated ensemble of the same parameters"
 if "$BIN" replay --help >/dev/null 2>&1; then
     rm -rf "${RUNS:?}/tank"
