@@ -60,9 +60,8 @@ pub struct Replayed {
     pub sweep: Sweep,
     /// The spec text it was scored with (before `--set`).
     pub spec_text: String,
-    /// Counts on the output grid, `K+1` rows of `M`.
-    pub counts: Vec<i64>,
-    /// The row of trials.parquet.
+    /// The row of trials.parquet; its `counts` are the counts on the output
+    /// grid, `K+1` rows of `M`.
     pub row: TrialRow,
     /// Interaction statistics.
     pub interactions: Vec<InteractionRow>,
@@ -190,7 +189,7 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
         }
     }
     sets.extend(opts.sets.iter().cloned());
-    let sw = Sweep::resolve(Request {
+    let mut sw = Sweep::resolve(Request {
         origin: format!("{} (replay spec)", path.display()),
         spec_text: spec_text.clone(),
         sets,
@@ -207,6 +206,8 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
             ),
         ));
     }
+    // A log has no engine counters; the trials table gets none.
+    sw.cells[0].plan.counters.clear();
     let plan = &sw.cells[0].plan;
     let m = log.m();
     if plan.n_species() != m || plan.model.is_none() {
@@ -274,13 +275,12 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
         outcome,
         tracking,
         wall_s: start.elapsed().as_secs_f64(),
-        counts: Some(counts.clone()),
+        counts: Some(counts),
     };
     Ok(Replayed {
         log,
         sweep: sw,
         spec_text,
-        counts,
         row,
         interactions,
     })
@@ -587,9 +587,7 @@ fn stack(acc: Option<DataFrame>, df: DataFrame, what: &str, path: &Path) -> Resu
 fn trials_table(logs: &[Replayed]) -> Result<DataFrame> {
     let mut out: Option<DataFrame> = None;
     for (i, r) in logs.iter().enumerate() {
-        let mut sw = r.sweep.clone();
-        sw.cells[0].plan.counters.clear();
-        let mut df = sweep::trials_frame(&sw, std::slice::from_ref(&r.row))?;
+        let mut df = sweep::trials_frame(&r.sweep, std::slice::from_ref(&r.row))?;
         let e = &r.log.experiment;
         let n_phys = e.agents.iter().filter(|a| a.physical).count() as u32;
         df.with_column(Column::new("cell_id".into(), [i as u32]))
