@@ -37,6 +37,12 @@
 //!   measured too, for ours only.
 //! * Controlled networks (Extrande, time-varying rates) are ours only: rebop's
 //!   macro has constant mass-action rates.
+//! * Ours runs a batch the way a sweep runs a chunk of a cell's trials:
+//!   through `CellPlan::run_batch`, which interleaves several trials on the
+//!   thread for fleets of at least `TaskSsa::INTERLEAVE_MIN_FLEET` (each
+//!   trial's trajectory is its own, bit for bit; asserted below on the event
+//!   counts). `ensemble_off` is the same batch one trial at a time
+//!   (`CellPlan::run`).
 //! * After the criterion benchmarks, a plain timing (`std::time::Instant`,
 //!   best of a few interleaved rounds over a fixed batch) prints
 //!   `ratio ensemble/rebop <example> N=<n>: X.XX`, the ratio of events per
@@ -46,6 +52,7 @@
 //!   the sweep workload: it also reads the state at every output time
 //!   (`advance_until` to each of the 1001 grid points), as a sweep needs the
 //!   trajectory on the output grid and our engine records it in every trial.
+//!   A third line gives both ratios for ours one trial at a time.
 // rebop's define_system! generates constructors with one argument per rate.
 #![allow(clippy::too_many_arguments)]
 #![allow(non_snake_case)]
@@ -216,6 +223,21 @@ fn run_ours(plan: &CellPlan, seeds: &[u64], scratch: &mut Scratch) -> Tally {
         t.thinned += o.thinned;
         t.steps_sq += ((o.events + o.blocked_events) as f64).powi(2);
     }
+    t
+}
+
+/// The same batch through [`CellPlan::run_batch`], as a sweep runs it
+/// (several trials interleaved on the thread); the same trajectories.
+fn run_ours_batch(plan: &CellPlan, seeds: &[u64], scratch: &mut Scratch) -> Tally {
+    let mut t = Tally::default();
+    let mut jobs = seeds.iter().enumerate().map(|(i, &s)| (i, trial_rng(s)));
+    plan.run_batch(&mut jobs, scratch, &mut |_, o, _| {
+        t.trials += 1;
+        t.events += o.events;
+        t.blocked += o.blocked_events;
+        t.thinned += o.thinned;
+        t.steps_sq += ((o.events + o.blocked_events) as f64).powi(2);
+    });
     t
 }
 
@@ -400,7 +422,7 @@ fn pairs() -> Vec<Pair> {
                 off,
                 rebop: Rebop::new(example, counts, scale),
                 batch: if scale == 1 { 100 } else { 4 },
-                ratio_batch: if scale == 1 { 2000 } else { 20 },
+                ratio_batch: if scale == 1 { 2000 } else { 64 },
             });
         }
     }
@@ -468,6 +490,21 @@ fn bench_ours(
     tally
 }
 
+/// [`bench_ours`] through [`CellPlan::run_batch`], as a sweep runs the cell.
+fn bench_ours_batch(
+    group: &mut BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    plan: &CellPlan,
+    seeds: &[u64],
+) {
+    let mut scratch = Scratch::default();
+    let tally = run_ours_batch(plan, seeds, &mut scratch);
+    group.throughput(Throughput::Elements(tally.steps()));
+    group.bench_function(name, |b| {
+        b.iter(|| black_box(run_ours_batch(plan, black_box(seeds), &mut scratch)))
+    });
+}
+
 fn criterion_benches(c: &mut Criterion, pairs: &[Pair], ctl: &[(String, CellPlan, usize)]) {
     for p in pairs {
         let seeds = seeds(p.batch, &p.label);
@@ -475,6 +512,7 @@ fn criterion_benches(c: &mut Criterion, pairs: &[Pair], ctl: &[(String, CellPlan
         configure(&mut group);
         bench_ours(&mut group, "ensemble_reject", &p.reject, &seeds);
         bench_ours(&mut group, "ensemble_off", &p.off, &seeds);
+        bench_ours_batch(&mut group, "ensemble_off_batch", &p.off, &seeds);
         let tau_end = p.off.tau_end;
         let (events, _, check) = p.rebop.count(&seeds, tau_end);
         assert_eq!(
@@ -516,11 +554,21 @@ fn ratios(pairs: &[Pair], rounds: usize, scale: f64) {
         let (theirs, theirs_sq, _) = p.rebop.count(&seeds, tau_end);
         let grid = p.off.tau_grid.clone();
         let mut buf = Vec::new();
+        let batched = run_ours_batch(&p.off, &seeds, &mut scratch);
+        assert_eq!(
+            (batched.events, batched.blocked),
+            (ours.events, ours.blocked),
+            "a batch draws the trials' own trajectories"
+        );
         let (mut t_ours, mut t_theirs, mut t_grid) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
+        let mut t_batch = f64::INFINITY;
         for _ in 0..rounds {
             let t0 = Instant::now();
             black_box(run_ours(&p.off, black_box(&seeds), &mut scratch));
             t_ours = t_ours.min(t0.elapsed().as_secs_f64());
+            let t0 = Instant::now();
+            black_box(run_ours_batch(&p.off, black_box(&seeds), &mut scratch));
+            t_batch = t_batch.min(t0.elapsed().as_secs_f64());
             let t0 = Instant::now();
             black_box(p.rebop.run(black_box(&seeds), tau_end));
             t_theirs = t_theirs.min(t0.elapsed().as_secs_f64());
@@ -538,19 +586,33 @@ fn ratios(pairs: &[Pair], rounds: usize, scale: f64) {
             p.label,
             seeds.len(),
         );
+        // Ours as a sweep runs it (`run_batch`), against rebop alone and
+        // against rebop on the sweep workload (reading the state at every
+        // output time our engine records); then one trial at a time.
+        let eps_batch = ours.steps() as f64 / t_batch;
+        let eps_grid = theirs as f64 / t_grid;
         println!(
-            "ratio ensemble/rebop {}: {:.2}",
+            "ratio ensemble/rebop {}: {:.2} ({}; {eps_batch:.3e} events/s, {t_batch:.3} s)",
             p.label,
-            eps_ours / eps_theirs
+            eps_batch / eps_theirs,
+            if p.off.interleaves() {
+                "trials interleaved"
+            } else {
+                "one trial at a time, below the interleaving threshold"
+            },
         );
-        // Both sides on the sweep workload: rebop also reads the state at
-        // every output time our engine records.
         println!(
             "ratio ensemble/rebop-with-output-grid {}: {:.2} (rebop sampling {} output times: {:.3} s)",
             p.label,
-            eps_ours / (theirs as f64 / t_grid),
+            eps_batch / eps_grid,
             grid.len(),
             t_grid
+        );
+        println!(
+            "ratio ensemble-one-at-a-time/rebop {}: {:.2} (with output grid: {:.2}; {eps_ours:.3e} events/s, {t_ours:.3} s)",
+            p.label,
+            eps_ours / eps_theirs,
+            eps_ours / eps_grid,
         );
     }
 }

@@ -43,6 +43,8 @@ pub struct Scratch {
     props: Vec<f64>,
     micro: MicroScratch,
     rec: Option<Recorder>,
+    /// The recorders of [`CellPlan::run_batch`]'s lanes.
+    lanes: Vec<Recorder>,
 }
 
 /// A prepared cell.
@@ -196,6 +198,51 @@ impl CellPlan {
             }
             EnginePlan::Micro(mi) => {
                 mi.simulate(self.tau_end, self.budget, rng, rec, &mut scratch.micro)
+            }
+        }
+    }
+}
+
+impl CellPlan {
+    /// Whether [`CellPlan::run_batch`] interleaves this cell's trials.
+    pub fn interleaves(&self) -> bool {
+        matches!(&self.engine, EnginePlan::Task(t) if t.interleaves(self.budget))
+    }
+
+    /// Run a batch of trials of this cell on one thread. Each job is a
+    /// caller's id and the trial's generator; `done` receives the id, the
+    /// outcome and the trajectory, exactly as [`CellPlan::run`] would have
+    /// left them, in the order the trials finish. Open-loop pairwise SSA
+    /// cells interleave several trials ([`TaskSsa::simulate_batch`]), which
+    /// fires more events per second than one trial at a time.
+    pub fn run_batch(
+        &self,
+        jobs: &mut dyn Iterator<Item = (usize, TrialRng)>,
+        scratch: &mut Scratch,
+        done: &mut dyn FnMut(usize, Outcome, &Recorder),
+    ) {
+        match &self.engine {
+            EnginePlan::Task(t) => {
+                let fresh = |r: &Recorder| Arc::ptr_eq(&rec_grid(r), &self.tau_grid);
+                if scratch.lanes.len() != TaskSsa::LANES || !scratch.lanes.iter().all(fresh) {
+                    scratch.lanes = (0..TaskSsa::LANES)
+                        .map(|_| Recorder::new(self.tau_grid.clone(), self.species.len()))
+                        .collect();
+                }
+                t.simulate_batch(
+                    self.tau_end,
+                    self.budget,
+                    jobs,
+                    &mut scratch.lanes,
+                    &mut scratch.task,
+                    &mut |id, o, _, rec| done(id, o, rec),
+                );
+            }
+            _ => {
+                for (id, mut rng) in jobs {
+                    let o = self.run(&mut rng, scratch);
+                    done(id, o, recorder(scratch));
+                }
             }
         }
     }

@@ -5,7 +5,7 @@
 //!
 //! Only this module knows rayon.
 
-use crate::engine::StopReason;
+use crate::engine::{Outcome, Recorder, StopReason};
 use crate::error::{Error, Result};
 use crate::metrics;
 use crate::output::{self, f64_col, read_parquet, take_rows, u64_col, StreamWriter};
@@ -169,14 +169,14 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
         let trials: Vec<u64> = ((b * block)..((b + 1) * block).min(total))
             .filter(|t| t % sn == si)
             .collect();
+        let chunks = trial_chunks(sw, &trials);
         let rows: Vec<TrialRow> = pool.install(|| {
-            trials
+            chunks
                 .par_iter()
-                .map_init(Scratch::default, |sc, &t| {
-                    let row = run_trial(sw, t, sc);
-                    progress.inc(1);
-                    row
+                .map_init(Scratch::default, |sc, chunk| {
+                    run_chunk(sw, chunk, sc, &|| progress.inc(1))
                 })
+                .flatten_iter()
                 .collect()
         });
         failed += rows.iter().filter(|r| r.outcome.stop.failed()).count() as u64;
@@ -212,16 +212,91 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
     })
 }
 
+/// Trials per unit of parallel work: consecutive trials of one cell, so that
+/// an engine that interleaves trials ([`CellPlan::run_batch`]) has enough of
+/// them, and few enough that the pool balances its threads.
+const CHUNK: usize = 32;
+
+/// The trials of a block cut into chunks of at most [`CHUNK`] trials, each of
+/// one cell.
+fn trial_chunks(sw: &Sweep, trials: &[u64]) -> Vec<Vec<u64>> {
+    let mut out: Vec<Vec<u64>> = Vec::new();
+    for &t in trials {
+        match out.last_mut() {
+            Some(c) if c.len() < CHUNK && c[0] / sw.replicates == t / sw.replicates => c.push(t),
+            _ => out.push(vec![t]),
+        }
+    }
+    out
+}
+
+/// Run a chunk of trials of one cell on this thread, in trial order; `tick`
+/// is called as each finishes. An engine that interleaves trials runs the
+/// chunk as one batch: its trials then share the thread's time, and each
+/// trial's `wall_s` is the batch's wall time in proportion to its SSA steps.
+/// Otherwise trials run one by one and `wall_s` is each trial's own.
+pub fn run_chunk(sw: &Sweep, chunk: &[u64], sc: &mut Scratch, tick: &dyn Fn()) -> Vec<TrialRow> {
+    let Some(&first) = chunk.first() else {
+        return Vec::new();
+    };
+    let plan = &sw.cells[(first / sw.replicates) as usize].plan;
+    if !plan.interleaves() {
+        return chunk
+            .iter()
+            .map(|&t| {
+                let row = run_trial(sw, t, sc);
+                tick();
+                row
+            })
+            .collect();
+    }
+    let seeds: Vec<u64> = chunk.iter().map(|&t| trial_seed_of(sw, t)).collect();
+    let mut rows: Vec<Option<TrialRow>> = vec![None; chunk.len()];
+    let mut jobs = seeds.iter().enumerate().map(|(i, &s)| (i, trial_rng(s)));
+    let t0 = Instant::now();
+    plan.run_batch(&mut jobs, sc, &mut |i, outcome, rec| {
+        rows[i] = Some(trial_row(sw, chunk[i], outcome, rec, 0.0));
+        tick();
+    });
+    let wall = t0.elapsed().as_secs_f64();
+    let mut rows: Vec<TrialRow> = rows
+        .into_iter()
+        .map(|r| r.expect("a batch finishes every job"))
+        .collect();
+    let steps = |r: &TrialRow| (r.outcome.events + r.outcome.blocked_events) as f64;
+    let total: f64 = rows.iter().map(steps).sum();
+    for r in &mut rows {
+        r.wall_s = if total > 0.0 {
+            wall * steps(r) / total
+        } else {
+            wall / chunk.len() as f64
+        };
+    }
+    rows
+}
+
+/// The seed of trial `t` (master seed, cell key, replicate).
+fn trial_seed_of(sw: &Sweep, t: u64) -> u64 {
+    let cell = &sw.cells[(t / sw.replicates) as usize];
+    trial_seed(sw.seed, &cell.key, t % sw.replicates)
+}
+
 /// Run one trial (seeded from the master seed, the cell key and the replicate).
 pub fn run_trial(sw: &Sweep, t: u64, sc: &mut Scratch) -> TrialRow {
+    let mut rng = trial_rng(trial_seed_of(sw, t));
+    let t0 = Instant::now();
+    let outcome = sw.cells[(t / sw.replicates) as usize]
+        .plan
+        .run(&mut rng, sc);
+    let wall_s = t0.elapsed().as_secs_f64();
+    trial_row(sw, t, outcome, recorder(sc), wall_s)
+}
+
+/// The row of trial `t` from its outcome and trajectory.
+fn trial_row(sw: &Sweep, t: u64, mut outcome: Outcome, rec: &Recorder, wall_s: f64) -> TrialRow {
     let cell = &sw.cells[(t / sw.replicates) as usize];
     let replicate = (t % sw.replicates) as u32;
-    let seed = trial_seed(sw.seed, &cell.key, replicate as u64);
-    let mut rng = trial_rng(seed);
-    let t0 = Instant::now();
-    let mut outcome = cell.plan.run(&mut rng, sc);
-    let wall_s = t0.elapsed().as_secs_f64();
-    let rec = recorder(sc);
+    let seed = trial_seed_of(sw, t);
     let tracking = metrics::tracking(&cell.plan, &rec.counts, rec.recorded());
     if let Some(tr) = &tracking {
         if !tr.rmse.is_finite() && outcome.stop == StopReason::TEnd {

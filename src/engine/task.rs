@@ -534,19 +534,7 @@ impl TaskSsa {
         sc.lo.resize(m, 0.0);
         sc.hi.resize(m, 0.0);
         rec.reset();
-        let mut st = State {
-            n: self.initial.clone(),
-            t: 0.0,
-            events: 0,
-            blocked: 0,
-            thinned: 0,
-            selections: 0,
-            t_extinct: None,
-            extinct_task: None,
-            at_one: vec![0.0; m],
-            enter: vec![0.0; m],
-            t_first: None,
-        };
+        let mut st = self.fresh_state();
         let start = budget.wall_s.map(|_| std::time::Instant::now());
         let mut hint = 0usize;
         let stop = match &self.control {
@@ -565,6 +553,113 @@ impl TaskSsa {
                 ),
             },
         };
+        self.outcome(st, stop, tau_end)
+    }
+
+    /// Lanes of [`TaskSsa::simulate_batch`] on the fast pairwise path.
+    pub const LANES: usize = 4;
+
+    /// Smallest fleet whose trials [`TaskSsa::simulate_batch`] interleaves.
+    /// Below it a trial is short and spends much of its time near the floor
+    /// and on the output grid, where the lone trial's predicted path is
+    /// faster (measured with `cargo bench --bench ssa`: interleaving loses
+    /// about 10% at the paper's N = 50 and 102 and wins from N = 150 up).
+    pub const INTERLEAVE_MIN_FLEET: i64 = 128;
+
+    /// Whether [`TaskSsa::simulate_batch`] interleaves trials: an open-loop
+    /// pairwise network of 2 to 4 tasks, a fleet of at least
+    /// [`TaskSsa::INTERLEAVE_MIN_FLEET`], and no wall budget.
+    pub fn interleaves(&self, budget: Budget) -> bool {
+        self.pair.is_some()
+            && self.control.is_none()
+            && budget.wall_s.is_none()
+            && self.n_total >= Self::INTERLEAVE_MIN_FLEET
+            && (2..=4).contains(&self.m)
+            && (1..=self.m * (self.m - 1)).contains(&self.chans.len())
+    }
+
+    /// Simulate a batch of trials on one thread: each job is a caller's id
+    /// and the trial's generator; `done` receives the id, the outcome, the
+    /// generator afterwards and the trajectory, exactly as
+    /// [`TaskSsa::simulate`] would have left them (the same draws, bit for
+    /// bit). Open-loop pairwise networks of up to 4 tasks interleave
+    /// [`TaskSsa::LANES`] trials ([`TaskSsa::run_pair_lanes`]), in the
+    /// recorders `recs` (at least that many); every other network runs its
+    /// jobs one after the other in `recs[0]`. A wall budget also runs them
+    /// one by one, so that each trial's wall clock is its own.
+    pub fn simulate_batch(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        jobs: &mut dyn Iterator<Item = (usize, TrialRng)>,
+        recs: &mut [Recorder],
+        sc: &mut Scratch,
+        done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
+    ) {
+        let lanes = self.interleaves(budget);
+        self.simulate_batch_with(tau_end, budget, jobs, recs, sc, done, lanes)
+    }
+
+    /// [`TaskSsa::simulate_batch`]; `lanes` says whether to interleave (the
+    /// tests interleave small fleets too, where the floor is often reached).
+    #[allow(clippy::too_many_arguments)]
+    fn simulate_batch_with(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        jobs: &mut dyn Iterator<Item = (usize, TrialRng)>,
+        recs: &mut [Recorder],
+        sc: &mut Scratch,
+        done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
+        lanes: bool,
+    ) {
+        let open_loop = self.control.is_none() && budget.wall_s.is_none();
+        if let (Some(tab), true) = (&self.pair, lanes && open_loop && recs.len() >= Self::LANES) {
+            let mask = self.floor == Floor::Mask;
+            macro_rules! fixed {
+                ($($m:literal: [$($c:literal),*]),*) => {
+                    match (self.m, tab.c.len(), mask) {
+                        $($(
+                            ($m, $c, false) => {
+                                return self.run_pair_lanes::<$m, $c, false, { Self::LANES }>(tab, tau_end, budget, jobs, recs, done)
+                            }
+                            ($m, $c, true) => {
+                                return self.run_pair_lanes::<$m, $c, true, { Self::LANES }>(tab, tau_end, budget, jobs, recs, done)
+                            }
+                        )*)*
+                        _ => {}
+                    }
+                };
+            }
+            fixed!(2: [1, 2], 3: [1, 2, 3, 4, 5, 6], 4: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]);
+        }
+        let rec = &mut recs[0];
+        for (id, mut rng) in jobs {
+            let o = self.simulate(tau_end, budget, &mut rng, rec, sc);
+            done(id, o, rng, rec);
+        }
+    }
+
+    /// The state of a trial at time 0.
+    fn fresh_state(&self) -> State {
+        let m = self.m;
+        State {
+            n: self.initial.clone(),
+            t: 0.0,
+            events: 0,
+            blocked: 0,
+            thinned: 0,
+            selections: 0,
+            t_extinct: None,
+            extinct_task: None,
+            at_one: vec![0.0; m],
+            enter: vec![0.0; m],
+            t_first: None,
+        }
+    }
+
+    /// A finished trial's outcome.
+    fn outcome(&self, mut st: State, stop: StopReason, tau_end: f64) -> Outcome {
         // Dwell at count 1 up to the end of the simulated interval.
         let t_stop = if stop.failed() { st.t } else { tau_end };
         st.close_dwell(t_stop);
@@ -677,7 +772,6 @@ impl TaskSsa {
     ///   does not hold up the chain. The recorder calls and the dwell sums are
     ///   those of the general path, in the same order.
     #[allow(clippy::too_many_arguments)]
-    #[allow(unused_assignments)] // `settle!` before a `break` updates `next_rec`
     #[inline(never)]
     fn run_pair_k<const M: usize, const C: usize, const MASK: bool>(
         &self,
@@ -689,151 +783,67 @@ impl TaskSsa {
         st: &mut State,
         start: Option<std::time::Instant>,
     ) -> StopReason {
-        let mut c = [0.0f64; C];
-        let mut win = [0usize; C];
-        let mut lose = [0usize; C];
-        let mut del = [[0.0f64; M]; C];
-        for q in 0..C {
-            c[q] = tab.c[q];
-            // In range (checked in `new`); `% M` lets the compiler drop the
-            // bounds checks below.
-            win[q] = tab.win[q] % M;
-            lose[q] = tab.lose[q] % M;
-            del[q][win[q]] += 1.0;
-            del[q][lose[q]] -= 1.0;
-        }
-        let floor_on = self.floor != Floor::Off;
-        let mut rng = rng_out.clone();
-        let mut n = [0.0f64; M];
-        for (v, &k) in n.iter_mut().zip(&st.n) {
-            *v = k as f64;
-        }
-        let counts = |n: &[f64; M]| n.map(|v| v as i64);
-        let props =
-            |n: &[f64; M], cum: &mut [f64; C]| pair_props::<M, C, MASK>(n, &c, &win, &lose, cum);
-        let mut at_one = [0.0f64; M];
-        let mut enter = [0.0f64; M];
-        at_one.copy_from_slice(&st.at_one);
-        enter.copy_from_slice(&st.enter);
-        let mut t = st.t;
-        let (mut selections, mut events, mut blocked) = (st.selections, st.events, st.blocked);
-        let mut t_first = st.t_first;
-        let mut extinct = st.t_extinct.zip(st.extinct_task);
-        let mut next_rec = rec.next_time();
-        // The last selected event not yet settled: time, pre-event counts,
-        // channel, and whether it fired (none yet: time -inf, nothing fired).
-        let mut prev_t = f64::NEG_INFINITY;
-        let mut prev_pre = n;
-        let mut prev_q = 0usize;
-        let mut prev_fired = false;
-        // Settle the event (prev_t, prev_pre, prev_q, prev_fired): record the
-        // rows before it, and its changes at count 1 (and 0).
-        macro_rules! settle {
-            () => {{
-                if next_rec < prev_t {
-                    next_rec = rec.before_fixed(prev_t, &counts(&prev_pre));
-                }
-                if prev_fired {
-                    let (w, l) = (win[prev_q % C], lose[prev_q % C]);
-                    let (ow, ol) = (prev_pre[w], prev_pre[l]);
-                    dwell_moved(&mut at_one, &mut enter, prev_t, w, l, ow, ol);
-                    if ol == 1.0 && extinct.is_none() {
-                        extinct = Some((prev_t, l));
-                    }
-                }
-            }};
-        }
-        // The cumulative sums of the previous event, the predictor.
-        let mut pcum = [0.0f64; C];
-        let mut pa0 = props(&n, &mut pcum);
+        let k = PairK::<M, C>::new(tab, self.floor != Floor::Off);
+        // A local lane: its state stays in registers.
+        let mut lane = Lane::<M, C>::new::<MASK>(&k, st, rng_out.clone(), rec.next_time(), start);
         let reason = loop {
-            let mut cum = [0.0f64; C];
-            let a0 = props(&n, &mut cum);
-            if !(a0 > 0.0) {
-                settle!();
-                if a0.is_nan() {
-                    break StopReason::NonFinite;
-                }
-                rec.fill_fixed(&counts(&n));
-                break StopReason::Absorbing;
-            }
-            let tn = t + exp_rate(&mut rng, a0);
-            if tn > tau_end {
-                settle!();
-                rec.fill_fixed(&counts(&n));
-                break StopReason::TEnd;
-            }
-            let u = unit01(&mut rng);
-            // The channel: the smallest q with cum[q] > target (or the last):
-            // cum is non-decreasing, so the number of cum[k] <= target, k < C-1.
-            let target = u * a0;
-            let mut q = 0usize;
-            for &v in &cum[..C - 1] {
-                q += (v <= target) as usize;
-            }
-            // Its prediction, from the previous sums.
-            let ptarget = u * pa0;
-            let mut qp = 0usize;
-            for &v in &pcum[..C - 1] {
-                qp += (v <= ptarget) as usize;
-            }
-            let qp = qp % C;
-            pcum = cum;
-            pa0 = a0;
-            let pre = n;
-            selections += 1;
-            if t_first.is_none() {
-                t_first = Some(tn);
-            }
-            // Apply the predicted channel under the floor (see `apply`).
-            let ol = n[lose[qp]];
-            let mut fired = !(ol <= 1.0 && (floor_on || ol <= 0.0));
-            if fired {
-                for (v, d) in n.iter_mut().zip(&del[qp]) {
-                    *v += d;
-                }
-                events += 1;
-            } else {
-                blocked += 1;
-            }
-            if q != qp {
-                let f = redo_pair(&mut n, &pre, &del, &lose, q % C, floor_on);
-                (events, blocked) = (
-                    events + f as u64 - fired as u64,
-                    blocked + fired as u64 - f as u64,
-                );
-                fired = f;
-            }
-            // The previous event, now that the counts after it are `pre`.
-            settle!();
-            (prev_t, prev_pre, prev_q, prev_fired) = (tn, pre, q, fired);
-            t = tn;
-            if selections >= budget.max_events {
-                settle!();
-                break StopReason::MaxEvents;
-            }
-            if selections % 4096 == 0 {
-                if let (Some(s), Some(wall)) = (start, budget.wall_s) {
-                    if s.elapsed().as_secs_f64() > wall {
-                        settle!();
-                        break StopReason::WallBudget;
-                    }
-                }
+            if let Some(r) = lane.step::<MASK>(&k, rec, tau_end, budget) {
+                break r;
             }
         };
-        *rng_out = rng;
-        for (k, v) in st.n.iter_mut().zip(n) {
-            *k = v as i64;
-        }
-        st.at_one.copy_from_slice(&at_one);
-        st.enter.copy_from_slice(&enter);
-        st.t = t;
-        st.selections = selections;
-        st.events = events;
-        st.blocked = blocked;
-        st.t_first = t_first;
-        (st.t_extinct, st.extinct_task) = extinct.unzip();
+        *rng_out = lane.store(st);
         reason
+    }
+
+    /// Trials of the open-loop pairwise network interleaved on one thread:
+    /// `L` lanes, each a trial of [`TaskSsa::run_pair_k`] with its own
+    /// generator and recorder, stepped in turn. Each lane's trajectory is
+    /// that of the trial run alone, bit for bit; the lanes' dependency chains
+    /// overlap in the processor, so the thread fires more events per second.
+    /// A finished lane is handed to `done` and takes the next job.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
+    fn run_pair_lanes<const M: usize, const C: usize, const MASK: bool, const L: usize>(
+        &self,
+        tab: &PairTable,
+        tau_end: f64,
+        budget: Budget,
+        jobs: &mut dyn Iterator<Item = (usize, TrialRng)>,
+        recs: &mut [Recorder],
+        done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
+    ) {
+        let k = PairK::<M, C>::new(tab, self.floor != Floor::Off);
+        let recs = &mut recs[..L];
+        let mut lanes: [Option<(usize, Lane<M, C>)>; L] = std::array::from_fn(|_| None);
+        let mut active = 0usize;
+        let launch = |job: Option<(usize, TrialRng)>, rec: &mut Recorder| {
+            job.map(|(id, rng)| {
+                rec.reset();
+                let st = self.fresh_state();
+                (
+                    id,
+                    Lane::<M, C>::new::<MASK>(&k, &st, rng, rec.next_time(), None),
+                )
+            })
+        };
+        for (slot, rec) in lanes.iter_mut().zip(recs.iter_mut()) {
+            *slot = launch(jobs.next(), rec);
+            active += slot.is_some() as usize;
+        }
+        while active > 0 {
+            for (slot, rec) in lanes.iter_mut().zip(recs.iter_mut()) {
+                let Some((id, lane)) = slot else { continue };
+                let Some(stop) = lane.step_lean::<MASK>(&k, rec, tau_end, budget) else {
+                    continue;
+                };
+                let id = *id;
+                let mut st = self.fresh_state();
+                let rng = lane.store(&mut st);
+                done(id, self.outcome(st, stop, tau_end), rng, rec);
+                *slot = launch(jobs.next(), rec);
+                active -= slot.is_none() as usize;
+            }
+        }
     }
 
     /// Extrande (§6.4) with the bounds of [`ExtrandeTable`]: a look-ahead
@@ -982,6 +992,317 @@ impl TaskSsa {
             return;
         }
         st.moved(win, lose);
+    }
+}
+
+/// The constants of [`TaskSsa::run_pair_k`] in fixed-size arrays: per-pair
+/// constants, winners, losers, and each channel's change of the counts.
+struct PairK<const M: usize, const C: usize> {
+    c: [f64; C],
+    win: [usize; C],
+    lose: [usize; C],
+    del: [[f64; M]; C],
+    floor_on: bool,
+}
+
+impl<const M: usize, const C: usize> PairK<M, C> {
+    #[inline(always)]
+    fn new(tab: &PairTable, floor_on: bool) -> Self {
+        let mut k = PairK {
+            c: [0.0; C],
+            win: [0; C],
+            lose: [0; C],
+            del: [[0.0; M]; C],
+            floor_on,
+        };
+        for q in 0..C {
+            k.c[q] = tab.c[q];
+            // In range (checked in `new`); `% M` lets the compiler drop the
+            // bounds checks below.
+            k.win[q] = tab.win[q] % M;
+            k.lose[q] = tab.lose[q] % M;
+            k.del[q][k.win[q]] += 1.0;
+            k.del[q][k.lose[q]] -= 1.0;
+        }
+        k
+    }
+}
+
+/// One trial of [`TaskSsa::run_pair_k`] in flight: the counts as `f64`, its
+/// generator, its counters and the last selected event not yet settled.
+#[derive(Clone)]
+struct Lane<const M: usize, const C: usize> {
+    rng: TrialRng,
+    n: [f64; M],
+    at_one: [f64; M],
+    enter: [f64; M],
+    t: f64,
+    selections: u64,
+    events: u64,
+    blocked: u64,
+    t_first: Option<f64>,
+    extinct: Option<(f64, usize)>,
+    next_rec: f64,
+    /// The last selected event not yet settled: time, pre-event counts,
+    /// channel, and whether it fired (none yet: time -inf, nothing fired).
+    prev_t: f64,
+    prev_pre: [f64; M],
+    prev_q: usize,
+    prev_fired: bool,
+    /// The cumulative sums of the previous event, the predictor.
+    pcum: [f64; C],
+    pa0: f64,
+    start: Option<std::time::Instant>,
+}
+
+impl<const M: usize, const C: usize> Lane<M, C> {
+    #[inline(always)]
+    fn new<const MASK: bool>(
+        k: &PairK<M, C>,
+        st: &State,
+        rng: TrialRng,
+        next_rec: f64,
+        start: Option<std::time::Instant>,
+    ) -> Self {
+        let mut n = [0.0f64; M];
+        for (v, &c) in n.iter_mut().zip(&st.n) {
+            *v = c as f64;
+        }
+        let mut at_one = [0.0f64; M];
+        let mut enter = [0.0f64; M];
+        at_one.copy_from_slice(&st.at_one);
+        enter.copy_from_slice(&st.enter);
+        let mut pcum = [0.0f64; C];
+        let pa0 = pair_props::<M, C, MASK>(&n, &k.c, &k.win, &k.lose, &mut pcum);
+        Lane {
+            rng,
+            n,
+            at_one,
+            enter,
+            t: st.t,
+            selections: st.selections,
+            events: st.events,
+            blocked: st.blocked,
+            t_first: st.t_first,
+            extinct: st.t_extinct.zip(st.extinct_task),
+            next_rec,
+            prev_t: f64::NEG_INFINITY,
+            prev_pre: n,
+            prev_q: 0,
+            prev_fired: false,
+            pcum,
+            pa0,
+            start,
+        }
+    }
+
+    /// Write the lane back into `st`; returns its generator.
+    #[inline(always)]
+    fn store(&self, st: &mut State) -> TrialRng {
+        for (c, v) in st.n.iter_mut().zip(self.n) {
+            *c = v as i64;
+        }
+        st.at_one.copy_from_slice(&self.at_one);
+        st.enter.copy_from_slice(&self.enter);
+        st.t = self.t;
+        st.selections = self.selections;
+        st.events = self.events;
+        st.blocked = self.blocked;
+        st.t_first = self.t_first;
+        (st.t_extinct, st.extinct_task) = self.extinct.unzip();
+        self.rng.clone()
+    }
+
+    #[inline(always)]
+    fn counts(n: &[f64; M]) -> [i64; M] {
+        n.map(|v| v as i64)
+    }
+
+    /// Settle the previous event: record the rows before it, and its changes
+    /// at count 1 (and 0).
+    #[inline(always)]
+    fn settle(&mut self, k: &PairK<M, C>, rec: &mut Recorder) {
+        if self.next_rec < self.prev_t {
+            self.next_rec = rec.before_fixed(self.prev_t, &Self::counts(&self.prev_pre));
+        }
+        if self.prev_fired {
+            let (w, l) = (k.win[self.prev_q % C], k.lose[self.prev_q % C]);
+            let (ow, ol) = (self.prev_pre[w], self.prev_pre[l]);
+            dwell_moved(&mut self.at_one, &mut self.enter, self.prev_t, w, l, ow, ol);
+            if ol == 1.0 && self.extinct.is_none() {
+                self.extinct = Some((self.prev_t, l));
+            }
+        }
+    }
+
+    /// [`Lane::step`] without the channel prediction and the deferred
+    /// settling: the same draws, arithmetic and recorder calls, each event
+    /// settled at once. A lane interleaved with others is bound by the work
+    /// per event, not by the chain from one event to the next, so the
+    /// shortest sequence of instructions wins there.
+    #[inline(always)]
+    fn step_lean<const MASK: bool>(
+        &mut self,
+        k: &PairK<M, C>,
+        rec: &mut Recorder,
+        tau_end: f64,
+        budget: Budget,
+    ) -> Option<StopReason> {
+        let mut cum = [0.0f64; C];
+        let a0 = pair_props::<M, C, MASK>(&self.n, &k.c, &k.win, &k.lose, &mut cum);
+        if !(a0 > 0.0) {
+            if a0.is_nan() {
+                return Some(StopReason::NonFinite);
+            }
+            rec.fill_fixed(&Self::counts(&self.n));
+            return Some(StopReason::Absorbing);
+        }
+        let tn = self.t + exp_rate(&mut self.rng, a0);
+        if tn > tau_end {
+            rec.fill_fixed(&Self::counts(&self.n));
+            return Some(StopReason::TEnd);
+        }
+        let target = unit01(&mut self.rng) * a0;
+        let mut q = 0usize;
+        for &v in &cum[..C - 1] {
+            q += (v <= target) as usize;
+        }
+        let q = q % C;
+        if self.next_rec < tn {
+            self.next_rec = rec.before_fixed(tn, &Self::counts(&self.n));
+        }
+        self.t = tn;
+        if self.selections == 0 {
+            self.t_first = Some(tn);
+        }
+        self.selections += 1;
+        let (w, l) = (k.win[q], k.lose[q]);
+        let (ow, ol) = (self.n[w], self.n[l]);
+        if ol <= 2.0 || ow <= 1.0 {
+            // Near the floor or at count 1: the full rules of `apply`.
+            self.settle_edge(k, q, ow, ol);
+        } else {
+            for (v, d) in self.n.iter_mut().zip(&k.del[q]) {
+                *v += d;
+            }
+            self.events += 1;
+        }
+        if self.selections >= budget.max_events {
+            return Some(StopReason::MaxEvents);
+        }
+        if self.selections % 4096 == 0 {
+            if let (Some(s), Some(wall)) = (self.start, budget.wall_s) {
+                if s.elapsed().as_secs_f64() > wall {
+                    return Some(StopReason::WallBudget);
+                }
+            }
+        }
+        None
+    }
+
+    /// Channel `q` of [`Lane::step_lean`] at `self.t` when a count involved
+    /// is at most 2: the floor, the dwell at count 1 and the first extinction.
+    #[cold]
+    #[inline(never)]
+    fn settle_edge(&mut self, k: &PairK<M, C>, q: usize, ow: f64, ol: f64) {
+        let (w, l) = (k.win[q], k.lose[q]);
+        if ol <= 1.0 && (k.floor_on || ol <= 0.0) {
+            self.blocked += 1;
+            return;
+        }
+        dwell_moved(&mut self.at_one, &mut self.enter, self.t, w, l, ow, ol);
+        if ol == 1.0 && self.extinct.is_none() {
+            self.extinct = Some((self.t, l));
+        }
+        for (v, d) in self.n.iter_mut().zip(&k.del[q]) {
+            *v += d;
+        }
+        self.events += 1;
+    }
+
+    /// One selected event (or the end of the trial, with its reason).
+    #[inline(always)]
+    fn step<const MASK: bool>(
+        &mut self,
+        k: &PairK<M, C>,
+        rec: &mut Recorder,
+        tau_end: f64,
+        budget: Budget,
+    ) -> Option<StopReason> {
+        let mut cum = [0.0f64; C];
+        let a0 = pair_props::<M, C, MASK>(&self.n, &k.c, &k.win, &k.lose, &mut cum);
+        if !(a0 > 0.0) {
+            self.settle(k, rec);
+            if a0.is_nan() {
+                return Some(StopReason::NonFinite);
+            }
+            rec.fill_fixed(&Self::counts(&self.n));
+            return Some(StopReason::Absorbing);
+        }
+        let tn = self.t + exp_rate(&mut self.rng, a0);
+        if tn > tau_end {
+            self.settle(k, rec);
+            rec.fill_fixed(&Self::counts(&self.n));
+            return Some(StopReason::TEnd);
+        }
+        let u = unit01(&mut self.rng);
+        // The channel: the smallest q with cum[q] > target (or the last):
+        // cum is non-decreasing, so the number of cum[k] <= target, k < C-1.
+        let target = u * a0;
+        let mut q = 0usize;
+        for &v in &cum[..C - 1] {
+            q += (v <= target) as usize;
+        }
+        // Its prediction, from the previous sums.
+        let ptarget = u * self.pa0;
+        let mut qp = 0usize;
+        for &v in &self.pcum[..C - 1] {
+            qp += (v <= ptarget) as usize;
+        }
+        let qp = qp % C;
+        self.pcum = cum;
+        self.pa0 = a0;
+        let pre = self.n;
+        self.selections += 1;
+        if self.t_first.is_none() {
+            self.t_first = Some(tn);
+        }
+        // Apply the predicted channel under the floor (see `apply`).
+        let ol = self.n[k.lose[qp]];
+        let mut fired = !(ol <= 1.0 && (k.floor_on || ol <= 0.0));
+        if fired {
+            for (v, d) in self.n.iter_mut().zip(&k.del[qp]) {
+                *v += d;
+            }
+            self.events += 1;
+        } else {
+            self.blocked += 1;
+        }
+        if q != qp {
+            let f = redo_pair(&mut self.n, &pre, &k.del, &k.lose, q % C, k.floor_on);
+            (self.events, self.blocked) = (
+                self.events + f as u64 - fired as u64,
+                self.blocked + fired as u64 - f as u64,
+            );
+            fired = f;
+        }
+        // The previous event, now that the counts after it are `pre`.
+        self.settle(k, rec);
+        (self.prev_t, self.prev_pre, self.prev_q, self.prev_fired) = (tn, pre, q, fired);
+        self.t = tn;
+        if self.selections >= budget.max_events {
+            self.settle(k, rec);
+            return Some(StopReason::MaxEvents);
+        }
+        if self.selections % 4096 == 0 {
+            if let (Some(s), Some(wall)) = (self.start, budget.wall_s) {
+                if s.elapsed().as_secs_f64() > wall {
+                    self.settle(k, rec);
+                    return Some(StopReason::WallBudget);
+                }
+            }
+        }
+        None
     }
 }
 
@@ -1299,6 +1620,84 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn interleaved_batches_draw_each_trials_own_trajectory() {
+        let tau_end = 60.0;
+        let g = grid(tau_end, 300);
+        let mut out_of_order = 0;
+        for (name, m, init, chans) in networks() {
+            for floor in [Floor::Reject, Floor::Mask, Floor::Off] {
+                let ssa = TaskSsa::new(m, init.clone(), &chans, 1.0, floor, None);
+                for max_events in [u64::MAX, 37] {
+                    let budget = Budget {
+                        max_events,
+                        wall_s: None,
+                    };
+                    assert!(!ssa.interleaves(budget), "{name}: below the threshold");
+                    // 23 jobs: the lanes refill, and finish unevenly.
+                    let seeds: Vec<u64> = (0..23).map(|r| trial_seed(9, &name, r)).collect();
+                    let mut alone = Vec::new();
+                    let (mut sc, mut rec) = (Scratch::default(), Recorder::new(g.clone(), m));
+                    for &seed in &seeds {
+                        let mut rng = trial_rng(seed);
+                        let o =
+                            ssa.simulate_with(tau_end, budget, &mut rng, &mut rec, &mut sc, false);
+                        let rows = rec.recorded();
+                        alone.push((o, rng, rec.counts[..rows * m].to_vec(), rows));
+                    }
+                    let mut recs: Vec<Recorder> = (0..TaskSsa::LANES)
+                        .map(|_| Recorder::new(g.clone(), m))
+                        .collect();
+                    let mut jobs = seeds.iter().enumerate().map(|(i, &s)| (i, trial_rng(s)));
+                    let mut seen = vec![false; seeds.len()];
+                    let mut order = Vec::new();
+                    let report = &mut |i: usize, o: Outcome, rng: TrialRng, rec: &Recorder| {
+                        let (ao, arng, acounts, arec) = &alone[i];
+                        assert_eq!(&o, ao, "{name} {floor:?} job {i}");
+                        assert!(
+                            &rng == arng,
+                            "{name} {floor:?} job {i}: generator afterwards"
+                        );
+                        assert_eq!(rec.recorded(), *arec, "{name} {floor:?} job {i}");
+                        assert_eq!(
+                            &rec.counts[..arec * m],
+                            &acounts[..],
+                            "{name} {floor:?} job {i}"
+                        );
+                        assert!(!seen[i], "job {i} reported twice");
+                        seen[i] = true;
+                        order.push(i);
+                    };
+                    // Lanes forced: these fleets are below the threshold.
+                    ssa.simulate_batch_with(
+                        tau_end, budget, &mut jobs, &mut recs, &mut sc, report, true,
+                    );
+                    assert!(seen.iter().all(|&b| b), "{name}: every job reported");
+                    if m <= 4 && order.windows(2).any(|w| w[0] > w[1]) {
+                        out_of_order += 1;
+                    }
+                }
+            }
+        }
+        // A fleet at the threshold interleaves, unless a wall budget is set.
+        let (_, _, _, chans) = &networks()[0];
+        let big = TaskSsa::new(3, vec![2, 63, 63], chans, 1.0, Floor::Reject, None);
+        let budget = Budget {
+            max_events: u64::MAX,
+            wall_s: None,
+        };
+        assert!(big.interleaves(budget));
+        assert!(!big.interleaves(Budget {
+            wall_s: Some(10.0),
+            ..budget
+        }));
+        // Interleaved lanes do finish out of order (the batch is not serial).
+        assert!(
+            out_of_order >= 10,
+            "{out_of_order} batches finished out of order"
+        );
     }
 
     #[test]
