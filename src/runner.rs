@@ -165,36 +165,78 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
     let progress = Progress::new(todo, opts.quiet);
     let mut ran = 0u64;
     let mut failed = 0u64;
-    for &b in &pending {
+    // An unsharded run builds its final tables as it goes: each finished
+    // block's parts are written, then appended to the final tables, while
+    // the pool runs the next block's trials (`rayon::join`, so the work stays
+    // on the `--threads` workers). The parts remain the record a resume
+    // starts from; the final tables are only renamed into place at the end.
+    let mut fin = if sn == 1 {
+        Some(Finalizer::new(sw, out)?)
+    } else {
+        None
+    };
+    let handle = |fin: &mut Option<Finalizer>, b: u64, rows: Option<Vec<TrialRow>>| -> Result<()> {
+        if let Some(rows) = rows {
+            if sw.request.timeseries {
+                let mut ts = timeseries_frame(sw, &rows)?;
+                output::write_parquet(
+                    &parts.join(part_name(b, (si, sn), "timeseries")),
+                    &mut ts,
+                    None,
+                )?;
+            }
+            let mut df = trials_frame(sw, &rows)?;
+            output::write_parquet(&parts.join(part_name(b, (si, sn), "trials")), &mut df, None)?;
+        }
+        match fin {
+            Some(f) => f.add_block(sw, &parts, b, sn),
+            None => Ok(()),
+        }
+    };
+    // The last block run or skipped, not yet handled.
+    let mut prev: Option<(u64, Option<Vec<TrialRow>>)> = None;
+    let mut pending = pending.into_iter().peekable();
+    for b in 0..n_blocks {
+        if pending.next_if_eq(&b).is_none() {
+            // Done before (resume): its parts are on disk.
+            if let Some((pb, rows)) = prev.take() {
+                pool.install(|| handle(&mut fin, pb, rows))?;
+            }
+            prev = Some((b, None));
+            continue;
+        }
         let trials: Vec<u64> = ((b * block)..((b + 1) * block).min(total))
             .filter(|t| t % sn == si)
             .collect();
         let chunks = trial_chunks(sw, &trials);
-        let rows: Vec<TrialRow> = pool.install(|| {
-            chunks
-                .par_iter()
-                .map_init(Scratch::default, |sc, chunk| {
-                    run_chunk(sw, chunk, sc, &|| progress.inc(1))
-                })
-                .flatten_iter()
-                .collect()
+        let (handled, rows) = pool.install(|| {
+            rayon::join(
+                || match prev.take() {
+                    Some((pb, rows)) => handle(&mut fin, pb, rows),
+                    None => Ok(()),
+                },
+                || {
+                    chunks
+                        .par_iter()
+                        .map_init(Scratch::default, |sc, chunk| {
+                            run_chunk(sw, chunk, sc, &|| progress.inc(1))
+                        })
+                        .flatten_iter()
+                        .collect::<Vec<TrialRow>>()
+                },
+            )
         });
+        handled?;
         failed += rows.iter().filter(|r| r.outcome.stop.failed()).count() as u64;
         ran += rows.len() as u64;
-        if sw.request.timeseries {
-            let mut ts = timeseries_frame(sw, &rows)?;
-            output::write_parquet(
-                &parts.join(part_name(b, (si, sn), "timeseries")),
-                &mut ts,
-                None,
-            )?;
-        }
-        let mut df = trials_frame(sw, &rows)?;
-        output::write_parquet(&parts.join(part_name(b, (si, sn), "trials")), &mut df, None)?;
+        prev = Some((b, Some(rows)));
+    }
+    if let Some((pb, rows)) = prev.take() {
+        pool.install(|| handle(&mut fin, pb, rows))?;
     }
     progress.finish();
-    if sn == 1 {
-        let fin = finalize(sw, out, &rf, opts.threads, start)?;
+    if let Some(f) = fin {
+        let fin = f.finish(sw, out, &rf, opts.threads, start)?;
         return Ok(RunReport {
             trials_run: ran,
             trials_skipped: skipped,
@@ -377,7 +419,8 @@ fn summary_metrics(sw: &Sweep) -> Vec<String> {
     v
 }
 
-/// Assemble the final tables from the parts; returns the failed-trial count.
+/// Finish a run from its parts: check that every part is there, then
+/// [`Finalizer`] over all blocks.
 fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant) -> Result<u64> {
     let parts = out.join(PARTS);
     let total = sw.n_trials();
@@ -396,51 +439,90 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
             }
         }
     }
-    let meta = sw.table_meta();
-    let trials_path = out.join("trials.parquet");
-    let mut tw = StreamWriter::create(&trials_path, Some(meta.clone()))?;
-    let mut tsw = if sw.request.timeseries {
-        Some(StreamWriter::create(
-            &out.join("timeseries.parquet"),
-            Some(meta.clone()),
-        )?)
-    } else {
-        None
-    };
-    let names = summary_metrics(sw);
-    let m = sw.species.len();
-    let k1 = sw.cells[0].plan.t_grid.len();
-    let mut acc: Vec<CellAcc> = sw
-        .cells
-        .iter()
-        .map(|_| CellAcc {
-            n: 0,
-            failed: 0,
-            extinct: 0,
-            metrics: vec![Moments::default(); names.len()],
-            rmse: Vec::new(),
-            mean_sum: if sw.request.timeseries && sw.task_model {
-                vec![0.0; k1 * m]
-            } else {
-                Vec::new()
-            },
-            mean_n: if sw.request.timeseries && sw.task_model {
-                vec![0; k1]
-            } else {
-                Vec::new()
-            },
-        })
-        .collect();
-    let mut failed = 0u64;
+    let mut fin = Finalizer::new(sw, out)?;
     for b in 0..n_blocks {
-        let df = load_block(&parts, b, sn, "trials", &["cell_id", "replicate"])?;
+        fin.add_block(sw, &parts, b, sn)?;
+    }
+    fin.finish(sw, out, rf, threads, start)
+}
+
+/// The final tables built block by block, in block order: each block's parts
+/// are appended to trials.parquet (and timeseries.parquet) and folded into
+/// the per-cell accumulators of summary.parquet. The same bytes whether the
+/// blocks come during the run ([`run`]) or afterwards ([`merge`]).
+struct Finalizer {
+    trials_path: PathBuf,
+    meta: crate::output::TableMeta,
+    tw: StreamWriter,
+    tsw: Option<StreamWriter>,
+    names: Vec<String>,
+    m: usize,
+    k1: usize,
+    acc: Vec<CellAcc>,
+    failed: u64,
+}
+
+impl Finalizer {
+    fn new(sw: &Sweep, out: &Path) -> Result<Finalizer> {
+        let meta = sw.table_meta();
+        let trials_path = out.join("trials.parquet");
+        let tw = StreamWriter::create(&trials_path, Some(meta.clone()))?;
+        let tsw = if sw.request.timeseries {
+            Some(StreamWriter::create(
+                &out.join("timeseries.parquet"),
+                Some(meta.clone()),
+            )?)
+        } else {
+            None
+        };
+        let names = summary_metrics(sw);
+        let m = sw.species.len();
+        let k1 = sw.cells[0].plan.t_grid.len();
+        let acc: Vec<CellAcc> = sw
+            .cells
+            .iter()
+            .map(|_| CellAcc {
+                n: 0,
+                failed: 0,
+                extinct: 0,
+                metrics: vec![Moments::default(); names.len()],
+                rmse: Vec::new(),
+                mean_sum: if sw.request.timeseries && sw.task_model {
+                    vec![0.0; k1 * m]
+                } else {
+                    Vec::new()
+                },
+                mean_n: if sw.request.timeseries && sw.task_model {
+                    vec![0; k1]
+                } else {
+                    Vec::new()
+                },
+            })
+            .collect();
+        Ok(Finalizer {
+            trials_path,
+            meta,
+            tw,
+            tsw,
+            names,
+            m,
+            k1,
+            acc,
+            failed: 0,
+        })
+    }
+
+    /// Append block `b` (all `sn` shards' parts).
+    fn add_block(&mut self, sw: &Sweep, parts: &Path, b: u64, sn: u64) -> Result<()> {
+        let df = load_block(parts, b, sn, "trials", &["cell_id", "replicate"])?;
         let cells = u64_col(&df, "cell_id")?;
         let stop = df
             .column("stop_reason")
             .and_then(|c| c.cast(&DataType::String))
-            .map_err(|e| Error::table(&trials_path, e))?;
-        let stop = stop.str().map_err(|e| Error::table(&trials_path, e))?;
-        let cols: Vec<Vec<f64>> = names
+            .map_err(|e| Error::table(&self.trials_path, e))?;
+        let stop = stop.str().map_err(|e| Error::table(&self.trials_path, e))?;
+        let cols: Vec<Vec<f64>> = self
+            .names
             .iter()
             .map(|n| f64_col(&df, n))
             .collect::<Result<_>>()?;
@@ -448,13 +530,13 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
             Some(
                 df.column("extinct")
                     .and_then(|c| c.bool().cloned())
-                    .map_err(|e| Error::table(&trials_path, e))?,
+                    .map_err(|e| Error::table(&self.trials_path, e))?,
             )
         } else {
             None
         };
         for r in 0..df.height() {
-            let a = &mut acc[cells[r] as usize];
+            let a = &mut self.acc[cells[r] as usize];
             a.n += 1;
             let reason = stop
                 .get(r)
@@ -462,7 +544,7 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
                 .unwrap_or(StopReason::NonFinite);
             if reason.failed() {
                 a.failed += 1;
-                failed += 1;
+                self.failed += 1;
             }
             if let Some(e) = &ext {
                 if e.get(r) == Some(true) {
@@ -476,9 +558,9 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
                 a.rmse.push(cols[0][r]);
             }
         }
-        tw.write(&df)?;
-        if let Some(w) = tsw.as_mut() {
-            let ts = load_block(&parts, b, sn, "timeseries", &["cell_id", "replicate"])?;
+        self.tw.write(&df)?;
+        if let Some(w) = self.tsw.as_mut() {
+            let ts = load_block(parts, b, sn, "timeseries", &["cell_id", "replicate"])?;
             if sw.task_model {
                 let c = u64_col(&ts, "cell_id")?;
                 let t = f64_col(&ts, "t")?;
@@ -486,9 +568,9 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
                 let fr = f64_col(&ts, "fraction")?;
                 let dt = sw.cells[0].plan.t_grid.get(1).copied().unwrap_or(1.0);
                 for r in 0..ts.height() {
-                    let a = &mut acc[c[r] as usize];
+                    let a = &mut self.acc[c[r] as usize];
                     let k = (t[r] / dt).round() as usize;
-                    a.mean_sum[k * m + task[r] as usize] += fr[r];
+                    a.mean_sum[k * self.m + task[r] as usize] += fr[r];
                     if task[r] == 0 {
                         a.mean_n[k] += 1;
                     }
@@ -496,148 +578,173 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
             }
             w.write(&ts)?;
         }
+        Ok(())
     }
-    let empty = trials_frame(sw, &[])?;
-    tw.finish(Some(&empty))?;
-    if let Some(w) = tsw {
-        w.finish(Some(&timeseries_frame(sw, &[])?))?;
-    }
-    // Summary.
-    let ids: Vec<u32> = sw.cells.iter().map(|c| c.id).collect();
-    let mut cols: Vec<Column> = vec![Column::new("cell_id".into(), ids.clone())];
-    cols.extend(sw.axis_columns(&ids)?);
-    cols.push(Column::new(
-        "n".into(),
-        acc.iter().map(|a| a.n).collect::<Vec<u64>>(),
-    ));
-    cols.push(Column::new(
-        "n_failed".into(),
-        acc.iter().map(|a| a.failed).collect::<Vec<u64>>(),
-    ));
-    let opt = |v: f64| if v.is_finite() { Some(v) } else { None };
-    for (q, name) in names.iter().enumerate() {
-        let mom: Vec<&Moments> = acc.iter().map(|a| &a.metrics[q]).collect();
-        cols.push(Column::new(
-            format!("{name}_mean").into(),
-            mom.iter().map(|m| opt(m.mean())).collect::<Vec<_>>(),
-        ));
-        cols.push(Column::new(
-            format!("{name}_sd").into(),
-            mom.iter().map(|m| opt(m.sd())).collect::<Vec<_>>(),
-        ));
-        cols.push(Column::new(
-            format!("{name}_se").into(),
-            mom.iter().map(|m| opt(m.se())).collect::<Vec<_>>(),
-        ));
-        cols.push(Column::new(
-            format!("{name}_ci95_lo").into(),
-            mom.iter().map(|m| opt(m.ci95().0)).collect::<Vec<_>>(),
-        ));
-        cols.push(Column::new(
-            format!("{name}_ci95_hi").into(),
-            mom.iter().map(|m| opt(m.ci95().1)).collect::<Vec<_>>(),
-        ));
-    }
-    if sw.task_model {
-        cols.push(Column::new(
-            "p_extinct".into(),
-            acc.iter()
-                .map(|a| a.extinct as f64 / a.n.max(1) as f64)
-                .collect::<Vec<f64>>(),
-        ));
-        cols.push(Column::new(
-            "p_extinct_ci95_lo".into(),
-            acc.iter()
-                .map(|a| wilson95(a.extinct, a.n).0)
-                .collect::<Vec<f64>>(),
-        ));
-        cols.push(Column::new(
-            "p_extinct_ci95_hi".into(),
-            acc.iter()
-                .map(|a| wilson95(a.extinct, a.n).1)
-                .collect::<Vec<f64>>(),
-        ));
-        for a in acc.iter_mut() {
-            a.rmse.sort_by(f64::total_cmp);
+
+    /// The summary and the manifest; the parts are removed. Returns the
+    /// number of failed trials.
+    fn finish(
+        mut self,
+        sw: &Sweep,
+        out: &Path,
+        rf: &RunFile,
+        threads: usize,
+        start: Instant,
+    ) -> Result<u64> {
+        let total = sw.n_trials();
+        let sn = rf.shards;
+        let parts = out.join(PARTS);
+        let (names, m, k1, meta, failed) = (
+            std::mem::take(&mut self.names),
+            self.m,
+            self.k1,
+            self.meta.clone(),
+            self.failed,
+        );
+        let mut acc = std::mem::take(&mut self.acc);
+        let empty = trials_frame(sw, &[])?;
+        self.tw.finish(Some(&empty))?;
+        if let Some(w) = self.tsw {
+            w.finish(Some(&timeseries_frame(sw, &[])?))?;
         }
-        for (p, label) in [
-            (0.05, "q05"),
-            (0.25, "q25"),
-            (0.5, "q50"),
-            (0.75, "q75"),
-            (0.95, "q95"),
-        ] {
+        // Summary.
+        let ids: Vec<u32> = sw.cells.iter().map(|c| c.id).collect();
+        let mut cols: Vec<Column> = vec![Column::new("cell_id".into(), ids.clone())];
+        cols.extend(sw.axis_columns(&ids)?);
+        cols.push(Column::new(
+            "n".into(),
+            acc.iter().map(|a| a.n).collect::<Vec<u64>>(),
+        ));
+        cols.push(Column::new(
+            "n_failed".into(),
+            acc.iter().map(|a| a.failed).collect::<Vec<u64>>(),
+        ));
+        let opt = |v: f64| if v.is_finite() { Some(v) } else { None };
+        for (q, name) in names.iter().enumerate() {
+            let mom: Vec<&Moments> = acc.iter().map(|a| &a.metrics[q]).collect();
             cols.push(Column::new(
-                format!("rmse_{label}").into(),
-                acc.iter()
-                    .map(|a| opt(quantile_sorted(&a.rmse, p)))
-                    .collect::<Vec<_>>(),
+                format!("{name}_mean").into(),
+                mom.iter().map(|m| opt(m.mean())).collect::<Vec<_>>(),
+            ));
+            cols.push(Column::new(
+                format!("{name}_sd").into(),
+                mom.iter().map(|m| opt(m.sd())).collect::<Vec<_>>(),
+            ));
+            cols.push(Column::new(
+                format!("{name}_se").into(),
+                mom.iter().map(|m| opt(m.se())).collect::<Vec<_>>(),
+            ));
+            cols.push(Column::new(
+                format!("{name}_ci95_lo").into(),
+                mom.iter().map(|m| opt(m.ci95().0)).collect::<Vec<_>>(),
+            ));
+            cols.push(Column::new(
+                format!("{name}_ci95_hi").into(),
+                mom.iter().map(|m| opt(m.ci95().1)).collect::<Vec<_>>(),
             ));
         }
-        let rom: Vec<Option<f64>> = acc
-            .iter()
-            .zip(&sw.cells)
-            .map(|(a, c)| {
-                if a.mean_n.is_empty() || a.mean_n.contains(&0) {
-                    return None;
-                }
-                let rf = c.plan.reference.as_ref()?;
-                let mut s = 0.0;
-                for k in 0..k1 {
-                    for i in 0..m {
-                        let e = a.mean_sum[k * m + i] / a.mean_n[k] as f64 - rf[k * m + i];
-                        s += e * e;
+        if sw.task_model {
+            cols.push(Column::new(
+                "p_extinct".into(),
+                acc.iter()
+                    .map(|a| a.extinct as f64 / a.n.max(1) as f64)
+                    .collect::<Vec<f64>>(),
+            ));
+            cols.push(Column::new(
+                "p_extinct_ci95_lo".into(),
+                acc.iter()
+                    .map(|a| wilson95(a.extinct, a.n).0)
+                    .collect::<Vec<f64>>(),
+            ));
+            cols.push(Column::new(
+                "p_extinct_ci95_hi".into(),
+                acc.iter()
+                    .map(|a| wilson95(a.extinct, a.n).1)
+                    .collect::<Vec<f64>>(),
+            ));
+            for a in acc.iter_mut() {
+                a.rmse.sort_by(f64::total_cmp);
+            }
+            for (p, label) in [
+                (0.05, "q05"),
+                (0.25, "q25"),
+                (0.5, "q50"),
+                (0.75, "q75"),
+                (0.95, "q95"),
+            ] {
+                cols.push(Column::new(
+                    format!("rmse_{label}").into(),
+                    acc.iter()
+                        .map(|a| opt(quantile_sorted(&a.rmse, p)))
+                        .collect::<Vec<_>>(),
+                ));
+            }
+            let rom: Vec<Option<f64>> = acc
+                .iter()
+                .zip(&sw.cells)
+                .map(|(a, c)| {
+                    if a.mean_n.is_empty() || a.mean_n.contains(&0) {
+                        return None;
                     }
-                }
-                Some((s / (k1 * m) as f64).sqrt())
-            })
-            .collect();
-        cols.push(Column::new("rmse_of_mean".into(), rom));
+                    let rf = c.plan.reference.as_ref()?;
+                    let mut s = 0.0;
+                    for k in 0..k1 {
+                        for i in 0..m {
+                            let e = a.mean_sum[k * m + i] / a.mean_n[k] as f64 - rf[k * m + i];
+                            s += e * e;
+                        }
+                    }
+                    Some((s / (k1 * m) as f64).sqrt())
+                })
+                .collect();
+            cols.push(Column::new("rmse_of_mean".into(), rom));
+        }
+        let mut summary =
+            DataFrame::new_infer_height(cols).map_err(|e| Error::table("summary", e))?;
+        output::write_parquet(&out.join("summary.parquet"), &mut summary, Some(&meta))?;
+        // Manifest last: its presence marks a finished run.
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let manifest = serde_json::json!({
+            "name": sw.name,
+            "run_key": rf.key,
+            "spec_path": sw.request.origin,
+            "spec_sha256": sw.spec_sha256,
+            "spec": sw.request.spec_text,
+            "sets": sw.request.sets,
+            "version": env!("CARGO_PKG_VERSION"),
+            "git_rev": env!("ENSEMBLE_GIT_REV"),
+            "engine": sw.engine(),
+            "seed": sw.seed,
+            "replicates": sw.replicates,
+            "cells": sw.cells.len(),
+            "trials": total,
+            "failed_trials": failed,
+            "grid_axes": sw.grid.keys(),
+            "timeseries": sw.request.timeseries,
+            "shards": sn,
+            "block_trials": rf.block,
+            "threads": if threads == 0 { rayon::current_num_threads() } else { threads },
+            "finished_unix_s": now,
+            "finalize_wall_s": start.elapsed().as_secs_f64(),
+            "notes": sw.cells.iter().flat_map(|c| c.plan.notes.iter().map(move |n| format!("cell {}: {n}", c.id))).collect::<Vec<_>>(),
+            "tables": {
+                "trials": "trials.parquet",
+                "summary": "summary.parquet",
+                "timeseries": if sw.request.timeseries { Some("timeseries.parquet") } else { None },
+            },
+        });
+        output::write_atomic(
+            &out.join("manifest.json"),
+            serde_json::to_string_pretty(&manifest)
+                .unwrap_or_default()
+                .as_bytes(),
+        )?;
+        std::fs::remove_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
+        Ok(failed)
     }
-    let mut summary = DataFrame::new_infer_height(cols).map_err(|e| Error::table("summary", e))?;
-    output::write_parquet(&out.join("summary.parquet"), &mut summary, Some(&meta))?;
-    // Manifest last: its presence marks a finished run.
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    let manifest = serde_json::json!({
-        "name": sw.name,
-        "run_key": rf.key,
-        "spec_path": sw.request.origin,
-        "spec_sha256": sw.spec_sha256,
-        "spec": sw.request.spec_text,
-        "sets": sw.request.sets,
-        "version": env!("CARGO_PKG_VERSION"),
-        "git_rev": env!("ENSEMBLE_GIT_REV"),
-        "engine": sw.engine(),
-        "seed": sw.seed,
-        "replicates": sw.replicates,
-        "cells": sw.cells.len(),
-        "trials": total,
-        "failed_trials": failed,
-        "grid_axes": sw.grid.keys(),
-        "timeseries": sw.request.timeseries,
-        "shards": sn,
-        "block_trials": rf.block,
-        "threads": if threads == 0 { rayon::current_num_threads() } else { threads },
-        "finished_unix_s": now,
-        "finalize_wall_s": start.elapsed().as_secs_f64(),
-        "notes": sw.cells.iter().flat_map(|c| c.plan.notes.iter().map(move |n| format!("cell {}: {n}", c.id))).collect::<Vec<_>>(),
-        "tables": {
-            "trials": "trials.parquet",
-            "summary": "summary.parquet",
-            "timeseries": if sw.request.timeseries { Some("timeseries.parquet") } else { None },
-        },
-    });
-    output::write_atomic(
-        &out.join("manifest.json"),
-        serde_json::to_string_pretty(&manifest)
-            .unwrap_or_default()
-            .as_bytes(),
-    )?;
-    std::fs::remove_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
-    Ok(failed)
 }
 
 /// Load the parts of one block (all shards) in trial order.

@@ -155,7 +155,10 @@ impl StreamWriter {
 /// Missing or malformed file.
 pub fn read_parquet(path: &Path) -> Result<DataFrame> {
     let f = File::open(path).map_err(|e| Error::io(path, e))?;
+    // On the calling thread: a sweep reads its parts from its own workers,
+    // where a second pool would only contend with them.
     ParquetReader::new(f)
+        .read_parallel(ParallelStrategy::None)
         .finish()
         .map_err(|e| Error::table(path, e))
 }
