@@ -342,6 +342,17 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
             }
         }
     }
+    if tests.is_empty() {
+        // A gate that tests nothing cannot fail: say so instead of passing.
+        return Err(Error::invalid(
+            "--candidate",
+            format!(
+                "no test could be run: no cell has at least 2 finite values of {} in both tables \
+                 (a replay has one trial per log: compare replays with --exact)",
+                metrics.join(", ")
+            ),
+        ));
+    }
     let p: Vec<f64> = tests.iter().map(|t| t.p).collect();
     for (t, r) in tests.iter_mut().zip(holm(&p, opts.alpha)) {
         t.rejected = r;

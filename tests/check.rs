@@ -195,6 +195,21 @@ fn mismatched_grids_and_metrics_are_usage_errors() {
         .assert()
         .code(2)
         .stderr(predicate::str::contains("--metrics nope"));
+    // One trial per cell (as in a replay): no test can run, which is an
+    // error, not a pass.
+    let one = dir.path().join("one");
+    sweep(&spec("smoke"), &one, &["--replicates", "1"]);
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&one)
+        .arg("--candidate")
+        .arg(&one)
+        .assert()
+        .code(2)
+        .stderr(
+            predicate::str::contains("no test could be run")
+                .and(predicate::str::contains("--exact")),
+        );
     bin()
         .args(["check", "--baseline"])
         .arg(dir.path().join("missing"))

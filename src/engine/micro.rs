@@ -1678,6 +1678,38 @@ impl Micro {
         Ok(())
     }
 
+    /// Robots `a` and `b` within the pair's radius (`dn2`, the squared
+    /// distance now): the interaction rule decides, and a switch is queued in
+    /// `fire` (the robot of the losing task becomes the winning task).
+    #[inline(always)]
+    #[allow(clippy::type_complexity)]
+    fn meet(
+        &self,
+        pe: &PairEval,
+        a: usize,
+        b: usize,
+        dn2: f64,
+        (pos, vel, prev, task): (&[[f64; 2]], &[[f32; 2]], &[[f64; 2]], &[u8]),
+        rng: &mut TrialRng,
+        fire: &mut Vec<Fire>,
+    ) {
+        let dp2 = || {
+            let pb = self.prev_of(b, pos, vel, prev);
+            let pa = self.prev_of(a, pos, vel, prev);
+            let (ex, ey) = (pb[0] - pa[0], pb[1] - pa[1]);
+            ex * ex + ey * ey
+        };
+        if let Some(s) = self.rule(pe, dn2, dp2, rng) {
+            let (loser, other) = if task[a] == s.loser { (a, b) } else { (b, a) };
+            fire.push(Fire {
+                loser: loser as u32,
+                other: other as u32,
+                lt: s.loser,
+                wt: s.winner,
+            });
+        }
+    }
+
     /// Apply the interaction rule to a pair at `d_now^2 = dn2` (the caller
     /// has checked `dn2 < r2max`); `dp2` gives `d_prev^2`. Returns the chosen
     /// sub-channel.
@@ -1804,22 +1836,7 @@ impl Micro {
                         let dn2 = dx * dx + dy * dy;
                         if dn2 < r2 {
                             inside += 1;
-                            let dp2 = || {
-                                let pb = self.prev_of(b, pos, vel, prev);
-                                let pa = self.prev_of(a, pos, vel, prev);
-                                let (ex, ey) = (pb[0] - pa[0], pb[1] - pa[1]);
-                                ex * ex + ey * ey
-                            };
-                            if let Some(s) = self.rule(&pe, dn2, dp2, rng) {
-                                let (loser, other) =
-                                    if task[a] == s.loser { (a, b) } else { (b, a) };
-                                fire.push(Fire {
-                                    loser: loser as u32,
-                                    other: other as u32,
-                                    lt: s.loser,
-                                    wt: s.winner,
-                                });
-                            }
+                            self.meet(&pe, a, b, dn2, (pos, vel, prev, task), rng, fire);
                         }
                     }
                 }
@@ -2046,21 +2063,7 @@ impl Micro {
                 continue;
             }
             inside += 1;
-            let dp2 = || {
-                let pb = self.prev_of(b, pos, vel, prev);
-                let pa = self.prev_of(a, pos, vel, prev);
-                let (ex, ey) = (pb[0] - pa[0], pb[1] - pa[1]);
-                ex * ex + ey * ey
-            };
-            if let Some(s) = self.rule(&pe, d2, dp2, rng) {
-                let (loser, other) = if task[a] == s.loser { (a, b) } else { (b, a) };
-                fire.push(Fire {
-                    loser: loser as u32,
-                    other: other as u32,
-                    lt: s.loser,
-                    wt: s.winner,
-                });
-            }
+            self.meet(&pe, a, b, d2, (pos, vel, prev, task), rng, fire);
         }
         counters[C_INSIDE] += inside;
         Ok(())

@@ -1162,12 +1162,7 @@ impl<const M: usize, const C: usize> Lane<M, C> {
             rec.fill_fixed(&Self::counts(&self.n));
             return Some(StopReason::TEnd);
         }
-        let target = unit01(&mut self.rng) * a0;
-        let mut q = 0usize;
-        for &v in &cum[..C - 1] {
-            q += (v <= target) as usize;
-        }
-        let q = q % C;
+        let q = channel(&cum, unit01(&mut self.rng) * a0);
         if self.next_rec < tn {
             self.next_rec = rec.before_fixed(tn, &Self::counts(&self.n));
         }
@@ -1187,6 +1182,12 @@ impl<const M: usize, const C: usize> Lane<M, C> {
             }
             self.events += 1;
         }
+        self.over_budget(budget)
+    }
+
+    /// The event budget, and every 4096 selections the wall budget.
+    #[inline(always)]
+    fn over_budget(&self, budget: Budget) -> Option<StopReason> {
         if self.selections >= budget.max_events {
             return Some(StopReason::MaxEvents);
         }
@@ -1246,20 +1247,10 @@ impl<const M: usize, const C: usize> Lane<M, C> {
             return Some(StopReason::TEnd);
         }
         let u = unit01(&mut self.rng);
-        // The channel: the smallest q with cum[q] > target (or the last):
-        // cum is non-decreasing, so the number of cum[k] <= target, k < C-1.
-        let target = u * a0;
-        let mut q = 0usize;
-        for &v in &cum[..C - 1] {
-            q += (v <= target) as usize;
-        }
+        // The true channel.
+        let q = channel(&cum, u * a0);
         // Its prediction, from the previous sums.
-        let ptarget = u * self.pa0;
-        let mut qp = 0usize;
-        for &v in &self.pcum[..C - 1] {
-            qp += (v <= ptarget) as usize;
-        }
-        let qp = qp % C;
+        let qp = channel(&self.pcum, u * self.pa0);
         self.pcum = cum;
         self.pa0 = a0;
         let pre = self.n;
@@ -1290,20 +1281,25 @@ impl<const M: usize, const C: usize> Lane<M, C> {
         self.settle(k, rec);
         (self.prev_t, self.prev_pre, self.prev_q, self.prev_fired) = (tn, pre, q, fired);
         self.t = tn;
-        if self.selections >= budget.max_events {
+        let stop = self.over_budget(budget);
+        if stop.is_some() {
             self.settle(k, rec);
-            return Some(StopReason::MaxEvents);
         }
-        if self.selections % 4096 == 0 {
-            if let (Some(s), Some(wall)) = (self.start, budget.wall_s) {
-                if s.elapsed().as_secs_f64() > wall {
-                    self.settle(k, rec);
-                    return Some(StopReason::WallBudget);
-                }
-            }
-        }
-        None
+        stop
     }
+}
+
+/// The channel of `target` in the cumulative sums `cum` (non-decreasing):
+/// the smallest q with `cum[q] > target`, or the last, counted branch-free as
+/// the number of `cum[k] <= target` for k < C - 1 (reduced mod C, which is a
+/// no-op that lets the compiler drop bounds checks on its uses).
+#[inline(always)]
+fn channel<const C: usize>(cum: &[f64; C], target: f64) -> usize {
+    let mut q = 0usize;
+    for &v in &cum[..C - 1] {
+        q += (v <= target) as usize;
+    }
+    q % C
 }
 
 /// The propensities `c_q n_w n_l` of [`TaskSsa::run_pair_k`] (`n_l` taken as
