@@ -1682,7 +1682,7 @@ impl Micro {
     /// distance now): the interaction rule decides, and a switch is queued in
     /// `fire` (the robot of the losing task becomes the winning task).
     #[inline(always)]
-    #[allow(clippy::type_complexity)]
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     fn meet(
         &self,
         pe: &PairEval,
