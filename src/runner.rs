@@ -8,7 +8,7 @@
 use crate::engine::{Outcome, Recorder, StopReason};
 use crate::error::{Error, Result};
 use crate::metrics;
-use crate::output::{self, f64_col, read_parquet, take_rows, u64_col, StreamWriter};
+use crate::output::{self, f64_col, read_parquet_here, take_rows, u64_col, StreamWriter};
 use crate::plan::{recorder, Scratch};
 use crate::progress::Progress;
 use crate::rng::{trial_rng, trial_seed};
@@ -122,6 +122,10 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
         }
     }
     std::fs::create_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
+    if sn == 1 {
+        // Final tables a killed run of this sweep was streaming.
+        output::remove_stale_tmp(out, &FINAL_FILES)?;
+    }
     let rf = RunFile {
         key,
         request: sw.request.clone(),
@@ -296,11 +300,15 @@ pub fn run_chunk(sw: &Sweep, chunk: &[u64], sc: &mut Scratch, tick: &dyn Fn()) -
     let mut rows: Vec<Option<TrialRow>> = vec![None; chunk.len()];
     let mut jobs = seeds.iter().enumerate().map(|(i, &s)| (i, trial_rng(s)));
     let t0 = Instant::now();
+    // Time spent on the rows (metrics, copies), not on the trials.
+    let mut aside = 0.0;
     plan.run_batch(&mut jobs, sc, &mut |i, outcome, rec| {
+        let t1 = Instant::now();
         rows[i] = Some(trial_row(sw, chunk[i], outcome, rec, 0.0));
         tick();
+        aside += t1.elapsed().as_secs_f64();
     });
-    let wall = t0.elapsed().as_secs_f64();
+    let wall = (t0.elapsed().as_secs_f64() - aside).max(0.0);
     let mut rows: Vec<TrialRow> = rows
         .into_iter()
         .map(|r| r.expect("a batch finishes every job"))
@@ -419,9 +427,18 @@ fn summary_metrics(sw: &Sweep) -> Vec<String> {
     v
 }
 
+/// The files a finished sweep adds to its folder.
+const FINAL_FILES: [&str; 4] = [
+    "trials.parquet",
+    "timeseries.parquet",
+    "summary.parquet",
+    "manifest.json",
+];
+
 /// Finish a run from its parts: check that every part is there, then
 /// [`Finalizer`] over all blocks.
 fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant) -> Result<u64> {
+    output::remove_stale_tmp(out, &FINAL_FILES)?;
     let parts = out.join(PARTS);
     let total = sw.n_trials();
     let n_blocks = total.div_ceil(rf.block);
@@ -514,6 +531,17 @@ impl Finalizer {
 
     /// Append block `b` (all `sn` shards' parts).
     fn add_block(&mut self, sw: &Sweep, parts: &Path, b: u64, sn: u64) -> Result<()> {
+        for si in 0..sn {
+            for what in ["trials"]
+                .into_iter()
+                .chain(sw.request.timeseries.then_some("timeseries"))
+            {
+                let p = parts.join(part_name(b, (si, sn), what));
+                if !p.exists() {
+                    return Err(Error::table(&p, "missing part: a shard has not finished (run it, with --resume, then merge)"));
+                }
+            }
+        }
         let df = load_block(parts, b, sn, "trials", &["cell_id", "replicate"])?;
         let cells = u64_col(&df, "cell_id")?;
         let stop = df
@@ -751,7 +779,11 @@ impl Finalizer {
 fn load_block(parts: &Path, b: u64, sn: u64, what: &str, keys: &[&str]) -> Result<DataFrame> {
     let mut frames = Vec::new();
     for si in 0..sn {
-        frames.push(read_parquet(&parts.join(part_name(b, (si, sn), what)))?);
+        frames.push(read_parquet_here(&parts.join(part_name(
+            b,
+            (si, sn),
+            what,
+        )))?);
     }
     if frames.len() == 1 {
         return Ok(frames.pop().expect("one frame"));

@@ -431,6 +431,15 @@ fn kill_9_then_resume_gives_the_same_tables() {
         !cut.join("manifest.json").exists(),
         "the run finished before it could be killed; make the test sweep larger"
     );
+    let tmp_files = |d: &Path| -> Vec<String> {
+        std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".tmp"))
+            .collect()
+    };
+    // The killed run was streaming its final tables into a temporary file.
+    assert!(!tmp_files(&cut).is_empty(), "{:?}", tmp_files(&cut));
     bin()
         .arg("sweep")
         .arg(&spec)
@@ -448,6 +457,8 @@ fn kill_9_then_resume_gives_the_same_tables() {
         .assert()
         .success();
     assert_same_tables(&whole, &cut);
+    // The resume removed the killed run's temporary files.
+    assert_eq!(tmp_files(&cut), Vec::<String>::new());
 }
 
 #[test]

@@ -597,6 +597,8 @@ impl TaskSsa {
         done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
     ) {
         let lanes = self.interleaves(budget);
+        // Fused: a lane may ask again after the jobs ran out.
+        let jobs = &mut jobs.fuse();
         self.simulate_batch_with(tau_end, budget, jobs, recs, sc, done, lanes)
     }
 
@@ -1667,8 +1669,9 @@ mod tests {
                         order.push(i);
                     };
                     // Lanes forced: these fleets are below the threshold.
+                    let jobs = &mut jobs.by_ref().fuse();
                     ssa.simulate_batch_with(
-                        tau_end, budget, &mut jobs, &mut recs, &mut sc, report, true,
+                        tau_end, budget, jobs, &mut recs, &mut sc, report, true,
                     );
                     assert!(seen.iter().all(|&b| b), "{name}: every job reported");
                     if m <= 4 && order.windows(2).any(|w| w[0] > w[1]) {
@@ -1677,6 +1680,51 @@ mod tests {
                 }
             }
         }
+        // A fleet above the threshold, through the public entry point.
+        let big = TaskSsa::new(
+            3,
+            vec![6, 150, 150],
+            &pairwise(&EX1, 3, 306.0),
+            1.0,
+            Floor::Reject,
+            None,
+        );
+        let budget = Budget {
+            max_events: u64::MAX,
+            wall_s: None,
+        };
+        assert!(big.interleaves(budget));
+        let seeds: Vec<u64> = (0..9).map(|r| trial_seed(9, "big", r)).collect();
+        let (mut sc, mut rec) = (Scratch::default(), Recorder::new(g.clone(), 3));
+        let alone: Vec<(Outcome, Vec<i64>)> = seeds
+            .iter()
+            .map(|&seed| {
+                let o = big.simulate(tau_end, budget, &mut trial_rng(seed), &mut rec, &mut sc);
+                (o, rec.counts[..rec.recorded() * 3].to_vec())
+            })
+            .collect();
+        let mut recs: Vec<Recorder> = (0..TaskSsa::LANES)
+            .map(|_| Recorder::new(g.clone(), 3))
+            .collect();
+        let mut jobs = seeds.iter().enumerate().map(|(i, &s)| (i, trial_rng(s)));
+        let mut n_done = 0;
+        big.simulate_batch(
+            tau_end,
+            budget,
+            &mut jobs,
+            &mut recs,
+            &mut sc,
+            &mut |i, o, _, rec| {
+                assert_eq!(o, alone[i].0, "N = 306, job {i}");
+                assert_eq!(
+                    rec.counts[..rec.recorded() * 3],
+                    alone[i].1[..],
+                    "N = 306, job {i}"
+                );
+                n_done += 1;
+            },
+        );
+        assert_eq!(n_done, seeds.len());
         // A fleet at the threshold interleaves, unless a wall budget is set.
         let (_, _, _, chans) = &networks()[0];
         let big = TaskSsa::new(3, vec![2, 63, 63], chans, 1.0, Floor::Reject, None);

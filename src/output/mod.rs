@@ -87,6 +87,18 @@ pub struct StreamWriter {
     tmp: PathBuf,
     inner: Option<polars::io::parquet::write::BatchedWriter<File>>,
     meta: Option<TableMeta>,
+    /// Renamed into place (the temporary file is gone).
+    done: bool,
+}
+
+impl Drop for StreamWriter {
+    /// A writer dropped before [`StreamWriter::finish`] (an error, a panic)
+    /// removes its temporary file; the final path is never touched.
+    fn drop(&mut self) {
+        if !self.done {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
 }
 
 impl StreamWriter {
@@ -102,6 +114,7 @@ impl StreamWriter {
             tmp,
             inner: None,
             meta,
+            done: false,
         })
     }
 
@@ -145,7 +158,9 @@ impl StreamWriter {
         File::open(&self.tmp)
             .and_then(|f| f.sync_all())
             .map_err(|e| Error::io(&self.tmp, e))?;
-        std::fs::rename(&self.tmp, &self.path).map_err(|e| Error::io(&self.path, e))
+        std::fs::rename(&self.tmp, &self.path).map_err(|e| Error::io(&self.path, e))?;
+        self.done = true;
+        Ok(())
     }
 }
 
@@ -155,12 +170,53 @@ impl StreamWriter {
 /// Missing or malformed file.
 pub fn read_parquet(path: &Path) -> Result<DataFrame> {
     let f = File::open(path).map_err(|e| Error::io(path, e))?;
-    // On the calling thread: a sweep reads its parts from its own workers,
-    // where a second pool would only contend with them.
+    ParquetReader::new(f)
+        .finish()
+        .map_err(|e| Error::table(path, e))
+}
+
+/// [`read_parquet`] on the calling thread only: a sweep reads its parts from
+/// its own workers, where polars' pool would only contend with them.
+///
+/// # Errors
+/// Missing or malformed file.
+pub fn read_parquet_here(path: &Path) -> Result<DataFrame> {
+    let f = File::open(path).map_err(|e| Error::io(path, e))?;
     ParquetReader::new(f)
         .read_parallel(ParallelStrategy::None)
         .finish()
         .map_err(|e| Error::table(path, e))
+}
+
+/// Remove the temporary files that writers of this module left in `dir` for
+/// the final tables `names` (a process killed while writing leaves its
+/// `<name>.<pid>.tmp`). Returns how many were removed.
+///
+/// # Errors
+/// The folder cannot be listed or a file cannot be removed.
+pub fn remove_stale_tmp(dir: &Path, names: &[&str]) -> Result<usize> {
+    let mut removed = 0;
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(Error::io(dir, e)),
+    };
+    for entry in entries {
+        let entry = entry.map_err(|e| Error::io(dir, e))?;
+        let name = entry.file_name();
+        let Some(name) = name.to_str() else { continue };
+        let stale = names.iter().any(|n| {
+            name.strip_prefix(n)
+                .and_then(|r| r.strip_prefix('.'))
+                .and_then(|r| r.strip_suffix(".tmp"))
+                .is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
+        });
+        if stale {
+            std::fs::remove_file(entry.path()).map_err(|e| Error::io(&entry.path(), e))?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
 }
 
 /// Read the key-value metadata of a Parquet file.
