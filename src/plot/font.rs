@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 /// The family name every text style of the plots uses.
 pub const FAMILY: &str = "sans-serif";
 
-static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+pub(crate) static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 
 /// Register the bundled font with plotters (once per process).
 ///

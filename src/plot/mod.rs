@@ -16,6 +16,7 @@
 pub mod build;
 pub mod figure;
 pub mod font;
+pub mod glyphs;
 pub mod render;
 pub mod tables;
 

@@ -4,6 +4,7 @@
 
 use super::figure::{Axis, Figure, Mark, Series};
 use super::font::{self, FAMILY};
+use super::glyphs::Glyphs;
 use crate::error::{Error, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -237,7 +238,8 @@ pub fn render(fig: &Figure, path: &Path) -> Result<()> {
         Format::Png => {
             let tmp = path.with_file_name(format!(".{name}.{}.tmp.png", std::process::id()));
             {
-                let root = BitMapBackend::new(&tmp, (w, h)).into_drawing_area();
+                // Text through `Glyphs`: plotters' own bitmap text misplaces glyphs.
+                let root = Glyphs::new(BitMapBackend::new(&tmp, (w, h)))?.into_drawing_area();
                 draw(&root, fig, side).map_err(|e| render_err(path, e))?;
                 root.present().map_err(|e| render_err(path, e))?;
             }
