@@ -1,18 +1,12 @@
 //! `ensemble check` and `ensemble baseline`: power against real regressions,
 //! exactness, and (slow, ignored) the false-alarm rate under reseeding.
 
-use assert_cmd::Command;
+mod common;
+
+use common::{bin, spec};
 use ensemble::check::{compare, CheckOptions};
 use predicates::prelude::*;
 use std::path::Path;
-
-fn bin() -> Command {
-    Command::cargo_bin("ensemble").unwrap()
-}
-
-fn spec(name: &str) -> String {
-    format!("{}/sweeps/{name}.toml", env!("CARGO_MANIFEST_DIR"))
-}
 
 fn sweep(spec: &str, out: &Path, extra: &[&str]) {
     bin()

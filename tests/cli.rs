@@ -1,39 +1,13 @@
 //! The real CLI on tiny specs: exit codes, error messages, determinism across
 //! threads and shards, resume after kill -9, table contents.
 
-use assert_cmd::Command;
+mod common;
+
+use common::{bin, write, SMALL};
 use ensemble::output::{f64_col, read_parquet, u64_col};
 use polars::prelude::*;
 use predicates::prelude::*;
-use std::path::{Path, PathBuf};
-
-fn bin() -> Command {
-    Command::cargo_bin("ensemble").unwrap()
-}
-
-fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p
-}
-
-const SMALL: &str = r#"
-name = "small"
-replicates = 7
-seed = 5
-t_end = 20.0
-dt_out = 0.5
-[model]
-preset = "example1"
-[init]
-counts = [2, 20, 20]
-[control]
-gains = { "10" = 0.03, "12" = 0.003, "20" = 0.0225, "21" = 0.006 }
-gain_units = "per_pair"
-[grid]
-"control.method" = ["extrande", "frozen"]
-"init.counts" = [[2, 20, 20], [4, 40, 40]]
-"#;
+use std::path::Path;
 
 /// A table without its timing columns.
 fn without_timing(path: &Path) -> DataFrame {

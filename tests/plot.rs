@@ -2,6 +2,9 @@
 //! data (series, points, values against the tables), then rendered to PNG and
 //! SVG and checked as files.
 
+mod common;
+
+use common::SMALL;
 use ensemble::error::Error;
 use ensemble::output::{f64_col, read_parquet, u64_col, write_parquet};
 use ensemble::plot::{self, BandMethod, Kind, Mark, PlotArgs};
@@ -34,25 +37,6 @@ fn sweep(spec: &str, out: &Path, timeseries: bool) -> PathBuf {
     .unwrap();
     out.to_path_buf()
 }
-
-/// 2 x 2 cells x 7 replicates, 41 output times, 3 tasks.
-const SMALL: &str = r#"
-name = "small"
-replicates = 7
-seed = 5
-t_end = 20.0
-dt_out = 0.5
-[model]
-preset = "example1"
-[init]
-counts = [2, 20, 20]
-[control]
-gains = { "10" = 0.03, "12" = 0.003, "20" = 0.0225, "21" = 0.006 }
-gain_units = "per_pair"
-[grid]
-"control.method" = ["extrande", "frozen"]
-"init.counts" = [[2, 20, 20], [4, 40, 40]]
-"#;
 
 /// One cell, 3 replicates, 401 output times.
 const DENSE: &str = r#"

@@ -3,17 +3,15 @@
 //! metrics against an independent computation from the CSV files, identities
 //! of the interaction statistics, and the exit codes of bad logs.
 
-use assert_cmd::Command;
+mod common;
+
+use common::bin;
 use ensemble::output::{f64_col, read_parquet, u64_col};
 use polars::prelude::*;
 use std::path::{Path, PathBuf};
 
 const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/tank");
 const LOGS: [&str; 2] = ["ex1_centralized_s101", "ex1_distributed_s102"];
-
-fn bin() -> Command {
-    Command::cargo_bin("ensemble").unwrap()
-}
 
 fn fixture(name: &str, ext: &str) -> PathBuf {
     Path::new(FIX).join(format!("{name}.{ext}"))

@@ -1,0 +1,43 @@
+//! Helpers shared by the integration tests; each test crate uses a part of
+//! them (`mod common;`).
+#![allow(dead_code)]
+
+use assert_cmd::Command;
+use std::path::{Path, PathBuf};
+
+/// The `ensemble` binary of this build.
+pub fn bin() -> Command {
+    Command::cargo_bin("ensemble").unwrap()
+}
+
+/// The path of a shipped spec, `sweeps/<name>.toml`.
+pub fn spec(name: &str) -> String {
+    format!("{}/sweeps/{name}.toml", env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Write `text` to `dir/name`; returns the path.
+pub fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Example 1 under feedback, Extrande against frozen rates, at two fleet
+/// sizes: 2 x 2 cells x 7 replicates, 41 output times, 3 tasks.
+pub const SMALL: &str = r#"
+name = "small"
+replicates = 7
+seed = 5
+t_end = 20.0
+dt_out = 0.5
+[model]
+preset = "example1"
+[init]
+counts = [2, 20, 20]
+[control]
+gains = { "10" = 0.03, "12" = 0.003, "20" = 0.0225, "21" = 0.006 }
+gain_units = "per_pair"
+[grid]
+"control.method" = ["extrande", "frozen"]
+"init.counts" = [[2, 20, 20], [4, 40, 40]]
+"#;
