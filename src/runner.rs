@@ -444,23 +444,33 @@ fn finalize(sw: &Sweep, out: &Path, rf: &RunFile, threads: usize, start: Instant
     let n_blocks = total.div_ceil(rf.block);
     let sn = rf.shards;
     for b in 0..n_blocks {
-        for si in 0..sn {
-            for what in ["trials"]
-                .into_iter()
-                .chain(sw.request.timeseries.then_some("timeseries"))
-            {
-                let p = parts.join(part_name(b, (si, sn), what));
-                if !p.exists() {
-                    return Err(Error::table(&p, "missing part: a shard has not finished (run it, with --resume, then merge)"));
-                }
-            }
-        }
+        parts_present(sw, &parts, b, sn)?;
     }
     let mut fin = Finalizer::new(sw, out)?;
     for b in 0..n_blocks {
         fin.add_block(sw, &parts, b, sn)?;
     }
     fin.finish(sw, out, rf, threads, start)
+}
+
+/// Every part of block `b` (all `sn` shards) is on disk, or an error naming
+/// the first one missing.
+fn parts_present(sw: &Sweep, parts: &Path, b: u64, sn: u64) -> Result<()> {
+    for si in 0..sn {
+        for what in ["trials"]
+            .into_iter()
+            .chain(sw.request.timeseries.then_some("timeseries"))
+        {
+            let p = parts.join(part_name(b, (si, sn), what));
+            if !p.exists() {
+                return Err(Error::table(
+                    &p,
+                    "missing part: a shard has not finished (run it, with --resume, then merge)",
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The final tables built block by block, in block order: each block's parts
@@ -531,17 +541,7 @@ impl Finalizer {
 
     /// Append block `b` (all `sn` shards' parts).
     fn add_block(&mut self, sw: &Sweep, parts: &Path, b: u64, sn: u64) -> Result<()> {
-        for si in 0..sn {
-            for what in ["trials"]
-                .into_iter()
-                .chain(sw.request.timeseries.then_some("timeseries"))
-            {
-                let p = parts.join(part_name(b, (si, sn), what));
-                if !p.exists() {
-                    return Err(Error::table(&p, "missing part: a shard has not finished (run it, with --resume, then merge)"));
-                }
-            }
-        }
+        parts_present(sw, parts, b, sn)?;
         let df = load_block(parts, b, sn, "trials", &["cell_id", "replicate"])?;
         let cells = u64_col(&df, "cell_id")?;
         let stop = df
