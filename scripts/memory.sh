@@ -9,7 +9,7 @@ bin=target/release/ensemble
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 trials=${TRIALS:-1000000}
-for threads in ${THREADS:-2}; do
+for threads in ${THREADS:-1 2}; do
   out="$tmp/mem_$threads"
   /usr/bin/time -f "%M %e" -o "$tmp/time_$threads" \
     "$bin" sweep sweeps/ssa1.toml --replicates "$trials" --threads "$threads" --out "$out" --quiet

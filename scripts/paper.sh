@@ -8,8 +8,9 @@
 #   THREADS=4 scripts/paper.sh    # worker threads per sweep (default: all cores)
 #
 # Every sweep is rerun from scratch (its runs/ folder is replaced), with the
-# replicates of its spec. On two cores the sweeps and plots take under a
-# minute after the build (micro_sensing, about 20 s, is the longest).
+# replicates of its spec. On two cores the sweeps and plots took 19 s after
+# the build (micro_sensing, 14 s, is the longest); each sweep's time and the
+# total are printed.
 # paper_choices runs without --timeseries: its figures need only the trials.
 set -euo pipefail
 
@@ -23,10 +24,6 @@ if [ -n "${ENSEMBLE:-}" ]; then
 else
     cargo build --release --quiet
     BIN=target/release/ensemble
-fi
-if ! "$BIN" plot --help >/dev/null 2>&1; then
-    echo "paper.sh: \`$BIN plot\` is not available (the plot subcommand is not wired into this build)" >&2
-    exit 2
 fi
 
 mkdir -p "$RUNS"
@@ -108,18 +105,14 @@ plot calibration.png "$RUNS/calibration" --kind heatmap --x micro.calibration --
 plot calibration-fired.png "$RUNS/calibration" --kind heatmap --x micro.calibration --y micro.interaction --metric micro_fired
 
 step "Tank replay against a simulated ensemble of the same parameters"
-if "$BIN" replay --help >/dev/null 2>&1; then
-    rm -rf "${RUNS:?}/tank"
-    "$BIN" replay ../shared/fixtures/tank/ex1_centralized_s101.mcap --out "$RUNS/tank"
-    # Example 1 under feedback with the log's gains (ODE units), N = 10,
-    # counts [2, 4, 4], 120 s.
-    sweep tank_ensemble sweeps/ssa1c.toml --replicates 200 --set name=tank_ensemble \
-        --set 'init.counts=[2,4,4]' --set t_end=120.0 --set dt_out=0.5 \
-        --set control.gain_units=ode --set control.gains.10=2.0 --set control.gains.12=0.2 \
-        --set control.gains.20=1.5 --set control.gains.21=0.4
-    plot tank.png "$RUNS/tank" --kind tank --ensemble "$RUNS/tank_ensemble"
-else
-    echo "   skipped: \`ensemble replay\` is not available in this build" >&2
-fi
+rm -rf "${RUNS:?}/tank"
+"$BIN" replay ../shared/fixtures/tank/ex1_centralized_s101.mcap --out "$RUNS/tank"
+# Example 1 under feedback with the log's gains (ODE units), N = 10,
+# counts [2, 4, 4], 120 s.
+sweep tank_ensemble sweeps/ssa1c.toml --replicates 200 --set name=tank_ensemble \
+    --set 'init.counts=[2,4,4]' --set t_end=120.0 --set dt_out=0.5 \
+    --set control.gain_units=ode --set control.gains.10=2.0 --set control.gains.12=0.2 \
+    --set control.gains.20=1.5 --set control.gains.21=0.4
+plot tank.png "$RUNS/tank" --kind tank --ensemble "$RUNS/tank_ensemble"
 
 echo "paper.sh: done in $(( $(date +%s) - START )) s; figures in $OUT/" >&2

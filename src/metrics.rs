@@ -1,7 +1,7 @@
 //! Per-trial metrics (MODEL.md §8): tracking errors against the reference on
 //! the output grid, and extinction facts. Pure functions of a trajectory.
 
-use crate::engine::Outcome;
+use crate::engine::{Outcome, Recorder, StopReason};
 use crate::plan::CellPlan;
 
 /// Tracking errors of one trial.
@@ -17,6 +17,19 @@ pub struct Tracking {
     pub max_abs_err: f64,
     /// Per-task RMSE.
     pub rmse_task: Vec<f64>,
+}
+
+/// The tracking errors of a finished trial from its recorder; a trial that
+/// reached t_end with a non-finite tracking error becomes a `NonFinite`
+/// failure (one rule for sweeps, recordings and anything else that scores).
+pub fn score(plan: &CellPlan, outcome: &mut Outcome, rec: &Recorder) -> Option<Tracking> {
+    let tracking = tracking(plan, &rec.counts, rec.recorded());
+    if let Some(tr) = &tracking {
+        if !tr.rmse.is_finite() && outcome.stop == StopReason::TEnd {
+            outcome.stop = StopReason::NonFinite;
+        }
+    }
+    tracking
 }
 
 /// Tracking errors of the recorded counts against the plan's reference.

@@ -347,12 +347,7 @@ fn trial_row(sw: &Sweep, t: u64, mut outcome: Outcome, rec: &Recorder, wall_s: f
     let cell = &sw.cells[(t / sw.replicates) as usize];
     let replicate = (t % sw.replicates) as u32;
     let seed = trial_seed_of(sw, t);
-    let tracking = metrics::tracking(&cell.plan, &rec.counts, rec.recorded());
-    if let Some(tr) = &tracking {
-        if !tr.rmse.is_finite() && outcome.stop == StopReason::TEnd {
-            outcome.stop = StopReason::NonFinite;
-        }
-    }
+    let tracking = metrics::score(&cell.plan, &mut outcome, rec);
     let counts = if sw.request.timeseries {
         Some(rec.counts[..rec.recorded() * cell.plan.n_species()].to_vec())
     } else {

@@ -3,11 +3,13 @@
 //! output grid gives the engine's recorded counts exactly, and recording
 //! does not change the trial.
 
+mod common;
+
+use common::resolve;
 use ensemble::engine::Outcome;
 use ensemble::error::Error;
 use ensemble::plan::{recorder, CellPlan, Scratch};
 use ensemble::rng::{trial_rng, trial_seed};
-use ensemble::sweep::{Request, Sweep};
 use ensemble::tank::record::{file_name, record_sweep, record_trial, RecordOptions};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -69,15 +71,6 @@ lx = 3.0
 ly = 3.0
 time_scale = 2.0
 "#;
-
-fn sweep(text: &str) -> Sweep {
-    Sweep::resolve(Request {
-        origin: "test.toml".into(),
-        spec_text: text.into(),
-        ..Request::default()
-    })
-    .unwrap()
-}
 
 /// The sweep's trial: outcome and recorded counts.
 fn run(plan: &CellPlan, seed: u64) -> (Outcome, Vec<i64>, usize) {
@@ -397,7 +390,7 @@ fn check_log(path: &Path, plan: &CellPlan, seed: u64, model: &str, controller: &
 
 #[test]
 fn open_loop_log_is_valid_and_replays_the_grid_counts() {
-    let sw = sweep(OPEN);
+    let sw = resolve(OPEN, &[]);
     let dir = tempfile::tempdir().unwrap();
     let mut max_burst = 0;
     for cell in &sw.cells {
@@ -417,7 +410,7 @@ fn open_loop_log_is_valid_and_replays_the_grid_counts() {
 
 #[test]
 fn controlled_distributed_log_is_valid_and_replays_the_grid_counts() {
-    let sw = sweep(CONTROLLED);
+    let sw = resolve(CONTROLLED, &[]);
     let dir = tempfile::tempdir().unwrap();
     let paths = record_sweep(&sw, dir.path(), &[0, 1]).unwrap();
     assert_eq!(paths.len(), 2);
@@ -454,7 +447,7 @@ fn controlled_distributed_log_is_valid_and_replays_the_grid_counts() {
 
 #[test]
 fn example2_with_time_scale_is_valid() {
-    let sw = sweep(EXAMPLE2);
+    let sw = resolve(EXAMPLE2, &[]);
     let cell = &sw.cells[0];
     let seed = trial_seed(sw.seed, &cell.key, 0);
     let dir = tempfile::tempdir().unwrap();
@@ -475,7 +468,7 @@ fn example2_with_time_scale_is_valid() {
 #[test]
 fn recording_does_not_change_the_trial() {
     for text in [OPEN, CONTROLLED] {
-        let sw = sweep(text);
+        let sw = resolve(text, &[]);
         let dir = tempfile::tempdir().unwrap();
         for cell in &sw.cells {
             for r in 0..sw.replicates {
@@ -502,7 +495,7 @@ fn models_the_format_cannot_express_are_refused() {
         "preset = \"example1\"",
         "payoff = [[0.0, 1.0, -1.0], [-1.0, 0.0, 1.0], [1.0, -1.0, 0.0]]",
     );
-    let sw = sweep(&custom);
+    let sw = resolve(&custom, &[]);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("x.mcap");
     let e = record_trial(&sw.cells[0].plan, 1, &path, &RecordOptions::default()).unwrap_err();
@@ -524,11 +517,11 @@ preset = "example1"
 [init]
 counts = [4, 4, 4]
 "#;
-    let sw = sweep(ssa);
+    let sw = resolve(ssa, &[]);
     let e = record_trial(&sw.cells[0].plan, 1, &path, &RecordOptions::default()).unwrap_err();
     assert!(e.to_string().starts_with("engine:"), "{e}");
     // A replicate outside the sweep.
-    let sw = sweep(CONTROLLED);
+    let sw = resolve(CONTROLLED, &[]);
     let e = record_sweep(&sw, dir.path(), &[2]).unwrap_err();
     assert!(e.to_string().contains("replicate 2"), "{e}");
 }
@@ -537,7 +530,7 @@ counts = [4, 4, 4]
 fn poses_follow_the_robots() {
     // Consecutive poses of one robot are v * (time between them) apart
     // (specular walls may fold the path: the distance is at most that).
-    let sw = sweep(CONTROLLED);
+    let sw = resolve(CONTROLLED, &[]);
     let cell = &sw.cells[0];
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("p.mcap");
@@ -566,7 +559,7 @@ fn poses_follow_the_robots() {
 fn the_tank_reader_replays_the_recorded_counts() {
     use ensemble::tank::log::{read_tank_log, ReadOptions};
     for (text, model_m) in [(OPEN, 3), (CONTROLLED, 3), (EXAMPLE2, 4)] {
-        let sw = sweep(text);
+        let sw = resolve(text, &[]);
         let dir = tempfile::tempdir().unwrap();
         let paths = record_sweep(&sw, dir.path(), &[0]).unwrap();
         for (cell, path) in sw.cells.iter().zip(&paths) {

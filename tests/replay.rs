@@ -292,9 +292,9 @@ fn bad_logs_exit_3_with_the_file_named() {
 #[test]
 fn a_recorded_micro_trial_replays_to_its_own_metrics() {
     let tmp = tempfile::tempdir().unwrap();
-    let spec = tmp.path().join("rec.toml");
-    std::fs::write(
-        &spec,
+    let spec = common::write(
+        tmp.path(),
+        "rec.toml",
         r#"
 name = "rec"
 engine = "micro"
@@ -314,8 +314,7 @@ ly = 10.0
 estimation = "local"
 sensing_radius = 3.0
 "#,
-    )
-    .unwrap();
+    );
     let run = tmp.path().join("run");
     let rec = tmp.path().join("logs");
     bin()

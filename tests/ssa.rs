@@ -3,23 +3,13 @@
 //! Extrande against its mean-field ODE. Fixed seeds; tolerances in standard
 //! errors, printed on failure.
 
+mod common;
+
+use common::resolve as sweep;
 use ensemble::engine::StopReason;
 use ensemble::model::ode::{solve_closed_loop, solve_replicator, ClosedLoop, Tolerances};
 use ensemble::plan::{recorder, CellPlan, Scratch};
 use ensemble::rng::{trial_rng, trial_seed};
-use ensemble::sweep::{Request, Sweep};
-
-fn sweep(text: &str, sets: &[&str]) -> Sweep {
-    Sweep::resolve(Request {
-        origin: "test.toml".into(),
-        spec_text: text.into(),
-        sets: sets.iter().map(|s| s.to_string()).collect(),
-        replicates: None,
-        seed: None,
-        timeseries: false,
-    })
-    .unwrap()
-}
 
 /// Mean and SE of fractions over runs: (mean, se), `grid x m` each.
 fn ensemble_stats(plan: &CellPlan, runs: u64, master: u64) -> (Vec<f64>, Vec<f64>) {

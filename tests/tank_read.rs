@@ -450,6 +450,17 @@ struct Msg {
     data: Vec<u8>,
 }
 
+impl Msg {
+    fn header(&self) -> mcap::records::MessageHeader {
+        mcap::records::MessageHeader {
+            channel_id: self.channel,
+            sequence: self.sequence,
+            log_time: self.log_time,
+            publish_time: self.publish_time,
+        }
+    }
+}
+
 #[derive(Clone)]
 struct Chan {
     id: u16,
@@ -569,7 +580,8 @@ impl Parts {
         id
     }
 
-    fn write(&self, opts: mcap::WriteOptions) -> Vec<u8> {
+    /// A writer with this log's schemas and channels, before any message.
+    fn writer(&self, opts: mcap::WriteOptions) -> mcap::Writer<Cursor<Vec<u8>>> {
         let mut w = opts
             .profile("ros2")
             .compression_threads(0)
@@ -583,14 +595,13 @@ impl Parts {
             w.add_channel_with_id(c.id, c.schema_id, &c.topic, &c.encoding, &BTreeMap::new())
                 .unwrap();
         }
+        w
+    }
+
+    fn write(&self, opts: mcap::WriteOptions) -> Vec<u8> {
+        let mut w = self.writer(opts);
         for m in &self.messages {
-            let h = mcap::records::MessageHeader {
-                channel_id: m.channel,
-                sequence: m.sequence,
-                log_time: m.log_time,
-                publish_time: m.publish_time,
-            };
-            w.write_to_known_channel(&h, &m.data).unwrap();
+            w.write_to_known_channel(&m.header(), &m.data).unwrap();
         }
         w.finish().unwrap();
         w.into_inner().into_inner()
@@ -1448,19 +1459,7 @@ fn unknown_records_and_opcodes_are_skipped() {
     // Private records (opcode >= 0x80), attachments and metadata in the data
     // section, written by the mcap crate, are passed over.
     let p = small();
-    let mut w = zstd_opts()
-        .profile("ros2")
-        .compression_threads(0)
-        .create(Cursor::new(Vec::new()))
-        .unwrap();
-    for s in &p.schemas {
-        w.add_schema_with_id(s.id, &s.name, &s.encoding, &s.data)
-            .unwrap();
-    }
-    for c in &p.channels {
-        w.add_channel_with_id(c.id, c.schema_id, &c.topic, &c.encoding, &BTreeMap::new())
-            .unwrap();
-    }
+    let mut w = p.writer(zstd_opts());
     for (k, m) in p.messages.iter().enumerate() {
         if k % 500 == 0 {
             w.write_private_record(0x90, &[1, 2, 3, 4], Default::default())
@@ -1485,13 +1484,7 @@ fn unknown_records_and_opcodes_are_skipped() {
             })
             .unwrap();
         }
-        let h = mcap::records::MessageHeader {
-            channel_id: m.channel,
-            sequence: m.sequence,
-            log_time: m.log_time,
-            publish_time: m.publish_time,
-        };
-        w.write_to_known_channel(&h, &m.data).unwrap();
+        w.write_to_known_channel(&m.header(), &m.data).unwrap();
     }
     w.finish().unwrap();
     let b = w.into_inner().into_inner();

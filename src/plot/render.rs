@@ -237,11 +237,16 @@ pub fn render(fig: &Figure, path: &Path) -> Result<()> {
     match format {
         Format::Png => {
             let tmp = path.with_file_name(format!(".{name}.{}.tmp.png", std::process::id()));
-            {
+            let drawn = (|| {
                 // Text through `Glyphs`: plotters' own bitmap text misplaces glyphs.
                 let root = Glyphs::new(BitMapBackend::new(&tmp, (w, h)))?.into_drawing_area();
                 draw(&root, fig, side).map_err(|e| render_err(path, e))?;
-                root.present().map_err(|e| render_err(path, e))?;
+                root.present().map_err(|e| render_err(path, e))
+            })();
+            if let Err(e) = drawn {
+                // A failed drawing leaves no temporary file behind.
+                let _ = std::fs::remove_file(&tmp);
+                return Err(e);
             }
             std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
         }

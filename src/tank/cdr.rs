@@ -35,8 +35,8 @@ impl PoseStamped<'_> {
     }
 }
 
-/// Checks the encapsulation header and returns the body.
-fn body<'a>(payload: &'a [u8], ty: &str, min_body: usize) -> Result<&'a [u8], String> {
+/// Checks the encapsulation header and returns a reader of the body.
+fn body<'a>(payload: &'a [u8], ty: &'static str, min_body: usize) -> Result<Body<'a>, String> {
     let Some((head, body)) = payload.split_first_chunk::<4>() else {
         return Err(format!(
             "payload too short for {ty}: {} bytes, not even the 4-byte CDR header",
@@ -63,7 +63,11 @@ fn body<'a>(payload: &'a [u8], ty: &str, min_body: usize) -> Result<&'a [u8], St
             min_body + 4
         ));
     }
-    Ok(body)
+    Ok(Body {
+        buf: body,
+        pos: 0,
+        ty,
+    })
 }
 
 /// A little-endian CDR body reader with alignment relative to the body start.
@@ -149,24 +153,14 @@ impl<'a> Body<'a> {
 /// Decodes `std_msgs/msg/Int32`.
 pub fn decode_int32(payload: &[u8]) -> Result<i32, String> {
     const TY: &str = "std_msgs/msg/Int32";
-    let buf = body(payload, TY, 4)?;
-    let mut b = Body {
-        buf,
-        pos: 0,
-        ty: TY,
-    };
+    let mut b = body(payload, TY, 4)?;
     b.i32("data")
 }
 
 /// Decodes `std_msgs/msg/String`; the text must be UTF-8.
 pub fn decode_string(payload: &[u8]) -> Result<&str, String> {
     const TY: &str = "std_msgs/msg/String";
-    let buf = body(payload, TY, 4)?;
-    let mut b = Body {
-        buf,
-        pos: 0,
-        ty: TY,
-    };
+    let mut b = body(payload, TY, 4)?;
     let s = b.string("data")?;
     std::str::from_utf8(s).map_err(|e| format!("{TY}: `data` is not valid UTF-8 ({e})"))
 }
@@ -174,12 +168,7 @@ pub fn decode_string(payload: &[u8]) -> Result<&str, String> {
 /// Decodes `geometry_msgs/msg/PoseStamped`.
 pub fn decode_pose_stamped(payload: &[u8]) -> Result<PoseStamped<'_>, String> {
     const TY: &str = "geometry_msgs/msg/PoseStamped";
-    let buf = body(payload, TY, 12)?;
-    let mut b = Body {
-        buf,
-        pos: 0,
-        ty: TY,
-    };
+    let mut b = body(payload, TY, 12)?;
     let stamp_sec = b.i32("header.stamp.sec")?;
     let stamp_nanosec = b.u32("header.stamp.nanosec")?;
     let frame_id = b.string("header.frame_id")?;

@@ -69,8 +69,9 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 
-/// The tank log format written.
-pub const FORMAT: &str = "tank-log/1";
+/// The tank log format written (the reader's).
+pub use super::log::FORMAT;
+use super::log::{EXPERIMENT_TOPIC, INT32_SCHEMA, POSE_SCHEMA, STRING_SCHEMA};
 /// The topic of the Foxglove scene.
 pub const SCENE_TOPIC: &str = "/viz/scene";
 /// Largest fleet a recording supports.
@@ -323,12 +324,8 @@ fn write_log<W: Write + Seek>(
     let mut rng = trial_rng(seed);
     let mut outcome =
         mi.simulate_observed(plan.tau_end, budget, &mut rng, &mut rec, &mut sc, &mut tw);
-    // As the runner: a non-finite tracking error fails the trial.
-    if let Some(tr) = crate::metrics::tracking(plan, &rec.counts, rec.recorded()) {
-        if !tr.rmse.is_finite() && outcome.stop == StopReason::TEnd {
-            outcome.stop = StopReason::NonFinite;
-        }
-    }
+    // Scored as the runner scores it (a non-finite tracking error fails it).
+    crate::metrics::score(plan, &mut outcome, &rec);
     let end_ns = match outcome.stop {
         StopReason::TEnd | StopReason::Absorbing => Some(tw.ns(mi.time_scale() * plan.tau_end)),
         _ => None,
@@ -388,15 +385,10 @@ fn experiment_json(
     seed: u64,
     opts: &RecordOptions,
 ) -> Value {
-    let m = model.m;
     let mut alpha = Map::new();
     for ((i, j), g) in mi.gains() {
-        let key = if m <= 10 {
-            format!("{i}{j}")
-        } else {
-            format!("{i},{j}")
-        };
-        alpha.insert(key, json!(g));
+        // Tank models have 3 or 4 tasks (`tank_model`): "ij" keys.
+        alpha.insert(format!("{i}{j}"), json!(g));
     }
     let agents: Map<String, Value> = agent_ids(mi.n_total())
         .into_iter()
@@ -621,14 +613,10 @@ impl<'w, W: Write + Seek> TankWriter<'w, W> {
         let n = mi.n_total();
         let ids = agent_ids(n);
         let none = BTreeMap::new();
-        let s_string = w.add_schema("std_msgs/msg/String", "ros2msg", STRING_MSG.as_bytes())?;
-        let s_pose = w.add_schema(
-            "geometry_msgs/msg/PoseStamped",
-            "ros2msg",
-            pose_stamped_msg().as_bytes(),
-        )?;
-        let s_int = w.add_schema("std_msgs/msg/Int32", "ros2msg", INT32_MSG.as_bytes())?;
-        let ch_experiment = w.add_channel(s_string, "/tank/experiment", "cdr", &none)?;
+        let s_string = w.add_schema(STRING_SCHEMA, "ros2msg", STRING_MSG.as_bytes())?;
+        let s_pose = w.add_schema(POSE_SCHEMA, "ros2msg", pose_stamped_msg().as_bytes())?;
+        let s_int = w.add_schema(INT32_SCHEMA, "ros2msg", INT32_MSG.as_bytes())?;
+        let ch_experiment = w.add_channel(s_string, EXPERIMENT_TOPIC, "cdr", &none)?;
         let mut ch_pose = Vec::with_capacity(n);
         let mut ch_task = Vec::with_capacity(n);
         for id in &ids {

@@ -460,6 +460,7 @@ pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Ve
     let mut was_within = vec![false; nr * n * n];
     let mut next = 0usize;
     let mut switched: Vec<(usize, usize, usize)> = Vec::new();
+    let mut d2 = vec![f64::NAN; n * n];
     for k in 0..steps {
         let thr = log_time_of(log, k as f64 * h).min(end);
         // The switches since the last sample are judged at this sample.
@@ -472,12 +473,23 @@ pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Ve
             task_now[ch.agent] = ch.to;
             next += 1;
         }
+        // Squared distances of this sample, once for every radius (NaN: a
+        // pose is missing).
         let row = &pos[k * n..(k + 1) * n];
+        for a in 0..n {
+            for b in (a + 1)..n {
+                let v = match (row[a], row[b]) {
+                    (Some(pa), Some(pb)) => (pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2),
+                    _ => f64::NAN,
+                };
+                (d2[a * n + b], d2[b * n + a]) = (v, v);
+            }
+        }
         for (ri, &r) in radii.iter().enumerate() {
             let r2 = r * r;
             let near = |a: usize, b: usize| -> Option<bool> {
-                let (pa, pb) = (row[a]?, row[b]?);
-                Some((pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2) <= r2)
+                let v = d2[a * n + b];
+                (!v.is_nan()).then_some(v <= r2)
             };
             for a in 0..n {
                 for b in (a + 1)..n {

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 use assert_cmd::Command;
+use ensemble::sweep::{Request, Sweep};
 use std::path::{Path, PathBuf};
 
 /// The `ensemble` binary of this build.
@@ -13,6 +14,17 @@ pub fn bin() -> Command {
 /// The path of a shipped spec, `sweeps/<name>.toml`.
 pub fn spec(name: &str) -> String {
     format!("{}/sweeps/{name}.toml", env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A spec text resolved as `ensemble sweep` would, with `--set` overrides.
+pub fn resolve(text: &str, sets: &[&str]) -> Sweep {
+    Sweep::resolve(Request {
+        origin: "test.toml".into(),
+        spec_text: text.into(),
+        sets: sets.iter().map(|s| s.to_string()).collect(),
+        ..Request::default()
+    })
+    .unwrap()
 }
 
 /// Write `text` to `dir/name`; returns the path.
