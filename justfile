@@ -91,7 +91,7 @@ check:
 
 # False alarms of the gate: 100 reseeded smoke candidates at alpha = 0.01.
 false-alarms:
-    cargo test --release --test check -- --ignored --nocapture
+    cargo test --release --test main -- --ignored --nocapture check::
 
 # Slurm end to end on a local single-node cluster (root; installs Debian's Slurm).
 slurm-test:

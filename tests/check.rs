@@ -1,7 +1,7 @@
 //! `ensemble check` and `ensemble baseline`: power against real regressions,
 //! exactness, and (slow, ignored) the false-alarm rate under reseeding.
 
-mod common;
+use crate::common;
 
 use common::{bin, spec};
 use ensemble::check::{compare, CheckOptions};

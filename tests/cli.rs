@@ -1,7 +1,7 @@
 //! The real CLI on tiny specs: exit codes, error messages, determinism across
 //! threads and shards, resume after kill -9, table contents.
 
-mod common;
+use crate::common;
 
 use common::{bin, write, SMALL};
 use ensemble::output::{f64_col, read_parquet, u64_col};
@@ -462,9 +462,9 @@ fn tables_carry_their_provenance() {
 }
 
 /// Needs python3 with duckdb and pyarrow (`pip install duckdb pyarrow`);
-/// `.ci/run` installs them and runs it with `cargo test --test cli -- --ignored`.
+/// `.ci/run` installs them and runs it with `cargo test --test main -- --ignored cli::`.
 #[test]
-#[ignore = "needs python3 with duckdb and pyarrow: cargo test --test cli -- --ignored"]
+#[ignore = "needs python3 with duckdb and pyarrow: cargo test --test main -- --ignored cli::"]
 fn tables_open_in_python() {
     let dir = tempfile::tempdir().unwrap();
     let spec = write(dir.path(), "small.toml", SMALL);

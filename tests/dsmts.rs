@@ -46,7 +46,7 @@
 //!
 //! `dsmts_fast_subset` runs in a plain `cargo test`; the suite's recommended
 //! 10,000 runs per case are in the ignored `dsmts_full_10000_runs`:
-//! `cargo test --release --test dsmts -- --ignored`.
+//! `cargo test --release --test main -- --ignored dsmts::`.
 
 use ensemble::engine::network::{Network, NetworkSpec, ReactionSpec};
 use ensemble::engine::{Budget, Recorder};
@@ -924,7 +924,7 @@ fn dsmts_fast_subset() {
 }
 
 /// The suite's recommended 10,000 runs per case, Z and Y:
-/// `cargo test --release --test dsmts -- --ignored`.
+/// `cargo test --release --test main -- --ignored dsmts::`.
 #[test]
 #[ignore = "slow: 10,000 runs per case; run with --release -- --ignored"]
 fn dsmts_full_10000_runs() {

@@ -1,7 +1,7 @@
 //! Wrong numbers with exit 0, panics and rough edges: each test here failed
 //! (or could not be written) before the hardening pass.
 
-mod common;
+use crate::common;
 
 use common::{bin, sweep, write, SMALL};
 use ensemble::output::{f64_col, read_parquet};

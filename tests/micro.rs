@@ -4,7 +4,7 @@
 //!
 //! Statistical checks use fixed seeds and print the expected value and its
 //! standard error on failure. The slow ones are `#[ignore]`d; run them with
-//! `cargo test --release --test micro -- --ignored --nocapture`.
+//! `cargo test --release --test main -- --ignored --nocapture micro::`.
 
 use ensemble::engine::micro::{
     calibration, Calibration, Estimation, Estimator, Interaction, Micro, MicroScratch, MicroSpec,

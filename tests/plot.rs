@@ -2,7 +2,7 @@
 //! data (series, points, values against the tables), then rendered to PNG and
 //! SVG and checked as files.
 
-mod common;
+use crate::common;
 
 use common::SMALL;
 use ensemble::error::Error;

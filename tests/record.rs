@@ -3,7 +3,7 @@
 //! output grid gives the engine's recorded counts exactly, and recording
 //! does not change the trial.
 
-mod common;
+use crate::common;
 
 use common::resolve;
 use ensemble::engine::Outcome;

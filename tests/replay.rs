@@ -3,7 +3,7 @@
 //! metrics against an independent computation from the CSV files, identities
 //! of the interaction statistics, and the exit codes of bad logs.
 
-mod common;
+use crate::common;
 
 use common::bin;
 use ensemble::output::{f64_col, read_parquet, u64_col};

@@ -3,7 +3,7 @@
 //! Extrande against its mean-field ODE. Fixed seeds; tolerances in standard
 //! errors, printed on failure.
 
-mod common;
+use crate::common;
 
 use common::resolve as sweep;
 use ensemble::engine::StopReason;

@@ -1,0 +1,18 @@
+//! The integration tests, built as one test binary (one link instead of one
+//! per suite). Each module is one suite; run one with a filter, for example
+//! `cargo test --test main cli::`, and the slow ones with
+//! `cargo test --release --test main -- --ignored`.
+
+mod common;
+
+mod check;
+mod cli;
+mod dsmts;
+mod hardening;
+mod micro;
+mod model;
+mod plot;
+mod record;
+mod replay;
+mod ssa;
+mod tank_read;
