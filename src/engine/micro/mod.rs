@@ -1,0 +1,591 @@
+//! The microscopic engine: point robots moving in a rectangular arena and
+//! switching task when they meet robots of a collaborating task
+//! (MODEL.md §7; the register entries AMB-12 to AMB-18 of §9).
+//!
+//! Why it exists: the macro-discrete SSA (§4, §6.3) assumes a well-mixed team
+//! with mass-action rates. This engine realises the same channels through
+//! encounters of moving robots, with radii calibrated so that the per-pair
+//! encounter rate equals the SSA's per-pair rate (§7.3), and with the
+//! population estimates of §7.4 (exact, or counted within a sensing radius).
+//!
+//! What it must not do: know about sweeps, files, threads or progress bars
+//! (like every engine it takes prepared parameters, a seeded [`TrialRng`] and
+//! a [`Recorder`] and returns an [`Outcome`]); use any other random source;
+//! allocate inside the step loop (every buffer lives in [`MicroScratch`], is
+//! sized on first use and reused across trials; the list of firing pairs only
+//! grows when a step has more entries than any step before it).
+//!
+//! # One time step (simulation clock tau, reference clock t = s tau)
+//! 1. Every robot moves `x += v dt (cos theta, sin theta)` (§7.1), then the
+//!    walls act (`specular`: the position is reflected back into the box and
+//!    the normal velocity component negated; `paper_rot90`, AMB-12: the
+//!    position is clamped onto the wall and the heading turned by +pi/2 or
+//!    -pi/2, whichever points inward for every wall touched, else reversed).
+//!    With rotational noise `D_theta > 0` (AMB-16) the heading then turns by
+//!    `sqrt(2 D_theta dt) Z`, `Z ~ N(0, 1)` (Box-Muller).
+//! 2. The estimates `Yhat` (§7.4) and `Y*(s tau)` at the step's end give the
+//!    per-pair target rates (§7.3) and from them the radii, recomputed every
+//!    step for controlled channels (AMB-17).
+//! 3. Every pair of robots in different tasks with an active channel is
+//!    tested with the interaction rule (§7.2) at the new positions `d_now`
+//!    and the old ones `d_prev`; firing pairs are collected.
+//! 4. The firing pairs are processed in a uniformly random order (§7.2): a
+//!    pair is skipped if either robot already switched in this step, if its
+//!    tasks no longer match those it fired with, or if the extinction floor
+//!    forbids it (`reject` or `mask`: the losing task has count 1).
+//! 5. The counts after the step are recorded at the output times the step
+//!    ends (§7.5, §8): `rec.before(tau + dt / 2, n)`.
+//!
+//! # Channels, radii and rules (§7.2, AMB-13)
+//! A pair of robots in tasks `(i, j)` has the channels `{(i,j), (j,i)} ∩ E`.
+//! Under `calibration = consistent` the pair uses one radius, from the summed
+//! per-pair rate `kappa_tot = sum_c kappa_c`, and a firing pair picks channel
+//! c with probability `kappa_c / kappa_tot`. Under `calibration = paper`
+//! (AMB-14) each channel has its own radius; the channels that satisfy the
+//! rule qualify, and the pair picks one of them with probability proportional
+//! to `|a_c|`.
+//!
+//! Per-pair targets (`consistent`): a fixed channel has `kappa = s |K| / N`
+//! with the direction of the sign rule (§4); a controlled channel `(i, j)`
+//! has `kappa = s |g_ij| |Y*_i(s tau) - Yhat_i| / (N Yhat_i)`, and a j-robot
+//! becomes i when `g_ij (Y*_i - Yhat_i) > 0`, an i-robot becomes j when it is
+//! negative (as in the controlled SSA, `engine::task`).
+//!
+//! Radius from the rate: `crossing` and `proximity` invert the crossing rate
+//! `(vbar / pi) F'(r)` of [`calibration`]; `doi` inverts the `doi` rate.
+//! `proximity` fires every step while a pair is inside its radius, so its
+//! realised rates are far above the targets: it is the paper's rule, kept for
+//! reproduction (§7.2). A target above the rate at the cap `r_cap` gets
+//! `r_cap` and is counted in `saturated` (§7.3, AMB-18).
+//!
+//! # Choices where MODEL.md is silent (documented here)
+//! * Under global estimation the only pairs searched are those of task pairs
+//!   with both counts >= 1; `Yhat_i >= 1/N` then holds for every channel in
+//!   use, so the zero-estimate rule only applies to local estimates.
+//! * `calibration = paper` multiplies K and G by the time-scale factor s as
+//!   everywhere else (the paper has s = 1, where this is its formula); its
+//!   counts are global counts (`Yhat* = N Y*`) or the neighbourhood counts of
+//!   the robot the estimator picks (`Ytilde* = Y* |N_a|`); `estimator = mean`
+//!   averages the two robots' counts and neighbourhood sizes. A zero
+//!   denominator (no partner counted) gives the cap radius, with the direction
+//!   of the numerator; its weight in the channel choice is effectively
+//!   infinite. The paper's rule is `interaction = proximity`; the other rules
+//!   apply per channel with that channel's radius.
+//! * `doi` under `calibration = paper`: the pair fires with probability
+//!   `1 - exp(-lambda_D dt)` when at least one channel has the pair inside its
+//!   radius, and picks among those channels.
+//! * A robot switches at most once per step, and a robot whose task changed
+//!   has switched, so the `switched` check also guarantees that both robots
+//!   still hold the tasks the pair was collected with (a debug assertion).
+//! * Local estimation: with `estimator = regulated` or `other` each robot's
+//!   estimate gives the weights of the channels it sets (per robot, once per
+//!   step, for the robots that sense a robot of the channel's other task),
+//!   and per channel their maximum bounds the radius of every pair of that
+//!   task pair; pairs beyond the bound are not evaluated. With `mean` every
+//!   pair within the cap radius is evaluated from both robots' estimates.
+//! * `saturated` counts task pairs and steps under both estimations: a task
+//!   pair counts once in a step when its target exceeds the cap. Global: its
+//!   one evaluation, for task pairs with both counts >= 1. Local: the task
+//!   pairs that some robot senses (a robot of one task with one of the other
+//!   within R), evaluated at the per-channel maxima over the robots'
+//!   estimates (each robot's own estimate under `mean`), or with an evaluated
+//!   pair above the cap. With R beyond the arena's diagonal every robot's
+//!   estimate is the global one, so both count the same.
+//! * `floor = mask` acts like `reject` (no propensities to mask here): a pair
+//!   whose losing task has count 1 is skipped, counted in `skipped_floor` and
+//!   in `Outcome::blocked_events`.
+//! * `Outcome::t_first_event` is the simulation time of the first step in
+//!   which a firing pair was applied or blocked by the floor.
+//! * The trial is `absorbing` (and the state held to the end) when no task
+//!   pair with an active channel has both counts >= 1.
+//! * Budgets: `max_events` counts applied plus floor-blocked pairs, checked
+//!   after each step; the wall-clock budget is checked every 256 steps.
+//! * The step must divide the output spacing (§8); [`Micro::check_grid`]
+//!   checks a grid, and `v dt` must be below half the arena's side (one
+//!   reflection per step).
+//!
+//! # Accuracy and its limits
+//! The stationary encounter rate of the `crossing` rule matches its target
+//! within about 0.5% for r from 0.25 to 8 in 18 x 18 (tests/micro.rs). The
+//! well-mixed SSA is the limit of fast mixing and small radii: with
+//! `rho pi r^2` of order 0.3 or reactions faster than a robot crosses the
+//! arena, spatial correlations (recruits next to their recruiter; robots
+//! near walls meeting fewer partners) lower the effective rate by several
+//! percent (the depletion of §7.3).
+//! * Neighbour search: a uniform cell grid, rebuilt every step by a stable
+//!   counting sort that also reorders the robots' arrays (robots are
+//!   anonymous: only counts are recorded). The sort is fused with the move:
+//!   a step's layout is by the positions at its start, so every search
+//!   widens its reach by `v dt`. Cells of side twice the mean spacing
+//!   `sqrt(A / N)`, bins by (task, cell), and every task pair is searched
+//!   from its less numerous task over a stencil sized for that pair's
+//!   (largest) radius, so the cost follows the number of pairs near each
+//!   other, not the largest radius times N. Local estimation uses the same
+//!   layout and the same pair search (so the pairs meet in the same order
+//!   and draw the same random numbers as under global estimation), after a
+//!   pass that counts each robot's neighbourhood over a stencil of reach
+//!   `R + v dt`.
+//! * `d_prev` with specular walls and no rotational noise comes from time
+//!   reversal (`reflect(x - v dt)` undoes a step exactly up to rounding), so
+//!   the start-of-step positions are stored only for `paper_rot90` or
+//!   `D_theta > 0`. Velocities are stored in single precision; positions and
+//!   all distances are double precision.
+
+pub mod calibration;
+mod cell;
+mod counters;
+mod grid;
+mod motion;
+mod observer;
+mod radii;
+mod resolve;
+mod rules;
+mod scratch;
+mod search;
+mod spec;
+
+use super::{Budget, Floor, Outcome, Recorder, StopReason};
+use crate::error::{Error, Result};
+use crate::model::ode::Trajectory;
+use crate::rng::TrialRng;
+use calibration::RateCurve;
+use std::sync::Arc;
+
+pub use counters::MicroCounters;
+pub use observer::{MicroFrame, MicroObserver, NoObserver, Switch};
+pub use scratch::MicroScratch;
+pub use spec::{Calibration, Estimation, Estimator, Interaction, MicroSpec, PaperSpeed, Walls};
+
+/// A channel: entry (i, j) of E.
+#[derive(Debug, Clone, Copy)]
+struct Chan {
+    i: usize,
+    j: usize,
+    kind: ChanKind,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum ChanKind {
+    /// Fixed entry: per-pair target `s |K| / N` (consistent), `s |K|`
+    /// (paper), and the sign-rule direction.
+    Fixed {
+        kappa: f64,
+        sk: f64,
+        winner: usize,
+        loser: usize,
+    },
+    /// Controlled entry with signed gain `g` (ODE units).
+    Ctrl { g: f64 },
+}
+
+/// A task pair {p, q} (p < q) with its one or two channels.
+#[derive(Debug, Clone, Copy)]
+struct Slot {
+    p: usize,
+    q: usize,
+    ch: [usize; 2],
+    nch: usize,
+    /// Whether its radii change every step (a controlled channel).
+    dynamic: bool,
+}
+
+const NO_SLOT: u32 = u32::MAX;
+
+/// The microscopic engine of one cell, prepared once and shared read-only by
+/// the cell's trials (MODEL.md §7).
+#[derive(Debug, Clone)]
+pub struct Micro {
+    m: usize,
+    n_total: usize,
+    initial: Vec<i64>,
+    s: f64,
+    floor: Floor,
+    lx: f64,
+    ly: f64,
+    area: f64,
+    v: f64,
+    dt: f64,
+    walls: Walls,
+    /// `sqrt(2 D_theta dt)`, 0 when ballistic.
+    noise_sd: f64,
+    interaction: Interaction,
+    /// `1 - exp(-lambda_D dt)`.
+    p_doi: f64,
+    calibration: Calibration,
+    /// `v_ij` of the paper calibration.
+    v_paper: f64,
+    estimation: Estimation,
+    r_sense: f64,
+    exclude_self: bool,
+    estimator: Estimator,
+    r_cap: f64,
+    /// Inversion of the rate curve (consistent calibration).
+    curve: RateCurve,
+    chans: Vec<Chan>,
+    slots: Vec<Slot>,
+    /// `slot_of[i * m + j]`: the slot of tasks {i, j}, or `NO_SLOT`.
+    slot_of: Vec<u32>,
+    /// `chan_of[i * m + j]`: the channel of entry (i, j), or `NO_SLOT`.
+    chan_of: Vec<u32>,
+    any_dynamic: bool,
+    reference: Option<Arc<Trajectory>>,
+    // The cell grid.
+    nx: usize,
+    ny: usize,
+    inv_cw_x: f64,
+    inv_cw_y: f64,
+    /// `v dt`: the layout of a step is that of its start, so searches widen
+    /// their stencils by the largest displacement of one step.
+    margin: f64,
+    notes: Vec<String>,
+}
+
+impl Micro {
+    /// Names of the engine's counters, in the order of `Outcome::counters`:
+    /// `steps`; `fired` (firing pairs collected); `skipped_switched`,
+    /// `skipped_floor` (firing pairs skipped, by reason);
+    /// `saturated` (task pairs and steps whose target exceeded the cap, under
+    /// both estimations: see the module docs); `saturated_steps` (steps
+    /// with at least one); `zero_estimate` (channel evaluations under the
+    /// zero-estimate rule of §7.4: per robot and channel it sets, among the
+    /// robots that sense a robot of the channel's other task, or per
+    /// evaluated pair with `estimator = mean`); `pairs_inside` (pair-steps
+    /// with `d_now` below the pair's largest radius); `candidates` (local:
+    /// pairs within the cap radius and the sensing radius).
+    pub fn counter_names(&self) -> &'static [&'static str] {
+        &MicroCounters::NAMES
+    }
+
+    /// Facts worth reporting once per cell: the arena's `kappa_max`, the cap,
+    /// calibrated radii of the fixed task pairs, infeasible targets.
+    pub fn notes(&self) -> Vec<String> {
+        self.notes.clone()
+    }
+
+    /// Number of tasks.
+    pub fn m(&self) -> usize {
+        self.m
+    }
+    /// Fleet size N.
+    pub fn n_total(&self) -> usize {
+        self.n_total
+    }
+    /// The time step.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+    /// The initial counts (their sum is N).
+    pub fn initial_counts(&self) -> &[i64] {
+        &self.initial
+    }
+    /// The arena `[Lx, Ly]`.
+    pub fn arena(&self) -> [f64; 2] {
+        [self.lx, self.ly]
+    }
+    /// The time-scale factor s (reference time `t = s tau`).
+    pub fn time_scale(&self) -> f64 {
+        self.s
+    }
+    /// The population estimation.
+    pub fn estimation(&self) -> Estimation {
+        self.estimation
+    }
+    /// The sensing radius R (0 under global estimation unless given).
+    pub fn sensing_radius(&self) -> f64 {
+        self.r_sense
+    }
+    /// The controlled channels `(i, j)` with their signed gains (ODE units),
+    /// in row-major order.
+    pub fn gains(&self) -> Vec<((usize, usize), f64)> {
+        self.chans
+            .iter()
+            .filter_map(|c| match c.kind {
+                ChanKind::Ctrl { g } => Some(((c.i, c.j), g)),
+                ChanKind::Fixed { .. } => None,
+            })
+            .collect()
+    }
+    /// The radius cap in use.
+    pub fn r_cap(&self) -> f64 {
+        self.r_cap
+    }
+    /// The largest per-pair rate the calibration realises (at `r_cap`).
+    pub fn kappa_cap(&self) -> f64 {
+        self.curve.kappa_cap()
+    }
+    /// The consistent-calibration radius for a per-pair target rate (capped).
+    pub fn radius_for_rate(&self, kappa: f64) -> f64 {
+        self.curve.radius(kappa)
+    }
+
+    /// Check that the time step divides every output time (§8: the state is
+    /// recorded after the step ending at each output time).
+    ///
+    /// # Errors
+    /// An output time that is not a multiple of dt (`micro.dt`).
+    pub fn check_grid(&self, grid: &[f64]) -> Result<()> {
+        for &t in grid {
+            let k = t / self.dt;
+            if (k - k.round()).abs() > 1e-6 * k.abs().max(1.0) {
+                return Err(Error::invalid(
+                    "micro.dt",
+                    format!(
+                        "dt = {} does not divide the output time {t} (simulation clock)",
+                        self.dt
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Simulate one trial to simulation time `tau_end` (MODEL.md §7).
+    pub fn simulate(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut MicroScratch,
+    ) -> Outcome {
+        self.simulate_observed(tau_end, budget, rng, rec, sc, &mut NoObserver)
+    }
+
+    /// [`Micro::simulate`] with an observer of the initial state and of the
+    /// state after every step. The trial (random numbers, outcome, recorded
+    /// counts) is the same with any observer.
+    pub fn simulate_observed<O: MicroObserver>(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut MicroScratch,
+        obs: &mut O,
+    ) -> Outcome {
+        let start_wall = budget.wall_s.map(|_| std::time::Instant::now());
+        self.prepare(sc);
+        if O::ACTIVE {
+            let n = self.n_total;
+            sc.ids.clear();
+            sc.ids.extend(0..n as u32);
+            sc.ids2.clear();
+            sc.ids2.resize(n, 0);
+        }
+        self.init_robots(rng, sc);
+        self.initial_bins(sc);
+        rec.reset();
+        let m = self.m;
+        sc.counts.clear();
+        sc.counts.extend_from_slice(&self.initial);
+        sc.at_one.clear();
+        sc.at_one.resize(m, 0.0);
+        sc.counters = MicroCounters::default();
+        rec.before(0.5 * self.dt, &sc.counts);
+        if O::ACTIVE {
+            obs.start(&MicroFrame::new(0, 0.0, self.n_total, sc));
+        }
+        let n_steps = if tau_end > 0.0 {
+            (tau_end / self.dt - 1e-9).ceil().max(0.0) as u64
+        } else {
+            0
+        };
+        let mut st = RunState {
+            events: 0,
+            blocked: 0,
+            t_extinct: None,
+            extinct_task: None,
+            t_first: None,
+            hint: 0,
+            counts_changed: true,
+        };
+        let mut stop = StopReason::TEnd;
+        let mut done = 0u64;
+        for step in 1..=n_steps {
+            if st.counts_changed && !self.any_pair_active(&sc.counts) {
+                stop = StopReason::Absorbing;
+                break;
+            }
+            let tau = step as f64 * self.dt;
+            for (a, &c) in sc.at_one.iter_mut().zip(&sc.counts) {
+                if c == 1 {
+                    *a += self.dt;
+                }
+            }
+            if let Err(r) = self.step::<O>(step, tau, rng, sc, &mut st) {
+                stop = r;
+                done = step;
+                break;
+            }
+            done = step;
+            rec.before(tau + 0.5 * self.dt, &sc.counts);
+            if O::ACTIVE {
+                obs.step(&MicroFrame::new(step, tau, self.n_total, sc));
+            }
+            if st.events + st.blocked >= budget.max_events {
+                stop = StopReason::MaxEvents;
+                break;
+            }
+            if step % 256 == 0 {
+                if let (Some(s0), Some(w)) = (start_wall, budget.wall_s) {
+                    if s0.elapsed().as_secs_f64() > w {
+                        stop = StopReason::WallBudget;
+                        break;
+                    }
+                }
+            }
+        }
+        let span_steps = match stop {
+            StopReason::TEnd | StopReason::Absorbing => {
+                rec.fill(&sc.counts);
+                n_steps
+            }
+            _ => done,
+        };
+        if stop == StopReason::Absorbing {
+            // The state is held: add the remaining dwell at count 1.
+            let rest = (n_steps - done) as f64 * self.dt;
+            for (a, &c) in sc.at_one.iter_mut().zip(&sc.counts) {
+                if c == 1 {
+                    *a += rest;
+                }
+            }
+        }
+        let span = (span_steps as f64 * self.dt).max(f64::MIN_POSITIVE);
+        Outcome {
+            events: st.events,
+            blocked_events: st.blocked,
+            thinned: 0,
+            stop,
+            t_extinct: st.t_extinct.map(|t| t * self.s),
+            extinct_task: st.extinct_task,
+            time_at_one: sc.at_one.iter().map(|&d| (d / span).min(1.0)).collect(),
+            final_state: sc.counts.clone(),
+            t_first_event: st.t_first,
+            counters: sc.counters.values().to_vec(),
+        }
+    }
+
+    /// Whether some task pair with a channel has both counts >= 1.
+    fn any_pair_active(&self, counts: &[i64]) -> bool {
+        self.slots
+            .iter()
+            .any(|sl| counts[sl.p] >= 1 && counts[sl.q] >= 1)
+    }
+
+    /// One time step (see the module docs). `Err` stops the trial.
+    fn step<O: MicroObserver>(
+        &self,
+        step: u64,
+        tau: f64,
+        rng: &mut TrialRng,
+        sc: &mut MicroScratch,
+        st: &mut RunState,
+    ) -> std::result::Result<(), StopReason> {
+        self.move_scatter::<O>(rng, sc);
+        if let Some(r) = &self.reference {
+            r.eval_hint(self.s * tau, &mut sc.ystar, &mut st.hint);
+            if sc.ystar.iter().any(|y| !y.is_finite()) {
+                return Err(StopReason::NonFinite);
+            }
+        }
+        sc.fire.clear();
+        let sat_before = sc.counters.saturated;
+        match self.estimation {
+            Estimation::Global => {
+                self.eval_global(sc, st.counts_changed)?;
+                self.search_global(rng, sc);
+            }
+            Estimation::Local => {
+                self.search_local(rng, sc)?;
+            }
+        }
+        if sc.counters.saturated > sat_before {
+            sc.counters.saturated_steps += 1;
+        }
+        sc.counters.steps += 1;
+        st.counts_changed = false;
+        self.resolve(step, tau, rng, sc, st);
+        Ok(())
+    }
+}
+
+/// Per-trial state of [`Micro::simulate`].
+struct RunState {
+    events: u64,
+    blocked: u64,
+    t_extinct: Option<f64>,
+    extinct_task: Option<usize>,
+    t_first: Option<f64>,
+    hint: usize,
+    counts_changed: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::trial_rng;
+
+    /// The local estimation pass (§7.4): the mean neighbourhood size is
+    /// `1 + (N - 1) F(R)` (self included), and a task-0 robot of MIC1's
+    /// counts [2, 25, 25] estimates its own task at about 0.127 at R = 5
+    /// (true fraction 0.038), the self-inclusion bias of §7.4.
+    #[test]
+    fn local_estimates_match_section_7_4() {
+        let spec = MicroSpec {
+            estimation: Estimation::Local,
+            sensing_radius: Some(5.0),
+            ..MicroSpec::default()
+        };
+        let k = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
+        let micro = Micro::new(
+            &spec,
+            3,
+            &k,
+            vec![2, 25, 25],
+            0.01,
+            Floor::Reject,
+            vec![0.0; 9],
+            vec![false; 9],
+            None,
+        )
+        .unwrap();
+        let grid = Arc::new(vec![0.0, 0.01]);
+        let mut rec = Recorder::new(grid, 3);
+        let mut sc = MicroScratch::default();
+        let budget = Budget {
+            max_events: u64::MAX,
+            wall_s: None,
+        };
+        let (mut size, mut own, mut n_size, mut n_own) = (0.0, 0.0, 0.0, 0.0);
+        let trials = 4000;
+        for t in 0..trials {
+            let mut rng = trial_rng(t);
+            // One step: the estimates are those of the step's positions
+            // (tasks unchanged unless a pair fired, rare at s = 0.01).
+            micro.simulate(0.01, budget, &mut rng, &mut rec, &mut sc);
+            for a in 0..52 {
+                size += sc.est_size[a] as f64;
+                n_size += 1.0;
+                if sc.task[a] == 0 && sc.stamp[a] == 0 {
+                    own += sc.est_cnt[a * 3] as f64 / sc.est_size[a] as f64;
+                    n_own += 1.0;
+                }
+            }
+        }
+        let mean_size = size / n_size;
+        let expect = 1.0 + calibration::expected_neighbours(52, 5.0, 18.0, 18.0);
+        assert!(
+            (mean_size - expect).abs() < 0.05,
+            "mean neighbourhood {mean_size:.3}, expected 1 + (N-1)F(R) = {expect:.3}"
+        );
+        let own = own / n_own;
+        println!(
+            "neighbourhood {mean_size:.3} (expected {expect:.3}); task-0 self-estimate {own:.4}"
+        );
+        assert!(
+            (own - 0.127).abs() < 0.004,
+            "task 0 estimates itself at {own:.4}, expected about 0.127"
+        );
+    }
+}

@@ -1,0 +1,204 @@
+//! Arena and motion (MODEL.md §7.1): initial placement, the fused move and
+//! counting sort of a step, the walls, rotational noise and `d_prev`.
+
+use super::observer::MicroObserver;
+use super::scratch::MicroScratch;
+use super::spec::Walls;
+use super::Micro;
+use crate::rng::{open01, unit01, TrialRng};
+use std::f64::consts::PI;
+
+impl Micro {
+    /// Uniform positions and headings; tasks a uniformly random permutation
+    /// of the initial counts (§7.1).
+    pub(super) fn init_robots(&self, rng: &mut TrialRng, sc: &mut MicroScratch) {
+        let n = self.n_total;
+        for a in 0..n {
+            let x = self.lx * unit01(rng);
+            let y = self.ly * unit01(rng);
+            sc.pos[a] = [x, y];
+            let th = 2.0 * PI * unit01(rng);
+            let (s, c) = th.sin_cos();
+            sc.vel[a] = [(self.v * c) as f32, (self.v * s) as f32];
+        }
+        let mut a = 0;
+        for (t, &c) in self.initial.iter().enumerate() {
+            for _ in 0..c {
+                sc.task[a] = t as u8;
+                a += 1;
+            }
+        }
+        for i in (1..n).rev() {
+            let j = ((unit01(rng) * (i + 1) as f64) as usize).min(i);
+            sc.task.swap(i, j);
+        }
+    }
+
+    /// One fused pass: lay the robots out by the bins of their positions at
+    /// the start of the step (a stable counting sort; `hist` holds the bin
+    /// counts), move them (walls, noise) and count the bins of their new
+    /// positions for the next step.
+    /// With an active observer the robots' identities move with them.
+    pub(super) fn move_scatter<O: MicroObserver>(&self, rng: &mut TrialRng, sc: &mut MicroScratch) {
+        let n = self.n_total;
+        let nb = self.n_bins();
+        let (lx, ly, dt) = (self.lx, self.ly, self.dt);
+        let store_prev = self.store_prev();
+        let MicroScratch {
+            pos,
+            vel,
+            task,
+            pos2,
+            vel2,
+            task2,
+            hist,
+            start,
+            prev,
+            ids,
+            ids2,
+            ..
+        } = sc;
+        let hist = &mut hist[..nb];
+        let start = &mut start[..nb + 1];
+        // start[b + 1] = first slot of bin b (the write cursor).
+        let mut acc = 0u32;
+        start[0] = 0;
+        for b in 0..nb {
+            start[b + 1] = acc;
+            acc += hist[b];
+            hist[b] = 0;
+        }
+        let (p1, v1, t1) = (&pos[..n], &vel[..n], &task[..n]);
+        let (p2, v2, t2) = (&mut pos2[..n], &mut vel2[..n], &mut task2[..n]);
+        let pr = &mut prev[..n];
+        let mut spare: Option<f64> = None;
+        for a in 0..n {
+            let [x0, y0] = p1[a];
+            let t = t1[a];
+            let b = self.bin_of([x0, y0], t) as usize;
+            let d = start[b + 1] as usize;
+            start[b + 1] += 1;
+            let [mut vx, mut vy] = v1[a].map(f64::from);
+            let mut x = x0 + vx * dt;
+            let mut y = y0 + vy * dt;
+            match self.walls {
+                Walls::Specular => {
+                    (x, vx) = reflect(x, vx, lx);
+                    (y, vy) = reflect(y, vy, ly);
+                }
+                Walls::PaperRot90 => {
+                    if x < 0.0 || x > lx || y < 0.0 || y > ly {
+                        (x, y, vx, vy) = rot90(x, y, vx, vy, lx, ly);
+                    }
+                }
+            }
+            if self.noise_sd > 0.0 {
+                let z = match spare.take() {
+                    Some(z) => z,
+                    None => {
+                        let (u1, u2) = (open01(rng), unit01(rng));
+                        let rad = (-2.0 * u1.ln()).sqrt();
+                        let (s, c) = (2.0 * PI * u2).sin_cos();
+                        spare = Some(rad * s);
+                        rad * c
+                    }
+                };
+                let (s, c) = (self.noise_sd * z).sin_cos();
+                let (nvx, nvy) = (c * vx - s * vy, s * vx + c * vy);
+                let norm = self.v / (nvx * nvx + nvy * nvy).sqrt();
+                vx = nvx * norm;
+                vy = nvy * norm;
+            }
+            debug_assert!((0.0..=lx).contains(&x) && (0.0..=ly).contains(&y));
+            if store_prev {
+                pr[d] = [x0, y0];
+            }
+            p2[d] = [x, y];
+            v2[d] = [vx as f32, vy as f32];
+            t2[d] = t;
+            if O::ACTIVE {
+                ids2[d] = ids[a];
+            }
+            hist[self.bin_of([x, y], t) as usize] += 1;
+        }
+        std::mem::swap(pos, pos2);
+        std::mem::swap(vel, vel2);
+        std::mem::swap(task, task2);
+        if O::ACTIVE {
+            std::mem::swap(ids, ids2);
+        }
+        // The switch stamps are per layout index and only compared within a
+        // step, after this pass: stale stamps hold earlier step numbers.
+    }
+
+    /// Whether `d_prev` needs stored positions: specular ballistic motion is
+    /// time-reversible, so the start of the step is `reflect(x - v dt)`.
+    pub(super) fn store_prev(&self) -> bool {
+        self.walls != Walls::Specular || self.noise_sd > 0.0
+    }
+
+    /// The position of robot `a` at the start of the step.
+    #[inline]
+    pub(super) fn prev_of(
+        &self,
+        a: usize,
+        pos: &[[f64; 2]],
+        vel: &[[f32; 2]],
+        prev: &[[f64; 2]],
+    ) -> [f64; 2] {
+        if self.store_prev() {
+            prev[a]
+        } else {
+            let [x, y] = pos[a];
+            let [vx, vy] = vel[a].map(f64::from);
+            [
+                reflect(x - vx * self.dt, vx, self.lx).0,
+                reflect(y - vy * self.dt, vy, self.ly).0,
+            ]
+        }
+    }
+}
+
+/// A specular wall on `[0, l]` (one coordinate, at most one reflection:
+/// `v dt < l / 2`): the position reflected back inside and the velocity
+/// component negated. Applied to `x - v dt` it also undoes a step.
+#[inline]
+pub(super) fn reflect(x: f64, v: f64, l: f64) -> (f64, f64) {
+    if x < 0.0 {
+        (-x, -v)
+    } else if x > l {
+        (2.0 * l - x, -v)
+    } else {
+        (x, v)
+    }
+}
+
+/// The `paper_rot90` wall (AMB-12): clamp the position onto the walls it
+/// crossed and turn the heading by +pi/2 or -pi/2, whichever points inward
+/// for every wall touched; reverse it if neither does.
+pub(super) fn rot90(x: f64, y: f64, vx: f64, vy: f64, lx: f64, ly: f64) -> (f64, f64, f64, f64) {
+    let nxw = if x < 0.0 {
+        1.0
+    } else if x > lx {
+        -1.0
+    } else {
+        0.0
+    };
+    let nyw = if y < 0.0 {
+        1.0
+    } else if y > ly {
+        -1.0
+    } else {
+        0.0
+    };
+    let inward =
+        |ux: f64, uy: f64| (nxw == 0.0 || ux * nxw > 0.0) && (nyw == 0.0 || uy * nyw > 0.0);
+    let (x, y) = (x.clamp(0.0, lx), y.clamp(0.0, ly));
+    if inward(-vy, vx) {
+        (x, y, -vy, vx)
+    } else if inward(vy, -vx) {
+        (x, y, vy, -vx)
+    } else {
+        (x, y, -vx, -vy)
+    }
+}

@@ -1,0 +1,95 @@
+//! Watching a trial step by step: the observer trait, the frames it sees
+//! and the switches of a step.
+
+use super::scratch::MicroScratch;
+
+/// Watches a trial of [`Micro::simulate_observed`](super::Micro::simulate_observed): the initial state, then
+/// the state after every step. The engine only tracks robot identities, and
+/// only calls the observer, when [`MicroObserver::ACTIVE`] is true, so an
+/// inactive observer ([`NoObserver`]) compiles to the plain engine.
+pub trait MicroObserver {
+    /// Whether the engine tracks identities and calls [`MicroObserver::start`]
+    /// and [`MicroObserver::step`].
+    const ACTIVE: bool = true;
+    /// The initial state (step 0, `tau = 0`, no switches).
+    fn start(&mut self, _frame: &MicroFrame<'_>) {}
+    /// The state after step `frame.step` (moves and switches applied).
+    fn step(&mut self, _frame: &MicroFrame<'_>) {}
+}
+
+/// The observer of [`Micro::simulate`](super::Micro::simulate): does nothing.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoObserver;
+
+impl MicroObserver for NoObserver {
+    const ACTIVE: bool = false;
+}
+
+/// One task switch of a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Switch {
+    /// The robot's identity (see [`MicroFrame::ids`]).
+    pub robot: u32,
+    /// Its task before the step.
+    pub from: u8,
+    /// Its task after the step.
+    pub to: u8,
+}
+
+/// The state of a trial seen by a [`MicroObserver`]. The robot arrays are in
+/// the engine's layout order, which changes every step; `ids` names the
+/// robots (their index at the start of the trial, `0..N`).
+#[derive(Debug, Clone, Copy)]
+pub struct MicroFrame<'a> {
+    /// Step number (0 for the initial state).
+    pub step: u64,
+    /// Simulation time at the end of the step (`step * dt`).
+    pub tau: f64,
+    /// Positions `[x, y]`.
+    pub positions: &'a [[f64; 2]],
+    /// Velocities `[vx, vy]` (single precision); the heading is their angle.
+    pub velocities: &'a [[f32; 2]],
+    /// Tasks.
+    pub tasks: &'a [u8],
+    /// Robot identities.
+    pub ids: &'a [u32],
+    /// Task counts.
+    pub counts: &'a [i64],
+    switched: &'a [u32],
+    stamp: &'a [u64],
+    stamp_task: &'a [u8],
+}
+
+impl<'a> MicroFrame<'a> {
+    /// The switches of this step, in the order the engine applied them.
+    pub fn switches(&self) -> impl Iterator<Item = Switch> + 'a {
+        let (step, stamp, stamp_task) = (self.step, self.stamp, self.stamp_task);
+        let (tasks, ids, switched) = (self.tasks, self.ids, self.switched);
+        // The list is only cleared in steps with firing pairs: entries of
+        // earlier steps carry older stamps.
+        switched
+            .iter()
+            .map(|&l| l as usize)
+            .filter(move |&l| step > 0 && stamp[l] == step)
+            .map(move |l| Switch {
+                robot: ids[l],
+                from: stamp_task[l],
+                to: tasks[l],
+            })
+    }
+
+    pub(super) fn new(step: u64, tau: f64, n: usize, sc: &'a MicroScratch) -> MicroFrame<'a> {
+        MicroFrame {
+            step,
+            tau,
+            positions: &sc.pos[..n],
+            velocities: &sc.vel[..n],
+            tasks: &sc.task[..n],
+            ids: &sc.ids[..n],
+            counts: &sc.counts,
+            switched: &sc.switched,
+            stamp: &sc.stamp,
+            stamp_task: &sc.stamp_task,
+        }
+    }
+}

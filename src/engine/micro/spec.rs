@@ -1,0 +1,133 @@
+//! The `[micro]` table of a spec and its option enums (MODEL.md §7).
+
+use crate::engine::Floor;
+use crate::error::{Error, Result};
+use serde::Deserialize;
+
+/// Wall rule (MODEL.md §7.1, AMB-12).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Walls {
+    /// Reflect the position and negate the normal velocity component.
+    #[default]
+    Specular,
+    /// Turn the heading by +-pi/2 towards the inside (reverse if neither
+    /// points inward); the paper's "angle of deflection pi/2".
+    PaperRot90,
+}
+
+/// Interaction rule (MODEL.md §7.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Interaction {
+    /// First contact: fire when `d_prev >= r_now > d_now`.
+    #[default]
+    Crossing,
+    /// The paper's: fire every step while `d_now < r_now` (cascades).
+    Proximity,
+    /// Doi: while `d_now < r`, fire with probability `1 - exp(-lambda_D dt)`.
+    Doi,
+}
+
+/// From target rates to radii (MODEL.md §7.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Calibration {
+    /// Wall-corrected inversion of the encounter rate, one radius per pair.
+    #[default]
+    Consistent,
+    /// The paper's formulas (AMB-14), one radius per channel; reproduction
+    /// only (dimensionally inconsistent).
+    Paper,
+}
+
+/// The speed `v_ij` of the paper's calibration (AMB-14).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PaperSpeed {
+    /// `v_ij = v`.
+    #[default]
+    V,
+    /// `v_ij = 4 v / pi`, the mean relative speed.
+    MeanRelative,
+}
+
+/// Population estimation (MODEL.md §7.4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Estimation {
+    /// Exact fractions `n / N`.
+    #[default]
+    Global,
+    /// Fractions counted within the sensing radius R.
+    Local,
+}
+
+/// Whose local estimate sets a channel (MODEL.md §7.4, AMB-15).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Estimator {
+    /// Channel (i, j): the robot in task i (whose population is regulated).
+    #[default]
+    Regulated,
+    /// Channel (i, j): the robot in task j.
+    Other,
+    /// The average of the two robots' estimates.
+    Mean,
+}
+
+/// The `[micro]` table of a spec file (MODEL.md §7). Every field is optional;
+/// the defaults are those of §7.
+#[derive(Debug, Clone, Deserialize, Default, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct MicroSpec {
+    /// Arena width (default 18).
+    pub lx: Option<f64>,
+    /// Arena height (default 18).
+    pub ly: Option<f64>,
+    /// Robot speed v (default 1).
+    pub speed: Option<f64>,
+    /// Time step (default 0.01); it must divide the output spacing.
+    pub dt: Option<f64>,
+    /// Wall rule.
+    pub walls: Walls,
+    /// Rotational diffusion `D_theta` (default 0: ballistic).
+    pub rotational_noise: Option<f64>,
+    /// Interaction rule.
+    pub interaction: Interaction,
+    /// `lambda_D` of the `doi` rule (default 1).
+    pub doi_rate: Option<f64>,
+    /// Calibration.
+    pub calibration: Calibration,
+    /// `v_ij` of the paper calibration.
+    pub paper_speed: PaperSpeed,
+    /// Population estimation.
+    pub estimation: Estimation,
+    /// Sensing radius R (required for `local`).
+    pub sensing_radius: Option<f64>,
+    /// Leave the robot itself out of its neighbourhood (default false).
+    pub exclude_self: Option<bool>,
+    /// Whose estimate sets a channel.
+    pub estimator: Estimator,
+    /// Radius cap (default `min(r_peak, min(Lx, Ly) / 2)`, and `<= R` under
+    /// local estimation).
+    pub radius_cap: Option<f64>,
+    /// Time-scale factor s of the micro cell (reference time `t = s tau`).
+    /// Read by the plan layer, which passes s to [`Micro::new`](super::Micro::new).
+    pub time_scale: Option<f64>,
+    /// Extinction floor of the micro cell (default `reject`). Read by the
+    /// plan layer, which passes it to [`Micro::new`](super::Micro::new).
+    pub floor: Option<Floor>,
+}
+
+/// A positive, finite optional value with a default.
+pub(super) fn positive(v: Option<f64>, default: f64, topic: &str) -> Result<f64> {
+    let x = v.unwrap_or(default);
+    if !(x.is_finite() && x > 0.0) {
+        return Err(Error::invalid(
+            topic,
+            format!("must be positive and finite, got {x}"),
+        ));
+    }
+    Ok(x)
+}
