@@ -1,0 +1,93 @@
+//! The general direct method (MODEL.md §4) and the paper's frozen-rate
+//! approximation of the controlled network (§6.3).
+
+use super::rates::pick;
+use super::{Control, Scratch, State, TaskSsa};
+use crate::engine::{Budget, Recorder, StopReason};
+use crate::rng::{exp_rate, unit01, TrialRng};
+
+impl TaskSsa {
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn run_direct(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut Scratch,
+        st: &mut State,
+        start: Option<std::time::Instant>,
+    ) -> StopReason {
+        let empty: [f64; 0] = [];
+        loop {
+            let a0 = self.eval(&st.n, &empty, None, sc);
+            if !(a0 > 0.0 && a0 < f64::INFINITY) {
+                if !(a0 <= 0.0) {
+                    return StopReason::NonFinite;
+                }
+                rec.fill(&st.n);
+                return StopReason::Absorbing;
+            }
+            let tn = st.t + exp_rate(rng, a0);
+            if tn > tau_end {
+                rec.fill(&st.n);
+                return StopReason::TEnd;
+            }
+            rec.before(tn, &st.n);
+            st.t = tn;
+            let q = pick(&sc.cum, unit01(rng) * a0);
+            self.apply(st, sc.win[q], sc.lose[q]);
+            if let Some(r) = st.check_budget(budget, start) {
+                return r;
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn run_frozen(
+        &self,
+        ctl: &Control,
+        h: f64,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut Scratch,
+        st: &mut State,
+        start: Option<std::time::Instant>,
+        hint: &mut usize,
+    ) -> StopReason {
+        let s = self.s;
+        let mut ystar = std::mem::take(&mut sc.ystar);
+        let reason = loop {
+            if st.t >= tau_end {
+                rec.fill(&st.n);
+                break StopReason::TEnd;
+            }
+            ctl.reference.eval_hint(s * st.t, &mut ystar, hint);
+            let a0 = self.eval(&st.n, &ystar, None, sc);
+            if !a0.is_finite() {
+                break StopReason::NonFinite;
+            }
+            if a0 <= 0.0 {
+                // Every rate is 0 while Y* moves on: step ahead and re-evaluate.
+                st.t = (st.t + h).min(tau_end);
+                continue;
+            }
+            let tn = st.t + exp_rate(rng, a0);
+            if tn > tau_end {
+                rec.fill(&st.n);
+                break StopReason::TEnd;
+            }
+            rec.before(tn, &st.n);
+            st.t = tn;
+            let q = pick(&sc.cum, unit01(rng) * a0);
+            self.apply(st, sc.win[q], sc.lose[q]);
+            if let Some(r) = st.check_budget(budget, start) {
+                break r;
+            }
+        };
+        sc.ystar = ystar;
+        reason
+    }
+}

@@ -1,0 +1,511 @@
+//! The SSA of task models: the paper's pairwise network (MODEL.md §4), the
+//! triadic imitation network whose mean field is exactly the replicator (§5),
+//! and the controlled pairwise network (§6.3) simulated exactly by Extrande
+//! thinning (Voliotis, Thomas, Grima and Bowsher 2016) or by the paper's
+//! frozen-rate approximation.
+//!
+//! Time: the engine runs on the simulation clock tau; the reference is
+//! evaluated at t = s * tau.
+
+use super::{Budget, Floor, Outcome, Recorder, StopReason};
+use crate::model::ode::Trajectory;
+use crate::rng::TrialRng;
+use std::sync::Arc;
+
+use extrande::ExtrandeTable;
+use pair::PairTable;
+
+mod direct;
+mod extrande;
+mod pair;
+mod rates;
+#[cfg(test)]
+mod tests;
+mod triadic;
+
+/// Which stochastic network realises the task model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NetworkKind {
+    /// The paper's pairwise reactions (mean field: replicator with K - K^T).
+    Pairwise,
+    /// Triadic imitation (mean field: the replicator with K).
+    Triadic {
+        /// Model and context robots drawn from all N robots, focal included.
+        with_replacement: bool,
+    },
+}
+
+/// How the time-varying controlled propensities are simulated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Method {
+    /// Exact thinning with look-ahead `h` (simulation time).
+    Extrande {
+        /// Look-ahead horizon in simulation time.
+        h: f64,
+    },
+    /// The paper's approximation: Y* frozen between events. `h` is the time
+    /// step used to move on when every propensity is 0.
+    Frozen {
+        /// Step used when the frozen total propensity is 0.
+        h: f64,
+    },
+}
+
+/// The feedback part of a controlled network.
+#[derive(Debug, Clone)]
+pub struct Control {
+    /// The reference trajectory Y*(t) on the reference clock.
+    pub reference: Arc<Trajectory>,
+    /// Lipschitz bound of Y* (reference clock).
+    pub lambda: f64,
+    /// The exact or approximate method.
+    pub method: Method,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Rate {
+    /// Mass action `c * n_winner * n_loser`.
+    Pair { c: f64, winner: usize, loser: usize },
+    /// Controlled entry (i, j) with signed gain `g` (already times s):
+    /// `|g| |N Y*_i - n_i| n_j / N [n_i >= 1]`, evaluated as
+    /// `gn |N Y*_i - n_i| n_j` with `gn = |g| / N`.
+    Ctrl { i: usize, j: usize, g: f64, gn: f64 },
+    /// Triadic l -> i, with the weights row of (i, l).
+    Triad { i: usize, l: usize, w: usize },
+    /// Controlled triadic l -> i (payoff K^c(t, n/N) of §6.1 in §5's channel).
+    TriadCtrl { i: usize, l: usize },
+}
+
+/// A task-model SSA, prepared once per cell and shared by its trials.
+#[derive(Debug, Clone)]
+pub struct TaskSsa {
+    m: usize,
+    n_total: i64,
+    initial: Vec<i64>,
+    chans: Vec<Rate>,
+    /// Triadic weights `s * (K_ij - K_lj)_+`, M values per (i, l) row.
+    weights: Vec<f64>,
+    triadic_norm: f64,
+    kind: NetworkKind,
+    floor: Floor,
+    s: f64,
+    control: Option<Control>,
+    /// Controlled triadic: signed gains (0 off C), the mask of C, fixed K0.
+    tri_g: Vec<f64>,
+    tri_c: Vec<bool>,
+    tri_k0: Vec<f64>,
+    /// The open-loop pairwise channels in plain arrays, for the fast path.
+    pair: Option<PairTable>,
+    /// Extrande's bounds of the reference, piece by piece (simulation clock).
+    xtab: Option<Arc<ExtrandeTable>>,
+}
+
+/// A channel spec for [`TaskSsa::new`].
+#[derive(Debug, Clone, Copy)]
+pub enum ChannelSpec {
+    /// Fixed pairwise channel with per-pair constant `c`.
+    Pair {
+        /// Per-pair constant (simulation time).
+        c: f64,
+        /// Task gaining a robot.
+        winner: usize,
+        /// Task losing a robot.
+        loser: usize,
+    },
+    /// Controlled entry (i, j) with signed gain (ODE units).
+    Ctrl {
+        /// Row.
+        i: usize,
+        /// Column.
+        j: usize,
+        /// Signed gain in ODE units.
+        g: f64,
+    },
+}
+
+/// Scratch buffers reused across trials of one worker.
+#[derive(Debug, Default, Clone)]
+pub struct Scratch {
+    cum: Vec<f64>,
+    win: Vec<usize>,
+    lose: Vec<usize>,
+    ystar: Vec<f64>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+}
+
+impl TaskSsa {
+    /// The pairwise or controlled network from explicit channels.
+    pub fn new(
+        m: usize,
+        initial: Vec<i64>,
+        channels: &[ChannelSpec],
+        s: f64,
+        floor: Floor,
+        control: Option<Control>,
+    ) -> TaskSsa {
+        let nf = initial.iter().sum::<i64>() as f64;
+        let chans: Vec<Rate> = channels
+            .iter()
+            .map(|c| match *c {
+                ChannelSpec::Pair { c, winner, loser } => Rate::Pair { c, winner, loser },
+                ChannelSpec::Ctrl { i, j, g } => Rate::Ctrl {
+                    i,
+                    j,
+                    g: s * g,
+                    gn: (s * g).abs() / nf,
+                },
+            })
+            .collect();
+        let mut pair = PairTable {
+            c: Vec::new(),
+            win: Vec::new(),
+            lose: Vec::new(),
+        };
+        for ch in &chans {
+            if let Rate::Pair { c, winner, loser } = *ch {
+                assert!(winner < m && loser < m, "channel task out of range");
+                pair.c.push(c);
+                pair.win.push(winner);
+                pair.lose.push(loser);
+            }
+        }
+        let xtab = ExtrandeTable::of(&control, s);
+        // The fast paths test a0 > 0 only: their total rate is at most
+        // sum(c) N^2 (every count is at most N), which must then be finite.
+        // Otherwise the general path runs, which ends a trial with an
+        // infinite a0 as non_finite.
+        let nmax = initial.iter().sum::<i64>() as f64;
+        let bounded = (pair.c.iter().sum::<f64>() * nmax * nmax).is_finite();
+        let all_pair = control.is_none()
+            && bounded
+            && pair.c.len() == chans.len()
+            && !chans.is_empty()
+            && pair.win.iter().zip(&pair.lose).all(|(w, l)| w != l);
+        TaskSsa {
+            m,
+            n_total: initial.iter().sum(),
+            initial,
+            chans,
+            weights: Vec::new(),
+            triadic_norm: 0.0,
+            kind: NetworkKind::Pairwise,
+            floor,
+            s,
+            control,
+            tri_g: Vec::new(),
+            tri_c: Vec::new(),
+            tri_k0: Vec::new(),
+            pair: all_pair.then_some(pair),
+            xtab,
+        }
+    }
+
+    /// Number of tasks.
+    pub fn m(&self) -> usize {
+        self.m
+    }
+    /// Fleet size N.
+    pub fn n_total(&self) -> i64 {
+        self.n_total
+    }
+    /// Initial counts.
+    pub fn initial(&self) -> &[i64] {
+        &self.initial
+    }
+    /// Number of channels.
+    pub fn n_channels(&self) -> usize {
+        self.chans.len()
+    }
+
+    /// Simulate one trial to simulation time `tau_end`.
+    pub fn simulate(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut Scratch,
+    ) -> Outcome {
+        self.simulate_with(tau_end, budget, rng, rec, sc, true)
+    }
+
+    /// [`TaskSsa::simulate`]; `fast = false` keeps open-loop pairwise networks
+    /// on the general path (the reference of the fast path's tests).
+    fn simulate_with(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut Scratch,
+        fast: bool,
+    ) -> Outcome {
+        let m = self.m;
+        let nc = self.chans.len();
+        sc.cum.resize(nc, 0.0);
+        sc.win.resize(nc, 0);
+        sc.lose.resize(nc, 0);
+        sc.ystar.resize(m, 0.0);
+        sc.lo.resize(m, 0.0);
+        sc.hi.resize(m, 0.0);
+        rec.reset();
+        let mut st = self.fresh_state();
+        let start = budget.wall_s.map(|_| std::time::Instant::now());
+        let mut hint = 0usize;
+        let stop = match &self.control {
+            None => match (&self.pair, fast) {
+                (Some(tab), true) => {
+                    self.run_pair(tab, tau_end, budget, rng, rec, sc, &mut st, start)
+                }
+                _ => self.run_direct(tau_end, budget, rng, rec, sc, &mut st, start),
+            },
+            Some(ctl) => match ctl.method {
+                Method::Extrande { .. } => self.run_extrande(
+                    ctl, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint,
+                ),
+                Method::Frozen { h } => self.run_frozen(
+                    ctl, h, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint,
+                ),
+            },
+        };
+        self.outcome(st, stop, tau_end)
+    }
+
+    /// Lanes of [`TaskSsa::simulate_batch`] on the fast pairwise path.
+    pub const LANES: usize = 4;
+
+    /// Smallest fleet whose trials [`TaskSsa::simulate_batch`] interleaves.
+    /// Below it a trial is short and spends much of its time near the floor
+    /// and on the output grid, where the lone trial's predicted path is
+    /// faster (measured with `cargo bench --bench ssa`: interleaving loses
+    /// about 10% at the paper's N = 50 and 102 and wins from N = 150 up).
+    pub const INTERLEAVE_MIN_FLEET: i64 = 128;
+
+    /// Whether [`TaskSsa::simulate_batch`] interleaves trials: an open-loop
+    /// pairwise network of 2 to 4 tasks, a fleet of at least
+    /// [`TaskSsa::INTERLEAVE_MIN_FLEET`], and no wall budget.
+    pub fn interleaves(&self, budget: Budget) -> bool {
+        self.pair.is_some()
+            && self.control.is_none()
+            && budget.wall_s.is_none()
+            && self.n_total >= Self::INTERLEAVE_MIN_FLEET
+            && (2..=4).contains(&self.m)
+            && (1..=self.m * (self.m - 1)).contains(&self.chans.len())
+    }
+
+    /// Simulate a batch of trials on one thread: each job is a caller's id
+    /// and the trial's generator; `done` receives the id, the outcome, the
+    /// generator afterwards and the trajectory, exactly as
+    /// [`TaskSsa::simulate`] would have left them (the same draws, bit for
+    /// bit). Open-loop pairwise networks of up to 4 tasks interleave
+    /// [`TaskSsa::LANES`] trials (`run_pair_lanes`), in the
+    /// recorders `recs` (at least that many); every other network runs its
+    /// jobs one after the other in `recs[0]`. A wall budget also runs them
+    /// one by one, so that each trial's wall clock is its own.
+    pub fn simulate_batch(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        jobs: &mut dyn Iterator<Item = (usize, TrialRng)>,
+        recs: &mut [Recorder],
+        sc: &mut Scratch,
+        done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
+    ) {
+        let lanes = self.interleaves(budget);
+        // Fused: a lane may ask again after the jobs ran out.
+        let jobs = &mut jobs.fuse();
+        self.simulate_batch_with(tau_end, budget, jobs, recs, sc, done, lanes)
+    }
+
+    /// [`TaskSsa::simulate_batch`]; `lanes` says whether to interleave (the
+    /// tests interleave small fleets too, where the floor is often reached).
+    #[allow(clippy::too_many_arguments)]
+    fn simulate_batch_with(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        jobs: &mut dyn Iterator<Item = (usize, TrialRng)>,
+        recs: &mut [Recorder],
+        sc: &mut Scratch,
+        done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
+        lanes: bool,
+    ) {
+        let open_loop = self.control.is_none() && budget.wall_s.is_none();
+        if let (Some(tab), true) = (&self.pair, lanes && open_loop && recs.len() >= Self::LANES) {
+            let mask = self.floor == Floor::Mask;
+            macro_rules! fixed {
+                ($($m:literal: [$($c:literal),*]),*) => {
+                    match (self.m, tab.c.len(), mask) {
+                        $($(
+                            ($m, $c, false) => {
+                                return self.run_pair_lanes::<$m, $c, false, { Self::LANES }>(tab, tau_end, budget, jobs, recs, done)
+                            }
+                            ($m, $c, true) => {
+                                return self.run_pair_lanes::<$m, $c, true, { Self::LANES }>(tab, tau_end, budget, jobs, recs, done)
+                            }
+                        )*)*
+                        _ => {}
+                    }
+                };
+            }
+            fixed!(2: [1, 2], 3: [1, 2, 3, 4, 5, 6], 4: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]);
+        }
+        let rec = &mut recs[0];
+        for (id, mut rng) in jobs {
+            let o = self.simulate(tau_end, budget, &mut rng, rec, sc);
+            done(id, o, rng, rec);
+        }
+    }
+
+    /// The state of a trial at time 0.
+    fn fresh_state(&self) -> State {
+        let m = self.m;
+        State {
+            n: self.initial.clone(),
+            t: 0.0,
+            events: 0,
+            blocked: 0,
+            thinned: 0,
+            selections: 0,
+            t_extinct: None,
+            extinct_task: None,
+            at_one: vec![0.0; m],
+            enter: vec![0.0; m],
+            t_first: None,
+        }
+    }
+
+    /// A finished trial's outcome.
+    fn outcome(&self, mut st: State, stop: StopReason, tau_end: f64) -> Outcome {
+        // Dwell at count 1 up to the end of the simulated interval.
+        let t_stop = if stop.failed() { st.t } else { tau_end };
+        st.close_dwell(t_stop);
+        let span = t_stop.max(f64::MIN_POSITIVE);
+        Outcome {
+            events: st.events,
+            blocked_events: st.blocked,
+            thinned: st.thinned,
+            stop,
+            t_extinct: st.t_extinct.map(|t| t * self.s),
+            extinct_task: st.extinct_task,
+            time_at_one: st.at_one.iter().map(|&d| d / span).collect(),
+            final_state: st.n,
+            t_first_event: st.t_first,
+            counters: Vec::new(),
+        }
+    }
+
+    /// Apply "a `lose` robot becomes `win`" under the extinction floor.
+    #[inline]
+    fn apply(&self, st: &mut State, win: usize, lose: usize) {
+        st.selections += 1;
+        st.t_first.get_or_insert(st.t);
+        if st.n[lose] <= 1 && self.floor != Floor::Off {
+            st.blocked += 1;
+            return;
+        }
+        if st.n[lose] <= 0 {
+            // Cannot happen: a channel with an empty loser has propensity 0.
+            st.blocked += 1;
+            return;
+        }
+        st.moved(win, lose);
+    }
+}
+
+struct State {
+    n: Vec<i64>,
+    t: f64,
+    events: u64,
+    blocked: u64,
+    thinned: u64,
+    selections: u64,
+    t_extinct: Option<f64>,
+    extinct_task: Option<usize>,
+    /// Time spent at count 1 by each task, over its finished stays.
+    at_one: Vec<f64>,
+    /// When each task at count 1 reached it (meaningless for the others).
+    enter: Vec<f64>,
+    t_first: Option<f64>,
+}
+
+/// The dwell bookkeeping of one fired event at time `t`, from the counts
+/// before it (`ow` of the winner, `ol` of the loser): a stay at count 1 starts
+/// when a count reaches 1 and is added to `at_one` when it leaves 1, so that
+/// only the two tasks of an event are looked at (every engine of this module
+/// uses this one function, so their `time_at_one` agree bit for bit).
+#[inline(always)]
+fn dwell_moved(
+    at_one: &mut [f64],
+    enter: &mut [f64],
+    t: f64,
+    win: usize,
+    lose: usize,
+    ow: f64,
+    ol: f64,
+) {
+    if ol == 2.0 {
+        enter[lose] = t;
+    } else if ol == 1.0 {
+        at_one[lose] += t - enter[lose];
+    }
+    if ow == 1.0 {
+        at_one[win] += t - enter[win];
+    } else if ow == 0.0 {
+        enter[win] = t;
+    }
+}
+
+impl State {
+    /// Fire "a `lose` robot becomes `win`" at `self.t` (the floor already
+    /// passed): counts, dwell at count 1, first extinction.
+    #[inline]
+    fn moved(&mut self, win: usize, lose: usize) {
+        let (ow, ol) = (self.n[win], self.n[lose]);
+        dwell_moved(
+            &mut self.at_one,
+            &mut self.enter,
+            self.t,
+            win,
+            lose,
+            ow as f64,
+            ol as f64,
+        );
+        self.n[lose] = ol - 1;
+        self.n[win] += 1;
+        self.events += 1;
+        if ol == 1 && self.t_extinct.is_none() {
+            self.t_extinct = Some(self.t);
+            self.extinct_task = Some(lose);
+        }
+    }
+
+    /// Close the stays at count 1 still open at `t_stop`.
+    fn close_dwell(&mut self, t_stop: f64) {
+        for ((a, &e), &c) in self.at_one.iter_mut().zip(&self.enter).zip(&self.n) {
+            if c == 1 {
+                *a += t_stop - e;
+            }
+        }
+    }
+
+    #[inline]
+    fn check_budget(
+        &self,
+        budget: Budget,
+        start: Option<std::time::Instant>,
+    ) -> Option<StopReason> {
+        if self.selections >= budget.max_events {
+            return Some(StopReason::MaxEvents);
+        }
+        if self.selections.is_multiple_of(4096) {
+            if let (Some(s), Some(w)) = (start, budget.wall_s) {
+                if s.elapsed().as_secs_f64() > w {
+                    return Some(StopReason::WallBudget);
+                }
+            }
+        }
+        None
+    }
+}

@@ -1,0 +1,297 @@
+use super::*;
+use crate::rng::{trial_rng, trial_seed};
+
+/// Pairwise channels from a payoff matrix (rows of `k`), in the engine's
+/// order, with per-pair constants `|K_ij| / n`.
+fn pairwise(k: &[f64], m: usize, n: f64) -> Vec<ChannelSpec> {
+    let mut out = Vec::new();
+    for i in 0..m {
+        for j in 0..m {
+            let v = k[i * m + j];
+            if i != j && v != 0.0 {
+                let (winner, loser) = if v > 0.0 { (i, j) } else { (j, i) };
+                out.push(ChannelSpec::Pair {
+                    c: v.abs() / n,
+                    winner,
+                    loser,
+                });
+            }
+        }
+    }
+    out
+}
+
+const EX1: [f64; 9] = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
+const EX2: [f64; 16] = [
+    0.0, 1.0, -0.05, 0.0, 0.0, 0.0, 1.0, -0.05, -0.05, 0.0, 0.0, 1.0, 1.0, -0.05, 0.0, 0.0,
+];
+
+/// Networks of 2 to 5 tasks (5: the general fallback) with 1 to 12 channels.
+fn networks() -> Vec<(String, usize, Vec<i64>, Vec<ChannelSpec>)> {
+    let mut out = vec![
+        ("ex1".into(), 3, vec![2, 50, 50], pairwise(&EX1, 3, 102.0)),
+        (
+            "ex2".into(),
+            4,
+            vec![5, 10, 15, 20],
+            pairwise(&EX2, 4, 50.0),
+        ),
+        (
+            "two tasks".into(),
+            2,
+            vec![3, 7],
+            pairwise(&[0.0, 1.0, -0.5, 0.0], 2, 10.0),
+        ),
+        (
+            "one channel".into(),
+            3,
+            vec![4, 4, 4],
+            vec![ChannelSpec::Pair {
+                c: 0.1,
+                winner: 2,
+                loser: 0,
+            }],
+        ),
+    ];
+    // A dense 4-task matrix (12 channels) and a 5-task one.
+    let k4: Vec<f64> = (0..16)
+        .map(|q| {
+            if q % 5 == 0 {
+                0.0
+            } else {
+                ((q * 7 % 11) as f64 - 5.0) / 3.0
+            }
+        })
+        .collect();
+    out.push((
+        "dense4".into(),
+        4,
+        vec![3, 8, 2, 12],
+        pairwise(&k4, 4, 25.0),
+    ));
+    let k5: Vec<f64> = (0..25)
+        .map(|q| {
+            if q % 6 == 0 {
+                0.0
+            } else {
+                ((q * 5 % 9) as f64 - 4.0) / 2.0
+            }
+        })
+        .collect();
+    out.push((
+        "dense5".into(),
+        5,
+        vec![2, 5, 9, 4, 10],
+        pairwise(&k5, 5, 30.0),
+    ));
+    out
+}
+
+fn grid(tau_end: f64, k: usize) -> Arc<Vec<f64>> {
+    Arc::new((0..=k).map(|i| i as f64 * tau_end / k as f64).collect())
+}
+
+#[test]
+fn an_unbounded_total_rate_runs_the_checked_path_and_ends_non_finite() {
+    // c N^2 overflows: the fast path (which only tests a0 > 0) is not
+    // used, and the general path ends the trial as non_finite.
+    let chans = [ChannelSpec::Pair {
+        c: 1e306,
+        winner: 0,
+        loser: 1,
+    }];
+    let ssa = TaskSsa::new(2, vec![50, 50], &chans, 1.0, Floor::Off, None);
+    assert!(ssa.pair.is_none());
+    let mut rec = Recorder::new(grid(1.0, 4), 2);
+    let budget = Budget {
+        max_events: 1000,
+        wall_s: None,
+    };
+    let o = ssa.simulate(
+        1.0,
+        budget,
+        &mut trial_rng(1),
+        &mut rec,
+        &mut Scratch::default(),
+    );
+    assert_eq!(o.stop, StopReason::NonFinite);
+    assert_eq!(o.events, 0);
+    // A finite bound keeps the fast path.
+    let chans = [ChannelSpec::Pair {
+        c: 0.01,
+        winner: 0,
+        loser: 1,
+    }];
+    assert!(TaskSsa::new(2, vec![50, 50], &chans, 1.0, Floor::Off, None)
+        .pair
+        .is_some());
+}
+
+#[test]
+fn fast_pairwise_path_draws_the_general_paths_trajectories() {
+    let tau_end = 60.0;
+    let g = grid(tau_end, 300);
+    for (name, m, init, chans) in networks() {
+        for floor in [Floor::Reject, Floor::Mask, Floor::Off] {
+            let ssa = TaskSsa::new(m, init.clone(), &chans, 1.0, floor, None);
+            assert!(ssa.pair.is_some(), "{name}: open-loop pairwise");
+            for max_events in [u64::MAX, 37] {
+                let budget = Budget {
+                    max_events,
+                    wall_s: None,
+                };
+                let (mut sa, mut sb) = (Scratch::default(), Scratch::default());
+                let mut ra = Recorder::new(g.clone(), m);
+                let mut rb = Recorder::new(g.clone(), m);
+                let mut stops = std::collections::HashSet::new();
+                for r in 0..40 {
+                    let seed = trial_seed(5, &name, r);
+                    let a = ssa.simulate_with(
+                        tau_end,
+                        budget,
+                        &mut trial_rng(seed),
+                        &mut ra,
+                        &mut sa,
+                        true,
+                    );
+                    let b = ssa.simulate_with(
+                        tau_end,
+                        budget,
+                        &mut trial_rng(seed),
+                        &mut rb,
+                        &mut sb,
+                        false,
+                    );
+                    assert_eq!(a, b, "{name} {floor:?} seed {r}");
+                    assert_eq!(ra.recorded(), rb.recorded());
+                    assert_eq!(ra.counts, rb.counts, "{name} {floor:?} seed {r}");
+                    stops.insert(a.stop);
+                }
+                if max_events == 37 && floor == Floor::Reject {
+                    assert!(stops.contains(&StopReason::MaxEvents), "{name} {floor:?}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn interleaved_batches_draw_each_trials_own_trajectory() {
+    let tau_end = 60.0;
+    let g = grid(tau_end, 300);
+    let mut out_of_order = 0;
+    for (name, m, init, chans) in networks() {
+        for floor in [Floor::Reject, Floor::Mask, Floor::Off] {
+            let ssa = TaskSsa::new(m, init.clone(), &chans, 1.0, floor, None);
+            for max_events in [u64::MAX, 37] {
+                let budget = Budget {
+                    max_events,
+                    wall_s: None,
+                };
+                assert!(!ssa.interleaves(budget), "{name}: below the threshold");
+                // 23 jobs: the lanes refill, and finish unevenly.
+                let seeds: Vec<u64> = (0..23).map(|r| trial_seed(9, &name, r)).collect();
+                let mut alone = Vec::new();
+                let (mut sc, mut rec) = (Scratch::default(), Recorder::new(g.clone(), m));
+                for &seed in &seeds {
+                    let mut rng = trial_rng(seed);
+                    let o = ssa.simulate_with(tau_end, budget, &mut rng, &mut rec, &mut sc, false);
+                    let rows = rec.recorded();
+                    alone.push((o, rng, rec.counts[..rows * m].to_vec(), rows));
+                }
+                let mut recs: Vec<Recorder> = (0..TaskSsa::LANES)
+                    .map(|_| Recorder::new(g.clone(), m))
+                    .collect();
+                let mut jobs = seeds.iter().enumerate().map(|(i, &s)| (i, trial_rng(s)));
+                let mut seen = vec![false; seeds.len()];
+                let mut order = Vec::new();
+                let report = &mut |i: usize, o: Outcome, rng: TrialRng, rec: &Recorder| {
+                    let (ao, arng, acounts, arec) = &alone[i];
+                    assert_eq!(&o, ao, "{name} {floor:?} job {i}");
+                    assert!(
+                        &rng == arng,
+                        "{name} {floor:?} job {i}: generator afterwards"
+                    );
+                    assert_eq!(rec.recorded(), *arec, "{name} {floor:?} job {i}");
+                    assert_eq!(
+                        &rec.counts[..arec * m],
+                        &acounts[..],
+                        "{name} {floor:?} job {i}"
+                    );
+                    assert!(!seen[i], "job {i} reported twice");
+                    seen[i] = true;
+                    order.push(i);
+                };
+                // Lanes forced: these fleets are below the threshold.
+                let jobs = &mut jobs.by_ref().fuse();
+                ssa.simulate_batch_with(tau_end, budget, jobs, &mut recs, &mut sc, report, true);
+                assert!(seen.iter().all(|&b| b), "{name}: every job reported");
+                if m <= 4 && order.windows(2).any(|w| w[0] > w[1]) {
+                    out_of_order += 1;
+                }
+            }
+        }
+    }
+    // A fleet above the threshold, through the public entry point.
+    let big = TaskSsa::new(
+        3,
+        vec![6, 150, 150],
+        &pairwise(&EX1, 3, 306.0),
+        1.0,
+        Floor::Reject,
+        None,
+    );
+    let budget = Budget {
+        max_events: u64::MAX,
+        wall_s: None,
+    };
+    assert!(big.interleaves(budget));
+    let seeds: Vec<u64> = (0..9).map(|r| trial_seed(9, "big", r)).collect();
+    let (mut sc, mut rec) = (Scratch::default(), Recorder::new(g.clone(), 3));
+    let alone: Vec<(Outcome, Vec<i64>)> = seeds
+        .iter()
+        .map(|&seed| {
+            let o = big.simulate(tau_end, budget, &mut trial_rng(seed), &mut rec, &mut sc);
+            (o, rec.counts[..rec.recorded() * 3].to_vec())
+        })
+        .collect();
+    let mut recs: Vec<Recorder> = (0..TaskSsa::LANES)
+        .map(|_| Recorder::new(g.clone(), 3))
+        .collect();
+    let mut jobs = seeds.iter().enumerate().map(|(i, &s)| (i, trial_rng(s)));
+    let mut n_done = 0;
+    big.simulate_batch(
+        tau_end,
+        budget,
+        &mut jobs,
+        &mut recs,
+        &mut sc,
+        &mut |i, o, _, rec| {
+            assert_eq!(o, alone[i].0, "N = 306, job {i}");
+            assert_eq!(
+                rec.counts[..rec.recorded() * 3],
+                alone[i].1[..],
+                "N = 306, job {i}"
+            );
+            n_done += 1;
+        },
+    );
+    assert_eq!(n_done, seeds.len());
+    // A fleet at the threshold interleaves, unless a wall budget is set.
+    let (_, _, _, chans) = &networks()[0];
+    let big = TaskSsa::new(3, vec![2, 63, 63], chans, 1.0, Floor::Reject, None);
+    let budget = Budget {
+        max_events: u64::MAX,
+        wall_s: None,
+    };
+    assert!(big.interleaves(budget));
+    assert!(!big.interleaves(Budget {
+        wall_s: Some(10.0),
+        ..budget
+    }));
+    // Interleaved lanes do finish out of order (the batch is not serial).
+    assert!(
+        out_of_order >= 10,
+        "{out_of_order} batches finished out of order"
+    );
+}

@@ -1,0 +1,171 @@
+//! The triadic imitation network (MODEL.md §5) and its controlled form
+//! (§6.1 payoffs in §5's channels): construction and the controlled rate.
+
+use super::extrande::ExtrandeTable;
+use super::{Control, NetworkKind, Rate, TaskSsa};
+use crate::engine::Floor;
+use crate::model::Model;
+
+impl TaskSsa {
+    /// The triadic imitation network of `model` (MODEL.md §5).
+    pub fn triadic(
+        model: &Model,
+        initial: Vec<i64>,
+        s: f64,
+        floor: Floor,
+        with_replacement: bool,
+    ) -> TaskSsa {
+        let m = model.m;
+        let n_total: i64 = initial.iter().sum();
+        let mut weights = Vec::new();
+        let mut chans = Vec::new();
+        for i in 0..m {
+            for l in 0..m {
+                if i == l {
+                    continue;
+                }
+                let row: Vec<f64> = (0..m)
+                    .map(|j| s * (model.kij(i, j) - model.kij(l, j)).max(0.0))
+                    .collect();
+                if row.iter().any(|&w| w > 0.0) {
+                    chans.push(Rate::Triad {
+                        i,
+                        l,
+                        w: weights.len(),
+                    });
+                    weights.extend(row);
+                }
+            }
+        }
+        let nf = n_total as f64;
+        let triadic_norm = if with_replacement {
+            1.0 / (nf * nf)
+        } else {
+            1.0 / ((nf - 1.0) * (nf - 2.0)).max(1.0)
+        };
+        TaskSsa {
+            m,
+            n_total,
+            initial,
+            chans,
+            weights,
+            triadic_norm,
+            kind: NetworkKind::Triadic { with_replacement },
+            floor,
+            s,
+            control: None,
+            tri_g: Vec::new(),
+            tri_c: Vec::new(),
+            tri_k0: Vec::new(),
+            pair: None,
+            xtab: None,
+        }
+    }
+
+    /// The controlled triadic network: §5's channels with the payoff K^c(t, n/N)
+    /// of §6.1. `g` holds the signed gains (ODE units) of the controlled
+    /// entries, `controlled` their mask; the other entries of `model` stay
+    /// fixed. In counts, `n_i n_l (K^c_ij - K^c_lj) = n_l A_ij - n_i A_lj` with
+    /// `A_ij = g_ij (N Y*_i - n_i)` on controlled entries and `n_i K_ij`
+    /// elsewhere, so the 1/Y_i of the controller cancels; `[n_i >= 1]` is
+    /// required as in §6.3 (an empty task has no robot to imitate).
+    #[allow(clippy::too_many_arguments)]
+    pub fn triadic_controlled(
+        model: &Model,
+        initial: Vec<i64>,
+        s: f64,
+        floor: Floor,
+        with_replacement: bool,
+        g: Vec<f64>,
+        controlled: Vec<bool>,
+        control: Control,
+    ) -> TaskSsa {
+        let m = model.m;
+        let mut t = TaskSsa::triadic(model, initial, s, floor, with_replacement);
+        t.chans = (0..m)
+            .flat_map(|i| {
+                (0..m)
+                    .filter(move |&l| l != i)
+                    .map(move |l| Rate::TriadCtrl { i, l })
+            })
+            .collect();
+        t.weights.clear();
+        t.tri_k0 = (0..m * m)
+            .map(|q| if controlled[q] { 0.0 } else { model.k[q] })
+            .collect();
+        t.tri_g = g;
+        t.tri_c = controlled;
+        t.control = Some(control);
+        t.xtab = ExtrandeTable::of(&t.control, s);
+        t
+    }
+
+    /// `sum_j (n_l A_ij - n_i A_lj)_+ w_j` for the controlled triadic channel,
+    /// at `ystar` or (with `bounds`) its maximum over the box `[lo, hi]`.
+    #[inline]
+    pub(super) fn triad_ctrl(
+        &self,
+        i: usize,
+        l: usize,
+        n: &[i64],
+        ystar: &[f64],
+        bounds: Option<(&[f64], &[f64])>,
+    ) -> f64 {
+        if n[i] < 1 || n[l] < 1 {
+            return 0.0;
+        }
+        let m = self.m;
+        let nf = self.n_total as f64;
+        let (ni, nl) = (n[i] as f64, n[l] as f64);
+        let distinct = matches!(
+            self.kind,
+            NetworkKind::Triadic {
+                with_replacement: false
+            }
+        );
+        let pick_y = |q: usize, coef: f64| -> f64 {
+            match bounds {
+                None => ystar[q],
+                Some((lo, hi)) => {
+                    if coef > 0.0 {
+                        hi[q]
+                    } else {
+                        lo[q]
+                    }
+                }
+            }
+        };
+        let mut acc = 0.0;
+        for (j, &nj) in n.iter().enumerate().take(m) {
+            let w = if distinct {
+                nj - (j == i) as i64 - (j == l) as i64
+            } else {
+                nj
+            };
+            if w <= 0 {
+                continue;
+            }
+            // x = n_l A_ij - n_i A_lj = c0 + ci Y*_i + cl Y*_l
+            let (mut c0, mut ci, mut cl) = (0.0, 0.0, 0.0);
+            let qi = i * m + j;
+            if self.tri_c[qi] {
+                ci += nl * self.tri_g[qi] * nf;
+                c0 -= nl * self.tri_g[qi] * ni;
+            } else {
+                c0 += nl * ni * self.tri_k0[qi];
+            }
+            let ql = l * m + j;
+            if self.tri_c[ql] {
+                cl -= ni * self.tri_g[ql] * nf;
+                c0 += ni * self.tri_g[ql] * nl;
+            } else {
+                c0 -= ni * nl * self.tri_k0[ql];
+            }
+            let x = c0 + ci * pick_y(i, ci) + cl * pick_y(l, cl);
+            if x > 0.0 {
+                acc += x * w as f64;
+            }
+        }
+        self.s * acc * self.triadic_norm
+    }
+}
