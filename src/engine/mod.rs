@@ -85,6 +85,62 @@ pub struct Budget {
     pub wall_s: Option<f64>,
 }
 
+impl Budget {
+    /// The budgets of one trial that starts now (its wall clock, if it has
+    /// one, starts here).
+    #[inline]
+    pub fn start(self) -> Watch {
+        Watch {
+            max_events: self.max_events,
+            wall: self.wall_s.map(|w| (std::time::Instant::now(), w)),
+        }
+    }
+}
+
+/// The budgets of a running trial: the one check of every engine. The event
+/// budget is checked at every call; the wall clock is read only every so many
+/// ticks, because reading it costs more than an event.
+#[derive(Debug, Clone, Copy)]
+pub struct Watch {
+    max_events: u64,
+    wall: Option<(std::time::Instant, f64)>,
+}
+
+impl Watch {
+    /// How often the SSA engines read the wall clock, in selected events.
+    pub const SSA_WALL_EVERY: u64 = 4096;
+
+    /// `MaxEvents` once `selected` events (fired or blocked) reach the budget.
+    #[inline(always)]
+    pub fn events(&self, selected: u64) -> Option<StopReason> {
+        (selected >= self.max_events).then_some(StopReason::MaxEvents)
+    }
+
+    /// `WallBudget` once the trial's wall clock has passed its budget; the
+    /// clock is read only when `tick` is a multiple of `every`.
+    #[inline(always)]
+    pub fn wall(&self, tick: u64, every: u64) -> Option<StopReason> {
+        if tick.is_multiple_of(every) {
+            if let Some((start, w)) = self.wall {
+                if start.elapsed().as_secs_f64() > w {
+                    return Some(StopReason::WallBudget);
+                }
+            }
+        }
+        None
+    }
+
+    /// Both budgets after `selected` events of an SSA engine (the wall clock
+    /// every [`Watch::SSA_WALL_EVERY`] events).
+    #[inline(always)]
+    pub fn check(&self, selected: u64) -> Option<StopReason> {
+        match self.events(selected) {
+            Some(r) => Some(r),
+            None => self.wall(selected, Self::SSA_WALL_EVERY),
+        }
+    }
+}
+
 /// Records the state on a fixed output grid of simulation times, right-continuous:
 /// the value at `tau_k` is the state after every event with time <= `tau_k`.
 #[derive(Debug, Clone)]

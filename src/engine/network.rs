@@ -249,7 +249,7 @@ impl Network {
         props.resize(self.reactions.len(), 0.0);
         let mut t = 0.0;
         let (mut events, mut blocked, mut selections) = (0u64, 0u64, 0u64);
-        let start = budget.wall_s.map(|_| std::time::Instant::now());
+        let watch = budget.start();
         let mut t_first = None;
         let stop = loop {
             let mut a0 = 0.0;
@@ -288,15 +288,8 @@ impl Network {
                 events += 1;
             }
             selections += 1;
-            if selections >= budget.max_events {
-                break StopReason::MaxEvents;
-            }
-            if selections.is_multiple_of(4096) {
-                if let (Some(s), Some(w)) = (start, budget.wall_s) {
-                    if s.elapsed().as_secs_f64() > w {
-                        break StopReason::WallBudget;
-                    }
-                }
+            if let Some(r) = watch.check(selections) {
+                break r;
             }
         };
         Outcome {

@@ -363,7 +363,7 @@ impl Micro {
         sc: &mut MicroScratch,
         obs: &mut O,
     ) -> Outcome {
-        let start_wall = budget.wall_s.map(|_| std::time::Instant::now());
+        let watch = budget.start();
         self.prepare(sc);
         if O::ACTIVE {
             let n = self.n_total;
@@ -422,17 +422,13 @@ impl Micro {
             if O::ACTIVE {
                 obs.step(&MicroFrame::new(step, tau, self.n_total, sc));
             }
-            if st.events + st.blocked >= budget.max_events {
-                stop = StopReason::MaxEvents;
+            if let Some(r) = watch.events(st.events + st.blocked) {
+                stop = r;
                 break;
             }
-            if step % 256 == 0 {
-                if let (Some(s0), Some(w)) = (start_wall, budget.wall_s) {
-                    if s0.elapsed().as_secs_f64() > w {
-                        stop = StopReason::WallBudget;
-                        break;
-                    }
-                }
+            if let Some(r) = watch.wall(step, 256) {
+                stop = r;
+                break;
             }
         }
         let span_steps = match stop {

@@ -2,22 +2,22 @@
 //! approximation of the controlled network (§6.3).
 
 use super::rates::pick;
-use super::{Control, Scratch, State, TaskSsa};
-use crate::engine::{Budget, Recorder, StopReason};
-use crate::rng::{exp_rate, unit01, TrialRng};
+use super::{Control, TaskSsa, Trial};
+use crate::engine::StopReason;
+use crate::rng::{exp_rate, unit01};
 
 impl TaskSsa {
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn run_direct(
-        &self,
-        tau_end: f64,
-        budget: Budget,
-        rng: &mut TrialRng,
-        rec: &mut Recorder,
-        sc: &mut Scratch,
-        st: &mut State,
-        start: Option<std::time::Instant>,
-    ) -> StopReason {
+    /// The direct method on every network: all propensities, their sums and
+    /// the inversion at each event.
+    pub(super) fn run_direct(&self, t: Trial<'_>) -> StopReason {
+        let Trial {
+            tau_end,
+            watch,
+            rng,
+            rec,
+            sc,
+            st,
+        } = t;
         let empty: [f64; 0] = [];
         loop {
             let a0 = self.eval(&st.n, &empty, None, sc);
@@ -37,26 +37,24 @@ impl TaskSsa {
             st.t = tn;
             let q = pick(&sc.cum, unit01(rng) * a0);
             self.apply(st, sc.win[q], sc.lose[q]);
-            if let Some(r) = st.check_budget(budget, start) {
+            if let Some(r) = watch.check(st.selections) {
                 return r;
             }
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn run_frozen(
-        &self,
-        ctl: &Control,
-        h: f64,
-        tau_end: f64,
-        budget: Budget,
-        rng: &mut TrialRng,
-        rec: &mut Recorder,
-        sc: &mut Scratch,
-        st: &mut State,
-        start: Option<std::time::Instant>,
-        hint: &mut usize,
-    ) -> StopReason {
+    /// The paper's approximation: the controlled rates with Y* frozen from
+    /// one event to the next; `h` steps on while every rate is 0.
+    pub(super) fn run_frozen(&self, ctl: &Control, h: f64, t: Trial<'_>) -> StopReason {
+        let Trial {
+            tau_end,
+            watch,
+            rng,
+            rec,
+            sc,
+            st,
+        } = t;
+        let hint = &mut 0usize;
         let s = self.s;
         let mut ystar = std::mem::take(&mut sc.ystar);
         let reason = loop {
@@ -83,7 +81,7 @@ impl TaskSsa {
             st.t = tn;
             let q = pick(&sc.cum, unit01(rng) * a0);
             self.apply(st, sc.win[q], sc.lose[q]);
-            if let Some(r) = st.check_budget(budget, start) {
+            if let Some(r) = watch.check(st.selections) {
                 break r;
             }
         };

@@ -2,9 +2,9 @@
 //! piecewise-constant bounds of the reference.
 
 use super::rates::pick;
-use super::{Control, Method, Scratch, State, TaskSsa};
-use crate::engine::{Budget, Recorder, StopReason};
-use crate::rng::{exp1, unit01, TrialRng};
+use super::{Control, Method, TaskSsa, Trial};
+use crate::engine::StopReason;
+use crate::rng::{exp1, unit01};
 use std::sync::Arc;
 
 /// Piecewise-constant bounds of Y* for Extrande ([`Trajectory::bound_pieces`]
@@ -45,19 +45,16 @@ impl TaskSsa {
     /// Exp(1) variate is spent across windows (`B w` of it per empty window,
     /// exact by memorylessness) and a fresh one is drawn after each candidate,
     /// so an empty window costs one evaluation of `B` and no draw.
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn run_extrande(
-        &self,
-        ctl: &Control,
-        tau_end: f64,
-        budget: Budget,
-        rng: &mut TrialRng,
-        rec: &mut Recorder,
-        sc: &mut Scratch,
-        st: &mut State,
-        start: Option<std::time::Instant>,
-        hint: &mut usize,
-    ) -> StopReason {
+    pub(super) fn run_extrande(&self, ctl: &Control, t: Trial<'_>) -> StopReason {
+        let Trial {
+            tau_end,
+            watch,
+            rng,
+            rec,
+            sc,
+            st,
+        } = t;
+        let hint = &mut 0usize;
         let s = self.s;
         let m = self.m;
         let tab = self.xtab.as_deref().expect("Extrande has its table");
@@ -110,7 +107,7 @@ impl TaskSsa {
                 self.apply(st, sc.win[q], sc.lose[q]);
                 // The counts (may) have changed.
                 b = f64::NAN;
-                if let Some(r) = st.check_budget(budget, start) {
+                if let Some(r) = watch.check(st.selections) {
                     break r;
                 }
             } else {

@@ -7,13 +7,13 @@
 //! Time: the engine runs on the simulation clock tau; the reference is
 //! evaluated at t = s * tau.
 
-use super::{Budget, Floor, Outcome, Recorder, StopReason};
+use super::{Budget, Floor, Outcome, Recorder, StopReason, Watch};
 use crate::model::ode::Trajectory;
 use crate::rng::TrialRng;
 use std::sync::Arc;
 
 use extrande::ExtrandeTable;
-use pair::PairTable;
+use pair::{pair_kernel, PairTable};
 
 mod direct;
 mod extrande;
@@ -251,22 +251,22 @@ impl TaskSsa {
         sc.hi.resize(m, 0.0);
         rec.reset();
         let mut st = self.fresh_state();
-        let start = budget.wall_s.map(|_| std::time::Instant::now());
-        let mut hint = 0usize;
+        let t = Trial {
+            tau_end,
+            watch: budget.start(),
+            rng,
+            rec,
+            sc,
+            st: &mut st,
+        };
         let stop = match &self.control {
             None => match (&self.pair, fast) {
-                (Some(tab), true) => {
-                    self.run_pair(tab, tau_end, budget, rng, rec, sc, &mut st, start)
-                }
-                _ => self.run_direct(tau_end, budget, rng, rec, sc, &mut st, start),
+                (Some(tab), true) => self.run_pair(tab, t),
+                _ => self.run_direct(t),
             },
             Some(ctl) => match ctl.method {
-                Method::Extrande { .. } => self.run_extrande(
-                    ctl, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint,
-                ),
-                Method::Frozen { h } => self.run_frozen(
-                    ctl, h, tau_end, budget, rng, rec, sc, &mut st, start, &mut hint,
-                ),
+                Method::Extrande { .. } => self.run_extrande(ctl, t),
+                Method::Frozen { h } => self.run_frozen(ctl, h, t),
             },
         };
         self.outcome(st, stop, tau_end)
@@ -315,42 +315,36 @@ impl TaskSsa {
         let lanes = self.interleaves(budget);
         // Fused: a lane may ask again after the jobs ran out.
         let jobs = &mut jobs.fuse();
-        self.simulate_batch_with(tau_end, budget, jobs, recs, sc, done, lanes)
+        self.simulate_batch_with(tau_end, budget, Batch { jobs, recs, done }, sc, lanes)
     }
 
     /// [`TaskSsa::simulate_batch`]; `lanes` says whether to interleave (the
     /// tests interleave small fleets too, where the floor is often reached).
-    #[allow(clippy::too_many_arguments)]
     fn simulate_batch_with(
         &self,
         tau_end: f64,
         budget: Budget,
-        jobs: &mut dyn Iterator<Item = (usize, TrialRng)>,
-        recs: &mut [Recorder],
+        mut batch: Batch<'_>,
         sc: &mut Scratch,
-        done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
         lanes: bool,
     ) {
         let open_loop = self.control.is_none() && budget.wall_s.is_none();
-        if let (Some(tab), true) = (&self.pair, lanes && open_loop && recs.len() >= Self::LANES) {
+        let enough = batch.recs.len() >= Self::LANES;
+        if let (Some(tab), true) = (&self.pair, lanes && open_loop && enough) {
             let mask = self.floor == Floor::Mask;
-            macro_rules! fixed {
-                ($($m:literal: [$($c:literal),*]),*) => {
-                    match (self.m, tab.c.len(), mask) {
-                        $($(
-                            ($m, $c, false) => {
-                                return self.run_pair_lanes::<$m, $c, false, { Self::LANES }>(tab, tau_end, budget, jobs, recs, done)
-                            }
-                            ($m, $c, true) => {
-                                return self.run_pair_lanes::<$m, $c, true, { Self::LANES }>(tab, tau_end, budget, jobs, recs, done)
-                            }
-                        )*)*
-                        _ => {}
-                    }
-                };
+            let ran = pair_kernel!(self.m, tab.c.len(), mask, |M, C, MASK| {
+                self.run_pair_lanes::<M, C, MASK, { Self::LANES }>(
+                    tab,
+                    tau_end,
+                    budget,
+                    batch.reborrow(),
+                )
+            });
+            if ran.is_some() {
+                return;
             }
-            fixed!(2: [1, 2], 3: [1, 2, 3, 4, 5, 6], 4: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]);
         }
+        let Batch { jobs, recs, done } = batch;
         let rec = &mut recs[0];
         for (id, mut rng) in jobs {
             let o = self.simulate(tau_end, budget, &mut rng, rec, sc);
@@ -430,6 +424,51 @@ struct State {
     t_first: Option<f64>,
 }
 
+/// One trial's run: what every loop of the engine works on.
+struct Trial<'a> {
+    /// End of the trial (simulation clock).
+    tau_end: f64,
+    /// Its budgets, started with the trial.
+    watch: Watch,
+    rng: &'a mut TrialRng,
+    rec: &'a mut Recorder,
+    sc: &'a mut Scratch,
+    st: &'a mut State,
+}
+
+impl Trial<'_> {
+    /// The same trial, borrowed for a call that may not take it.
+    fn reborrow(&mut self) -> Trial<'_> {
+        Trial {
+            tau_end: self.tau_end,
+            watch: self.watch,
+            rng: self.rng,
+            rec: self.rec,
+            sc: self.sc,
+            st: self.st,
+        }
+    }
+}
+
+/// A batch of trials for [`TaskSsa::simulate_batch`]: the jobs, the
+/// recorders and where finished trials go.
+struct Batch<'a> {
+    jobs: &'a mut dyn Iterator<Item = (usize, TrialRng)>,
+    recs: &'a mut [Recorder],
+    done: &'a mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
+}
+
+impl Batch<'_> {
+    /// The same batch, borrowed for a call that may not take it.
+    fn reborrow(&mut self) -> Batch<'_> {
+        Batch {
+            jobs: &mut *self.jobs,
+            recs: &mut *self.recs,
+            done: &mut *self.done,
+        }
+    }
+}
+
 /// The dwell bookkeeping of one fired event at time `t`, from the counts
 /// before it (`ow` of the winner, `ol` of the loser): a stay at count 1 starts
 /// when a count reaches 1 and is added to `at_one` when it leaves 1, so that
@@ -488,24 +527,5 @@ impl State {
                 *a += t_stop - e;
             }
         }
-    }
-
-    #[inline]
-    fn check_budget(
-        &self,
-        budget: Budget,
-        start: Option<std::time::Instant>,
-    ) -> Option<StopReason> {
-        if self.selections >= budget.max_events {
-            return Some(StopReason::MaxEvents);
-        }
-        if self.selections.is_multiple_of(4096) {
-            if let (Some(s), Some(w)) = (start, budget.wall_s) {
-                if s.elapsed().as_secs_f64() > w {
-                    return Some(StopReason::WallBudget);
-                }
-            }
-        }
-        None
     }
 }

@@ -2,9 +2,42 @@
 //! for up to 4 tasks, one trial at a time or interleaved in lanes.
 
 use super::rates::prefix_sums;
-use super::{dwell_moved, Scratch, State, TaskSsa};
-use crate::engine::{Budget, Floor, Outcome, Recorder, StopReason};
+use super::{dwell_moved, Batch, State, TaskSsa, Trial};
+use crate::engine::{Budget, Floor, Recorder, StopReason, Watch};
 use crate::rng::{exp_rate, unit01, TrialRng};
+
+/// The shapes with a fixed-size kernel, dispatched in one place:
+/// `pair_kernel!(m, c, mask, |M, C, MASK| body)` is `Some(body)` with the
+/// constants `M` (tasks), `C` (channels) and `MASK` (mask floor) of the
+/// kernel for `(m, c, mask)`, and `None` for a shape without one (more than
+/// 4 tasks, or more channels than task pairs).
+macro_rules! pair_kernel {
+    ($m:expr, $c:expr, $mask:expr, |$M:ident, $C:ident, $MASK:ident| $body:expr) => {
+        pair_kernel!(@arms ($m, $c, $mask) ($M, $C, $MASK) $body;
+            2: [1, 2], 3: [1, 2, 3, 4, 5, 6], 4: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12])
+    };
+    (@arms ($m:expr, $c:expr, $mask:expr) ($M:ident, $C:ident, $MASK:ident) $body:expr;
+        $($mm:literal: [$($cc:literal),*]),*) => {
+        match ($m, $c, $mask) {
+            $($(
+                ($mm, $cc, false) => Some({
+                    const $M: usize = $mm;
+                    const $C: usize = $cc;
+                    const $MASK: bool = false;
+                    $body
+                }),
+                ($mm, $cc, true) => Some({
+                    const $M: usize = $mm;
+                    const $C: usize = $cc;
+                    const $MASK: bool = true;
+                    $body
+                }),
+            )*)*
+            _ => None,
+        }
+    };
+}
+pub(super) use pair_kernel;
 
 /// Open-loop pairwise channels (every channel `Rate::Pair`), in channel
 /// order: per-pair constant, winner and loser.
@@ -18,36 +51,13 @@ pub(super) struct PairTable {
 impl TaskSsa {
     /// The open-loop pairwise network on the fast path: [`TaskSsa::run_pair_k`]
     /// for up to 4 tasks, else the general path (same law, same draws).
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn run_pair(
-        &self,
-        tab: &PairTable,
-        tau_end: f64,
-        budget: Budget,
-        rng: &mut TrialRng,
-        rec: &mut Recorder,
-        sc: &mut Scratch,
-        st: &mut State,
-        start: Option<std::time::Instant>,
-    ) -> StopReason {
+    pub(super) fn run_pair(&self, tab: &PairTable, t: Trial<'_>) -> StopReason {
         let mask = self.floor == Floor::Mask;
-        macro_rules! fixed {
-            ($($m:literal: [$($c:literal),*]),*) => {
-                match (self.m, tab.c.len(), mask) {
-                    $($(
-                        ($m, $c, false) => {
-                            return self.run_pair_k::<$m, $c, false>(tab, tau_end, budget, rng, rec, st, start)
-                        }
-                        ($m, $c, true) => {
-                            return self.run_pair_k::<$m, $c, true>(tab, tau_end, budget, rng, rec, st, start)
-                        }
-                    )*)*
-                    _ => {}
-                }
-            };
-        }
-        fixed!(2: [1, 2], 3: [1, 2, 3, 4, 5, 6], 4: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]);
-        self.run_direct(tau_end, budget, rng, rec, sc, st, start)
+        let mut t = t;
+        pair_kernel!(self.m, tab.c.len(), mask, |M, C, MASK| {
+            self.run_pair_k::<M, C, MASK>(tab, t.reborrow())
+        })
+        .unwrap_or_else(|| self.run_direct(t))
     }
 
     /// The direct method (§4) for `M` tasks and `C` pairwise channels in
@@ -73,23 +83,25 @@ impl TaskSsa {
     ///   branches then depend on values known early, and a mispredicted one
     ///   does not hold up the chain. The recorder calls and the dwell sums are
     ///   those of the general path, in the same order.
-    #[allow(clippy::too_many_arguments)]
     #[inline(never)]
     pub(super) fn run_pair_k<const M: usize, const C: usize, const MASK: bool>(
         &self,
         tab: &PairTable,
-        tau_end: f64,
-        budget: Budget,
-        rng_out: &mut TrialRng,
-        rec: &mut Recorder,
-        st: &mut State,
-        start: Option<std::time::Instant>,
+        t: Trial<'_>,
     ) -> StopReason {
+        let Trial {
+            tau_end,
+            watch,
+            rng: rng_out,
+            rec,
+            st,
+            ..
+        } = t;
         let k = PairK::<M, C>::new(tab, self.floor != Floor::Off);
         // A local lane: its state stays in registers.
-        let mut lane = Lane::<M, C>::new::<MASK>(&k, st, rng_out.clone(), rec.next_time(), start);
+        let mut lane = Lane::<M, C>::new::<MASK>(&k, st, rng_out.clone(), rec.next_time(), watch);
         let reason = loop {
-            if let Some(r) = lane.step::<MASK>(&k, rec, tau_end, budget) {
+            if let Some(r) = lane.step::<MASK>(&k, rec, tau_end) {
                 break r;
             }
         };
@@ -103,7 +115,6 @@ impl TaskSsa {
     /// that of the trial run alone, bit for bit; the lanes' dependency chains
     /// overlap in the processor, so the thread fires more events per second.
     /// A finished lane is handed to `done` and takes the next job.
-    #[allow(clippy::too_many_arguments)]
     #[inline(never)]
     pub(super) fn run_pair_lanes<
         const M: usize,
@@ -115,10 +126,9 @@ impl TaskSsa {
         tab: &PairTable,
         tau_end: f64,
         budget: Budget,
-        jobs: &mut dyn Iterator<Item = (usize, TrialRng)>,
-        recs: &mut [Recorder],
-        done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
+        batch: Batch<'_>,
     ) {
+        let Batch { jobs, recs, done } = batch;
         let k = PairK::<M, C>::new(tab, self.floor != Floor::Off);
         let recs = &mut recs[..L];
         let mut lanes: [Option<(usize, Lane<M, C>)>; L] = std::array::from_fn(|_| None);
@@ -129,7 +139,7 @@ impl TaskSsa {
                 let st = self.fresh_state();
                 (
                     id,
-                    Lane::<M, C>::new::<MASK>(&k, &st, rng, rec.next_time(), None),
+                    Lane::<M, C>::new::<MASK>(&k, &st, rng, rec.next_time(), budget.start()),
                 )
             })
         };
@@ -140,7 +150,7 @@ impl TaskSsa {
         while active > 0 {
             for (slot, rec) in lanes.iter_mut().zip(recs.iter_mut()) {
                 let Some((id, lane)) = slot else { continue };
-                let Some(stop) = lane.step_lean::<MASK>(&k, rec, tau_end, budget) else {
+                let Some(stop) = lane.step_lean::<MASK>(&k, rec, tau_end) else {
                     continue;
                 };
                 let id = *id;
@@ -211,7 +221,8 @@ struct Lane<const M: usize, const C: usize> {
     /// The cumulative sums of the previous event, the predictor.
     pcum: [f64; C],
     pa0: f64,
-    start: Option<std::time::Instant>,
+    /// The trial's budgets.
+    watch: Watch,
 }
 
 impl<const M: usize, const C: usize> Lane<M, C> {
@@ -221,7 +232,7 @@ impl<const M: usize, const C: usize> Lane<M, C> {
         st: &State,
         rng: TrialRng,
         next_rec: f64,
-        start: Option<std::time::Instant>,
+        watch: Watch,
     ) -> Self {
         let mut n = [0.0f64; M];
         for (v, &c) in n.iter_mut().zip(&st.n) {
@@ -251,7 +262,7 @@ impl<const M: usize, const C: usize> Lane<M, C> {
             prev_fired: false,
             pcum,
             pa0,
-            start,
+            watch,
         }
     }
 
@@ -305,7 +316,6 @@ impl<const M: usize, const C: usize> Lane<M, C> {
         k: &PairK<M, C>,
         rec: &mut Recorder,
         tau_end: f64,
-        budget: Budget,
     ) -> Option<StopReason> {
         let mut cum = [0.0f64; C];
         let a0 = pair_props::<M, C, MASK>(&self.n, &k.c, &k.win, &k.lose, &mut cum);
@@ -341,23 +351,13 @@ impl<const M: usize, const C: usize> Lane<M, C> {
             }
             self.events += 1;
         }
-        self.over_budget(budget)
+        self.over_budget()
     }
 
-    /// The event budget, and every 4096 selections the wall budget.
+    /// The trial's budgets after its selections so far.
     #[inline(always)]
-    fn over_budget(&self, budget: Budget) -> Option<StopReason> {
-        if self.selections >= budget.max_events {
-            return Some(StopReason::MaxEvents);
-        }
-        if self.selections.is_multiple_of(4096) {
-            if let (Some(s), Some(wall)) = (self.start, budget.wall_s) {
-                if s.elapsed().as_secs_f64() > wall {
-                    return Some(StopReason::WallBudget);
-                }
-            }
-        }
-        None
+    fn over_budget(&self) -> Option<StopReason> {
+        self.watch.check(self.selections)
     }
 
     /// Channel `q` of [`Lane::step_lean`] at `self.t` when a count involved
@@ -387,7 +387,6 @@ impl<const M: usize, const C: usize> Lane<M, C> {
         k: &PairK<M, C>,
         rec: &mut Recorder,
         tau_end: f64,
-        budget: Budget,
     ) -> Option<StopReason> {
         let mut cum = [0.0f64; C];
         let a0 = pair_props::<M, C, MASK>(&self.n, &k.c, &k.win, &k.lose, &mut cum);
@@ -440,7 +439,7 @@ impl<const M: usize, const C: usize> Lane<M, C> {
         self.settle(k, rec);
         (self.prev_t, self.prev_pre, self.prev_q, self.prev_fired) = (tn, pre, q, fired);
         self.t = tn;
-        let stop = self.over_budget(budget);
+        let stop = self.over_budget();
         if stop.is_some() {
             self.settle(k, rec);
         }

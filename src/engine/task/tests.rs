@@ -224,7 +224,17 @@ fn interleaved_batches_draw_each_trials_own_trajectory() {
                 };
                 // Lanes forced: these fleets are below the threshold.
                 let jobs = &mut jobs.by_ref().fuse();
-                ssa.simulate_batch_with(tau_end, budget, jobs, &mut recs, &mut sc, report, true);
+                ssa.simulate_batch_with(
+                    tau_end,
+                    budget,
+                    Batch {
+                        jobs,
+                        recs: &mut recs,
+                        done: report,
+                    },
+                    &mut sc,
+                    true,
+                );
                 assert!(seen.iter().all(|&b| b), "{name}: every job reported");
                 if m <= 4 && order.windows(2).any(|w| w[0] > w[1]) {
                     out_of_order += 1;
