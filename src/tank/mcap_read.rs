@@ -8,14 +8,38 @@
 //!
 //! # Why not the `mcap` crate's readers
 //!
-//! The `mcap` crate's readers were checked against what tank log format v1
-//! demands of a reader. They skip padded records and unknown opcodes and can
-//! cap record lengths, but their errors do not carry the byte offset and
-//! opcode of the offending record, a truncated file cannot be reported as a
-//! readable prefix flagged as partial, and their zstd/lz4 decoders are private
-//! to the crate. The container format itself is small (a record is an opcode,
-//! a `u64` length and a body), so this module parses it directly on a byte
-//! slice, which gives:
+//! The `mcap` crate (0.26.0) has a sans-io linear reader
+//! (`mcap::sans_io::LinearReader`) that frames records, checks CRCs and
+//! decompresses chunks. Checked against what tank log format v1 demands of a
+//! reader, it cannot keep this module's contract:
+//!
+//! - its events and errors carry no byte offset, and most errors
+//!   (`UnexpectedEof`, `BadMagic`, `Parse`, `ChunkTooLarge`) no opcode or
+//!   field either; an offset can only be tracked from outside when it also
+//!   yields the chunk records (`emit_chunks`), and then it decompresses
+//!   nothing for us;
+//! - record lengths are compared with a fixed `record_length_limit`, never
+//!   with the bytes left in the file or in the enclosing chunk: inside an
+//!   uncompressed chunk an inner record longer than the rest of the chunk
+//!   underflows its `compressed_remaining` (an overflow panic with overflow
+//!   checks on); without a limit `9 + len` overflows for a huge length;
+//! - a compressed chunk gets a zero-filled buffer of its claimed
+//!   `uncompressed_size` before anything is decompressed (so a file that
+//!   claims 200 MiB allocates 200 MiB), an uncompressed chunk's
+//!   `uncompressed_size` is not checked at all, and an understated size that
+//!   ends on a record boundary drops the rest of the chunk unreported;
+//! - a chunk CRC is checked after the chunk's records were handed out, or
+//!   before only with that up-front buffer; the summary CRC starts after
+//!   DataEnd instead of at `summary_start`;
+//! - inside a chunk it hands out Header, Footer, Chunk and DataEnd records
+//!   instead of refusing them, and it has no notion of a readable prefix of a
+//!   truncated file (`--partial`): every early end is `UnexpectedEof`;
+//! - its zstd and lz4 decoders are private to the crate.
+//!
+//! Used as a bare framer, it would add a copy of every record and leave all
+//! of the checks below to this module. The container format itself is small
+//! (a record is an opcode, a `u64` length and a body), so this module parses
+//! it directly on a byte slice, which gives:
 //!
 //! - every length is compared with the bytes that remain in the file or in
 //!   the enclosing record *before* anything is sliced or allocated, so a

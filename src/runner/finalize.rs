@@ -1,0 +1,236 @@
+//! The final tables from the parts, block by block in block order (during
+//! a run or at a merge): the same bytes either way, and the manifest last.
+
+use super::summary::{summary_frame, summary_metrics, CellAcc};
+use super::{part_name, parts_present, RunFile, PARTS};
+use crate::engine::StopReason;
+use crate::error::{Error, Result};
+use crate::output;
+use crate::output::{f64_col, i64_col, read_parquet_here, take_rows, u64_col, StreamWriter};
+use crate::sweep::{timeseries_frame, trials_frame, Sweep};
+use polars::prelude::*;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The final tables built block by block, in block order: each block's parts
+/// are appended to trials.parquet (and timeseries.parquet) and folded into
+/// the per-cell accumulators of summary.parquet. The same bytes whether the
+/// blocks come during the run ([`run`]) or afterwards ([`merge`]).
+pub(super) struct Finalizer {
+    pub(super) trials_path: PathBuf,
+    pub(super) meta: crate::output::TableMeta,
+    pub(super) tw: StreamWriter,
+    pub(super) tsw: Option<StreamWriter>,
+    pub(super) names: Vec<String>,
+    pub(super) m: usize,
+    pub(super) k1: usize,
+    pub(super) acc: Vec<CellAcc>,
+    pub(super) failed: u64,
+}
+
+impl Finalizer {
+    pub(super) fn new(sw: &Sweep, out: &Path) -> Result<Finalizer> {
+        let meta = sw.table_meta();
+        let trials_path = out.join("trials.parquet");
+        let tw = StreamWriter::create(&trials_path, Some(meta.clone()))?;
+        let tsw = if sw.request.timeseries {
+            Some(StreamWriter::create(
+                &out.join("timeseries.parquet"),
+                Some(meta.clone()),
+            )?)
+        } else {
+            None
+        };
+        let names = summary_metrics(sw);
+        let m = sw.species.len();
+        let k1 = sw.cells[0].plan.t_grid.len();
+        let acc: Vec<CellAcc> = sw
+            .cells
+            .iter()
+            .map(|_| CellAcc::new(names.len(), sw.task_model, k1, m))
+            .collect();
+        Ok(Finalizer {
+            trials_path,
+            meta,
+            tw,
+            tsw,
+            names,
+            m,
+            k1,
+            acc,
+            failed: 0,
+        })
+    }
+
+    /// Append block `b` (all `sn` shards' parts).
+    pub(super) fn add_block(&mut self, sw: &Sweep, parts: &Path, b: u64, sn: u64) -> Result<()> {
+        parts_present(sw, parts, b, sn)?;
+        let df = load_block(parts, b, sn, "trials", &["cell_id", "replicate"])?;
+        let cells = u64_col(&df, "cell_id")?;
+        let failed = failed_rows(&df, &self.trials_path)?;
+        let cols: Vec<Vec<f64>> = self
+            .names
+            .iter()
+            .map(|n| f64_col(&df, n))
+            .collect::<Result<_>>()?;
+        let ext = if sw.task_model {
+            Some(
+                df.column("extinct")
+                    .and_then(|c| c.bool().cloned())
+                    .map_err(|e| Error::table(&self.trials_path, e))?,
+            )
+        } else {
+            None
+        };
+        for r in 0..df.height() {
+            let extinct = ext.as_ref().is_some_and(|e| e.get(r) == Some(true));
+            self.acc[cells[r] as usize].add_trial(
+                failed[r],
+                extinct,
+                cols.iter().map(|c| c[r]),
+                sw.task_model,
+            );
+            self.failed += failed[r] as u64;
+        }
+        self.tw.write(&df)?;
+        if sw.task_model {
+            let mean = load_block(parts, b, sn, "mean", &["cell_id", "k"])?;
+            let c = u64_col(&mean, "cell_id")?;
+            let k = u64_col(&mean, "k")?;
+            let n = u64_col(&mean, "n")?;
+            let sums: Vec<Vec<i64>> = (0..self.m)
+                .map(|i| i64_col(&mean, &format!("sum_task_{i}")))
+                .collect::<Result<_>>()?;
+            for r in 0..mean.height() {
+                self.acc[c[r] as usize].add_mean(k[r] as usize, n[r], sums.iter().map(|s| s[r]));
+            }
+        }
+        if let Some(w) = self.tsw.as_mut() {
+            let ts = load_block(parts, b, sn, "timeseries", &["cell_id", "replicate"])?;
+            w.write(&ts)?;
+        }
+        Ok(())
+    }
+
+    /// The summary and the manifest; the parts are removed. Returns the
+    /// number of failed trials.
+    pub(super) fn finish(
+        mut self,
+        sw: &Sweep,
+        out: &Path,
+        rf: &RunFile,
+        threads: usize,
+        start: Instant,
+    ) -> Result<u64> {
+        let total = sw.n_trials();
+        let sn = rf.shards;
+        let parts = out.join(PARTS);
+        let (names, m, k1, meta, failed) = (
+            std::mem::take(&mut self.names),
+            self.m,
+            self.k1,
+            self.meta.clone(),
+            self.failed,
+        );
+        let mut acc = std::mem::take(&mut self.acc);
+        let empty = trials_frame(sw, &[])?;
+        self.tw.finish(Some(&empty))?;
+        if let Some(w) = self.tsw {
+            w.finish(Some(&timeseries_frame(sw, &[])?))?;
+        }
+        let mut summary = summary_frame(sw, &names, &mut acc, m, k1)?;
+        output::write_parquet(&out.join("summary.parquet"), &mut summary, Some(&meta))?;
+        // Manifest last: its presence marks a finished run.
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let manifest = serde_json::json!({
+            "name": sw.name,
+            "run_key": rf.key,
+            "spec_path": sw.request.origin,
+            "spec_sha256": sw.spec_sha256,
+            "spec": sw.request.spec_text,
+            "sets": sw.request.sets,
+            "version": env!("CARGO_PKG_VERSION"),
+            "git_rev": env!("ENSEMBLE_GIT_REV"),
+            "engine": sw.engine(),
+            "seed": sw.seed,
+            "replicates": sw.replicates,
+            "cells": sw.cells.len(),
+            "trials": total,
+            "failed_trials": failed,
+            "grid_axes": sw.grid.keys(),
+            "timeseries": sw.request.timeseries,
+            "shards": sn,
+            "block_trials": rf.block,
+            "threads": if threads == 0 { rayon::current_num_threads() } else { threads },
+            "finished_unix_s": now,
+            "finalize_wall_s": start.elapsed().as_secs_f64(),
+            "notes": sw.cells.iter().flat_map(|c| c.plan.notes.iter().map(move |n| format!("cell {}: {n}", c.id))).collect::<Vec<_>>(),
+            "tables": {
+                "trials": "trials.parquet",
+                "summary": "summary.parquet",
+                "timeseries": if sw.request.timeseries { Some("timeseries.parquet") } else { None },
+            },
+        });
+        output::write_atomic(
+            &out.join("manifest.json"),
+            serde_json::to_string_pretty(&manifest)
+                .unwrap_or_default()
+                .as_bytes(),
+        )?;
+        std::fs::remove_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
+        Ok(failed)
+    }
+}
+
+/// Failed trials in one trials part.
+pub(super) fn failed_in_part(path: &Path) -> Result<u64> {
+    let df = read_parquet_here(path)?;
+    Ok(failed_rows(&df, path)?.into_iter().filter(|&f| f).count() as u64)
+}
+
+/// Per row of a trials table, whether the trial failed (an unknown or null
+/// `stop_reason` counts as failed).
+pub(super) fn failed_rows(df: &DataFrame, path: &Path) -> Result<Vec<bool>> {
+    let stop = df
+        .column("stop_reason")
+        .and_then(|c| c.cast(&DataType::String))
+        .map_err(|e| Error::table(path, e))?;
+    let stop = stop.str().map_err(|e| Error::table(path, e))?;
+    Ok(stop
+        .iter()
+        .map(|s| s.and_then(StopReason::parse).is_none_or(StopReason::failed))
+        .collect())
+}
+
+/// Load the parts of one block (all shards) in trial order.
+pub(super) fn load_block(
+    parts: &Path,
+    b: u64,
+    sn: u64,
+    what: &str,
+    keys: &[&str],
+) -> Result<DataFrame> {
+    let mut frames = Vec::new();
+    for si in 0..sn {
+        frames.push(read_parquet_here(&parts.join(part_name(
+            b,
+            (si, sn),
+            what,
+        )))?);
+    }
+    if frames.len() == 1 {
+        return Ok(frames.pop().expect("one frame"));
+    }
+    let mut df = frames.remove(0);
+    for f in &frames {
+        df.vstack_mut(f).map_err(|e| Error::table(parts, e))?;
+    }
+    let a = u64_col(&df, keys[0])?;
+    let r = u64_col(&df, keys[1])?;
+    let mut order: Vec<usize> = (0..df.height()).collect();
+    order.sort_by_key(|&i| (a[i], r[i]));
+    take_rows(&df, &order)
+}

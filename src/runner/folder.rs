@@ -1,0 +1,225 @@
+//! Who owns an output folder: the run file that claims it, the identity
+//! of the sweep in it (for refusals that say what differs), and `--force`,
+//! which builds the new tables beside the old and swaps them in.
+
+use super::{run, RunFile, RunOptions, RunReport, PARTS};
+use crate::error::{Error, Result};
+use crate::output;
+use crate::sweep::Sweep;
+use std::path::Path;
+
+/// Write the run file unless one is there, atomically: shards of two
+/// different sweeps that start together in one folder cannot both claim it
+/// (the second finds the first's and compares keys). A file system without
+/// hard links falls back to a plain atomic write.
+pub(super) fn claim_run_file(path: &Path, rf: &RunFile, out: &Path) -> Result<()> {
+    let tmp = output::tmp_path(path);
+    let bytes = serde_json::to_string_pretty(rf).unwrap_or_default();
+    std::fs::write(&tmp, bytes.as_bytes())
+        .and_then(|()| std::fs::File::open(&tmp)?.sync_all())
+        .map_err(|e| Error::io(&tmp, e))?;
+    let linked = std::fs::hard_link(&tmp, path);
+    let result = match linked {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+            let theirs: RunFile = serde_json::from_str(&text).map_err(|e| Error::table(path, e))?;
+            if theirs.key == rf.key {
+                Ok(())
+            } else {
+                Err(Error::invalid(
+                    "--out",
+                    format!(
+                        "{} holds parts of a different sweep, started at the same time; choose another --out",
+                        out.display()
+                    ),
+                ))
+            }
+        }
+        Err(_) => std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)),
+    };
+    let _ = std::fs::remove_file(&tmp);
+    result
+}
+
+/// Remove a folder and what it holds (the parts of a finished run, a
+/// staging folder), if it is there.
+pub(super) fn remove_dir_if_present(dir: &Path) -> Result<()> {
+    match std::fs::remove_dir_all(dir) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(Error::io(dir, e)),
+    }
+}
+
+/// `--force`: run into a sibling folder, then swap it in for `opts.out`. The
+/// old tables stay whole until the new ones are complete; the old folder is
+/// removed only after the swap.
+pub(super) fn run_replacing(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
+    let out = &opts.out;
+    if opts.shard.1 > 1 {
+        return Err(Error::invalid(
+            "--force",
+            "shards share one folder: remove it (or choose another --out) instead of --force",
+        ));
+    }
+    if opts.resume {
+        return Err(Error::invalid(
+            "--force",
+            "--force starts over: it cannot --resume",
+        ));
+    }
+    if out.file_name().is_none() {
+        return Err(Error::invalid(
+            "--force",
+            format!(
+                "--force replaces a folder by name, and `{}` has none: give the folder's path",
+                out.display()
+            ),
+        ));
+    }
+    let empty = match std::fs::read_dir(out) {
+        Ok(mut d) => d.all(|e| {
+            e.is_ok_and(|e| e.file_name() == std::ffi::OsStr::new(crate::lock::LOCK_FILE))
+        }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => true,
+        Err(e) => return Err(Error::io(out, e)),
+    };
+    let plain = RunOptions {
+        force: false,
+        ..opts.clone()
+    };
+    if empty {
+        return run(sw, &plain);
+    }
+    // Only the results of a sweep are replaced, never some other folder.
+    if !out.join("manifest.json").is_file() && !out.join(PARTS).join("run.json").is_file() {
+        return Err(Error::invalid(
+            "--force",
+            format!(
+                "{} holds no sweep (no manifest.json, no .parts/run.json): --force replaces only a sweep's results; choose another --out",
+                out.display()
+            ),
+        ));
+    }
+    // Nobody else may be writing the folder we replace.
+    let lock = crate::lock::acquire(out, crate::lock::LOCK_FILE, crate::lock::Mode::Exclusive)?;
+    let sibling = |what: &str| {
+        let mut name = std::ffi::OsString::from(".");
+        name.push(out.file_name().unwrap_or_default());
+        name.push(format!(".{}.{what}", std::process::id()));
+        out.with_file_name(name)
+    };
+    let (staging, old) = (sibling("new"), sibling("old"));
+    for p in [&staging, &old] {
+        remove_dir_if_present(p)?;
+    }
+    let report = run(
+        sw,
+        &RunOptions {
+            out: staging.clone(),
+            ..plain
+        },
+    )?;
+    std::fs::rename(out, &old).map_err(|e| Error::io(out, e))?;
+    std::fs::rename(&staging, out).map_err(|e| Error::io(out, e))?;
+    drop(lock);
+    remove_dir_if_present(&old)?;
+    Ok(report)
+}
+
+/// What a run of a sweep is, for saying how two runs differ.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct RunIdentity {
+    pub(super) spec_sha256: String,
+    pub(super) sets: Vec<String>,
+    pub(super) replicates: u64,
+    pub(super) seed: u64,
+    pub(super) timeseries: bool,
+    pub(super) shards: u64,
+    pub(super) build: String,
+}
+
+impl RunIdentity {
+    pub(super) fn of(sw: &Sweep, shards: u64) -> RunIdentity {
+        RunIdentity {
+            spec_sha256: sw.spec_sha256.clone(),
+            sets: sw.request.sets.clone(),
+            replicates: sw.replicates,
+            seed: sw.seed,
+            timeseries: sw.request.timeseries,
+            shards,
+            build: format!(
+                "{} ({})",
+                env!("CARGO_PKG_VERSION"),
+                env!("ENSEMBLE_GIT_REV")
+            ),
+        }
+    }
+
+    pub(super) fn of_run_file(rf: &RunFile) -> Option<RunIdentity> {
+        let sw = Sweep::resolve(rf.request.clone()).ok()?;
+        let mut id = RunIdentity::of(&sw, rf.shards);
+        // The build is part of the key but not of the run file.
+        if sw.run_key(rf.shards) != rf.key {
+            id.build = "another build".into();
+        }
+        Some(id)
+    }
+
+    pub(super) fn from_manifest(v: &serde_json::Value) -> Option<RunIdentity> {
+        let s = |k: &str| v.get(k).and_then(|x| x.as_str()).map(String::from);
+        let u = |k: &str| v.get(k).and_then(|x| x.as_u64());
+        Some(RunIdentity {
+            spec_sha256: s("spec_sha256")?,
+            sets: v
+                .get("sets")?
+                .as_array()?
+                .iter()
+                .filter_map(|x| x.as_str().map(String::from))
+                .collect(),
+            replicates: u("replicates")?,
+            seed: u("seed")?,
+            timeseries: v.get("timeseries")?.as_bool()?,
+            shards: u("shards")?,
+            build: format!("{} ({})", s("version")?, s("git_rev")?),
+        })
+    }
+
+    /// "field: X in the folder, Y now" for each field that differs.
+    pub(super) fn differences(&self, theirs: &RunIdentity) -> Vec<String> {
+        let mut d = Vec::new();
+        let mut cmp = |what: &str, now: String, then: String| {
+            if now != then {
+                d.push(format!("{what}: {then} in the folder, {now} now"));
+            }
+        };
+        cmp(
+            "spec sha256",
+            self.spec_sha256.clone(),
+            theirs.spec_sha256.clone(),
+        );
+        cmp(
+            "--set",
+            format!("{:?}", self.sets),
+            format!("{:?}", theirs.sets),
+        );
+        cmp(
+            "replicates",
+            self.replicates.to_string(),
+            theirs.replicates.to_string(),
+        );
+        cmp("seed", self.seed.to_string(), theirs.seed.to_string());
+        cmp(
+            "--timeseries",
+            self.timeseries.to_string(),
+            theirs.timeseries.to_string(),
+        );
+        cmp("shards", self.shards.to_string(), theirs.shards.to_string());
+        cmp("build", self.build.clone(), theirs.build.clone());
+        if d.is_empty() {
+            d.push("the run keys differ".into());
+        }
+        d
+    }
+}

@@ -1,0 +1,216 @@
+//! The summary table, folded cell by cell from the trials in trial order
+//! on top of [`crate::stats`]: moments and Student-t intervals, the Wilson
+//! interval of extinction, RMSE quantiles and the RMSE of the ensemble mean.
+
+use crate::error::{Error, Result};
+use crate::stats::{quantile_sorted, wilson95, Moments};
+use crate::sweep::Sweep;
+use polars::prelude::*;
+
+/// One cell's summary, folded trial by trial in trial order.
+pub(super) struct CellAcc {
+    pub(super) n: u64,
+    pub(super) failed: u64,
+    pub(super) extinct: u64,
+    pub(super) metrics: Vec<Moments>,
+    pub(super) rmse: Vec<f64>,
+    /// Sums of counts per (output time, task), None once a sum overflowed.
+    pub(super) mean_sum: Option<Vec<i64>>,
+    pub(super) mean_n: Vec<u64>,
+    pub(super) m: usize,
+}
+
+impl CellAcc {
+    /// An empty cell of `n_metrics` metrics; a task model also sums the
+    /// counts of its `k1` output times and `m` tasks.
+    pub(super) fn new(n_metrics: usize, task_model: bool, k1: usize, m: usize) -> CellAcc {
+        CellAcc {
+            n: 0,
+            failed: 0,
+            extinct: 0,
+            metrics: vec![Moments::default(); n_metrics],
+            rmse: Vec::new(),
+            mean_sum: task_model.then(|| vec![0; k1 * m]),
+            mean_n: if task_model { vec![0; k1] } else { Vec::new() },
+            m,
+        }
+    }
+
+    /// One trial's row: whether it failed and went extinct, and its metrics
+    /// in the order of [`summary_metrics`] (the first is the RMSE of a task
+    /// model).
+    pub(super) fn add_trial(
+        &mut self,
+        failed: bool,
+        extinct: bool,
+        values: impl Iterator<Item = f64>,
+        task_model: bool,
+    ) {
+        self.n += 1;
+        self.failed += failed as u64;
+        self.extinct += extinct as u64;
+        for (q, v) in values.enumerate() {
+            self.metrics[q].push(v);
+            if q == 0 && task_model && v.is_finite() {
+                self.rmse.push(v);
+            }
+        }
+    }
+
+    /// One row of a mean part: `n` trials' summed counts at output time `k`
+    /// (a sum that would overflow drops the ensemble mean of the cell).
+    pub(super) fn add_mean(&mut self, k: usize, n: u64, sums: impl Iterator<Item = i64>) {
+        self.mean_n[k] += n;
+        if let Some(acc) = self.mean_sum.as_mut() {
+            let m = self.m;
+            let mut fits = true;
+            for (i, v) in sums.enumerate() {
+                let s = &mut acc[k * m + i];
+                match s.checked_add(v) {
+                    Some(t) => *s = t,
+                    None => {
+                        fits = false;
+                        break;
+                    }
+                }
+            }
+            if !fits {
+                self.mean_sum = None;
+            }
+        }
+    }
+}
+
+pub(super) fn summary_metrics(sw: &Sweep) -> Vec<String> {
+    let mut v: Vec<String> = Vec::new();
+    if sw.task_model {
+        v.extend(["rmse", "rmse_late", "mae", "max_abs_err"].map(String::from));
+        v.extend((0..sw.species.len()).map(|i| format!("rmse_task_{i}")));
+        v.push("t_extinct".into());
+    }
+    v.extend(["blocked_events", "events", "thinned_events", "wall_s"].map(String::from));
+    v.extend(
+        sw.cells[0]
+            .plan
+            .counters
+            .iter()
+            .map(|c| format!("{}_{c}", sw.engine())),
+    );
+    if sw.task_model {
+        v.extend((0..sw.species.len()).map(|i| format!("frac_time_at_one_task_{i}")));
+    }
+    v.extend(sw.species.iter().map(|s| format!("final_{s}")));
+    v
+}
+
+/// The summary table: per cell, the counts of trials, the moments and
+/// Student-t intervals of every metric ([`Moments`]), the Wilson interval of
+/// the extinction probability, quantiles of the RMSE and the RMSE of the
+/// ensemble mean.
+pub(super) fn summary_frame(
+    sw: &Sweep,
+    names: &[String],
+    acc: &mut [CellAcc],
+    m: usize,
+    k1: usize,
+) -> Result<DataFrame> {
+    let ids: Vec<u32> = sw.cells.iter().map(|c| c.id).collect();
+    let mut cols: Vec<Column> = vec![Column::new("cell_id".into(), ids.clone())];
+    cols.extend(sw.axis_columns(&ids)?);
+    cols.push(Column::new(
+        "n".into(),
+        acc.iter().map(|a| a.n).collect::<Vec<u64>>(),
+    ));
+    cols.push(Column::new(
+        "n_failed".into(),
+        acc.iter().map(|a| a.failed).collect::<Vec<u64>>(),
+    ));
+    let opt = |v: f64| if v.is_finite() { Some(v) } else { None };
+    for (q, name) in names.iter().enumerate() {
+        let mom: Vec<&Moments> = acc.iter().map(|a| &a.metrics[q]).collect();
+        cols.push(Column::new(
+            format!("{name}_mean").into(),
+            mom.iter().map(|m| opt(m.mean())).collect::<Vec<_>>(),
+        ));
+        cols.push(Column::new(
+            format!("{name}_sd").into(),
+            mom.iter().map(|m| opt(m.sd())).collect::<Vec<_>>(),
+        ));
+        cols.push(Column::new(
+            format!("{name}_se").into(),
+            mom.iter().map(|m| opt(m.se())).collect::<Vec<_>>(),
+        ));
+        cols.push(Column::new(
+            format!("{name}_ci95_lo").into(),
+            mom.iter().map(|m| opt(m.ci95().0)).collect::<Vec<_>>(),
+        ));
+        cols.push(Column::new(
+            format!("{name}_ci95_hi").into(),
+            mom.iter().map(|m| opt(m.ci95().1)).collect::<Vec<_>>(),
+        ));
+    }
+    if sw.task_model {
+        cols.push(Column::new(
+            "p_extinct".into(),
+            acc.iter()
+                .map(|a| a.extinct as f64 / a.n.max(1) as f64)
+                .collect::<Vec<f64>>(),
+        ));
+        cols.push(Column::new(
+            "p_extinct_ci95_lo".into(),
+            acc.iter()
+                .map(|a| wilson95(a.extinct, a.n).0)
+                .collect::<Vec<f64>>(),
+        ));
+        cols.push(Column::new(
+            "p_extinct_ci95_hi".into(),
+            acc.iter()
+                .map(|a| wilson95(a.extinct, a.n).1)
+                .collect::<Vec<f64>>(),
+        ));
+        for a in acc.iter_mut() {
+            a.rmse.sort_by(f64::total_cmp);
+        }
+        for (p, label) in [
+            (0.05, "q05"),
+            (0.25, "q25"),
+            (0.5, "q50"),
+            (0.75, "q75"),
+            (0.95, "q95"),
+        ] {
+            cols.push(Column::new(
+                format!("rmse_{label}").into(),
+                acc.iter()
+                    .map(|a| opt(quantile_sorted(&a.rmse, p)))
+                    .collect::<Vec<_>>(),
+            ));
+        }
+        let rom: Vec<Option<f64>> = acc
+            .iter()
+            .zip(&sw.cells)
+            .map(|(a, c)| {
+                if a.mean_n.is_empty() || a.mean_n.contains(&0) {
+                    return None;
+                }
+                let rf = c.plan.reference.as_ref()?;
+                let sums = a.mean_sum.as_ref()?;
+                let mut s = 0.0;
+                for k in 0..k1 {
+                    // The mean fraction: summed counts over summed team sizes.
+                    let row = &sums[k * m..(k + 1) * m];
+                    let team: i64 = row.iter().sum();
+                    if team <= 0 {
+                        return None;
+                    }
+                    for i in 0..m {
+                        let e = row[i] as f64 / team as f64 - rf[k * m + i];
+                        s += e * e;
+                    }
+                }
+                Some((s / (k1 * m) as f64).sqrt())
+            })
+            .collect();
+        cols.push(Column::new("rmse_of_mean".into(), rom));
+    }
+    DataFrame::new_infer_height(cols).map_err(|e| Error::table("summary", e))
+}

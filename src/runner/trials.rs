@@ -1,0 +1,220 @@
+//! Running the trials of a block: chunks of one cell, each trial's seed,
+//! engine run and row, and the ensemble-mean parts of task models.
+
+use crate::engine::{Outcome, Recorder};
+use crate::error::{Error, Result};
+use crate::metrics;
+use crate::plan::{recorder, Scratch};
+use crate::rng::{trial_rng, trial_seed};
+use crate::sweep::{Sweep, TrialRow};
+use polars::prelude::*;
+use std::time::Instant;
+
+/// Trials per unit of parallel work: consecutive trials of one cell, so that
+/// an engine that interleaves trials ([`CellPlan::run_batch`]) has enough of
+/// them, and few enough that the pool balances its threads.
+pub(super) const CHUNK: usize = 32;
+
+/// The trials of a block cut into chunks of at most [`CHUNK`] trials, each of
+/// one cell.
+pub(super) fn trial_chunks(sw: &Sweep, trials: &[u64]) -> Vec<Vec<u64>> {
+    let mut out: Vec<Vec<u64>> = Vec::new();
+    for &t in trials {
+        match out.last_mut() {
+            Some(c) if c.len() < CHUNK && c[0] / sw.replicates == t / sw.replicates => c.push(t),
+            _ => out.push(vec![t]),
+        }
+    }
+    out
+}
+
+/// Run a chunk of trials of one cell on this thread, in trial order; `tick`
+/// is called as each finishes. An engine that interleaves trials runs the
+/// chunk as one batch: its trials then share the thread's time, and each
+/// trial's `wall_s` is the batch's wall time in proportion to its SSA steps.
+/// Otherwise trials run one by one and `wall_s` is each trial's own.
+pub(super) fn run_chunk(
+    sw: &Sweep,
+    chunk: &[u64],
+    sc: &mut Scratch,
+    tick: &dyn Fn(),
+) -> (Vec<TrialRow>, Option<MeanPart>) {
+    let Some(&first) = chunk.first() else {
+        return (Vec::new(), None);
+    };
+    let cell = (first / sw.replicates) as usize;
+    let plan = &sw.cells[cell].plan;
+    let mut mean = sw.task_model.then(|| MeanPart::new(sw, cell));
+    if !plan.interleaves() {
+        let rows = chunk
+            .iter()
+            .map(|&t| {
+                let row = run_trial(sw, t, sc, mean.as_mut());
+                tick();
+                row
+            })
+            .collect();
+        return (rows, mean);
+    }
+    let seeds: Vec<u64> = chunk.iter().map(|&t| trial_seed_of(sw, t)).collect();
+    let mut rows: Vec<Option<TrialRow>> = vec![None; chunk.len()];
+    let mut jobs = seeds.iter().enumerate().map(|(i, &s)| (i, trial_rng(s)));
+    let t0 = Instant::now();
+    // Time spent on the rows (metrics, copies), not on the trials.
+    let mut aside = 0.0;
+    plan.run_batch(&mut jobs, sc, &mut |i, outcome, rec| {
+        let t1 = Instant::now();
+        rows[i] = Some(trial_row(sw, chunk[i], outcome, rec, 0.0, mean.as_mut()));
+        tick();
+        aside += t1.elapsed().as_secs_f64();
+    });
+    let wall = (t0.elapsed().as_secs_f64() - aside).max(0.0);
+    let mut rows: Vec<TrialRow> = rows
+        .into_iter()
+        .map(|r| r.expect("a batch finishes every job"))
+        .collect();
+    let steps = |r: &TrialRow| (r.outcome.events + r.outcome.blocked_events) as f64;
+    let total: f64 = rows.iter().map(steps).sum();
+    for r in &mut rows {
+        r.wall_s = if total > 0.0 {
+            wall * steps(r) / total
+        } else {
+            wall / chunk.len() as f64
+        };
+    }
+    (rows, mean)
+}
+
+/// The seed of trial `t` (master seed, cell key, replicate).
+pub(super) fn trial_seed_of(sw: &Sweep, t: u64) -> u64 {
+    let cell = &sw.cells[(t / sw.replicates) as usize];
+    trial_seed(sw.seed, &cell.key, t % sw.replicates)
+}
+
+/// Run one trial (seeded from the master seed, the cell key and the replicate).
+pub(super) fn run_trial(
+    sw: &Sweep,
+    t: u64,
+    sc: &mut Scratch,
+    mean: Option<&mut MeanPart>,
+) -> TrialRow {
+    let mut rng = trial_rng(trial_seed_of(sw, t));
+    let t0 = Instant::now();
+    let outcome = sw.cells[(t / sw.replicates) as usize]
+        .plan
+        .run(&mut rng, sc);
+    let wall_s = t0.elapsed().as_secs_f64();
+    trial_row(sw, t, outcome, recorder(sc), wall_s, mean)
+}
+
+/// The row of trial `t` from its outcome and trajectory.
+pub(super) fn trial_row(
+    sw: &Sweep,
+    t: u64,
+    mut outcome: Outcome,
+    rec: &Recorder,
+    wall_s: f64,
+    mean: Option<&mut MeanPart>,
+) -> TrialRow {
+    let cell = &sw.cells[(t / sw.replicates) as usize];
+    if let Some(m) = mean {
+        m.record(rec);
+    }
+    let replicate = (t % sw.replicates) as u32;
+    let seed = trial_seed_of(sw, t);
+    let tracking = metrics::score(&cell.plan, &mut outcome, rec);
+    let counts = if sw.request.timeseries {
+        Some(rec.counts[..rec.recorded() * cell.plan.n_species()].to_vec())
+    } else {
+        None
+    };
+    TrialRow {
+        cell_id: cell.id,
+        replicate,
+        seed,
+        outcome,
+        tracking,
+        wall_s,
+        counts,
+    }
+}
+
+/// A finished block: its rows and the per-cell sums of its trajectories.
+pub(super) struct Block {
+    pub(super) rows: Vec<TrialRow>,
+    pub(super) means: Vec<MeanPart>,
+}
+
+/// Sums over trials of one cell's recorded counts, for the ensemble mean
+/// (`rmse_of_mean`) with or without `--timeseries`. Integer sums, so that the
+/// mean is the same whatever the order the trials are added in (threads,
+/// shards, blocks). `sums[k * m + i]` sums task i at output time k over the
+/// `n[k]` trials that recorded time k (a failed trial records a prefix).
+#[derive(Debug, Clone)]
+pub(super) struct MeanPart {
+    pub(super) cell: u32,
+    pub(super) m: usize,
+    pub(super) sums: Vec<i64>,
+    pub(super) n: Vec<u64>,
+}
+
+impl MeanPart {
+    pub(super) fn new(sw: &Sweep, cell: usize) -> MeanPart {
+        let k1 = sw.cells[cell].plan.t_grid.len();
+        let m = sw.species.len();
+        MeanPart {
+            cell: sw.cells[cell].id,
+            m,
+            sums: vec![0; k1 * m],
+            n: vec![0; k1],
+        }
+    }
+
+    /// Add one trial's recorded rows. Task counts are at most the fleet size,
+    /// far below what could overflow a block's sum.
+    pub(super) fn record(&mut self, rec: &Recorder) {
+        let rows = rec.recorded();
+        for (s, &c) in self.sums.iter_mut().zip(&rec.counts[..rows * self.m]) {
+            *s += c;
+        }
+        for n in &mut self.n[..rows] {
+            *n += 1;
+        }
+    }
+
+    pub(super) fn add(&mut self, other: &MeanPart) {
+        for (s, o) in self.sums.iter_mut().zip(&other.sums) {
+            *s += o;
+        }
+        for (n, o) in self.n.iter_mut().zip(&other.n) {
+            *n += o;
+        }
+    }
+}
+
+/// The `mean` part of a block: one row per (cell, output time) with the
+/// number of trials and the sum of each task's count.
+pub(super) fn mean_frame(sw: &Sweep, means: &[MeanPart]) -> Result<DataFrame> {
+    let m = sw.species.len();
+    let (mut cell, mut k, mut n) = (Vec::new(), Vec::new(), Vec::new());
+    let mut sums: Vec<Vec<i64>> = vec![Vec::new(); m];
+    for p in means {
+        for (q, &nk) in p.n.iter().enumerate() {
+            cell.push(p.cell);
+            k.push(q as u32);
+            n.push(nk);
+            for (i, col) in sums.iter_mut().enumerate() {
+                col.push(p.sums[q * m + i]);
+            }
+        }
+    }
+    let mut cols = vec![
+        Column::new("cell_id".into(), cell),
+        Column::new("k".into(), k),
+        Column::new("n".into(), n),
+    ];
+    for (i, col) in sums.into_iter().enumerate() {
+        cols.push(Column::new(format!("sum_task_{i}").into(), col));
+    }
+    DataFrame::new_infer_height(cols).map_err(|e| Error::table("mean part", e))
+}
