@@ -5,7 +5,7 @@
 //! tables. Pure functions of the tables; printing is the caller's.
 
 use crate::error::{Error, Result};
-use crate::output::{f64_col, read_parquet, u64_col};
+use crate::output::{f64_col, read_parquet, schema, u64_col};
 use polars::prelude::*;
 use statrs::distribution::{ContinuousCDF, Discrete, Hypergeometric, StudentsT};
 use std::collections::BTreeMap;
@@ -85,14 +85,14 @@ fn default_metrics(df: &DataFrame) -> Vec<String> {
         .collect()
 }
 
-fn axis_columns(df: &DataFrame) -> Vec<String> {
-    // Axis columns sit between `engine` and the first metric.
+/// The grid axes of the trials table at `path` ([`schema::table_axes`]).
+fn axis_columns(df: &DataFrame, path: &Path) -> Result<Vec<String>> {
     let names: Vec<String> = df
         .get_column_names()
         .iter()
         .map(|s| s.to_string())
         .collect();
-    crate::sweep::trial_axis_names(&names)
+    schema::table_axes(path, &names, false)
 }
 
 fn cell_labels(df: &DataFrame, axes: &[String], path: &Path) -> Result<Vec<String>> {
@@ -121,7 +121,7 @@ struct Sample {
 fn load(dir: &Path) -> Result<(Sample, Vec<String>)> {
     let path = dir.join("trials.parquet");
     let df = read_parquet(&path)?;
-    let axes = axis_columns(&df);
+    let axes = axis_columns(&df, &path)?;
     let labels = cell_labels(&df, &axes, &path)?;
     let cells = u64_col(&df, "cell_id")?;
     let mut groups: BTreeMap<String, Vec<usize>> = BTreeMap::new();

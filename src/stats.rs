@@ -42,15 +42,25 @@ impl Moments {
     pub fn se(&self) -> f64 {
         self.sd() / (self.n as f64).sqrt()
     }
-    /// Two-sided 95% Student-t interval for the mean.
+    /// Two-sided 95% Student-t interval for the mean ([`t95_half_width`]).
     pub fn ci95(&self) -> (f64, f64) {
         if self.n < 2 {
             return (f64::NAN, f64::NAN);
         }
-        let q = t_quantile(0.975, (self.n - 1) as f64);
-        let h = q * self.se();
+        let h = t95_half_width(self.sd(), self.n);
         (self.mean - h, self.mean + h)
     }
+}
+
+/// The half-width of the two-sided 95% interval for a mean, the one rule of
+/// the summary table and the plots: Student's t with `n - 1` degrees of
+/// freedom times the standard error, `t(0.975, n - 1) sd / sqrt(n)` (NaN for
+/// `n < 2`).
+pub fn t95_half_width(sd: f64, n: u64) -> f64 {
+    if n < 2 {
+        return f64::NAN;
+    }
+    t_quantile(0.975, (n - 1) as f64) * (sd / (n as f64).sqrt())
 }
 
 /// Quantile of Student's t with `df` degrees of freedom.

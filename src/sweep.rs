@@ -6,6 +6,7 @@ use crate::engine::{Outcome, StopReason};
 use crate::error::{Error, Result};
 use crate::metrics::Tracking;
 use crate::output::enum_column;
+use crate::output::provenance::{self, Provenance};
 use crate::plan::CellPlan;
 use crate::spec::grid::{canonical_value, CellPoint, Grid};
 use crate::spec::{self, Spec};
@@ -226,20 +227,26 @@ impl Sweep {
         sha256_hex(text.as_bytes())
     }
 
-    /// Key-value metadata for every final table.
-    pub fn table_meta(&self) -> crate::output::TableMeta {
-        crate::output::TableMeta {
-            pairs: vec![
-                ("ensemble.spec".into(), self.request.spec_text.clone()),
-                ("ensemble.spec_sha256".into(), self.spec_sha256.clone()),
-                ("ensemble.spec_path".into(), self.request.origin.clone()),
-                ("ensemble.sets".into(), self.request.sets.join("\n")),
-                ("ensemble.version".into(), env!("CARGO_PKG_VERSION").into()),
-                ("ensemble.git_rev".into(), env!("ENSEMBLE_GIT_REV").into()),
-                ("ensemble.seed".into(), self.seed.to_string()),
-                ("ensemble.replicates".into(), self.replicates.to_string()),
-            ],
+    /// Where this sweep's tables come from.
+    pub fn provenance(&self) -> Provenance {
+        Provenance {
+            kind: provenance::Kind::Sweep,
+            engine: self.engine().into(),
+            specs: vec![provenance::SpecSource {
+                origin: self.request.origin.clone(),
+                text: self.request.spec_text.clone(),
+                sha256: self.spec_sha256.clone(),
+            }],
+            sets: self.request.sets.clone(),
+            seed: Some(self.seed),
+            replicates: Some(self.replicates),
+            axes: self.grid.axes.iter().map(|a| a.keys.clone()).collect(),
         }
+    }
+
+    /// Key-value metadata for every final table ([`Provenance::table_meta`]).
+    pub fn table_meta(&self) -> crate::output::TableMeta {
+        self.provenance().table_meta()
     }
 
     /// The axis columns for a list of cell ids.
@@ -351,21 +358,6 @@ const STOP_NAMES: [&str; StopReason::ALL.len()] = {
 
 /// Engine names for the `engine` column.
 pub const ENGINE_NAMES: [&str; 3] = ["ssa", "micro", "tank"];
-
-/// The grid axes of a trials (or summary) table, from its column names: the
-/// columns between `engine` and the first metric.
-pub fn trial_axis_names(names: &[String]) -> Vec<String> {
-    let start = names
-        .iter()
-        .position(|n| n == "engine")
-        .map(|p| p + 1)
-        .unwrap_or(0);
-    let stop = names
-        .iter()
-        .position(|n| n == "rmse" || n == "blocked_events")
-        .unwrap_or(names.len());
-    names[start..stop.max(start)].to_vec()
-}
 
 /// The trials table of some rows (its schema is fixed by the sweep).
 ///

@@ -455,10 +455,70 @@ fn tables_carry_their_provenance() {
             "ensemble.spec_sha256",
             "ensemble.git_rev",
             "ensemble.seed",
+            "ensemble.kind",
+            "ensemble.engine",
         ] {
             assert!(keys.contains(&want), "{t}: {keys:?}");
         }
+        // The grid axes, one array of keys per axis, in column order.
+        let axes = ensemble::output::schema::recorded_axes(&out.join(format!("{t}.parquet")))
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            axes,
+            vec![
+                vec!["control.method".to_string()],
+                vec!["init.counts".to_string()]
+            ],
+            "{t}"
+        );
     }
+    // They are the axis columns `check` and `plot` find.
+    let df = read_parquet(&out.join("trials.parquet")).unwrap();
+    let names: Vec<String> = df
+        .get_column_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    assert_eq!(
+        ensemble::output::schema::table_axes(&out.join("trials.parquet"), &names, false).unwrap(),
+        ensemble::output::schema::inferred_trial_axes(&names)
+    );
+}
+
+#[test]
+fn recorded_axes_that_are_not_columns_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = write(dir.path(), "small.toml", SMALL);
+    let out = dir.path().join("o");
+    bin()
+        .arg("sweep")
+        .arg(&spec)
+        .args(["--quiet", "--out"])
+        .arg(&out)
+        .assert()
+        .success();
+    // The same trials with metadata naming an axis the table lacks.
+    let mut df = read_parquet(&out.join("trials.parquet")).unwrap();
+    let meta = ensemble::output::TableMeta {
+        pairs: vec![(
+            ensemble::output::schema::AXES_KEY.into(),
+            r#"[["control.method"], ["control.h"]]"#.into(),
+        )],
+    };
+    let bad = dir.path().join("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    ensemble::output::write_parquet(&bad.join("trials.parquet"), &mut df, Some(&meta)).unwrap();
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&out)
+        .arg("--candidate")
+        .arg(&bad)
+        .assert()
+        .code(3)
+        .stderr(
+            predicate::str::contains("ensemble.axes").and(predicate::str::contains("control.h")),
+        );
 }
 
 /// Needs python3 with duckdb and pyarrow (`pip install duckdb pyarrow`);

@@ -373,3 +373,29 @@ sensing_radius = 3.0
         );
     }
 }
+
+#[test]
+fn replay_tables_carry_the_same_provenance_as_a_sweep() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = replay(tmp.path(), LOGS[0], &["--events"]);
+    for t in ["trials", "timeseries", "interactions", "events"] {
+        let path = out.join(format!("{t}.parquet"));
+        let kv: std::collections::BTreeMap<String, String> = ensemble::output::read_metadata(&path)
+            .unwrap()
+            .into_iter()
+            .collect();
+        assert_eq!(kv["ensemble.kind"], "replay", "{t}");
+        assert_eq!(kv["ensemble.engine"], "tank", "{t}");
+        assert_eq!(kv["ensemble.log.0"], format!("{}.mcap", LOGS[0]), "{t}");
+        assert!(kv["ensemble.spec.0"].contains("[model]"), "{t}");
+        for k in ["ensemble.version", "ensemble.git_rev", "ensemble.sets"] {
+            assert!(kv.contains_key(k), "{t}: {k}");
+        }
+        // The log's descriptors are its axes.
+        let axes = ensemble::output::schema::recorded_axes(&path)
+            .unwrap()
+            .unwrap();
+        assert_eq!(axes[0], vec!["log".to_string()], "{t}");
+        assert!(axes.iter().any(|a| a == &["controller".to_string()]), "{t}");
+    }
+}

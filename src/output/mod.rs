@@ -3,6 +3,9 @@
 //! builders (sweep, runner, replay), `check` and `plot` also use polars
 //! directly for their columns.
 
+pub mod provenance;
+pub mod schema;
+
 use crate::error::{Error, Result};
 use polars::prelude::*;
 use std::fs::File;

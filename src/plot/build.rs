@@ -3,12 +3,11 @@
 
 use super::figure::{Axis, ColourBar, Figure, Mark, Point, Series};
 use super::tables::{
-    axis_columns, column_names, read_cell, read_columns, summary_axis_names, tied,
-    trial_axis_names, AxisColumn, CellSeries, RunDir,
+    axis_columns, column_names, read_cell, read_columns, tied, AxisColumn, CellSeries, RunDir,
 };
 use crate::error::{Error, Result};
-use crate::output::f64_col;
-use crate::stats::{quantile_sorted, wilson95};
+use crate::output::{f64_col, schema};
+use crate::stats::{quantile_sorted, t95_half_width, wilson95, Moments};
 use polars::prelude::SerReader;
 use std::path::Path;
 
@@ -160,13 +159,14 @@ fn band_series(cs: &CellSeries, method: BandMethod, prefix: &str) -> Vec<Series>
             if v.is_empty() {
                 continue;
             }
-            let n = v.len() as f64;
-            let mean = v.iter().sum::<f64>() / n;
+            let mut mom = Moments::default();
+            v.iter().for_each(|&x| mom.push(x));
+            let mean = mom.mean();
             let (lo, hi) = match method {
                 BandMethod::Se => {
-                    let half = if v.len() > 1 {
-                        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
-                        crate::stats::t_quantile(0.975, n - 1.0) * (var / n).sqrt()
+                    // One trial: no interval, the band is the line.
+                    let half = if mom.n > 1 {
+                        t95_half_width(mom.sd(), mom.n)
                     } else {
                         0.0
                     };
@@ -521,7 +521,7 @@ pub fn heatmap(
     let run = RunDir::open(dir)?;
     let trials = run.table("trials.parquet", "run `ensemble sweep SPEC` first")?;
     let tnames = column_names(&trials)?;
-    let taxes = trial_axis_names(&tnames);
+    let taxes = schema::table_axes(&trials, &tnames, false)?;
     let tmetrics = metric_candidates(&trials, &taxes)?;
     let (path, axis_names, source) = if tmetrics.iter().any(|m| m == metric) {
         (trials.clone(), taxes.clone(), "trials")
@@ -529,7 +529,7 @@ pub fn heatmap(
         let smetrics = match run.optional("summary.parquet") {
             Some(s) => {
                 let names = column_names(&s)?;
-                let saxes = summary_axis_names(&names);
+                let saxes = schema::table_axes(&s, &names, true)?;
                 let cands = metric_candidates(&s, &saxes)?;
                 if cands.iter().any(|m| m == metric) {
                     (Some((s, saxes)), cands)
@@ -724,7 +724,7 @@ pub fn extinction(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<Fig
             "no `extinct` column: extinction is recorded for task models only",
         ));
     }
-    let axis_names = trial_axis_names(&names);
+    let axis_names = schema::table_axes(&trials, &names, false)?;
     let (grid, df) = Grid::load(&trials, axis_names, &["extinct"], filters)?;
     if grid.axes.is_empty() {
         return Err(Error::invalid(

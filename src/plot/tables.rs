@@ -430,19 +430,6 @@ impl AxisColumn {
     }
 }
 
-pub use crate::sweep::trial_axis_names;
-
-/// The grid axes of a summary table: the columns between `cell_id` and `n`.
-pub fn summary_axis_names(names: &[String]) -> Vec<String> {
-    let start = names
-        .iter()
-        .position(|n| n == "cell_id")
-        .map(|p| p + 1)
-        .unwrap_or(0);
-    let stop = names.iter().position(|n| n == "n").unwrap_or(names.len());
-    names[start..stop.max(start)].to_vec()
-}
-
 /// Read the axis columns of a frame.
 ///
 /// # Errors
@@ -491,11 +478,7 @@ pub fn cell_label(run: &RunDir, cell: u32) -> Option<String> {
         None => run.optional("trials.parquet")?,
     };
     let names = column_names(&path).ok()?;
-    let axes = if from_summary {
-        summary_axis_names(&names)
-    } else {
-        trial_axis_names(&names)
-    };
+    let axes = crate::output::schema::table_axes(&path, &names, from_summary).ok()?;
     if axes.is_empty() {
         return None;
     }

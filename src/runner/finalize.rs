@@ -6,6 +6,7 @@ use super::{part_name, parts_present, RunFile, PARTS};
 use crate::engine::StopReason;
 use crate::error::{Error, Result};
 use crate::output;
+use crate::output::provenance::Provenance;
 use crate::output::{f64_col, i64_col, read_parquet_here, take_rows, u64_col, StreamWriter};
 use crate::sweep::{timeseries_frame, trials_frame, Sweep};
 use polars::prelude::*;
@@ -152,8 +153,8 @@ impl Finalizer {
             "spec_sha256": sw.spec_sha256,
             "spec": sw.request.spec_text,
             "sets": sw.request.sets,
-            "version": env!("CARGO_PKG_VERSION"),
-            "git_rev": env!("ENSEMBLE_GIT_REV"),
+            "version": Provenance::VERSION,
+            "git_rev": Provenance::GIT_REV,
             "engine": sw.engine(),
             "seed": sw.seed,
             "replicates": sw.replicates,

@@ -25,7 +25,8 @@
 use crate::engine::{Outcome, StopReason};
 use crate::error::{Error, Result};
 use crate::metrics;
-use crate::output::{enum_column, write_atomic, write_parquet, TableMeta};
+use crate::output::provenance::{self, Provenance};
+use crate::output::{enum_column, schema, write_atomic, write_parquet};
 use crate::sweep::{self, Request, Sweep, TrialRow, ENGINE_NAMES};
 use crate::tank::log::{read_tank_log, ReadOptions, ReferenceModel, TankLog};
 use polars::prelude::*;
@@ -716,6 +717,14 @@ fn interactions_table(logs: &[Replayed]) -> Result<DataFrame> {
     DataFrame::new_infer_height(cols).map_err(|e| table_err("interactions", e))
 }
 
+/// The column names of a frame.
+fn names_of(df: &DataFrame) -> Vec<String> {
+    df.get_column_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+}
+
 /// Replay logs and write the tables under `opts.out`.
 ///
 /// # Errors
@@ -733,23 +742,28 @@ pub fn replay(paths: &[PathBuf], opts: &ReplayOptions) -> Result<ReplayReport> {
     let interactions = interactions_table(&logs)?;
     let out = &opts.out;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let mut pairs = vec![
-        (
-            "ensemble.version".to_string(),
-            env!("CARGO_PKG_VERSION").to_string(),
-        ),
-        (
-            "ensemble.git_rev".to_string(),
-            env!("ENSEMBLE_GIT_REV").to_string(),
-        ),
-        ("ensemble.engine".to_string(), "tank".to_string()),
-        ("ensemble.sets".to_string(), opts.sets.join("\n")),
-    ];
-    for (i, r) in logs.iter().enumerate() {
-        pairs.push((format!("ensemble.log.{i}"), file_name(&r.log.path)));
-        pairs.push((format!("ensemble.spec.{i}"), r.spec_text.clone()));
-    }
-    let meta = TableMeta { pairs };
+    let provenance = Provenance {
+        kind: provenance::Kind::Replay,
+        engine: "tank".into(),
+        specs: logs
+            .iter()
+            .map(|r| provenance::SpecSource {
+                origin: file_name(&r.log.path),
+                text: r.spec_text.clone(),
+                sha256: String::new(),
+            })
+            .collect(),
+        sets: opts.sets.clone(),
+        seed: None,
+        replicates: None,
+        // The log's descriptors (and any grid axes of its spec): the columns
+        // between `engine` and the metrics.
+        axes: schema::inferred_trial_axes(&names_of(&trials))
+            .into_iter()
+            .map(|a| vec![a])
+            .collect(),
+    };
+    let meta = provenance.table_meta();
     let mut files = Vec::new();
     let mut put = |name: &str, mut df: DataFrame| -> Result<()> {
         let p = out.join(name);
@@ -786,8 +800,8 @@ pub fn replay(paths: &[PathBuf], opts: &ReplayOptions) -> Result<ReplayReport> {
     }
     let manifest = serde_json::json!({
         "kind": "replay",
-        "version": env!("CARGO_PKG_VERSION"),
-        "git_rev": env!("ENSEMBLE_GIT_REV"),
+        "version": Provenance::VERSION,
+        "git_rev": Provenance::GIT_REV,
         "sets": opts.sets,
         "logs": logs.iter().map(|r| serde_json::json!({
             "path": r.log.path.display().to_string(),
