@@ -330,6 +330,25 @@ pub fn validate_simplex(y: &[f64], m: usize, topic: &str) -> Result<()> {
     Ok(())
 }
 
+/// The payoff matrix of the paper's Example 1 (row-major, M = 3):
+/// `[[0, 0, 0], [k10, 0, -k12], [-k20, k21, 0]]`.
+pub fn example1_k(k10: f64, k12: f64, k20: f64, k21: f64) -> Vec<f64> {
+    vec![0.0, 0.0, 0.0, k10, 0.0, -k12, -k20, k21, 0.0]
+}
+
+/// The payoff matrix of the paper's Example 2 (row-major, M = 4): the
+/// cyclic model with parameter `mu`.
+pub fn example2_k(mu: f64) -> Vec<f64> {
+    #[rustfmt::skip]
+    let k = vec![
+        0.0, 1.0, -mu, 0.0,
+        0.0, 0.0, 1.0, -mu,
+        -mu, 0.0, 0.0, 1.0,
+        1.0, -mu, 0.0, 0.0,
+    ];
+    k
+}
+
 fn preset(
     name: &str,
     params: &BTreeMap<String, f64>,
@@ -362,20 +381,14 @@ fn preset(
         "example1" => {
             let p = take(&EXAMPLE1_PARAMS)?;
             let (k10, k12, k20, k21) = (p[0], p[1], p[2], p[3]);
-            let k = vec![0.0, 0.0, 0.0, k10, 0.0, -k12, -k20, k21, 0.0];
+            let k = example1_k(k10, k12, k20, k21);
             let origin = format!("example1 (k10={k10}, k12={k12}, k20={k20}, k21={k21})");
             Ok((k, 3, origin, EXAMPLE1_Y0.to_vec()))
         }
         "example2" => {
             let p = take(&[("mu", EXAMPLE2_MU)])?;
             let mu = p[0];
-            #[rustfmt::skip]
-            let k = vec![
-                0.0, 1.0, -mu, 0.0,
-                0.0, 0.0, 1.0, -mu,
-                -mu, 0.0, 0.0, 1.0,
-                1.0, -mu, 0.0, 0.0,
-            ];
+            let k = example2_k(mu);
             Ok((k, 4, format!("example2 (mu={mu})"), EXAMPLE2_Y0.to_vec()))
         }
         other => Err(Error::invalid(

@@ -9,6 +9,10 @@
 //! that remain before it is used. Trailing bytes after the last field are
 //! ignored. Errors are plain strings naming the field; the caller adds the
 //! file, topic and record.
+//!
+//! Encoding (for recording) sits beside: the same three types, plain CDR
+//! little endian with the same alignment, so that each `encode_*` decodes
+//! back with its `decode_*` (tests).
 
 /// A decoded `geometry_msgs/msg/PoseStamped`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -192,9 +196,86 @@ pub fn decode_pose_stamped(payload: &[u8]) -> Result<PoseStamped<'_>, String> {
     })
 }
 
+/// The encapsulation header of plain CDR little endian: `00 01 00 00`.
+const CDR_LE: [u8; 4] = [0, 1, 0, 0];
+
+/// Encodes `std_msgs/msg/Int32`.
+pub fn encode_int32(v: i32) -> [u8; 8] {
+    let mut b = [0u8; 8];
+    b[..4].copy_from_slice(&CDR_LE);
+    b[4..].copy_from_slice(&v.to_le_bytes());
+    b
+}
+
+/// Encodes `std_msgs/msg/String` (the length counts the terminating NUL).
+pub fn encode_string(s: &str) -> Vec<u8> {
+    let mut b = Vec::with_capacity(9 + s.len());
+    b.extend_from_slice(&CDR_LE);
+    b.extend_from_slice(&(s.len() as u32 + 1).to_le_bytes());
+    b.extend_from_slice(s.as_bytes());
+    b.push(0);
+    b
+}
+
+/// Encodes `geometry_msgs/msg/PoseStamped` into `out` (cleared first): the
+/// header (stamp, frame id), then position and orientation as float64,
+/// aligned to 8 bytes from the start of the body.
+pub fn encode_pose_stamped(
+    out: &mut Vec<u8>,
+    stamp_sec: i32,
+    stamp_nanosec: u32,
+    frame_id: &str,
+    position: [f64; 3],
+    orientation: [f64; 4],
+) {
+    out.clear();
+    out.extend_from_slice(&CDR_LE);
+    out.extend_from_slice(&stamp_sec.to_le_bytes());
+    out.extend_from_slice(&stamp_nanosec.to_le_bytes());
+    out.extend_from_slice(&(frame_id.len() as u32 + 1).to_le_bytes());
+    out.extend_from_slice(frame_id.as_bytes());
+    out.push(0);
+    while !(out.len() - CDR_LE.len()).is_multiple_of(8) {
+        out.push(0);
+    }
+    for v in position.into_iter().chain(orientation) {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn encodings_decode_back() {
+        for v in [0, 2, -7, i32::MAX, i32::MIN] {
+            assert_eq!(decode_int32(&encode_int32(v)).unwrap(), v);
+        }
+        for s in ["", "hi", "{\"format\": \"tank-log/1\"}"] {
+            assert_eq!(decode_string(&encode_string(s)).unwrap(), s);
+        }
+        let mut b = Vec::new();
+        for frame in ["", "tank", "a_longer_frame"] {
+            encode_pose_stamped(
+                &mut b,
+                3,
+                250,
+                frame,
+                [1.5, -2.0, 0.0],
+                [0.0, 0.0, 0.6, 0.8],
+            );
+            let p = decode_pose_stamped(&b).unwrap();
+            assert_eq!(p.frame_id, frame.as_bytes());
+            assert_eq!(p.stamp_ns(), 3_000_000_250);
+            assert_eq!(p.position, [1.5, -2.0, 0.0]);
+            assert_eq!(p.orientation, [0.0, 0.0, 0.6, 0.8]);
+        }
+        // The recorder's pose: frame `tank`, 84 bytes, the layout of the
+        // hand-written payload below.
+        encode_pose_stamped(&mut b, 7, 5, "tank", [1.0, 2.0, 0.0], [0.0, 0.0, 0.0, 1.0]);
+        assert_eq!(b, pose_bytes(b"tank"));
+    }
 
     fn pose_bytes(frame: &[u8]) -> Vec<u8> {
         let mut v = vec![0, 1, 0, 0];

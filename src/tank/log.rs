@@ -10,7 +10,7 @@
 //! merged per agent and ordered by `(log_time, file order)`. Channels of
 //! unknown ids and all other topics are ignored.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use serde_json::Value;
@@ -59,20 +59,14 @@ impl ReferenceModel {
         }
     }
 
-    /// The payoff matrix K of the replicator reference, row-major.
-    pub fn k_matrix(&self) -> Vec<Vec<f64>> {
+    /// The payoff matrix K of the replicator reference, row-major (the
+    /// presets of [`crate::model`]).
+    pub fn k_matrix(&self) -> Vec<f64> {
         match *self {
-            ReferenceModel::Example1 { k10, k12, k20, k21 } => vec![
-                vec![0.0, 0.0, 0.0],
-                vec![k10, 0.0, -k12],
-                vec![-k20, k21, 0.0],
-            ],
-            ReferenceModel::Example2 { mu } => vec![
-                vec![0.0, 1.0, -mu, 0.0],
-                vec![0.0, 0.0, 1.0, -mu],
-                vec![-mu, 0.0, 0.0, 1.0],
-                vec![1.0, -mu, 0.0, 0.0],
-            ],
+            ReferenceModel::Example1 { k10, k12, k20, k21 } => {
+                crate::model::example1_k(k10, k12, k20, k21)
+            }
+            ReferenceModel::Example2 { mu } => crate::model::example2_k(mu),
         }
     }
 }
@@ -746,68 +740,82 @@ pub fn parse_tank_log(name: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<T
     })
 }
 
-fn get<'a>(
-    obj: &'a serde_json::Map<String, Value>,
-    key: &str,
-) -> std::result::Result<&'a Value, String> {
-    obj.get(key)
-        .ok_or_else(|| format!("missing required key `{key}`"))
-}
-
-fn number(v: &Value, key: &str) -> std::result::Result<f64, String> {
-    v.as_f64()
-        .ok_or_else(|| format!("`{key}` must be a number, got {v}"))
-}
-
-fn numbers(v: &Value, key: &str) -> std::result::Result<Vec<f64>, String> {
-    let arr = v
-        .as_array()
-        .ok_or_else(|| format!("`{key}` must be an array of numbers, got {v}"))?;
-    arr.iter()
-        .enumerate()
-        .map(|(i, x)| number(x, &format!("{key}[{i}]")))
-        .collect()
-}
-
 fn valid_agent_id(id: &str) -> bool {
     let mut chars = id.chars();
     matches!(chars.next(), Some('a'..='z'))
         && chars.all(|c| matches!(c, 'a'..='z' | '0'..='9' | '_'))
 }
 
+/// The `/tank/experiment` document as written (unknown keys are ignored;
+/// they stay in [`Experiment::json`]).
+#[derive(serde::Deserialize)]
+struct Document {
+    format: String,
+    model: String,
+    reference: DocReference,
+    alpha: BTreeMap<String, f64>,
+    controller: String,
+    sensing_radius: f64,
+    area: Vec<f64>,
+    agents: BTreeMap<String, String>,
+    initial_counts: Vec<i64>,
+}
+
+/// `reference`: `k` for example1, `mu` for example2, and `y0`.
+#[derive(serde::Deserialize)]
+struct DocReference {
+    k: Option<BTreeMap<String, f64>>,
+    mu: Option<f64>,
+    y0: Vec<f64>,
+}
+
+/// A serde error of the document, with the key it concerns: a missing key
+/// is `missing required key `...``, anything else `` `path`: what ``.
+fn document_error(e: serde_path_to_error::Error<serde_json::Error>) -> String {
+    let path = e.path().to_string();
+    let inner = e.into_inner().to_string();
+    let inside = |msg: String| {
+        if path == "." {
+            msg
+        } else {
+            format!("{path}: {msg}")
+        }
+    };
+    match inner
+        .strip_prefix("missing field `")
+        .and_then(|r| r.split('`').next())
+    {
+        Some(key) => inside(format!("missing required key `{key}`")),
+        None if path == "." => inner,
+        None => format!("`{path}`: {inner}"),
+    }
+}
+
 /// Parses and validates the experiment document.
 pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
     let json: Value = serde_json::from_str(text).map_err(|e| format!("invalid JSON: {e}"))?;
-    let obj = json
-        .as_object()
-        .ok_or_else(|| "the document must be a JSON object".to_string())?;
-
-    let format = get(obj, "format")?
-        .as_str()
-        .ok_or("`format` must be a string")?;
+    if !json.is_object() {
+        return Err("the document must be a JSON object".to_string());
+    }
+    let doc: Document = serde_path_to_error::deserialize(&json).map_err(document_error)?;
+    let format = doc.format.as_str();
     if format != FORMAT {
         return Err(format!(
             "unsupported format \"{format}\" (this reader reads \"{FORMAT}\")"
         ));
     }
-
-    let model_name = get(obj, "model")?
-        .as_str()
-        .ok_or("`model` must be a string")?;
-    let reference = get(obj, "reference")?
-        .as_object()
-        .ok_or("`reference` must be an object")?;
+    let model_name = doc.model.as_str();
     let model = match model_name {
         "example1" => {
-            let k = get(reference, "k")
-                .map_err(|e| format!("reference: {e}"))?
-                .as_object()
-                .ok_or("`reference.k` must be an object")?;
+            let k = doc
+                .reference
+                .k
+                .as_ref()
+                .ok_or("reference: missing required key `k`")?;
             let kv = |key: &str| -> std::result::Result<f64, String> {
-                let v = k
-                    .get(key)
-                    .ok_or_else(|| format!("missing required key `reference.k.{key}`"))?;
-                number(v, &format!("reference.k.{key}"))
+                k.get(key)
+                    .copied()
+                    .ok_or_else(|| format!("missing required key `reference.k.{key}`"))
             };
             ReferenceModel::Example1 {
                 k10: kv("10")?,
@@ -816,12 +824,12 @@ pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
                 k21: kv("21")?,
             }
         }
-        "example2" => {
-            let mu = get(reference, "mu").map_err(|e| format!("reference: {e}"))?;
-            ReferenceModel::Example2 {
-                mu: number(mu, "reference.mu")?,
-            }
-        }
+        "example2" => ReferenceModel::Example2 {
+            mu: doc
+                .reference
+                .mu
+                .ok_or("reference: missing required key `mu`")?,
+        },
         other => {
             return Err(format!(
                 "unknown `model` \"{other}\" (expected \"example1\" or \"example2\")"
@@ -829,10 +837,7 @@ pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
         }
     };
     let m = model.m();
-    let y0 = numbers(
-        get(reference, "y0").map_err(|e| format!("reference: {e}"))?,
-        "reference.y0",
-    )?;
+    let y0 = doc.reference.y0;
     if y0.len() != m {
         return Err(format!(
             "`reference.y0` has {} entries but model {model_name} has M = {m} tasks",
@@ -845,11 +850,8 @@ pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
         ));
     }
 
-    let alpha_obj = get(obj, "alpha")?
-        .as_object()
-        .ok_or("`alpha` must be an object keyed \"ij\"")?;
-    let mut alpha = Vec::with_capacity(alpha_obj.len());
-    for (key, v) in alpha_obj {
+    let mut alpha = Vec::with_capacity(doc.alpha.len());
+    for (key, &v) in &doc.alpha {
         let b = key.as_bytes();
         let ij = match b {
             [i @ b'0'..=b'9', j @ b'0'..=b'9'] => Some(((i - b'0') as usize, (j - b'0') as usize)),
@@ -860,51 +862,46 @@ pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
                 "`alpha` key \"{key}\" is not two distinct task digits ij with i, j < {m}"
             ));
         };
-        alpha.push(((i, j), number(v, &format!("alpha.{key}"))?));
+        alpha.push(((i, j), v));
     }
     alpha.sort_by_key(|&(ij, _)| ij);
 
-    let controller = get(obj, "controller")?
-        .as_str()
-        .ok_or("`controller` must be a string")?;
+    let controller = doc.controller;
     if controller != "centralized" && controller != "distributed" {
         return Err(format!(
             "unknown `controller` \"{controller}\" (expected \"centralized\" or \"distributed\")"
         ));
     }
-    let sensing_radius = number(get(obj, "sensing_radius")?, "sensing_radius")?;
+    let sensing_radius = doc.sensing_radius;
     if !(sensing_radius >= 0.0) {
         return Err(format!(
             "`sensing_radius` must be non-negative, got {sensing_radius}"
         ));
     }
-    let area_v = numbers(get(obj, "area")?, "area")?;
-    let area = match area_v[..] {
+    let area = match doc.area[..] {
         [x, y] if x > 0.0 && y > 0.0 => [x, y],
         _ => {
             return Err(format!(
-                "`area` must be two positive numbers [x extent, y extent], got {area_v:?}"
+                "`area` must be two positive numbers [x extent, y extent], got {:?}",
+                doc.area
             ))
         }
     };
 
-    let agents_obj = get(obj, "agents")?
-        .as_object()
-        .ok_or("`agents` must be an object mapping agent ids to \"physical\" or \"simulated\"")?;
-    if agents_obj.is_empty() {
+    if doc.agents.is_empty() {
         return Err("`agents` is empty".into());
     }
-    let mut agents = Vec::with_capacity(agents_obj.len());
-    for (id, v) in agents_obj {
+    let mut agents = Vec::with_capacity(doc.agents.len());
+    for (id, kind) in &doc.agents {
         if !valid_agent_id(id) {
             return Err(format!("agent id \"{id}\" does not match [a-z][a-z0-9_]*"));
         }
-        let physical = match v.as_str() {
-            Some("physical") => true,
-            Some("simulated") => false,
+        let physical = match kind.as_str() {
+            "physical" => true,
+            "simulated" => false,
             _ => {
                 return Err(format!(
-                    "agent {id}: kind must be \"physical\" or \"simulated\", got {v}"
+                    "agent {id}: kind must be \"physical\" or \"simulated\", got \"{kind}\""
                 ))
             }
         };
@@ -913,17 +910,13 @@ pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
             physical,
         });
     }
-    agents.sort_by(|a, b| a.id.cmp(&b.id));
+    // Sorted by id (the map's order).
 
-    let ic = get(obj, "initial_counts")?
-        .as_array()
-        .ok_or("`initial_counts` must be an array of integers")?;
-    let mut initial_counts = Vec::with_capacity(ic.len());
-    for (i, v) in ic.iter().enumerate() {
-        let c = v.as_i64().filter(|&c| c >= 0).ok_or_else(|| {
-            format!("`initial_counts[{i}]` must be a non-negative integer, got {v}")
-        })?;
-        initial_counts.push(c);
+    let initial_counts = doc.initial_counts;
+    if let Some((i, c)) = initial_counts.iter().enumerate().find(|(_, &c)| c < 0) {
+        return Err(format!(
+            "`initial_counts[{i}]` must be a non-negative integer, got {c}"
+        ));
     }
     if initial_counts.len() != m {
         return Err(format!(
@@ -942,15 +935,77 @@ pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
     }
 
     Ok(Experiment {
-        format: format.to_string(),
+        format: doc.format,
         model,
         y0,
         alpha,
-        controller: controller.to_string(),
+        controller,
         sensing_radius,
         area,
         agents,
         initial_counts,
         json,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn doc() -> Value {
+        serde_json::json!({
+            "format": FORMAT,
+            "model": "example1",
+            "reference": {"k": {"10": 2.0, "12": 0.2, "20": 1.5, "21": 0.4}, "y0": [0.2, 0.4, 0.4]},
+            "alpha": {"10": 0.1},
+            "controller": "centralized",
+            "sensing_radius": 1.5,
+            "area": [2.3, 1.2],
+            "agents": {"b": "simulated", "a": "physical"},
+            "initial_counts": [0, 1, 1],
+        })
+    }
+
+    fn err(v: &Value) -> String {
+        parse_experiment(&v.to_string()).unwrap_err()
+    }
+
+    #[test]
+    fn a_valid_document_parses_with_agents_sorted() {
+        let e = parse_experiment(&doc().to_string()).unwrap();
+        assert_eq!(e.agents[0].id, "a");
+        assert!(e.agents[0].physical && !e.agents[1].physical);
+        assert_eq!(e.alpha, vec![((1, 0), 0.1)]);
+        assert_eq!(e.initial_counts, vec![0, 1, 1]);
+    }
+
+    #[test]
+    fn errors_name_the_key_at_fault() {
+        let mut v = doc();
+        v["sensing_radius"] = "far".into();
+        let e = err(&v);
+        assert!(e.starts_with("`sensing_radius`: invalid type"), "{e}");
+        let mut v = doc();
+        v["initial_counts"] = serde_json::json!([0, 1.5, 1]);
+        assert!(err(&v).starts_with("`initial_counts[1]`:"), "{}", err(&v));
+        let mut v = doc();
+        v["initial_counts"] = serde_json::json!([-1, 2, 1]);
+        assert!(err(&v).contains("`initial_counts[0]` must be a non-negative integer"));
+        let mut v = doc();
+        v["reference"].as_object_mut().unwrap().remove("y0");
+        assert_eq!(err(&v), "reference: missing required key `y0`");
+        let mut v = doc();
+        v["reference"].as_object_mut().unwrap().remove("k");
+        assert_eq!(err(&v), "reference: missing required key `k`");
+        let mut v = doc();
+        v["reference"]["k"]["12"] = "x".into();
+        assert!(
+            err(&v).starts_with("`reference.k.12`: invalid type"),
+            "{}",
+            err(&v)
+        );
+        let mut v = doc();
+        v.as_object_mut().unwrap().remove("alpha");
+        assert_eq!(err(&v), "missing required key `alpha`");
+    }
 }

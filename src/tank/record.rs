@@ -69,6 +69,7 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 
+use super::cdr;
 /// The tank log format written (the reader's).
 pub use super::log::FORMAT;
 use super::log::{EXPERIMENT_TOPIC, INT32_SCHEMA, POSE_SCHEMA, STRING_SCHEMA};
@@ -343,8 +344,7 @@ fn write_log<W: Write + Seek>(
 fn tank_model(model: &Model) -> Result<(&'static str, Value)> {
     let k = &model.k;
     let y0 = json!(model.y0);
-    if model.m == 3 && [0, 1, 2, 4, 8].iter().all(|&q| k[q] == 0.0) {
-        // K = [[0, 0, 0], [k10, 0, -k12], [-k20, k21, 0]].
+    if model.m == 3 && *k == crate::model::example1_k(k[3], -k[5], -k[6], k[7]) {
         let reference = json!({
             "k": {"10": k[3], "12": -k[5], "20": -k[6], "21": k[7]},
             "y0": y0,
@@ -353,14 +353,7 @@ fn tank_model(model: &Model) -> Result<(&'static str, Value)> {
     }
     if model.m == 4 {
         let mu = -k[2];
-        #[rustfmt::skip]
-        let expect = [
-            0.0, 1.0, -mu, 0.0,
-            0.0, 0.0, 1.0, -mu,
-            -mu, 0.0, 0.0, 1.0,
-            1.0, -mu, 0.0, 0.0,
-        ];
-        if k.iter().zip(&expect).all(|(a, b)| a == b) {
+        if *k == crate::model::example2_k(mu) {
             return Ok(("example2", json!({"mu": mu, "y0": y0})));
         }
     }
@@ -476,42 +469,6 @@ fn pose_stamped_msg() -> String {
         s.push_str(body);
     }
     s
-}
-
-/// CDR little endian, representation header `00 01 00 00`.
-const CDR_LE: [u8; 4] = [0, 1, 0, 0];
-
-fn cdr_i32(v: i32) -> [u8; 8] {
-    let mut b = [0u8; 8];
-    b[..4].copy_from_slice(&CDR_LE);
-    b[4..].copy_from_slice(&v.to_le_bytes());
-    b
-}
-
-fn cdr_string(s: &str) -> Vec<u8> {
-    let mut b = Vec::with_capacity(9 + s.len());
-    b.extend_from_slice(&CDR_LE);
-    b.extend_from_slice(&(s.len() as u32 + 1).to_le_bytes());
-    b.extend_from_slice(s.as_bytes());
-    b.push(0);
-    b
-}
-
-/// A PoseStamped in frame `tank` (84 bytes): stamp, position (x, y, 0),
-/// yaw-only orientation (0, 0, qz, qw).
-fn cdr_pose(b: &mut Vec<u8>, stamp_ns: u64, x: f64, y: f64, qz: f64, qw: f64) {
-    b.clear();
-    b.extend_from_slice(&CDR_LE);
-    b.extend_from_slice(&((stamp_ns / SECOND_NS) as i32).to_le_bytes());
-    b.extend_from_slice(&((stamp_ns % SECOND_NS) as u32).to_le_bytes());
-    b.extend_from_slice(&5u32.to_le_bytes());
-    b.extend_from_slice(b"tank\0");
-    // Body offset 17: pad to 24 for the float64 values.
-    b.extend_from_slice(&[0u8; 7]);
-    for v in [x, y, 0.0, 0.0, 0.0, qz, qw] {
-        b.extend_from_slice(&v.to_le_bytes());
-    }
-    debug_assert_eq!(b.len(), 84);
 }
 
 /// A JSON schema for the subset of `foxglove.SceneUpdate` written here.
@@ -708,7 +665,7 @@ impl<'w, W: Write + Seek> TankWriter<'w, W> {
     }
 
     fn write_experiment(&mut self, v: &Value) -> std::result::Result<(), McapError> {
-        let data = cdr_string(&v.to_string());
+        let data = cdr::encode_string(&v.to_string());
         self.put(self.ch_experiment, self.t0, &data);
         self.take_err()
     }
@@ -722,7 +679,11 @@ impl<'w, W: Write + Seek> TankWriter<'w, W> {
 
     fn task_msg(&mut self, robot: usize, log_time: u64, task: u8) {
         self.task_times.push(log_time);
-        self.put(self.ch_task[robot], log_time, &cdr_i32(task as i32));
+        self.put(
+            self.ch_task[robot],
+            log_time,
+            &cdr::encode_int32(task as i32),
+        );
     }
 
     /// The time of the next repeat, and its robot.
@@ -758,7 +719,14 @@ impl<'w, W: Write + Seek> TankWriter<'w, W> {
         for ((&[x, y], v), &id) in f.positions.iter().zip(f.velocities).zip(f.ids) {
             let [vx, vy] = v.map(f64::from);
             let (qz, qw) = (0.5 * vy.atan2(vx)).sin_cos();
-            cdr_pose(&mut buf, at, x, y, qz, qw);
+            cdr::encode_pose_stamped(
+                &mut buf,
+                (at / SECOND_NS) as i32,
+                (at % SECOND_NS) as u32,
+                "tank",
+                [x, y, 0.0],
+                [0.0, 0.0, qz, qw],
+            );
             self.put(self.ch_pose[id as usize], at, &buf);
         }
         self.pose_buf = buf;

@@ -130,33 +130,48 @@ fn spec_text_for(log: &TankLog, dt_out: Option<f64>) -> Result<(String, bool)> {
         ));
     }
     let t_end = k * dt;
-    let (preset, params) = match e.model {
+    let (preset, params): (&str, Vec<(&str, f64)>) = match e.model {
         ReferenceModel::Example1 { k10, k12, k20, k21 } => (
             "example1",
-            format!("k10 = {k10:?}, k12 = {k12:?}, k20 = {k20:?}, k21 = {k21:?}"),
+            vec![("k10", k10), ("k12", k12), ("k20", k20), ("k21", k21)],
         ),
-        ReferenceModel::Example2 { mu } => ("example2", format!("mu = {mu:?}")),
+        ReferenceModel::Example2 { mu } => ("example2", vec![("mu", mu)]),
     };
-    let y0: Vec<String> = e.y0.iter().map(|v| format!("{v:?}")).collect();
-    let counts: Vec<String> = e.initial_counts.iter().map(|v| v.to_string()).collect();
     let name = log
         .path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .filter(|s| !s.is_empty() && !s.starts_with('.'))
         .unwrap_or_else(|| "tank".into());
+    use toml::{Table, Value};
+    let mut model = Table::new();
+    model.insert("preset".into(), preset.into());
+    model.insert(
+        "params".into(),
+        Value::Table(params.into_iter().map(|(k, v)| (k.to_string(), v.into())).collect()),
+    );
+    model.insert(
+        "y0".into(),
+        Value::Array(e.y0.iter().map(|&v| v.into()).collect()),
+    );
+    let mut init = Table::new();
+    init.insert(
+        "counts".into(),
+        Value::Array(e.initial_counts.iter().map(|&c| c.into()).collect()),
+    );
+    let mut spec = Table::new();
+    spec.insert("name".into(), name.into());
+    spec.insert("engine".into(), "ssa".into());
+    spec.insert("replicates".into(), 1.into());
+    spec.insert("t_end".into(), t_end.into());
+    spec.insert("dt_out".into(), dt.into());
+    spec.insert("model".into(), Value::Table(model));
+    spec.insert("init".into(), Value::Table(init));
+    let body = toml::to_string(&spec)
+        .map_err(|e| err(&log.path, format!("the generated spec: {e}")))?;
     let text = format!(
-        "# Generated from the /tank/experiment document of {path}.\n\
-         name = {name:?}\n\
-         engine = \"ssa\"\n\
-         replicates = 1\n\
-         t_end = {t_end:?}\n\
-         dt_out = {dt:?}\n\
-         \n[model]\npreset = \"{preset}\"\nparams = {{ {params} }}\ny0 = [{y0}]\n\
-         \n[init]\ncounts = [{counts}]\n",
-        path = log.path.display(),
-        y0 = y0.join(", "),
-        counts = counts.join(", "),
+        "# Generated from the /tank/experiment document of {}.\n{body}",
+        log.path.display()
     );
     Ok((text, false))
 }
