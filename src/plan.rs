@@ -2,7 +2,7 @@
 //! output grid on both clocks, the reference samples for the metrics, budgets.
 //! Prepared once per cell and shared (read-only) by the cell's trials.
 
-use crate::engine::micro::{Micro, MicroScratch};
+use crate::engine::micro::{Micro, MicroObserver, MicroScratch};
 use crate::engine::network::Network;
 use crate::engine::task::{ChannelSpec, Control, Method, TaskSsa};
 use crate::engine::{Budget, Floor, Outcome, Recorder};
@@ -181,14 +181,38 @@ impl CellPlan {
         self.species.len()
     }
 
-    /// Run one trial; the trajectory is left in the scratch's recorder.
-    pub fn run(&self, rng: &mut TrialRng, scratch: &mut Scratch) -> Outcome {
-        let rec = scratch
-            .rec
-            .get_or_insert_with(|| Recorder::new(self.tau_grid.clone(), self.species.len()));
+    /// The scratch's recorder, made for this cell's grid if it is not.
+    fn recorder_in<'a>(&self, slot: &'a mut Option<Recorder>) -> &'a mut Recorder {
+        let rec =
+            slot.get_or_insert_with(|| Recorder::new(self.tau_grid.clone(), self.species.len()));
         if !Arc::ptr_eq(&rec_grid(rec), &self.tau_grid) {
             *rec = Recorder::new(self.tau_grid.clone(), self.species.len());
         }
+        rec
+    }
+
+    /// One trial of a micro cell with an observer of its initial state and of
+    /// every step (the trial, its draws, outcome and recorded counts, is the
+    /// same with any observer), under `budget`; the trajectory is left in the
+    /// scratch's recorder. `None` for an engine without observers (the SSA
+    /// and network engines).
+    pub fn run_observed<O: MicroObserver>(
+        &self,
+        budget: Budget,
+        rng: &mut TrialRng,
+        scratch: &mut Scratch,
+        obs: &mut O,
+    ) -> Option<Outcome> {
+        let EnginePlan::Micro(mi) = &self.engine else {
+            return None;
+        };
+        let rec = self.recorder_in(&mut scratch.rec);
+        Some(mi.simulate_observed(self.tau_end, budget, rng, rec, &mut scratch.micro, obs))
+    }
+
+    /// Run one trial; the trajectory is left in the scratch's recorder.
+    pub fn run(&self, rng: &mut TrialRng, scratch: &mut Scratch) -> Outcome {
+        let rec = self.recorder_in(&mut scratch.rec);
         match &self.engine {
             EnginePlan::Task(t) => {
                 t.simulate(self.tau_end, self.budget, rng, rec, &mut scratch.task)

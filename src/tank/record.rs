@@ -53,11 +53,11 @@
 //! of its seed; a recording runs without it (a trial the sweep stopped on the
 //! wall clock is recorded to its end).
 
-use crate::engine::micro::{Estimation, Micro, MicroFrame, MicroObserver, MicroScratch};
-use crate::engine::{Budget, Outcome, Recorder, StopReason};
+use crate::engine::micro::{Estimation, Micro, MicroFrame, MicroObserver};
+use crate::engine::{Budget, Outcome, StopReason};
 use crate::error::{Error, Result};
 use crate::model::Model;
-use crate::plan::{CellPlan, EnginePlan};
+use crate::plan::{recorder, CellPlan, EnginePlan, Scratch};
 use crate::rng::{trial_rng, trial_seed};
 use crate::sweep::Sweep;
 use mcap::records::MessageHeader;
@@ -323,13 +323,13 @@ fn write_log<W: Write + Seek>(
         wall_s: None,
         ..plan.budget
     };
-    let mut rec = Recorder::new(plan.tau_grid.clone(), plan.n_species());
-    let mut sc = MicroScratch::default();
+    let mut sc = Scratch::default();
     let mut rng = trial_rng(seed);
-    let mut outcome =
-        mi.simulate_observed(plan.tau_end, budget, &mut rng, &mut rec, &mut sc, &mut tw);
+    let mut outcome = plan
+        .run_observed(budget, &mut rng, &mut sc, &mut tw)
+        .expect("a micro cell (checked by record_trial)");
     // Scored as the runner scores it (a non-finite tracking error fails it).
-    crate::metrics::score(plan, &mut outcome, &rec);
+    crate::metrics::score(plan, &mut outcome, recorder(&sc));
     let end_ns = match outcome.stop {
         StopReason::TEnd | StopReason::Absorbing => Some(tw.ns(mi.time_scale() * plan.tau_end)),
         _ => None,

@@ -148,7 +148,12 @@ fn spec_text_for(log: &TankLog, dt_out: Option<f64>) -> Result<(String, bool)> {
     model.insert("preset".into(), preset.into());
     model.insert(
         "params".into(),
-        Value::Table(params.into_iter().map(|(k, v)| (k.to_string(), v.into())).collect()),
+        Value::Table(
+            params
+                .into_iter()
+                .map(|(k, v)| (k.to_string(), v.into()))
+                .collect(),
+        ),
     );
     model.insert(
         "y0".into(),
@@ -167,8 +172,8 @@ fn spec_text_for(log: &TankLog, dt_out: Option<f64>) -> Result<(String, bool)> {
     spec.insert("dt_out".into(), dt.into());
     spec.insert("model".into(), Value::Table(model));
     spec.insert("init".into(), Value::Table(init));
-    let body = toml::to_string(&spec)
-        .map_err(|e| err(&log.path, format!("the generated spec: {e}")))?;
+    let body =
+        toml::to_string(&spec).map_err(|e| err(&log.path, format!("the generated spec: {e}")))?;
     let text = format!(
         "# Generated from the /tank/experiment document of {}.\n{body}",
         log.path.display()
