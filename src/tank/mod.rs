@@ -3,6 +3,7 @@
 //! and recording simulated micro trials in the same format.
 
 pub mod cdr;
+pub mod experiment;
 pub mod log;
 pub mod mcap_read;
 pub mod record;

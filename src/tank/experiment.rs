@@ -1,0 +1,341 @@
+//! The `/tank/experiment` document of tank log format v1: its typed form
+//! ([`Experiment`]) and its parser, which checks every key.
+
+use std::collections::BTreeMap;
+
+use serde_json::Value;
+
+use super::log::FORMAT;
+
+/// The reference model of the experiment and its parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ReferenceModel {
+    /// M = 3; K = [[0, 0, 0], [k10, 0, -k12], [-k20, k21, 0]].
+    Example1 {
+        k10: f64,
+        k12: f64,
+        k20: f64,
+        k21: f64,
+    },
+    /// M = 4; the cyclic model with parameter mu.
+    Example2 { mu: f64 },
+}
+
+impl ReferenceModel {
+    /// Number of tasks.
+    pub fn m(&self) -> usize {
+        match self {
+            ReferenceModel::Example1 { .. } => 3,
+            ReferenceModel::Example2 { .. } => 4,
+        }
+    }
+
+    /// The payoff matrix K of the replicator reference, row-major (the
+    /// presets of [`crate::model`]).
+    pub fn k_matrix(&self) -> Vec<f64> {
+        match *self {
+            ReferenceModel::Example1 { k10, k12, k20, k21 } => {
+                crate::model::example1_k(k10, k12, k20, k21)
+            }
+            ReferenceModel::Example2 { mu } => crate::model::example2_k(mu),
+        }
+    }
+}
+
+/// One agent of the run.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Agent {
+    pub id: String,
+    /// `"physical"` (a mASV tracked by motion capture) or `"simulated"`.
+    pub physical: bool,
+}
+
+/// The `/tank/experiment` document.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Experiment {
+    /// Always [`FORMAT`].
+    pub format: String,
+    pub model: ReferenceModel,
+    pub y0: Vec<f64>,
+    /// Feedback gains alpha_ij, keyed by (i, j), sorted.
+    pub alpha: Vec<((usize, usize), f64)>,
+    /// `"centralized"` or `"distributed"`.
+    pub controller: String,
+    pub sensing_radius: f64,
+    pub area: [f64; 2],
+    /// Sorted by id; an agent's index is its position here.
+    pub agents: Vec<Agent>,
+    pub initial_counts: Vec<i64>,
+    /// The whole document, unknown keys included.
+    pub json: Value,
+}
+
+pub(crate) fn valid_agent_id(id: &str) -> bool {
+    let mut chars = id.chars();
+    matches!(chars.next(), Some('a'..='z'))
+        && chars.all(|c| matches!(c, 'a'..='z' | '0'..='9' | '_'))
+}
+
+/// The `/tank/experiment` document as written (unknown keys are ignored;
+/// they stay in [`Experiment::json`]).
+#[derive(serde::Deserialize)]
+struct Document {
+    format: String,
+    model: String,
+    reference: DocReference,
+    alpha: BTreeMap<String, f64>,
+    controller: String,
+    sensing_radius: f64,
+    area: Vec<f64>,
+    agents: BTreeMap<String, String>,
+    initial_counts: Vec<i64>,
+}
+
+/// `reference`: `k` for example1, `mu` for example2, and `y0`.
+#[derive(serde::Deserialize)]
+struct DocReference {
+    k: Option<BTreeMap<String, f64>>,
+    mu: Option<f64>,
+    y0: Vec<f64>,
+}
+
+/// A serde error of the document, with the key it concerns: a missing key
+/// is `missing required key `...``, anything else `` `path`: what ``.
+fn document_error(e: serde_path_to_error::Error<serde_json::Error>) -> String {
+    let path = e.path().to_string();
+    let inner = e.into_inner().to_string();
+    let inside = |msg: String| {
+        if path == "." {
+            msg
+        } else {
+            format!("{path}: {msg}")
+        }
+    };
+    match inner
+        .strip_prefix("missing field `")
+        .and_then(|r| r.split('`').next())
+    {
+        Some(key) => inside(format!("missing required key `{key}`")),
+        None if path == "." => inner,
+        None => format!("`{path}`: {inner}"),
+    }
+}
+
+/// Parses and validates the experiment document.
+pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
+    let json: Value = serde_json::from_str(text).map_err(|e| format!("invalid JSON: {e}"))?;
+    if !json.is_object() {
+        return Err("the document must be a JSON object".to_string());
+    }
+    let doc: Document = serde_path_to_error::deserialize(&json).map_err(document_error)?;
+    let format = doc.format.as_str();
+    if format != FORMAT {
+        return Err(format!(
+            "unsupported format \"{format}\" (this reader reads \"{FORMAT}\")"
+        ));
+    }
+    let model_name = doc.model.as_str();
+    let model = match model_name {
+        "example1" => {
+            let k = doc
+                .reference
+                .k
+                .as_ref()
+                .ok_or("reference: missing required key `k`")?;
+            let kv = |key: &str| -> std::result::Result<f64, String> {
+                k.get(key)
+                    .copied()
+                    .ok_or_else(|| format!("missing required key `reference.k.{key}`"))
+            };
+            ReferenceModel::Example1 {
+                k10: kv("10")?,
+                k12: kv("12")?,
+                k20: kv("20")?,
+                k21: kv("21")?,
+            }
+        }
+        "example2" => ReferenceModel::Example2 {
+            mu: doc
+                .reference
+                .mu
+                .ok_or("reference: missing required key `mu`")?,
+        },
+        other => {
+            return Err(format!(
+                "unknown `model` \"{other}\" (expected \"example1\" or \"example2\")"
+            ))
+        }
+    };
+    let m = model.m();
+    let y0 = doc.reference.y0;
+    if y0.len() != m {
+        return Err(format!(
+            "`reference.y0` has {} entries but model {model_name} has M = {m} tasks",
+            y0.len()
+        ));
+    }
+    if y0.iter().any(|&y| !(y >= 0.0)) || (y0.iter().sum::<f64>() - 1.0).abs() > 1e-6 {
+        return Err(format!(
+            "`reference.y0` {y0:?} must be non-negative fractions summing to 1"
+        ));
+    }
+
+    let mut alpha = Vec::with_capacity(doc.alpha.len());
+    for (key, &v) in &doc.alpha {
+        let b = key.as_bytes();
+        let ij = match b {
+            [i @ b'0'..=b'9', j @ b'0'..=b'9'] => Some(((i - b'0') as usize, (j - b'0') as usize)),
+            _ => None,
+        };
+        let Some((i, j)) = ij.filter(|&(i, j)| i < m && j < m && i != j) else {
+            return Err(format!(
+                "`alpha` key \"{key}\" is not two distinct task digits ij with i, j < {m}"
+            ));
+        };
+        alpha.push(((i, j), v));
+    }
+    alpha.sort_by_key(|&(ij, _)| ij);
+
+    let controller = doc.controller;
+    if controller != "centralized" && controller != "distributed" {
+        return Err(format!(
+            "unknown `controller` \"{controller}\" (expected \"centralized\" or \"distributed\")"
+        ));
+    }
+    let sensing_radius = doc.sensing_radius;
+    if !(sensing_radius >= 0.0) {
+        return Err(format!(
+            "`sensing_radius` must be non-negative, got {sensing_radius}"
+        ));
+    }
+    let area = match doc.area[..] {
+        [x, y] if x > 0.0 && y > 0.0 => [x, y],
+        _ => {
+            return Err(format!(
+                "`area` must be two positive numbers [x extent, y extent], got {:?}",
+                doc.area
+            ))
+        }
+    };
+
+    if doc.agents.is_empty() {
+        return Err("`agents` is empty".into());
+    }
+    let mut agents = Vec::with_capacity(doc.agents.len());
+    for (id, kind) in &doc.agents {
+        if !valid_agent_id(id) {
+            return Err(format!("agent id \"{id}\" does not match [a-z][a-z0-9_]*"));
+        }
+        let physical = match kind.as_str() {
+            "physical" => true,
+            "simulated" => false,
+            _ => {
+                return Err(format!(
+                    "agent {id}: kind must be \"physical\" or \"simulated\", got \"{kind}\""
+                ))
+            }
+        };
+        agents.push(Agent {
+            id: id.clone(),
+            physical,
+        });
+    }
+    // Sorted by id (the map's order).
+
+    let initial_counts = doc.initial_counts;
+    if let Some((i, c)) = initial_counts.iter().enumerate().find(|(_, &c)| c < 0) {
+        return Err(format!(
+            "`initial_counts[{i}]` must be a non-negative integer, got {c}"
+        ));
+    }
+    if initial_counts.len() != m {
+        return Err(format!(
+            "`initial_counts` has {} entries but M = {m} (len of reference.y0)",
+            initial_counts.len()
+        ));
+    }
+    let total = initial_counts
+        .iter()
+        .try_fold(0i64, |a, &c| a.checked_add(c));
+    if total != Some(agents.len() as i64) {
+        return Err(format!(
+            "`initial_counts` {initial_counts:?} does not sum to N = {} (the number of agents)",
+            agents.len()
+        ));
+    }
+
+    Ok(Experiment {
+        format: doc.format,
+        model,
+        y0,
+        alpha,
+        controller,
+        sensing_radius,
+        area,
+        agents,
+        initial_counts,
+        json,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn doc() -> Value {
+        serde_json::json!({
+            "format": FORMAT,
+            "model": "example1",
+            "reference": {"k": {"10": 2.0, "12": 0.2, "20": 1.5, "21": 0.4}, "y0": [0.2, 0.4, 0.4]},
+            "alpha": {"10": 0.1},
+            "controller": "centralized",
+            "sensing_radius": 1.5,
+            "area": [2.3, 1.2],
+            "agents": {"b": "simulated", "a": "physical"},
+            "initial_counts": [0, 1, 1],
+        })
+    }
+
+    fn err(v: &Value) -> String {
+        parse_experiment(&v.to_string()).unwrap_err()
+    }
+
+    #[test]
+    fn a_valid_document_parses_with_agents_sorted() {
+        let e = parse_experiment(&doc().to_string()).unwrap();
+        assert_eq!(e.agents[0].id, "a");
+        assert!(e.agents[0].physical && !e.agents[1].physical);
+        assert_eq!(e.alpha, vec![((1, 0), 0.1)]);
+        assert_eq!(e.initial_counts, vec![0, 1, 1]);
+    }
+
+    #[test]
+    fn errors_name_the_key_at_fault() {
+        let mut v = doc();
+        v["sensing_radius"] = "far".into();
+        let e = err(&v);
+        assert!(e.starts_with("`sensing_radius`: invalid type"), "{e}");
+        let mut v = doc();
+        v["initial_counts"] = serde_json::json!([0, 1.5, 1]);
+        assert!(err(&v).starts_with("`initial_counts[1]`:"), "{}", err(&v));
+        let mut v = doc();
+        v["initial_counts"] = serde_json::json!([-1, 2, 1]);
+        assert!(err(&v).contains("`initial_counts[0]` must be a non-negative integer"));
+        let mut v = doc();
+        v["reference"].as_object_mut().unwrap().remove("y0");
+        assert_eq!(err(&v), "reference: missing required key `y0`");
+        let mut v = doc();
+        v["reference"].as_object_mut().unwrap().remove("k");
+        assert_eq!(err(&v), "reference: missing required key `k`");
+        let mut v = doc();
+        v["reference"]["k"]["12"] = "x".into();
+        assert!(
+            err(&v).starts_with("`reference.k.12`: invalid type"),
+            "{}",
+            err(&v)
+        );
+        let mut v = doc();
+        v.as_object_mut().unwrap().remove("alpha");
+        assert_eq!(err(&v), "missing required key `alpha`");
+    }
+}

@@ -1,0 +1,190 @@
+//! Encounter statistics of a replayed log: the poses resampled on a fine
+//! grid, and per radius and task pair the exposure, switches and encounters
+//! from which the realised per-pair rates follow.
+
+use super::{initial_tasks, log_time_of, InteractionRow};
+use crate::tank::log::TankLog;
+
+/// Positions of every agent on the clock `0, h, 2h, ..` up to `t_end`,
+/// linearly interpolated between pose samples by measurement time
+/// (`header.stamp`); `None` before an agent's first sample or more than one
+/// step after its last.
+pub(super) fn resample(log: &TankLog, t_end: f64, h: f64) -> (usize, Vec<Option<[f64; 2]>>) {
+    let n = log.n();
+    let steps = (t_end / h + 1e-9).floor() as usize + 1;
+    let mut pos = vec![None; steps * n];
+    for (a, track) in log.poses.iter().enumerate().take(n) {
+        let mut pts: Vec<(f64, f64, f64)> = track
+            .iter()
+            .map(|p| {
+                (
+                    (p.stamp_ns as i128 - log.t0_ns as i128) as f64 / 1e9,
+                    p.x,
+                    p.y,
+                )
+            })
+            .collect();
+        pts.sort_by(|p, q| p.0.total_cmp(&q.0));
+        let mut j = 0usize;
+        for k in 0..steps {
+            let t = k as f64 * h;
+            while j + 1 < pts.len() && pts[j + 1].0 <= t {
+                j += 1;
+            }
+            let Some(&p) = pts.get(j) else { break };
+            if p.0 > t {
+                continue;
+            }
+            let v = match pts.get(j + 1) {
+                Some(&q) if q.0 > p.0 => {
+                    let w = (t - p.0) / (q.0 - p.0);
+                    [p.1 + w * (q.1 - p.1), p.2 + w * (q.2 - p.2)]
+                }
+                Some(_) => [p.1, p.2],
+                None if t - p.0 <= h => [p.1, p.2],
+                None => continue,
+            };
+            pos[k * n + a] = Some(v);
+        }
+    }
+    (steps, pos)
+}
+
+/// Interaction statistics of one log on [0, t_end] (see the module docs),
+/// with positions sampled every `h` seconds.
+pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Vec<InteractionRow> {
+    let m = log.m();
+    let n = log.n();
+    let end = log_time_of(log, t_end);
+    // Mass-action part: switches and exposure per ordered (from, to).
+    let mut switches = vec![0u64; m * m];
+    let mut exposure = vec![0.0; m * m];
+    let add_exposure = |c: &[i64], dt: f64, exposure: &mut [f64]| {
+        for i in 0..m {
+            for j in 0..m {
+                if i != j {
+                    exposure[i * m + j] += (c[i] * c[j]) as f64 * dt;
+                }
+            }
+        }
+    };
+    let mut c = log.experiment.initial_counts.clone();
+    let mut t_prev = 0.0;
+    for ch in &log.changes {
+        if ch.log_time_ns as i128 > end {
+            break;
+        }
+        let t = log.t_s(ch.log_time_ns);
+        add_exposure(&c, t - t_prev, &mut exposure);
+        t_prev = t;
+        switches[ch.from * m + ch.to] += 1;
+        c[ch.from] -= 1;
+        c[ch.to] += 1;
+    }
+    add_exposure(&c, (t_end - t_prev).max(0.0), &mut exposure);
+
+    // Encounters on the contact clock.
+    let (steps, pos) = resample(log, t_end, h);
+    let mut task_now = initial_tasks(log);
+    let nr = radii.len();
+    let mut encounters = vec![0u64; nr * m * m];
+    let mut contact = vec![0.0; nr * m * m];
+    let mut in_contact = vec![0u64; nr * m * m];
+    let mut was_within = vec![false; nr * n * n];
+    let mut next = 0usize;
+    let mut switched: Vec<(usize, usize, usize)> = Vec::new();
+    let mut d2 = vec![f64::NAN; n * n];
+    for k in 0..steps {
+        let thr = log_time_of(log, k as f64 * h).min(end);
+        // The switches since the last sample are judged at this sample.
+        switched.clear();
+        while let Some(ch) = log.changes.get(next) {
+            if ch.log_time_ns as i128 > thr {
+                break;
+            }
+            switched.push((ch.agent, ch.from, ch.to));
+            task_now[ch.agent] = ch.to;
+            next += 1;
+        }
+        // Squared distances of this sample, once for every radius (NaN: a
+        // pose is missing).
+        let row = &pos[k * n..(k + 1) * n];
+        for a in 0..n {
+            for b in (a + 1)..n {
+                let v = match (row[a], row[b]) {
+                    (Some(pa), Some(pb)) => (pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2),
+                    _ => f64::NAN,
+                };
+                (d2[a * n + b], d2[b * n + a]) = (v, v);
+            }
+        }
+        for (ri, &r) in radii.iter().enumerate() {
+            let r2 = r * r;
+            let near = |a: usize, b: usize| -> Option<bool> {
+                let v = d2[a * n + b];
+                (!v.is_nan()).then_some(v <= r2)
+            };
+            for a in 0..n {
+                for b in (a + 1)..n {
+                    let Some(within) = near(a, b) else { continue };
+                    let w = &mut was_within[(ri * n + a) * n + b];
+                    let (ta, tb) = (task_now[a], task_now[b]);
+                    if within && ta != tb && ta < m && tb < m {
+                        contact[(ri * m + ta) * m + tb] += h;
+                        contact[(ri * m + tb) * m + ta] += h;
+                        if !*w {
+                            encounters[(ri * m + ta) * m + tb] += 1;
+                            encounters[(ri * m + tb) * m + ta] += 1;
+                        }
+                    }
+                    *w = within;
+                }
+            }
+            for &(a, from, to) in &switched {
+                let met = (0..n).any(|b| b != a && task_now[b] == to && near(a, b) == Some(true));
+                if met {
+                    in_contact[(ri * m + from) * m + to] += 1;
+                }
+            }
+        }
+    }
+    let big_n = n as f64;
+    let mut rows = Vec::with_capacity(nr * m * (m.saturating_sub(1)));
+    for (ri, &r) in radii.iter().enumerate() {
+        for i in 0..m {
+            for j in 0..m {
+                if i == j {
+                    continue;
+                }
+                let s = switches[i * m + j];
+                let ex = exposure[i * m + j];
+                let (rate, se) = if ex > 0.0 {
+                    (s as f64 / ex, (s as f64).sqrt() / ex)
+                } else {
+                    (f64::NAN, f64::NAN)
+                };
+                let q = (ri * m + i) * m + j;
+                let cs = contact[q];
+                rows.push(InteractionRow {
+                    radius_m: r,
+                    from_task: i as u32,
+                    to_task: j as u32,
+                    switches: s,
+                    exposure_pair_s: ex,
+                    rate_per_pair_per_s: rate,
+                    rate_per_pair_se: se,
+                    rate_ode_per_s: rate * big_n,
+                    encounters: encounters[q],
+                    contact_pair_s: cs,
+                    switches_in_contact: in_contact[q],
+                    rate_in_contact_per_s: if cs > 0.0 {
+                        in_contact[q] as f64 / cs
+                    } else {
+                        f64::NAN
+                    },
+                });
+            }
+        }
+    }
+    rows
+}

@@ -1,0 +1,175 @@
+//! The tables of a replay: trials (the sweep's columns with the log's
+//! descriptors), timeseries, events and interactions, one row group per log.
+
+use super::{InteractionRow, Replayed};
+use crate::error::{Error, Result};
+use crate::output::enum_column;
+use crate::sweep;
+use crate::sweep::ENGINE_NAMES;
+use crate::tank::log::TankLog;
+use polars::prelude::*;
+use std::path::Path;
+
+pub(super) fn file_name(p: &Path) -> String {
+    p.file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| p.display().to_string())
+}
+
+pub(super) fn table_err(name: &str, e: PolarsError) -> Error {
+    Error::table(name, e)
+}
+
+pub(super) fn stack(
+    acc: Option<DataFrame>,
+    df: DataFrame,
+    what: &str,
+    path: &Path,
+) -> Result<DataFrame> {
+    match acc {
+        None => Ok(df),
+        Some(mut acc) => {
+            acc.vstack_mut(&df).map_err(|e| {
+                Error::table(
+                    what,
+                    format!(
+                        "{}: its table does not match the earlier logs' ({e}); replay logs with different numbers of tasks separately",
+                        path.display()
+                    ),
+                )
+            })?;
+            Ok(acc)
+        }
+    }
+}
+
+/// The trials table: the sweep's columns (engine "tank", cell_id = the log's
+/// position among the arguments) with the log's file name and facts after
+/// `engine`.
+pub(super) fn trials_table(logs: &[Replayed]) -> Result<DataFrame> {
+    let mut out: Option<DataFrame> = None;
+    for (i, r) in logs.iter().enumerate() {
+        let mut df = sweep::trials_frame(&r.sweep, std::slice::from_ref(&r.row))?;
+        let e = &r.log.experiment;
+        let n_phys = e.agents.iter().filter(|a| a.physical).count() as u32;
+        df.with_column(Column::new("cell_id".into(), [i as u32]))
+            .map_err(|e| table_err("trials", e))?;
+        df.with_column(enum_column("engine", vec!["tank"], &ENGINE_NAMES)?)
+            .map_err(|e| table_err("trials", e))?;
+        let extra = [
+            Column::new("log".into(), [file_name(&r.log.path)]),
+            Column::new("controller".into(), [e.controller.clone()]),
+            Column::new("sensing_radius_m".into(), [e.sensing_radius]),
+            Column::new("n_agents".into(), [r.log.n() as u32]),
+            Column::new("n_physical".into(), [n_phys]),
+            Column::new("task_messages".into(), [r.log.task_messages]),
+            Column::new("partial".into(), [r.log.partial.is_some()]),
+        ];
+        for (k, c) in extra.into_iter().enumerate() {
+            df.insert_column(4 + k, c)
+                .map_err(|e| table_err("trials", e))?;
+        }
+        out = Some(stack(out, df, "trials", &r.log.path)?);
+    }
+    out.ok_or_else(|| Error::invalid("replay", "no logs given"))
+}
+
+pub(super) fn timeseries_table(logs: &[Replayed]) -> Result<DataFrame> {
+    let mut out: Option<DataFrame> = None;
+    for (i, r) in logs.iter().enumerate() {
+        let mut df = sweep::timeseries_frame(&r.sweep, std::slice::from_ref(&r.row))?;
+        let h = df.height();
+        df.with_column(Column::new("cell_id".into(), vec![i as u32; h]))
+            .map_err(|e| table_err("timeseries", e))?;
+        out = Some(stack(out, df, "timeseries", &r.log.path)?);
+    }
+    out.ok_or_else(|| Error::invalid("replay", "no logs given"))
+}
+
+/// The events table of one log, with exactly the ground-truth columns
+/// (`log_time_ns, t_s, agent, from_task, to_task, count_0 .. count_{M-1}`).
+///
+/// # Errors
+/// Polars failures.
+pub fn events_table(log: &TankLog) -> Result<DataFrame> {
+    let rows = log.count_rows();
+    let mut cols = vec![
+        Column::new(
+            "log_time_ns".into(),
+            rows.iter().map(|r| r.log_time_ns).collect::<Vec<u64>>(),
+        ),
+        Column::new(
+            "t_s".into(),
+            rows.iter().map(|r| r.t_s).collect::<Vec<f64>>(),
+        ),
+        Column::new(
+            "agent".into(),
+            rows.iter()
+                .map(|r| r.agent.clone())
+                .collect::<Vec<Option<String>>>(),
+        ),
+        Column::new(
+            "from_task".into(),
+            rows.iter()
+                .map(|r| r.from.map(|v| v as u32))
+                .collect::<Vec<Option<u32>>>(),
+        ),
+        Column::new(
+            "to_task".into(),
+            rows.iter()
+                .map(|r| r.to.map(|v| v as u32))
+                .collect::<Vec<Option<u32>>>(),
+        ),
+    ];
+    for i in 0..log.m() {
+        cols.push(Column::new(
+            format!("count_{i}").into(),
+            rows.iter().map(|r| r.counts[i]).collect::<Vec<i64>>(),
+        ));
+    }
+    DataFrame::new_infer_height(cols).map_err(|e| table_err("events", e))
+}
+
+pub(super) fn interactions_table(logs: &[Replayed]) -> Result<DataFrame> {
+    let mut cell = Vec::new();
+    let mut name = Vec::new();
+    let mut rows: Vec<&InteractionRow> = Vec::new();
+    for (i, r) in logs.iter().enumerate() {
+        for x in &r.interactions {
+            cell.push(i as u32);
+            name.push(file_name(&r.log.path));
+            rows.push(x);
+        }
+    }
+    let f = |g: fn(&InteractionRow) -> f64| rows.iter().map(|r| g(r)).collect::<Vec<f64>>();
+    let u = |g: fn(&InteractionRow) -> u64| rows.iter().map(|r| g(r)).collect::<Vec<u64>>();
+    let t = |g: fn(&InteractionRow) -> u32| rows.iter().map(|r| g(r)).collect::<Vec<u32>>();
+    let cols = vec![
+        Column::new("cell_id".into(), cell),
+        Column::new("log".into(), name),
+        Column::new("radius_m".into(), f(|r| r.radius_m)),
+        Column::new("from_task".into(), t(|r| r.from_task)),
+        Column::new("to_task".into(), t(|r| r.to_task)),
+        Column::new("switches".into(), u(|r| r.switches)),
+        Column::new("exposure_pair_s".into(), f(|r| r.exposure_pair_s)),
+        Column::new("rate_per_pair_per_s".into(), f(|r| r.rate_per_pair_per_s)),
+        Column::new("rate_per_pair_se".into(), f(|r| r.rate_per_pair_se)),
+        Column::new("rate_ode_per_s".into(), f(|r| r.rate_ode_per_s)),
+        Column::new("encounters".into(), u(|r| r.encounters)),
+        Column::new("contact_pair_s".into(), f(|r| r.contact_pair_s)),
+        Column::new("switches_in_contact".into(), u(|r| r.switches_in_contact)),
+        Column::new(
+            "rate_in_contact_per_s".into(),
+            f(|r| r.rate_in_contact_per_s),
+        ),
+    ];
+    DataFrame::new_infer_height(cols).map_err(|e| table_err("interactions", e))
+}
+
+/// The column names of a frame.
+pub(super) fn names_of(df: &DataFrame) -> Vec<String> {
+    df.get_column_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+}
