@@ -17,11 +17,13 @@ pub mod build;
 pub mod figure;
 pub mod font;
 pub mod glyphs;
+pub mod grid;
 pub mod render;
 pub mod tables;
 
-pub use build::{band, extinction, heatmap, tank, trajectories, BandMethod};
+pub use build::{band, tank, trajectories, BandMethod};
 pub use figure::{Axis, ColourBar, Figure, Mark, Point, Series};
+pub use grid::{extinction, heatmap};
 pub use render::{render, Format};
 
 use crate::error::{Error, Result};

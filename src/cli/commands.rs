@@ -1,0 +1,591 @@
+//! From parsed arguments to library calls: one arm per subcommand, and the
+//! steps they share (resolving a run, the work warnings, `--record`).
+
+use super::report::{print_analysis, print_check, print_json, print_simulate_summary, write_ode};
+use super::{Cli, Command, MeanField, ModelArgs, RunArgs, STDOUT};
+use ensemble::error::{exit, Error};
+use ensemble::model::analysis::analyze;
+use ensemble::model::ode::{solve_replicator, Tolerances};
+use ensemble::model::{validate_simplex, Model, ModelSpec};
+use ensemble::runner::RunOptions;
+use ensemble::sweep::{Request, Sweep};
+use ensemble::{runner, spec};
+use std::path::PathBuf;
+
+/// Run the CLI; returns the exit code.
+pub fn run(cli: Cli) -> anyhow::Result<i32> {
+    match cli.command {
+        Command::Analyze { model, json } => {
+            let m = load_model(&model)?;
+            let a = analyze(&m.k, m.m)?;
+            let mf = m.pairwise_mean_field();
+            let b = analyze(&mf.k, m.m)?;
+            if json {
+                let mut v = serde_json::to_value(&a)?;
+                v["model"] = serde_json::json!(m.origin);
+                v["payoff"] = serde_json::json!((0..m.m)
+                    .map(|i| m.k[i * m.m..(i + 1) * m.m].to_vec())
+                    .collect::<Vec<_>>());
+                v["pairwise_mean_field"] = serde_json::to_value(&b)?;
+                print_json(&v)?;
+            } else {
+                outln!("model: {}", m.origin);
+                print_analysis("replicator with K:", &a)?;
+                print_analysis(
+                    "mean field of the pairwise SSA (replicator with K - K^T):",
+                    &b,
+                )?;
+            }
+            Ok(exit::OK)
+        }
+        Command::Ode {
+            model,
+            y0,
+            t_end,
+            dt_out,
+            mean_field,
+            format,
+            out,
+        } => {
+            let m = load_model(&model)?;
+            let y0 = y0.unwrap_or_else(|| m.y0.clone());
+            validate_simplex(&y0, m.m, "--y0")?;
+            if !(t_end.is_finite() && t_end > 0.0) {
+                return Err(usage("--t-end", "must be positive"));
+            }
+            if !(dt_out.is_finite() && dt_out > 0.0) {
+                return Err(usage("--dt-out", "must be positive"));
+            }
+            let k = match mean_field {
+                Some(MeanField::Pairwise) => m.pairwise_mean_field().k,
+                None => m.k.clone(),
+            };
+            let traj = solve_replicator(&k, m.m, &y0, t_end, Tolerances::default())?;
+            if t_end / dt_out > 1e7 {
+                return Err(usage("--dt-out", "more than 10^7 output times"));
+            }
+            let n = (t_end / dt_out + 1e-9).floor() as usize + 1;
+            let rows = traj.sample(dt_out, n);
+            write_ode(m.m, dt_out, n, &rows, format, out)?;
+            Ok(exit::OK)
+        }
+        Command::Model { model } => {
+            let m = load_model(&model)?;
+            outln!("model: {}", m.origin);
+            outln!("tasks: {}", m.tasks.join(", "));
+            outln!("payoff matrix K (row i, column j):");
+            for i in 0..m.m {
+                let r: Vec<String> = (0..m.m).map(|j| format!("{:>9.4}", m.kij(i, j))).collect();
+                outln!("  {}", r.join(" "));
+            }
+            let e: Vec<String> = m
+                .edges()
+                .iter()
+                .map(|(i, j)| format!("({i},{j})"))
+                .collect();
+            outln!("edges (K_ij != 0): {}", e.join(" "));
+            outln!("pairwise reactions (sign rule; per-pair constant s*|K_ij|/N in the SSA):");
+            for r in m.pair_reactions() {
+                let (i, j) = r.entry;
+                outln!(
+                    "  K_{i}{j} = {:>8.4}:  {} + {} -> 2 {}   rate |K_{i}{j}| = {} (ODE units)",
+                    m.kij(i, j),
+                    m.tasks[r.loser],
+                    m.tasks[r.winner],
+                    m.tasks[r.winner],
+                    r.magnitude
+                );
+            }
+            outln!("reference y0: {:?}", m.y0);
+            Ok(exit::OK)
+        }
+        Command::Simulate { run } => {
+            let (sw, opts) = resolve_run(&run, true)?;
+            if sw.cells.len() > 1 {
+                return Err(usage("grid", format!("simulate runs one parameter point but the spec has {} cells; use `ensemble sweep`", sw.cells.len())));
+            }
+            warn_work(&sw);
+            record(&run, &sw)?;
+            let report = runner::run(&sw, &opts)?;
+            print_simulate_summary(&sw, &opts.out)?;
+            finish(&report)
+        }
+        Command::Sweep {
+            run,
+            timeseries,
+            shard,
+        } => {
+            let shard = match shard {
+                None => (0, 1),
+                Some(s) => parse_shard(&s)?,
+            };
+            let (sw, mut opts) = resolve_run(&run, timeseries)?;
+            opts.shard = shard;
+            warn_work(&sw);
+            if shard.0 == 0 {
+                record(&run, &sw)?;
+            }
+            let report = runner::run(&sw, &opts)?;
+            if report.finalized {
+                eprintln!(
+                    "{}: {} cells x {} replicates; {} trials run, {} already done, {} failed, {:.2} s ({:.0} trials/s); tables in {}",
+                    sw.name,
+                    sw.cells.len(),
+                    sw.replicates,
+                    report.trials_run,
+                    report.trials_skipped,
+                    report.failed,
+                    report.wall_s,
+                    report.trials_run as f64 / report.wall_s.max(1e-9),
+                    opts.out.display()
+                );
+            } else {
+                eprintln!(
+                    "{}: shard {}/{}: {} trials run, {} already done, {} failed; when every shard is done: ensemble merge {}",
+                    sw.name, shard.0, shard.1, report.trials_run, report.trials_skipped, report.failed, opts.out.display()
+                );
+            }
+            finish(&report)
+        }
+        Command::Replay {
+            logs,
+            out,
+            events,
+            dt_out,
+            sets,
+            radii,
+            partial,
+            quiet,
+        } => {
+            let out = out.unwrap_or_else(|| {
+                let stem = logs[0]
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "tank".into());
+                PathBuf::from("results").join(format!("replay-{stem}"))
+            });
+            let opts = ensemble::tank::replay::ReplayOptions {
+                out: out.clone(),
+                events,
+                dt_out,
+                sets,
+                radii,
+                allow_partial: partial,
+                contact_dt: 0.05,
+            };
+            let report = ensemble::tank::replay::replay(&logs, &opts)?;
+            let any_partial = report.logs.iter().any(|r| r.log.partial.is_some());
+            if !quiet || any_partial {
+                for r in &report.logs {
+                    let tr = r.row.tracking.as_ref();
+                    eprintln!(
+                        "{}: {} agents, {} task changes, {} messages{}; rmse {:.4}, rmse_late {:.4}, final counts {:?}",
+                        r.log.path.display(),
+                        r.log.n(),
+                        r.log.changes.len(),
+                        r.log.stats.messages,
+                        match &r.log.partial {
+                            Some(p) => format!(" (PARTIAL: {p})"),
+                            None => String::new(),
+                        },
+                        tr.map_or(f64::NAN, |t| t.rmse),
+                        tr.map_or(f64::NAN, |t| t.rmse_late),
+                        r.row.outcome.final_state,
+                    );
+                }
+                eprintln!("tables in {}", out.display());
+            }
+            Ok(if any_partial {
+                exit::TRIALS_FAILED
+            } else {
+                exit::OK
+            })
+        }
+        Command::Plot(args) => {
+            let out = ensemble::plot::run(&args)?;
+            eprintln!("wrote {}", out.display());
+            Ok(exit::OK)
+        }
+        Command::Check {
+            baseline,
+            candidate,
+            alpha,
+            metrics,
+            ks,
+            exact,
+        } => {
+            if exact {
+                let diffs = ensemble::check::compare_exact(&baseline, &candidate)?;
+                if diffs.is_empty() {
+                    outln!(
+                        "exact: the tables of {} and {} are identical (timing columns aside)",
+                        candidate.display(),
+                        baseline.display()
+                    );
+                    return Ok(exit::OK);
+                }
+                outln!("exact: the tables differ:");
+                for d in &diffs {
+                    outln!("  {d}");
+                }
+                return Ok(exit::TRIALS_FAILED);
+            }
+            if !(alpha > 0.0 && alpha < 1.0) {
+                return Err(usage("--alpha", format!("must be in (0, 1), got {alpha}")));
+            }
+            let report = ensemble::check::compare(
+                &baseline,
+                &candidate,
+                &ensemble::check::CheckOptions { alpha, metrics, ks },
+            )?;
+            print_check(&report)?;
+            Ok(if report.regressions().next().is_some() {
+                exit::TRIALS_FAILED
+            } else {
+                exit::OK
+            })
+        }
+        Command::Baseline {
+            spec,
+            name,
+            dir,
+            force,
+            replicates,
+            seed,
+            sets,
+            timeseries,
+            threads,
+        } => {
+            if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+                return Err(usage("--name", format!("`{name}` cannot be a folder name")));
+            }
+            let run = RunArgs {
+                spec,
+                out: None,
+                replicates,
+                seed,
+                threads,
+                sets,
+                resume: false,
+                force: false,
+                quiet: true,
+                record: None,
+                record_replicates: "0".into(),
+            };
+            let (sw, mut opts) = resolve_run(&run, timeseries)?;
+            let dest = dir.join(&name);
+            if dest.exists() && !force {
+                return Err(usage(
+                    "--name",
+                    format!("{} exists; pass --force to replace it", dest.display()),
+                ));
+            }
+            // Written beside the old baseline and swapped in when complete.
+            opts.out = dest.clone();
+            opts.force = true;
+            let report = runner::run(&sw, &opts)?;
+            eprintln!(
+                "baseline {name}: {} cells x {} replicates in {}",
+                sw.cells.len(),
+                sw.replicates,
+                dest.display()
+            );
+            finish(&report)
+        }
+        Command::Slurm {
+            spec,
+            shards,
+            out,
+            partition,
+            time,
+            cpus_per_task,
+            submit,
+            replicates,
+            seed,
+            sets,
+            timeseries,
+        } => {
+            if shards == 0 {
+                return Err(usage("--shards", "must be at least 1"));
+            }
+            if cpus_per_task == 0 {
+                return Err(usage("--cpus-per-task", "must be at least 1"));
+            }
+            // Validate the spec now, before anything reaches the queue.
+            let run = RunArgs {
+                spec: spec.clone(),
+                out,
+                replicates,
+                seed,
+                threads: 0,
+                sets: sets.clone(),
+                resume: false,
+                force: false,
+                quiet: true,
+                record: None,
+                record_replicates: "0".into(),
+            };
+            let (sw, opts) = resolve_run(&run, timeseries)?;
+            let abs = |p: &std::path::Path| -> anyhow::Result<PathBuf> {
+                Ok(if p.is_absolute() {
+                    p.to_path_buf()
+                } else {
+                    std::env::current_dir()
+                        .map_err(|e| Error::io(".", e))?
+                        .join(p)
+                })
+            };
+            let mut forward = Vec::new();
+            for s in &sets {
+                forward.push("--set".to_string());
+                forward.push(s.clone());
+            }
+            if let Some(r) = replicates {
+                forward.extend(["--replicates".to_string(), r.to_string()]);
+            }
+            if let Some(s) = seed {
+                forward.extend(["--seed".to_string(), s.to_string()]);
+            }
+            if timeseries {
+                forward.push("--timeseries".into());
+            }
+            let job = ensemble::slurm::SlurmJob {
+                name: sw.name.clone(),
+                exe: std::env::current_exe().map_err(|e| Error::io("ensemble executable", e))?,
+                spec: abs(&spec)?,
+                out: abs(&opts.out)?,
+                shards,
+                partition,
+                time,
+                cpus_per_task,
+                forward,
+            };
+            let (a, m) = ensemble::slurm::write_scripts(&job)?;
+            outln!("wrote {} and {}", a.display(), m.display());
+            if submit {
+                let (ja, jm) = ensemble::slurm::submit(&a, &m)?;
+                outln!(
+                    "submitted array job {ja} ({shards} shards) and merge job {jm} (afterok:{ja})"
+                );
+                outln!("array_job_id={ja}");
+                outln!("merge_job_id={jm}");
+            } else {
+                outln!("submit with: jid=$(sbatch --parsable {}) && sbatch --dependency=afterok:$jid --kill-on-invalid-dep=yes {}", a.display(), m.display());
+            }
+            Ok(exit::OK)
+        }
+        Command::Completions { shell } => {
+            let mut buf = Vec::new();
+            clap_complete::generate(
+                shell,
+                &mut <Cli as clap::CommandFactory>::command(),
+                "ensemble",
+                &mut buf,
+            );
+            out!("{}", String::from_utf8_lossy(&buf));
+            Ok(exit::OK)
+        }
+        Command::Man => {
+            let mut buf = Vec::new();
+            clap_mangen::Man::new(<Cli as clap::CommandFactory>::command())
+                .render(&mut buf)
+                .map_err(|e| Error::io(STDOUT, e))?;
+            out!("{}", String::from_utf8_lossy(&buf));
+            Ok(exit::OK)
+        }
+        Command::Merge { dir, threads } => {
+            let report = runner::merge(&dir, threads)?;
+            if report.already_complete {
+                eprintln!(
+                    "{} is already merged and complete: {} trials, {} failed",
+                    dir.display(),
+                    report.trials_skipped,
+                    report.failed
+                );
+            } else {
+                eprintln!(
+                    "merged into {}: {} failed trials",
+                    dir.display(),
+                    report.failed
+                );
+            }
+            finish(&report)
+        }
+    }
+}
+
+/// `--record DIR`: write the chosen replicates of every cell as tank logs.
+pub(super) fn record(run: &RunArgs, sw: &Sweep) -> anyhow::Result<()> {
+    if let Some(dir) = &run.record {
+        let reps = ensemble::tank::record::parse_replicates(&run.record_replicates)?;
+        let paths = ensemble::tank::record::record_sweep(sw, dir, &reps)?;
+        if !run.quiet {
+            eprintln!("recorded {} tank logs in {}", paths.len(), dir.display());
+        }
+    }
+    Ok(())
+}
+
+pub(super) fn usage(topic: &str, msg: impl Into<String>) -> anyhow::Error {
+    Error::invalid(topic, msg).into()
+}
+
+pub(super) fn load_model(a: &ModelArgs) -> anyhow::Result<Model> {
+    let name = match (&a.positional, &a.model) {
+        (Some(_), Some(_)) => {
+            return Err(usage(
+                "--model",
+                "give the model once, positionally or with --model",
+            ))
+        }
+        (Some(n), None) | (None, Some(n)) => Some(n.clone()),
+        (None, None) => None,
+    };
+    let mut ms = match (&name, &a.payoff) {
+        (Some(_), Some(_)) => {
+            return Err(usage("--payoff", "give either a model name or --payoff"))
+        }
+        (None, None) => {
+            return Err(usage(
+                "MODEL",
+                "name a model: example1, example2, a TOML file, or --payoff",
+            ))
+        }
+        (None, Some(p)) => {
+            let v = spec::parse_value(p);
+            let rows: Vec<Vec<f64>> = v.try_into().map_err(|e: toml::de::Error| {
+                usage(
+                    "--payoff",
+                    format!("not a matrix of numbers: {}", e.message()),
+                )
+            })?;
+            ModelSpec {
+                payoff: Some(rows),
+                ..Default::default()
+            }
+        }
+        (Some(n), None) if n == "example1" || n == "example2" => ModelSpec {
+            preset: Some(n.clone()),
+            ..Default::default()
+        },
+        (Some(path), None) => {
+            let text = ensemble::input::read_text(std::path::Path::new(path))?;
+            let table = spec::parse_table(&text, path)?;
+            let typed = spec::typed(&table, path)?;
+            typed.model.ok_or_else(|| Error::Spec {
+                path: path.clone(),
+                msg: "no [model] table".into(),
+            })?
+        }
+    };
+    for p in &a.params {
+        let (k, v) = p
+            .split_once('=')
+            .ok_or_else(|| usage("--param", format!("`{p}` is not name=value")))?;
+        let v: f64 = v
+            .trim()
+            .parse()
+            .map_err(|_| usage(&format!("--param {k}"), format!("`{v}` is not a number")))?;
+        ms.params.insert(k.trim().to_string(), v);
+    }
+    // A model read from a file: its errors name the file.
+    let file = name
+        .as_deref()
+        .filter(|n| *n != "example1" && *n != "example2");
+    Model::from_spec(&ms).map_err(|e| match (file, e) {
+        (Some(path), Error::Invalid { topic, msg }) => Error::Spec {
+            path: path.to_string(),
+            msg: format!("{topic}: {msg}"),
+        }
+        .into(),
+        (_, e) => e.into(),
+    })
+}
+
+pub(super) fn finish(report: &runner::RunReport) -> anyhow::Result<i32> {
+    Ok(if report.failed > 0 {
+        exit::TRIALS_FAILED
+    } else {
+        exit::OK
+    })
+}
+
+pub(super) fn parse_shard(s: &str) -> anyhow::Result<(u64, u64)> {
+    let bad = || {
+        usage(
+            "--shard",
+            format!("`{s}` is not i/n with 0 <= i < n (shards count from 0: the shards of 3 are 0/3, 1/3 and 2/3)"),
+        )
+    };
+    let (i, n) = s.split_once('/').ok_or_else(bad)?;
+    let i: u64 = i.trim().parse().map_err(|_| bad())?;
+    let n: u64 = n.trim().parse().map_err(|_| bad())?;
+    if n == 0 || i >= n {
+        return Err(bad());
+    }
+    Ok((i, n))
+}
+
+pub(super) fn resolve_run(run: &RunArgs, timeseries: bool) -> anyhow::Result<(Sweep, RunOptions)> {
+    let origin = run.spec.display().to_string();
+    let text = ensemble::input::read_text(&run.spec)?;
+    let sw = Sweep::resolve(Request {
+        origin,
+        spec_text: text,
+        sets: run.sets.clone(),
+        replicates: run.replicates,
+        seed: run.seed,
+        timeseries,
+    })?;
+    let out = run
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(&sw.name));
+    Ok((
+        sw,
+        RunOptions {
+            out,
+            threads: run.threads,
+            resume: run.resume,
+            shard: (0, 1),
+            quiet: run.quiet,
+            force: run.force,
+        },
+    ))
+}
+
+/// Warn on stderr, before any trial runs, about cells whose trials will take
+/// enormous work or memory (the first few; then how many more).
+pub(super) fn warn_work(sw: &Sweep) {
+    const SHOWN: usize = 5;
+    let mut n = 0usize;
+    for c in &sw.cells {
+        for w in c.plan.work_warnings() {
+            if n < SHOWN {
+                eprintln!("warning: {}: cell {}: {w}", sw.name, c.id);
+            }
+            n += 1;
+        }
+    }
+    if n > SHOWN {
+        eprintln!("warning: {} more warnings like these", n - SHOWN);
+    }
+    // The ensemble-mean sums (rmse_of_mean): cells x output times x tasks,
+    // and a copy per chunk of trials in flight.
+    if sw.task_model {
+        let per_cell = (sw.cells[0].plan.t_grid.len() as u64)
+            .saturating_mul(sw.species.len() as u64)
+            .saturating_mul(8);
+        let bytes = per_cell.saturating_mul(sw.cells.len() as u64 + 128);
+        if bytes > 1 << 30 {
+            eprintln!(
+                "warning: {}: the ensemble-mean sums need about {} MB ({} cells x {} output times x {} tasks x 8 bytes, and one copy per chunk of 32 trials in flight); raise dt_out",
+                sw.name,
+                bytes >> 20,
+                sw.cells.len(),
+                sw.cells[0].plan.t_grid.len(),
+                sw.species.len()
+            );
+        }
+    }
+}
