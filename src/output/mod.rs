@@ -1,10 +1,13 @@
-//! Tables: writing and reading Parquet. Files are written to a temporary
-//! name and renamed into place, and every error carries its path. The table
-//! builders (sweep, runner, replay), `check` and `plot` also use polars
-//! directly for their columns.
+//! Tables: writing and reading Parquet, and building the sweep's tables from
+//! its records ([`tables`], [`summary`]). Files are written to a temporary
+//! name and renamed into place, and every error carries its path. Outside
+//! this module polars is still named by the runner's part files (reading and
+//! stacking them), the replay's tables, `check` and the plot readers.
 
 pub mod provenance;
 pub mod schema;
+pub mod summary;
+pub mod tables;
 
 use crate::error::{Error, Result};
 use polars::prelude::*;

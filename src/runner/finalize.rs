@@ -1,14 +1,15 @@
 //! The final tables from the parts, block by block in block order (during
 //! a run or at a merge): the same bytes either way, and the manifest last.
 
-use super::summary::{summary_frame, summary_metrics, CellAcc};
 use super::{part_name, parts_present, RunFile, PARTS};
 use crate::engine::StopReason;
 use crate::error::{Error, Result};
 use crate::output;
 use crate::output::provenance::Provenance;
+use crate::output::summary::{summary_frame, summary_metrics, CellAcc};
+use crate::output::tables::{timeseries_frame, trials_frame};
 use crate::output::{f64_col, i64_col, read_parquet_here, take_rows, u64_col, StreamWriter};
-use crate::sweep::{timeseries_frame, trials_frame, Sweep};
+use crate::sweep::Sweep;
 use polars::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;

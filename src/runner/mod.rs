@@ -7,16 +7,16 @@
 
 mod finalize;
 mod folder;
-mod summary;
 #[cfg(test)]
 mod tests;
 mod trials;
 
 use crate::error::{Error, Result};
 use crate::output;
+use crate::output::tables::{timeseries_frame, trials_frame};
 use crate::plan::Scratch;
 use crate::progress::Progress;
-use crate::sweep::{timeseries_frame, trials_frame, Request, Sweep, TrialRow};
+use crate::sweep::{Request, Sweep, TrialRow};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

@@ -4,8 +4,7 @@
 use super::{InteractionRow, Replayed};
 use crate::error::{Error, Result};
 use crate::output::enum_column;
-use crate::sweep;
-use crate::sweep::ENGINE_NAMES;
+use crate::output::tables::{self as sweep_tables, ENGINE_NAMES};
 use crate::tank::log::TankLog;
 use polars::prelude::*;
 use std::path::Path;
@@ -49,7 +48,7 @@ pub(super) fn stack(
 pub(super) fn trials_table(logs: &[Replayed]) -> Result<DataFrame> {
     let mut out: Option<DataFrame> = None;
     for (i, r) in logs.iter().enumerate() {
-        let mut df = sweep::trials_frame(&r.sweep, std::slice::from_ref(&r.row))?;
+        let mut df = sweep_tables::trials_frame(&r.sweep, std::slice::from_ref(&r.row))?;
         let e = &r.log.experiment;
         let n_phys = e.agents.iter().filter(|a| a.physical).count() as u32;
         df.with_column(Column::new("cell_id".into(), [i as u32]))
@@ -77,7 +76,7 @@ pub(super) fn trials_table(logs: &[Replayed]) -> Result<DataFrame> {
 pub(super) fn timeseries_table(logs: &[Replayed]) -> Result<DataFrame> {
     let mut out: Option<DataFrame> = None;
     for (i, r) in logs.iter().enumerate() {
-        let mut df = sweep::timeseries_frame(&r.sweep, std::slice::from_ref(&r.row))?;
+        let mut df = sweep_tables::timeseries_frame(&r.sweep, std::slice::from_ref(&r.row))?;
         let h = df.height();
         df.with_column(Column::new("cell_id".into(), vec![i as u32; h]))
             .map_err(|e| table_err("timeseries", e))?;

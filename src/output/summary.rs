@@ -8,22 +8,22 @@ use crate::sweep::Sweep;
 use polars::prelude::*;
 
 /// One cell's summary, folded trial by trial in trial order.
-pub(super) struct CellAcc {
-    pub(super) n: u64,
-    pub(super) failed: u64,
-    pub(super) extinct: u64,
-    pub(super) metrics: Vec<Moments>,
-    pub(super) rmse: Vec<f64>,
+pub(crate) struct CellAcc {
+    n: u64,
+    failed: u64,
+    extinct: u64,
+    metrics: Vec<Moments>,
+    rmse: Vec<f64>,
     /// Sums of counts per (output time, task), None once a sum overflowed.
-    pub(super) mean_sum: Option<Vec<i64>>,
-    pub(super) mean_n: Vec<u64>,
-    pub(super) m: usize,
+    mean_sum: Option<Vec<i64>>,
+    mean_n: Vec<u64>,
+    m: usize,
 }
 
 impl CellAcc {
     /// An empty cell of `n_metrics` metrics; a task model also sums the
     /// counts of its `k1` output times and `m` tasks.
-    pub(super) fn new(n_metrics: usize, task_model: bool, k1: usize, m: usize) -> CellAcc {
+    pub(crate) fn new(n_metrics: usize, task_model: bool, k1: usize, m: usize) -> CellAcc {
         CellAcc {
             n: 0,
             failed: 0,
@@ -39,7 +39,7 @@ impl CellAcc {
     /// One trial's row: whether it failed and went extinct, and its metrics
     /// in the order of [`summary_metrics`] (the first is the RMSE of a task
     /// model).
-    pub(super) fn add_trial(
+    pub(crate) fn add_trial(
         &mut self,
         failed: bool,
         extinct: bool,
@@ -59,7 +59,7 @@ impl CellAcc {
 
     /// One row of a mean part: `n` trials' summed counts at output time `k`
     /// (a sum that would overflow drops the ensemble mean of the cell).
-    pub(super) fn add_mean(&mut self, k: usize, n: u64, sums: impl Iterator<Item = i64>) {
+    pub(crate) fn add_mean(&mut self, k: usize, n: u64, sums: impl Iterator<Item = i64>) {
         self.mean_n[k] += n;
         if let Some(acc) = self.mean_sum.as_mut() {
             let m = self.m;
@@ -81,7 +81,7 @@ impl CellAcc {
     }
 }
 
-pub(super) fn summary_metrics(sw: &Sweep) -> Vec<String> {
+pub(crate) fn summary_metrics(sw: &Sweep) -> Vec<String> {
     let mut v: Vec<String> = Vec::new();
     if sw.task_model {
         v.extend(["rmse", "rmse_late", "mae", "max_abs_err"].map(String::from));
@@ -107,7 +107,7 @@ pub(super) fn summary_metrics(sw: &Sweep) -> Vec<String> {
 /// Student-t intervals of every metric ([`Moments`]), the Wilson interval of
 /// the extinction probability, quantiles of the RMSE and the RMSE of the
 /// ensemble mean.
-pub(super) fn summary_frame(
+pub(crate) fn summary_frame(
     sw: &Sweep,
     names: &[String],
     acc: &mut [CellAcc],
@@ -116,7 +116,7 @@ pub(super) fn summary_frame(
 ) -> Result<DataFrame> {
     let ids: Vec<u32> = sw.cells.iter().map(|c| c.id).collect();
     let mut cols: Vec<Column> = vec![Column::new("cell_id".into(), ids.clone())];
-    cols.extend(sw.axis_columns(&ids)?);
+    cols.extend(super::tables::axis_columns(sw, &ids)?);
     cols.push(Column::new(
         "n".into(),
         acc.iter().map(|a| a.n).collect::<Vec<u64>>(),

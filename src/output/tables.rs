@@ -1,0 +1,272 @@
+//! The tables of a sweep built from its records ([`TrialRow`]): trials,
+//! timeseries and the axis columns, with the categories of the `engine` and
+//! `stop_reason` columns. The run loop produces records; only this module
+//! (and the summary, [`super::summary`]) turns them into polars frames.
+
+use crate::engine::StopReason;
+use crate::error::{Error, Result};
+use crate::metrics::Tracking;
+use crate::output::enum_column;
+use crate::spec::grid::canonical_value;
+use crate::sweep::{Sweep, TrialRow};
+use polars::prelude::*;
+
+/// The axis columns of a sweep for a list of cell ids: one per axis key,
+/// typed by its values (sweeps/README.md, Axis columns).
+pub fn axis_columns(sw: &Sweep, cell_ids: &[u32]) -> Result<Vec<Column>> {
+    let mut cols = Vec::new();
+    for axis in &sw.grid.axes {
+        for (q, key) in axis.keys.iter().enumerate() {
+            let vals: Vec<&toml::Value> = axis.values.iter().map(|v| &v[q]).collect();
+            let value_of = |cell: u32| -> &toml::Value {
+                let point = &sw.cells[cell as usize].point;
+                // Assignments are in axis order; find by key.
+                &point
+                    .assignments
+                    .iter()
+                    .find(|(k, _)| k == key)
+                    .expect("every cell assigns every axis key")
+                    .1
+            };
+            let name: PlSmallStr = key.as_str().into();
+            let col = if vals.iter().all(|v| v.is_integer()) {
+                Column::new(
+                    name,
+                    cell_ids
+                        .iter()
+                        .map(|&c| value_of(c).as_integer().unwrap_or_default())
+                        .collect::<Vec<i64>>(),
+                )
+            } else if vals.iter().all(|v| v.is_integer() || v.is_float()) {
+                Column::new(
+                    name,
+                    cell_ids
+                        .iter()
+                        .map(|&c| match value_of(c) {
+                            toml::Value::Integer(i) => *i as f64,
+                            toml::Value::Float(f) => *f,
+                            _ => f64::NAN,
+                        })
+                        .collect::<Vec<f64>>(),
+                )
+            } else if vals.iter().all(|v| v.is_bool()) {
+                Column::new(
+                    name,
+                    cell_ids
+                        .iter()
+                        .map(|&c| value_of(c).as_bool().unwrap_or_default())
+                        .collect::<Vec<bool>>(),
+                )
+            } else if vals.iter().all(|v| v.is_str()) {
+                let mut cats: Vec<&str> = Vec::new();
+                for v in &vals {
+                    let s = v.as_str().unwrap_or_default();
+                    if !cats.contains(&s) {
+                        cats.push(s);
+                    }
+                }
+                enum_column(
+                    key,
+                    cell_ids
+                        .iter()
+                        .map(|&c| value_of(c).as_str().unwrap_or_default())
+                        .collect(),
+                    &cats,
+                )?
+            } else {
+                Column::new(
+                    name,
+                    cell_ids
+                        .iter()
+                        .map(|&c| canonical_value(value_of(c)))
+                        .collect::<Vec<String>>(),
+                )
+            };
+            cols.push(col);
+        }
+    }
+    Ok(cols)
+}
+
+/// The categories of the `stop_reason` column, in [`StopReason::ALL`] order.
+const STOP_NAMES: [&str; StopReason::ALL.len()] = {
+    let mut names = [""; StopReason::ALL.len()];
+    let mut q = 0;
+    while q < names.len() {
+        names[q] = StopReason::ALL[q].as_str();
+        q += 1;
+    }
+    names
+};
+
+/// Engine names for the `engine` column.
+pub const ENGINE_NAMES: [&str; 3] = ["ssa", "micro", "tank"];
+
+/// The trials table of some rows (its schema is fixed by the sweep).
+///
+/// # Errors
+/// Polars failures.
+pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
+    let ids: Vec<u32> = rows.iter().map(|r| r.cell_id).collect();
+    let mut cols: Vec<Column> = vec![
+        Column::new("cell_id".into(), ids.clone()),
+        Column::new(
+            "replicate".into(),
+            rows.iter().map(|r| r.replicate).collect::<Vec<u32>>(),
+        ),
+        Column::new(
+            "seed".into(),
+            rows.iter().map(|r| r.seed).collect::<Vec<u64>>(),
+        ),
+        enum_column(
+            "engine",
+            rows.iter().map(|_| sw.engine()).collect(),
+            &ENGINE_NAMES,
+        )?,
+    ];
+    cols.extend(axis_columns(sw, &ids)?);
+    let m = sw.species.len();
+    if sw.task_model {
+        let tr = |f: &dyn Fn(&Tracking) -> f64| -> Vec<Option<f64>> {
+            rows.iter().map(|r| r.tracking.as_ref().map(f)).collect()
+        };
+        cols.push(Column::new("rmse".into(), tr(&|t| t.rmse)));
+        cols.push(Column::new("rmse_late".into(), tr(&|t| t.rmse_late)));
+        cols.push(Column::new("mae".into(), tr(&|t| t.mae)));
+        cols.push(Column::new("max_abs_err".into(), tr(&|t| t.max_abs_err)));
+        for i in 0..m {
+            cols.push(Column::new(
+                format!("rmse_task_{i}").into(),
+                tr(&|t| t.rmse_task[i]),
+            ));
+        }
+    }
+    cols.push(Column::new(
+        "blocked_events".into(),
+        rows.iter()
+            .map(|r| r.outcome.blocked_events)
+            .collect::<Vec<u64>>(),
+    ));
+    if sw.task_model {
+        cols.push(Column::new(
+            "extinct".into(),
+            rows.iter()
+                .map(|r| r.outcome.t_extinct.is_some())
+                .collect::<Vec<bool>>(),
+        ));
+        cols.push(Column::new(
+            "t_extinct".into(),
+            rows.iter()
+                .map(|r| r.outcome.t_extinct)
+                .collect::<Vec<Option<f64>>>(),
+        ));
+        cols.push(Column::new(
+            "extinct_task".into(),
+            rows.iter()
+                .map(|r| r.outcome.extinct_task.map(|t| t as u32))
+                .collect::<Vec<Option<u32>>>(),
+        ));
+    }
+    cols.push(Column::new(
+        "events".into(),
+        rows.iter().map(|r| r.outcome.events).collect::<Vec<u64>>(),
+    ));
+    cols.push(Column::new(
+        "thinned_events".into(),
+        rows.iter().map(|r| r.outcome.thinned).collect::<Vec<u64>>(),
+    ));
+    for (q, name) in sw.cells[0].plan.counters.iter().enumerate() {
+        cols.push(Column::new(
+            format!("{}_{name}", sw.engine()).into(),
+            rows.iter()
+                .map(|r| r.outcome.counters.get(q).copied().unwrap_or(0))
+                .collect::<Vec<u64>>(),
+        ));
+    }
+    cols.push(enum_column(
+        "stop_reason",
+        rows.iter().map(|r| r.outcome.stop.as_str()).collect(),
+        &STOP_NAMES,
+    )?);
+    cols.push(Column::new(
+        "wall_s".into(),
+        rows.iter().map(|r| r.wall_s).collect::<Vec<f64>>(),
+    ));
+    if sw.task_model {
+        for i in 0..m {
+            cols.push(Column::new(
+                format!("frac_time_at_one_task_{i}").into(),
+                rows.iter()
+                    .map(|r| r.outcome.time_at_one.get(i).copied())
+                    .collect::<Vec<Option<f64>>>(),
+            ));
+        }
+    }
+    for (q, name) in sw.species.iter().enumerate() {
+        cols.push(Column::new(
+            format!("final_{name}").into(),
+            rows.iter()
+                .map(|r| r.outcome.final_state[q])
+                .collect::<Vec<i64>>(),
+        ));
+    }
+    DataFrame::new_infer_height(cols).map_err(|e| Error::table("trials", e))
+}
+
+/// The long timeseries table of some rows.
+///
+/// # Errors
+/// Polars failures.
+pub fn timeseries_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
+    let m = sw.species.len();
+    let (mut cell, mut rep, mut t, mut task, mut count, mut frac, mut ystar) = (
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+    );
+    for r in rows {
+        let Some(c) = &r.counts else { continue };
+        let plan = &sw.cells[r.cell_id as usize].plan;
+        let recorded = c.len() / m.max(1);
+        for k in 0..recorded {
+            for i in 0..m {
+                cell.push(r.cell_id);
+                rep.push(r.replicate);
+                t.push(plan.t_grid[k]);
+                task.push(i as u32);
+                let n = c[k * m + i];
+                count.push(n);
+                if let Some(rf) = &plan.reference {
+                    frac.push(Some(n as f64 / plan.n_total as f64));
+                    ystar.push(Some(rf[k * m + i]));
+                } else {
+                    frac.push(None);
+                    ystar.push(None);
+                }
+            }
+        }
+    }
+    let mut cols = vec![
+        Column::new("cell_id".into(), cell),
+        Column::new("replicate".into(), rep),
+        Column::new("t".into(), t),
+    ];
+    if sw.task_model {
+        cols.push(Column::new("task".into(), task));
+    } else {
+        let names: Vec<&str> = sw.species.iter().map(|s| s.as_str()).collect();
+        cols.push(enum_column(
+            "species",
+            task.iter().map(|&i| names[i as usize]).collect(),
+            &names,
+        )?);
+    }
+    cols.push(Column::new("count".into(), count));
+    cols.push(Column::new("fraction".into(), frac));
+    cols.push(Column::new("ystar".into(), ystar));
+    DataFrame::new_infer_height(cols).map_err(|e| Error::table("timeseries", e))
+}
