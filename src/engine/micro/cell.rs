@@ -385,7 +385,7 @@ impl Micro {
                             cj: self.initial[ch.j] as f64,
                             size: nf,
                         };
-                        let (a, ..) = self.eval_chan(ch, e, &[]);
+                        let (a, ..) = self.eval_chan_any(ch, e, &[]);
                         let r = (a / PI).sqrt();
                         notes.push(format!(
                             "micro: paper calibration, channel ({},{}) at the initial counts: a = {a:.4}, r = {:.4}{}",

@@ -153,6 +153,8 @@ use std::sync::Arc;
 
 pub use counters::MicroCounters;
 pub use observer::{MicroFrame, MicroObserver, NoObserver, Switch};
+use radii::RadiusRule;
+use rules::Interact;
 pub use scratch::MicroScratch;
 pub use spec::{Calibration, Estimation, Estimator, Interaction, MicroSpec, PaperSpeed, Walls};
 
@@ -363,6 +365,37 @@ impl Micro {
         sc: &mut MicroScratch,
         obs: &mut O,
     ) -> Outcome {
+        macro_rules! rules {
+            ($($c:ident, $i:ident => $C:ty, $I:ty);*) => {
+                match (self.calibration, self.interaction) {
+                    $((Calibration::$c, Interaction::$i) => {
+                        self.simulate_rules::<O, $C, $I>(tau_end, budget, rng, rec, sc, obs)
+                    })*
+                }
+            };
+        }
+        rules!(
+            Consistent, Crossing => radii::Consistent, rules::Crossing;
+            Consistent, Proximity => radii::Consistent, rules::Proximity;
+            Consistent, Doi => radii::Consistent, rules::Doi;
+            Paper, Crossing => radii::Paper, rules::Crossing;
+            Paper, Proximity => radii::Paper, rules::Proximity;
+            Paper, Doi => radii::Paper, rules::Doi
+        )
+    }
+
+    /// [`Micro::simulate_observed`] compiled for one radius rule and one
+    /// interaction rule.
+    fn simulate_rules<O: MicroObserver, C: RadiusRule, I: Interact>(
+        &self,
+        tau_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        sc: &mut MicroScratch,
+        obs: &mut O,
+    ) -> Outcome {
+        debug_assert!(C::KIND == self.calibration && I::KIND == self.interaction);
         let watch = budget.start();
         self.prepare(sc);
         if O::ACTIVE {
@@ -412,7 +445,7 @@ impl Micro {
                     *a += self.dt;
                 }
             }
-            if let Err(r) = self.step::<O>(step, tau, rng, sc, &mut st) {
+            if let Err(r) = self.step::<O, C, I>(step, tau, rng, sc, &mut st) {
                 stop = r;
                 done = step;
                 break;
@@ -470,7 +503,7 @@ impl Micro {
     }
 
     /// One time step (see the module docs). `Err` stops the trial.
-    fn step<O: MicroObserver>(
+    fn step<O: MicroObserver, C: RadiusRule, I: Interact>(
         &self,
         step: u64,
         tau: f64,
@@ -489,11 +522,11 @@ impl Micro {
         let sat_before = sc.counters.saturated;
         match self.estimation {
             Estimation::Global => {
-                self.eval_global(sc, st.counts_changed)?;
-                self.search_global(rng, sc);
+                self.eval_global::<C>(sc, st.counts_changed)?;
+                self.search_global::<C, I>(rng, sc);
             }
             Estimation::Local => {
-                self.search_local(rng, sc)?;
+                self.search_local::<C, I>(rng, sc)?;
             }
         }
         if sc.counters.saturated > sat_before {

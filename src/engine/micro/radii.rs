@@ -1,10 +1,13 @@
 //! Per-pair target rates and radii (MODEL.md §7.3): a channel's weight
-//! from an estimate, and a task pair's radii under either calibration.
+//! from an estimate, a task pair's radii and its channel choice, one
+//! [`RadiusRule`] per calibration.
 
+use super::rules::Interact;
 use super::scratch::MicroScratch;
 use super::spec::Calibration;
 use super::{Chan, ChanKind, Micro, MicroCounters, Slot};
 use crate::engine::StopReason;
+use crate::rng::{unit01, TrialRng};
 use std::f64::consts::PI;
 
 /// What the estimator provides to one channel (i, j).
@@ -40,61 +43,219 @@ pub(super) struct PairEval {
     pub(super) sat: bool,
 }
 
-impl Micro {
-    /// Evaluate one channel for the estimate `e` (see the module docs):
-    /// (weight, winner, loser, zero-estimate rule used). Under `consistent`
-    /// the weight is the per-pair target rate; under `paper` it is `|a_c|`.
+/// A radius rule (MODEL.md §7.3): how a channel's weight and a task pair's
+/// radii follow from the target rates, and how a pair within its radius
+/// picks its channel. One type per calibration, chosen once per cell
+/// ([`Micro::simulate_observed`] dispatches on it), so that the pair loops
+/// are compiled for one rule and do not match on the calibration per pair.
+pub(super) trait RadiusRule {
+    /// The calibration this rule implements.
+    const KIND: Calibration;
+
+    /// One channel for the estimate `e` (see the module docs of
+    /// [`super`]): (weight, winner, loser, zero-estimate rule used).
+    fn eval_chan(m: &Micro, c: &Chan, e: Est, ystar: &[f64]) -> (f64, usize, usize, bool);
+
+    /// The radii of a pair's channels from their weights, capped at `r_cap`
+    /// with saturation noted.
+    fn finish_pair(m: &Micro, subs: [Sub; 2], nch: usize, out: &mut PairEval);
+
+    /// The channel a pair at `d_now^2 = dn2` fires under interaction rule
+    /// `I`, if any (the caller has checked `dn2 < r2max`); `dp2` gives
+    /// `d_prev^2`.
+    fn choose<I: Interact>(
+        m: &Micro,
+        pe: &PairEval,
+        dn2: f64,
+        dp2: impl Fn() -> f64,
+        rng: &mut TrialRng,
+    ) -> Option<Sub>;
+}
+
+/// `calibration = consistent`: one radius per task pair, from the summed
+/// per-pair target rate; a firing pair picks channel c with probability
+/// `kappa_c / kappa_tot`.
+pub(super) struct Consistent;
+
+/// `calibration = paper` (AMB-14): one radius per channel, from `|a_c|`;
+/// the channels that satisfy the rule qualify, and the pair picks one with
+/// probability proportional to `|a_c|`.
+pub(super) struct Paper;
+
+impl RadiusRule for Consistent {
+    const KIND: Calibration = Calibration::Consistent;
+
     #[inline]
-    pub(super) fn eval_chan(&self, c: &Chan, e: Est, ystar: &[f64]) -> (f64, usize, usize, bool) {
+    fn eval_chan(m: &Micro, c: &Chan, e: Est, ystar: &[f64]) -> (f64, usize, usize, bool) {
         let (i, j) = (c.i, c.j);
-        match self.calibration {
-            Calibration::Consistent => match c.kind {
-                ChanKind::Fixed {
-                    kappa,
-                    winner,
-                    loser,
-                    ..
-                } => (kappa, winner, loser, false),
-                ChanKind::Ctrl { g } => {
-                    if !(e.yi > 0.0) {
-                        // Zero estimate: the cap, recruiting into task i.
-                        return (self.curve.kappa_cap(), i, j, true);
-                    }
-                    let err = ystar[i] - e.yi;
-                    let mag = self.s * g.abs() * err.abs() / (self.n_total as f64 * e.yi);
-                    if g * err >= 0.0 {
-                        (mag, i, j, false)
-                    } else {
-                        (mag, j, i, false)
-                    }
+        match c.kind {
+            ChanKind::Fixed {
+                kappa,
+                winner,
+                loser,
+                ..
+            } => (kappa, winner, loser, false),
+            ChanKind::Ctrl { g } => {
+                if !(e.yi > 0.0) {
+                    // Zero estimate: the cap, recruiting into task i.
+                    return (m.curve.kappa_cap(), i, j, true);
                 }
-            },
-            Calibration::Paper => {
-                let (num, den, winner, loser) = match c.kind {
-                    ChanKind::Fixed {
-                        sk, winner, loser, ..
-                    } => (self.area * sk, self.v_paper * e.ci * e.cj, winner, loser),
-                    ChanKind::Ctrl { g } => {
-                        let num = self.area * self.s * g * (ystar[i] * e.size - e.ci);
-                        let (w, l) = if num >= 0.0 { (i, j) } else { (j, i) };
-                        (num, self.v_paper * e.cj, w, l)
-                    }
-                };
-                if !(den > 0.0) {
-                    if num == 0.0 {
-                        return (0.0, winner, loser, true);
-                    }
-                    return (f64::MAX / 4.0, winner, loser, true);
+                let err = ystar[i] - e.yi;
+                let mag = m.s * g.abs() * err.abs() / (m.n_total as f64 * e.yi);
+                if g * err >= 0.0 {
+                    (mag, i, j, false)
+                } else {
+                    (mag, j, i, false)
                 }
-                ((num / den).abs(), winner, loser, false)
             }
+        }
+    }
+
+    #[inline]
+    fn finish_pair(m: &Micro, subs: [Sub; 2], nch: usize, out: &mut PairEval) {
+        let mut pe = PairEval {
+            n: nch as u8,
+            sub: subs,
+            ..PairEval::default()
+        };
+        let wtot: f64 = pe.sub[..nch].iter().map(|s| s.w).sum();
+        let r = m.curve.radius(wtot);
+        pe.sat = wtot > m.curve.kappa_cap() * (1.0 + 1e-12);
+        let r2 = r * r;
+        for s in pe.sub[..nch].iter_mut() {
+            s.r2 = r2;
+        }
+        pe.r2max = if wtot > 0.0 { r2 } else { 0.0 };
+        *out = pe;
+    }
+
+    #[inline]
+    fn choose<I: Interact>(
+        m: &Micro,
+        pe: &PairEval,
+        _dn2: f64,
+        dp2: impl Fn() -> f64,
+        rng: &mut TrialRng,
+    ) -> Option<Sub> {
+        if !I::fires(m, pe.r2max, dp2, rng) {
+            return None;
+        }
+        if pe.n == 1 {
+            return Some(pe.sub[0]);
+        }
+        let (w0, w1) = (pe.sub[0].w, pe.sub[1].w);
+        if w1 <= 0.0 {
+            return Some(pe.sub[0]);
+        }
+        if w0 <= 0.0 {
+            return Some(pe.sub[1]);
+        }
+        Some(if unit01(rng) * (w0 + w1) < w0 {
+            pe.sub[0]
+        } else {
+            pe.sub[1]
+        })
+    }
+}
+
+impl RadiusRule for Paper {
+    const KIND: Calibration = Calibration::Paper;
+
+    #[inline]
+    fn eval_chan(m: &Micro, c: &Chan, e: Est, ystar: &[f64]) -> (f64, usize, usize, bool) {
+        let (i, j) = (c.i, c.j);
+        let (num, den, winner, loser) = match c.kind {
+            ChanKind::Fixed {
+                sk, winner, loser, ..
+            } => (m.area * sk, m.v_paper * e.ci * e.cj, winner, loser),
+            ChanKind::Ctrl { g } => {
+                let num = m.area * m.s * g * (ystar[i] * e.size - e.ci);
+                let (w, l) = if num >= 0.0 { (i, j) } else { (j, i) };
+                (num, m.v_paper * e.cj, w, l)
+            }
+        };
+        if !(den > 0.0) {
+            if num == 0.0 {
+                return (0.0, winner, loser, true);
+            }
+            return (f64::MAX / 4.0, winner, loser, true);
+        }
+        ((num / den).abs(), winner, loser, false)
+    }
+
+    #[inline]
+    fn finish_pair(m: &Micro, subs: [Sub; 2], nch: usize, out: &mut PairEval) {
+        let mut pe = PairEval {
+            n: nch as u8,
+            sub: subs,
+            ..PairEval::default()
+        };
+        let cap2 = m.r_cap * m.r_cap;
+        for s in pe.sub[..nch].iter_mut() {
+            let r2 = s.w / PI;
+            s.r2 = if r2 > cap2 {
+                pe.sat = true;
+                cap2
+            } else {
+                r2
+            };
+            pe.r2max = pe.r2max.max(s.r2);
+        }
+        *out = pe;
+    }
+
+    #[inline]
+    fn choose<I: Interact>(
+        m: &Micro,
+        pe: &PairEval,
+        dn2: f64,
+        dp2: impl Fn() -> f64,
+        rng: &mut TrialRng,
+    ) -> Option<Sub> {
+        let n = pe.n as usize;
+        let mut ok = [false; 2];
+        let dp = if I::NEEDS_PREV { dp2() } else { 0.0 };
+        for (o, sub) in ok.iter_mut().zip(&pe.sub[..n]) {
+            *o = sub.w > 0.0 && dn2 < sub.r2 && I::passes(dp, sub.r2);
+        }
+        let k = ok[..n].iter().filter(|&&b| b).count();
+        if k == 0 {
+            return None;
+        }
+        if !I::after_qualifying(m, rng) {
+            return None;
+        }
+        if k == 1 {
+            return Some(if ok[0] { pe.sub[0] } else { pe.sub[1] });
+        }
+        let (w0, w1) = (pe.sub[0].w, pe.sub[1].w);
+        Some(if unit01(rng) * (w0 + w1) < w0 {
+            pe.sub[0]
+        } else {
+            pe.sub[1]
+        })
+    }
+}
+
+impl Micro {
+    /// [`RadiusRule::eval_chan`] for the cell's calibration, chosen at run
+    /// time (for the notes of a cell, outside the step loop).
+    pub(super) fn eval_chan_any(
+        &self,
+        c: &Chan,
+        e: Est,
+        ystar: &[f64],
+    ) -> (f64, usize, usize, bool) {
+        match self.calibration {
+            Calibration::Consistent => Consistent::eval_chan(self, c, e, ystar),
+            Calibration::Paper => Paper::eval_chan(self, c, e, ystar),
         }
     }
 
     /// Evaluate a task pair's channels; the `est` closure gives each
     /// channel's estimate. Returns false on a non-finite rate.
     #[inline]
-    pub(super) fn eval_pair(
+    pub(super) fn eval_pair<C: RadiusRule>(
         &self,
         sl: &Slot,
         est: impl Fn(&Chan) -> Est,
@@ -102,10 +263,10 @@ impl Micro {
         out: &mut PairEval,
         counters: &mut MicroCounters,
     ) -> bool {
-        let Some(subs) = self.eval_subs(sl, est, ystar, &mut counters.zero_estimate) else {
+        let Some(subs) = self.eval_subs::<C>(sl, est, ystar, &mut counters.zero_estimate) else {
             return false;
         };
-        self.finish_pair(subs, sl.nch, out);
+        C::finish_pair(self, subs, sl.nch, out);
         if out.sat {
             counters.saturated += 1;
         }
@@ -115,7 +276,7 @@ impl Micro {
     /// The weights of a task pair's channels (`None` on a non-finite rate);
     /// `zero` counts the channels under the zero-estimate rule.
     #[inline]
-    pub(super) fn eval_subs(
+    pub(super) fn eval_subs<C: RadiusRule>(
         &self,
         sl: &Slot,
         est: impl Fn(&Chan) -> Est,
@@ -125,7 +286,7 @@ impl Micro {
         let mut subs = [Sub::default(); 2];
         for (q, &ci) in sl.ch[..sl.nch].iter().enumerate() {
             let ch = &self.chans[ci];
-            let (w, winner, loser, z) = self.eval_chan(ch, est(ch), ystar);
+            let (w, winner, loser, z) = C::eval_chan(self, ch, est(ch), ystar);
             if !w.is_finite() {
                 return None;
             }
@@ -142,47 +303,9 @@ impl Micro {
         Some(subs)
     }
 
-    /// The radii of a pair's channels from their weights (§7.3): one radius
-    /// from the summed rate (consistent) or one per channel (paper), capped
-    /// at `r_cap` with saturation counted.
-    #[inline]
-    pub(super) fn finish_pair(&self, subs: [Sub; 2], nch: usize, out: &mut PairEval) {
-        let mut pe = PairEval {
-            n: nch as u8,
-            sub: subs,
-            ..PairEval::default()
-        };
-        let cap2 = self.r_cap * self.r_cap;
-        match self.calibration {
-            Calibration::Consistent => {
-                let wtot: f64 = pe.sub[..nch].iter().map(|s| s.w).sum();
-                let r = self.curve.radius(wtot);
-                pe.sat = wtot > self.curve.kappa_cap() * (1.0 + 1e-12);
-                let r2 = r * r;
-                for s in pe.sub[..nch].iter_mut() {
-                    s.r2 = r2;
-                }
-                pe.r2max = if wtot > 0.0 { r2 } else { 0.0 };
-            }
-            Calibration::Paper => {
-                for s in pe.sub[..nch].iter_mut() {
-                    let r2 = s.w / PI;
-                    s.r2 = if r2 > cap2 {
-                        pe.sat = true;
-                        cap2
-                    } else {
-                        r2
-                    };
-                    pe.r2max = pe.r2max.max(s.r2);
-                }
-            }
-        }
-        *out = pe;
-    }
-
     /// Global estimation: evaluate every active task pair (dynamic ones every
     /// step, fixed ones when the counts changed).
-    pub(super) fn eval_global(
+    pub(super) fn eval_global<C: RadiusRule>(
         &self,
         sc: &mut MicroScratch,
         counts_changed: bool,
@@ -213,7 +336,7 @@ impl Micro {
                 cj: counts[ch.j] as f64,
                 size: nf,
             };
-            if !self.eval_pair(sl, est, ystar, &mut evals[id], counters) {
+            if !self.eval_pair::<C>(sl, est, ystar, &mut evals[id], counters) {
                 return Err(StopReason::NonFinite);
             }
         }

@@ -1,8 +1,9 @@
 //! Interaction rules (MODEL.md §7.2): whether a pair within its radius
-//! fires (crossing, proximity, doi) and which channel it fires.
+//! fires, one [`Interact`] type per rule (crossing, proximity, doi), and the
+//! queueing of a firing pair.
 
-use super::radii::{PairEval, Sub};
-use super::spec::{Calibration, Interaction};
+use super::radii::{PairEval, RadiusRule};
+use super::spec::Interaction;
 use super::Micro;
 use crate::rng::{unit01, TrialRng};
 
@@ -22,7 +23,7 @@ impl Micro {
     /// `fire` (the robot of the losing task becomes the winning task).
     #[inline(always)]
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
-    pub(super) fn meet(
+    pub(super) fn meet<C: RadiusRule, I: Interact>(
         &self,
         pe: &PairEval,
         a: usize,
@@ -38,7 +39,7 @@ impl Micro {
             let (ex, ey) = (pb[0] - pa[0], pb[1] - pa[1]);
             ex * ex + ey * ey
         };
-        if let Some(s) = self.rule(pe, dn2, dp2, rng) {
+        if let Some(s) = C::choose::<I>(self, pe, dn2, dp2, rng) {
             let (loser, other) = if task[a] == s.loser { (a, b) } else { (b, a) };
             fire.push(Fire {
                 loser: loser as u32,
@@ -48,75 +49,89 @@ impl Micro {
             });
         }
     }
+}
 
-    /// Apply the interaction rule to a pair at `d_now^2 = dn2` (the caller
-    /// has checked `dn2 < r2max`); `dp2` gives `d_prev^2`. Returns the chosen
-    /// sub-channel.
-    #[inline]
-    pub(super) fn rule(
-        &self,
-        pe: &PairEval,
-        dn2: f64,
-        dp2: impl Fn() -> f64,
-        rng: &mut TrialRng,
-    ) -> Option<Sub> {
-        let n = pe.n as usize;
-        match self.calibration {
-            Calibration::Consistent => {
-                let r2 = pe.r2max;
-                let fires = match self.interaction {
-                    Interaction::Crossing => dp2() >= r2,
-                    Interaction::Proximity => true,
-                    Interaction::Doi => unit01(rng) < self.p_doi,
-                };
-                if !fires {
-                    return None;
-                }
-                if n == 1 {
-                    return Some(pe.sub[0]);
-                }
-                let (w0, w1) = (pe.sub[0].w, pe.sub[1].w);
-                if w1 <= 0.0 {
-                    return Some(pe.sub[0]);
-                }
-                if w0 <= 0.0 {
-                    return Some(pe.sub[1]);
-                }
-                Some(if unit01(rng) * (w0 + w1) < w0 {
-                    pe.sub[0]
-                } else {
-                    pe.sub[1]
-                })
-            }
-            Calibration::Paper => {
-                let mut ok = [false; 2];
-                let dp = if self.interaction == Interaction::Crossing {
-                    dp2()
-                } else {
-                    0.0
-                };
-                for (o, sub) in ok.iter_mut().zip(&pe.sub[..n]) {
-                    *o = sub.w > 0.0
-                        && dn2 < sub.r2
-                        && (self.interaction != Interaction::Crossing || dp >= sub.r2);
-                }
-                let k = ok[..n].iter().filter(|&&b| b).count();
-                if k == 0 {
-                    return None;
-                }
-                if self.interaction == Interaction::Doi && !(unit01(rng) < self.p_doi) {
-                    return None;
-                }
-                if k == 1 {
-                    return Some(if ok[0] { pe.sub[0] } else { pe.sub[1] });
-                }
-                let (w0, w1) = (pe.sub[0].w, pe.sub[1].w);
-                Some(if unit01(rng) * (w0 + w1) < w0 {
-                    pe.sub[0]
-                } else {
-                    pe.sub[1]
-                })
-            }
-        }
+/// An interaction rule (MODEL.md §7.2): whether a pair within its radius
+/// fires. One type per rule, chosen once per cell with the radius rule
+/// ([`RadiusRule::choose`] asks it), so that the pair loops are compiled for
+/// one rule; a new rule is one more type here (and its name in
+/// [`Interaction`]).
+pub(super) trait Interact {
+    /// The rule this type implements.
+    const KIND: Interaction;
+    /// Whether the rule looks at `d_prev`.
+    const NEEDS_PREV: bool;
+
+    /// One radius (consistent calibration): whether a pair within squared
+    /// radius `r2` fires; `dp2` gives `d_prev^2`.
+    fn fires(m: &Micro, r2: f64, dp2: impl Fn() -> f64, rng: &mut TrialRng) -> bool;
+
+    /// Per-channel radii (paper calibration): whether a channel of squared
+    /// radius `r2` that holds the pair now qualifies, given `d_prev^2 = dp`
+    /// (0 when [`Interact::NEEDS_PREV`] is false).
+    fn passes(dp: f64, r2: f64) -> bool;
+
+    /// Per-channel radii: whether a pair with a qualifying channel fires
+    /// (drawn once per pair, after the channels qualified).
+    fn after_qualifying(m: &Micro, rng: &mut TrialRng) -> bool;
+}
+
+/// `crossing`: first contact, fire when `d_prev >= r_now > d_now`.
+pub(super) struct Crossing;
+
+/// `proximity`: the paper's, fire every step while `d_now < r_now`.
+pub(super) struct Proximity;
+
+/// `doi`: while `d_now < r`, fire with probability `1 - exp(-lambda_D dt)`.
+pub(super) struct Doi;
+
+impl Interact for Crossing {
+    const KIND: Interaction = Interaction::Crossing;
+    const NEEDS_PREV: bool = true;
+    #[inline(always)]
+    fn fires(_: &Micro, r2: f64, dp2: impl Fn() -> f64, _: &mut TrialRng) -> bool {
+        dp2() >= r2
+    }
+    #[inline(always)]
+    fn passes(dp: f64, r2: f64) -> bool {
+        dp >= r2
+    }
+    #[inline(always)]
+    fn after_qualifying(_: &Micro, _: &mut TrialRng) -> bool {
+        true
+    }
+}
+
+impl Interact for Proximity {
+    const KIND: Interaction = Interaction::Proximity;
+    const NEEDS_PREV: bool = false;
+    #[inline(always)]
+    fn fires(_: &Micro, _: f64, _: impl Fn() -> f64, _: &mut TrialRng) -> bool {
+        true
+    }
+    #[inline(always)]
+    fn passes(_: f64, _: f64) -> bool {
+        true
+    }
+    #[inline(always)]
+    fn after_qualifying(_: &Micro, _: &mut TrialRng) -> bool {
+        true
+    }
+}
+
+impl Interact for Doi {
+    const KIND: Interaction = Interaction::Doi;
+    const NEEDS_PREV: bool = false;
+    #[inline(always)]
+    fn fires(m: &Micro, _: f64, _: impl Fn() -> f64, rng: &mut TrialRng) -> bool {
+        unit01(rng) < m.p_doi
+    }
+    #[inline(always)]
+    fn passes(_: f64, _: f64) -> bool {
+        true
+    }
+    #[inline(always)]
+    fn after_qualifying(m: &Micro, rng: &mut TrialRng) -> bool {
+        unit01(rng) < m.p_doi
     }
 }

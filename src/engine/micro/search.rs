@@ -1,7 +1,8 @@
 //! The pair search of a step under global and local estimation (MODEL.md
 //! §7.2, §7.4): which pairs are evaluated and tested with the rule.
 
-use super::radii::{Est, PairEval, Sub};
+use super::radii::{Est, PairEval, RadiusRule, Sub};
+use super::rules::Interact;
 use super::scratch::{MicroScratch, RobotW};
 use super::spec::{Calibration, Estimator};
 use super::{Chan, Micro, NO_SLOT};
@@ -19,7 +20,11 @@ impl Micro {
     /// numerous task over a stencil sized for the pair's radius. The layout
     /// is by the positions at the start of the step, so the stencil covers
     /// `r + v dt` around the current position.
-    pub(super) fn search_global(&self, rng: &mut TrialRng, sc: &mut MicroScratch) {
+    pub(super) fn search_global<C: RadiusRule, I: Interact>(
+        &self,
+        rng: &mut TrialRng,
+        sc: &mut MicroScratch,
+    ) {
         let nc = self.nx * self.ny;
         let MicroScratch {
             pos,
@@ -55,7 +60,7 @@ impl Micro {
                 let all = self.near(start, pos, to_base, a, reach, |b, dn2| {
                     if dn2 < r2 {
                         inside += 1;
-                        self.meet(&pe, a, b, dn2, (pos, vel, prev, task), rng, fire);
+                        self.meet::<C, I>(&pe, a, b, dn2, (pos, vel, prev, task), rng, fire);
                     }
                     Ok(())
                 });
@@ -82,7 +87,7 @@ impl Micro {
     /// The pairs meet in the order of global estimation's search and draw
     /// the same random numbers, so with R beyond the arena's diagonal (every
     /// estimate is `n / N`) the trial is that of global estimation.
-    pub(super) fn search_local(
+    pub(super) fn search_local<C: RadiusRule, I: Interact>(
         &self,
         rng: &mut TrialRng,
         sc: &mut MicroScratch,
@@ -208,7 +213,7 @@ impl Micro {
                         continue;
                     }
                     let ch = &self.chans[c as usize];
-                    let (w, winner, loser, zero) = self.eval_chan(ch, est_of(a, ch), ystar);
+                    let (w, winner, loser, zero) = C::eval_chan(self, ch, est_of(a, ch), ystar);
                     if !w.is_finite() {
                         return Err(StopReason::NonFinite);
                     }
@@ -231,7 +236,7 @@ impl Micro {
                             continue;
                         }
                         let ch = &self.chans[c as usize];
-                        let (w, ..) = self.eval_chan(ch, est_of(a, ch), ystar);
+                        let (w, ..) = C::eval_chan(self, ch, est_of(a, ch), ystar);
                         if !w.is_finite() {
                             return Err(StopReason::NonFinite);
                         }
@@ -252,7 +257,7 @@ impl Micro {
             for (k, &c) in sl.ch[..sl.nch].iter().enumerate() {
                 subs[k].w = chan_wmax[c];
             }
-            self.finish_pair(subs, sl.nch, &mut evals[id]);
+            C::finish_pair(self, subs, sl.nch, &mut evals[id]);
             if evals[id].sat {
                 slot_flag[id] |= SLOT_SAT;
             }
@@ -307,7 +312,7 @@ impl Micro {
                                 loser: w.loser,
                             };
                         }
-                        if self.calibration == Calibration::Consistent {
+                        if C::KIND == Calibration::Consistent {
                             // Quick test in rate space, without the
                             // inversion: the pair is outside its radius
                             // when the curve's rate at d_now is above
@@ -324,7 +329,7 @@ impl Micro {
                                 return Ok(());
                             }
                         }
-                        self.finish_pair(subs, sl.nch, &mut pe);
+                        C::finish_pair(self, subs, sl.nch, &mut pe);
                     } else {
                         let est = |ch: &Chan| {
                             let (e1, e2) = (est_of(a, ch), est_of(b, ch));
@@ -336,18 +341,18 @@ impl Micro {
                             }
                         };
                         let Some(subs) =
-                            self.eval_subs(sl, est, ystar, &mut counters.zero_estimate)
+                            self.eval_subs::<C>(sl, est, ystar, &mut counters.zero_estimate)
                         else {
                             return Err(StopReason::NonFinite);
                         };
-                        self.finish_pair(subs, sl.nch, &mut pe);
+                        C::finish_pair(self, subs, sl.nch, &mut pe);
                     }
                     if pe.sat {
                         slot_flag[id] |= SLOT_SAT;
                     }
                     if dn2 < pe.r2max {
                         inside += 1;
-                        self.meet(&pe, a, b, dn2, (pos, vel, prev, task), rng, fire);
+                        self.meet::<C, I>(&pe, a, b, dn2, (pos, vel, prev, task), rng, fire);
                     }
                     Ok(())
                 })?;
