@@ -2,7 +2,8 @@
 //! cell and metric a two-sample test (Welch's t on means, Fisher's exact test
 //! on extinction counts, optionally Kolmogorov-Smirnov on the rmse
 //! distribution), Holm-Bonferroni over all tests; or, with `exact`, identical
-//! tables. Pure functions of the tables; printing is the caller's.
+//! tables. Reads both folders' tables and returns a report; printing is the
+//! caller's.
 
 use crate::error::{Error, Result};
 use crate::output::{f64_col, read_parquet, schema, u64_col};

@@ -298,7 +298,7 @@ fn conversion_rate_with(
 /// Measured (release, these seeds): r = 0.25: 1.0011 (SE 0.0052); r = 0.5:
 /// 0.9971 (0.0051); r = 1: 0.965 (0.005); r = 2 with one A robot: 0.916
 /// (0.010). The deficit at r >= 1 is not a calibration error (the stationary
-/// encounter rate is right to 0.5% up to r = 8, see
+/// encounter rate is right to about 0.5% up to r = 4, see
 /// `calibration_crossing_rate_matches_target`): an A robot converts within
 /// `1 / (n_B kappa)`, less than the time `L / v` it needs to cross the arena,
 /// so its hazard depends on where it started (a robot within r of a wall
@@ -372,7 +372,7 @@ fn ensemble(rows: &[Vec<i64>], n: f64) -> Ensemble {
 }
 
 /// Example 1, uncontrolled, as micro and as the pairwise SSA with the same
-/// per-pair rates `s |K| / N` (how `plan.rs` builds pairwise channels).
+/// per-pair rates `s |K| / N` (how `src/plan/task.rs` builds pairwise channels).
 /// Returns the max over t_k <= 10 and tasks of |mean difference| / SE and
 /// of |mean difference|.
 fn micro_vs_ssa(n_init: [i64; 3], s: f64, trials: u64) -> (f64, f64, Ensemble, Ensemble) {

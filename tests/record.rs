@@ -1,4 +1,4 @@
-//! Recording micro trials as tank logs (src/tank/record.rs): the files are
+//! Recording micro trials as tank logs (src/tank/record/): the files are
 //! valid MCAP in tank log format v1, replaying their task messages on the
 //! output grid gives the engine's recorded counts exactly, and recording
 //! does not change the trial.

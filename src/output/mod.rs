@@ -2,7 +2,8 @@
 //! its records ([`tables`], [`summary`]). Files are written to a temporary
 //! name and renamed into place, and every error carries its path. Outside
 //! this module polars is still named by the runner's part files (reading and
-//! stacking them), the replay's tables, `check` and the plot readers.
+//! stacking them, and its ensemble-mean parts), the replay's tables, `check`,
+//! the plot readers and the CLI's `ode --format parquet`.
 
 pub mod provenance;
 pub mod schema;

@@ -1,6 +1,7 @@
 //! Where a folder of tables came from: one value, written the same way by
-//! `sweep` (and `baseline`, which is a sweep) and `replay`, into the Parquet
-//! metadata of every table (`ensemble.*` keys) and into `manifest.json`.
+//! `sweep` (and `baseline`, which is a sweep) and `replay` into the Parquet
+//! metadata of every table (`ensemble.*` keys). The manifests take its
+//! version and git revision; the rest of each manifest is its command's.
 
 use super::schema::AXES_KEY;
 use super::TableMeta;
@@ -31,13 +32,13 @@ pub struct SpecSource {
 pub struct Provenance {
     /// What produced them.
     pub kind: Kind,
-    /// The engine's table name (`ssa`, `micro`, `network`, `ode`, `tank`).
+    /// The engine's table name (`ssa`, `micro` or `tank`).
     pub engine: String,
     /// The specs: one for a sweep, one per log for a replay.
     pub specs: Vec<SpecSource>,
     /// `--set key=value` overrides, in order.
     pub sets: Vec<String>,
-    /// Master seed and replicates per cell (sweeps).
+    /// Master seed (sweeps).
     pub seed: Option<u64>,
     /// Replicates per cell (sweeps).
     pub replicates: Option<u64>,

@@ -1,7 +1,8 @@
 //! The tables of a sweep built from its records ([`TrialRow`]): trials,
 //! timeseries and the axis columns, with the categories of the `engine` and
-//! `stop_reason` columns. The run loop produces records; only this module
-//! (and the summary, [`super::summary`]) turns them into polars frames.
+//! `stop_reason` columns. The run loop produces records; this module and the
+//! summary ([`super::summary`]) turn them into polars frames (so do the
+//! runner's ensemble-mean parts and `ensemble ode --format parquet`).
 
 use crate::engine::StopReason;
 use crate::error::{Error, Result};

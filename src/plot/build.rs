@@ -1,5 +1,6 @@
-//! From tables to [`Figure`]s: one builder per plot kind. Everything here is
-//! pure data; nothing is drawn.
+//! From one cell's time series to [`Figure`]s: trajectories, the band and the
+//! tank comparison (the figures over a grid are in [`super::grid`]).
+//! Everything here is pure data; nothing is drawn.
 
 use super::figure::{Axis, Figure, Mark, Point, Series};
 use super::tables::{read_cell, CellSeries, RunDir};

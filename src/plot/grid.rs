@@ -1,5 +1,5 @@
-//! Figures over a sweep's grid: a metric against one or two axes (lines or
-//! a heatmap) and extinction against an axis, after `--where` filters.
+//! Figures over a sweep's grid: the heatmap of a metric over two axes and
+//! extinction against one axis, after `--where` filters.
 
 use super::figure::{Axis, ColourBar, Figure, Mark, Point, Series};
 use super::tables::{axis_columns, column_names, read_columns, tied, AxisColumn, RunDir};

@@ -17,7 +17,7 @@ use std::time::Instant;
 /// The final tables built block by block, in block order: each block's parts
 /// are appended to trials.parquet (and timeseries.parquet) and folded into
 /// the per-cell accumulators of summary.parquet. The same bytes whether the
-/// blocks come during the run ([`run`]) or afterwards ([`merge`]).
+/// blocks come during the run ([`super::run`]) or afterwards ([`super::merge`]).
 pub(super) struct Finalizer {
     pub(super) trials_path: PathBuf,
     pub(super) meta: crate::output::TableMeta,

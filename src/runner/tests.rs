@@ -1,3 +1,5 @@
+//! Unit tests of the runner: claiming the run file.
+
 use super::*;
 
 fn run_file(key: &str) -> RunFile {

@@ -11,7 +11,7 @@ use polars::prelude::*;
 use std::time::Instant;
 
 /// Trials per unit of parallel work: consecutive trials of one cell, so that
-/// an engine that interleaves trials ([`CellPlan::run_batch`]) has enough of
+/// an engine that interleaves trials ([`crate::plan::CellPlan::run_batch`]) has enough of
 /// them, and few enough that the pool balances its threads.
 pub(super) const CHUNK: usize = 32;
 

@@ -106,7 +106,8 @@
 //!
 //! # Accuracy and its limits
 //! The stationary encounter rate of the `crossing` rule matches its target
-//! within about 0.5% for r from 0.25 to 8 in 18 x 18 (tests/micro.rs). The
+//! within its standard error (about 0.5%) for r from 0.25 to 4 in 18 x 18
+//! (tests/micro.rs, `calibration_crossing_rate_matches_target`). The
 //! well-mixed SSA is the limit of fast mixing and small radii: with
 //! `rho pi r^2` of order 0.3 or reactions faster than a robot crosses the
 //! arena, spatial correlations (recruits next to their recruiter; robots

@@ -1,5 +1,5 @@
-//! Per-worker buffers of the engine, sized once per cell and reused across
-//! trials.
+//! Per-worker buffers of the engine, re-sized at the start of every trial
+//! (allocating only when one is too small) and reused across trials.
 
 use super::radii::PairEval;
 use super::rules::Fire;
@@ -18,7 +18,7 @@ pub struct MicroScratch {
     pub(super) prev: Vec<[f64; 2]>,
     pub(super) task: Vec<u8>,
     /// Robot identities (the index of each robot at the start of the trial),
-    /// permuted with the layout; kept only for an active [`MicroObserver`].
+    /// permuted with the layout; kept only for an active [`super::MicroObserver`].
     pub(super) ids: Vec<u32>,
     // Double buffers of the counting sort.
     pub(super) pos2: Vec<[f64; 2]>,

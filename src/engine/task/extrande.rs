@@ -7,7 +7,7 @@ use crate::engine::StopReason;
 use crate::rng::{exp1, unit01};
 use std::sync::Arc;
 
-/// Piecewise-constant bounds of Y* for Extrande ([`Trajectory::bound_pieces`]
+/// Piecewise-constant bounds of Y* for Extrande ([`crate::model::ode::Trajectory::bound_pieces`]
 /// on the simulation clock): piece `k` ends at `ends[k]` (the last at
 /// infinity), with M lower and M upper bounds valid for every evaluation of
 /// the reference in it.

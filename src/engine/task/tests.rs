@@ -1,3 +1,6 @@
+//! Unit tests of the task SSA: the fast pairwise and interleaved paths draw
+//! the general path's trajectories; an unbounded rate ends `non_finite`.
+
 use super::*;
 use crate::rng::{trial_rng, trial_seed};
 

@@ -1,6 +1,6 @@
-//! Chunks: decompression bounded by the claimed size, and the scan of the
-//! records inside one chunk (lengths against the rest of the chunk, the
-//! records a chunk may not hold, the chunk CRC before any record is visited).
+//! Chunks: decompression bounded by the claimed size, and the walk over one
+//! chunk's records (lengths against the rest of the chunk, the records a
+//! chunk may not hold); the caller checks the chunk's size and CRC first.
 
 use super::records::{parse_channel, parse_message, parse_schema, rec_name};
 use super::{opcode, Item, McapError, Record, ScanSummary, Section};
