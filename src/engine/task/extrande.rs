@@ -23,8 +23,7 @@ impl ExtrandeTable {
     /// Lipschitz bound of §6.4 spreads `s Λ h` on each side of Y*; the pieces
     /// are as long as possible with bounds at most `s Λ h` wide (so at least as
     /// tight), and no shorter than `h / 16`.
-    pub(super) fn of(control: &Option<Control>, s: f64) -> Option<Arc<ExtrandeTable>> {
-        let ctl = control.as_ref()?;
+    pub(super) fn of(ctl: &Control, s: f64) -> Option<Arc<ExtrandeTable>> {
         let Method::Extrande { h } = ctl.method else {
             return None;
         };
@@ -57,7 +56,11 @@ impl TaskSsa {
         let hint = &mut 0usize;
         let s = self.s;
         let m = self.m;
-        let tab = self.xtab.as_deref().expect("Extrande has its table");
+        let tab = self
+            .feedback
+            .as_ref()
+            .and_then(|f| f.xtab.as_deref())
+            .expect("Extrande has its table");
         let mut ystar = std::mem::take(&mut sc.ystar);
         // The piece holding st.t.
         let mut k = tab.ends.partition_point(|&e| e <= st.t);

@@ -83,21 +83,55 @@ pub struct TaskSsa {
     n_total: i64,
     initial: Vec<i64>,
     chans: Vec<Rate>,
-    /// Triadic weights `s * (K_ij - K_lj)_+`, M values per (i, l) row.
-    weights: Vec<f64>,
-    triadic_norm: f64,
-    kind: NetworkKind,
     floor: Floor,
     s: f64,
-    control: Option<Control>,
-    /// Controlled triadic: signed gains (0 off C), the mask of C, fixed K0.
-    tri_g: Vec<f64>,
-    tri_c: Vec<bool>,
-    tri_k0: Vec<f64>,
-    /// The open-loop pairwise channels in plain arrays, for the fast path.
-    pair: Option<PairTable>,
-    /// Extrande's bounds of the reference, piece by piece (simulation clock).
+    /// What the network itself needs beyond its channels.
+    net: Net,
+    /// The feedback part of a controlled network.
+    feedback: Option<Feedback>,
+}
+
+/// The data of one kind of network.
+#[derive(Debug, Clone)]
+enum Net {
+    /// The pairwise network (§4, controlled §6.3). `fast`: its open-loop
+    /// channels in plain arrays, when the fast paths apply.
+    Pairwise { fast: Option<PairTable> },
+    /// The triadic imitation network (§5), open or controlled.
+    Triadic(Triad),
+}
+
+/// The triadic network's data.
+#[derive(Debug, Clone)]
+struct Triad {
+    /// Model and context robots drawn from all N robots, focal included.
+    with_replacement: bool,
+    /// Open loop: the weights `s * (K_ij - K_lj)_+`, M values per (i, l) row.
+    weights: Vec<f64>,
+    /// `1 / N^2` with replacement, else `1 / ((N - 1)(N - 2))`.
+    norm: f64,
+    /// Controlled: signed gains (0 off C), the mask of C, fixed K0 (empty
+    /// in open loop).
+    g: Vec<f64>,
+    c: Vec<bool>,
+    k0: Vec<f64>,
+}
+
+/// A controlled network's reference and method, with Extrande's bounds of
+/// the reference piece by piece (simulation clock).
+#[derive(Debug, Clone)]
+struct Feedback {
+    control: Control,
     xtab: Option<Arc<ExtrandeTable>>,
+}
+
+impl Feedback {
+    fn new(control: Control, s: f64) -> Feedback {
+        Feedback {
+            xtab: ExtrandeTable::of(&control, s),
+            control,
+        }
+    }
 }
 
 /// A channel spec for [`TaskSsa::new`].
@@ -170,7 +204,6 @@ impl TaskSsa {
                 pair.lose.push(loser);
             }
         }
-        let xtab = ExtrandeTable::of(&control, s);
         // The fast paths test a0 > 0 only: their total rate is at most
         // sum(c) N^2 (every count is at most N), which must then be finite.
         // Otherwise the general path runs, which ends a trial with an
@@ -187,17 +220,12 @@ impl TaskSsa {
             n_total: initial.iter().sum(),
             initial,
             chans,
-            weights: Vec::new(),
-            triadic_norm: 0.0,
-            kind: NetworkKind::Pairwise,
             floor,
             s,
-            control,
-            tri_g: Vec::new(),
-            tri_c: Vec::new(),
-            tri_k0: Vec::new(),
-            pair: all_pair.then_some(pair),
-            xtab,
+            net: Net::Pairwise {
+                fast: all_pair.then_some(pair),
+            },
+            feedback: control.map(|c| Feedback::new(c, s)),
         }
     }
 
@@ -216,6 +244,40 @@ impl TaskSsa {
     /// Number of channels.
     pub fn n_channels(&self) -> usize {
         self.chans.len()
+    }
+
+    /// Which network this is.
+    pub fn kind(&self) -> NetworkKind {
+        match &self.net {
+            Net::Pairwise { .. } => NetworkKind::Pairwise,
+            Net::Triadic(t) => NetworkKind::Triadic {
+                with_replacement: t.with_replacement,
+            },
+        }
+    }
+
+    /// Whether the network is controlled (its rates follow Y*(t)).
+    pub fn is_controlled(&self) -> bool {
+        self.feedback.is_some()
+    }
+
+    /// The open-loop pairwise channels in plain arrays, when the fast paths
+    /// apply.
+    fn fast_pair(&self) -> Option<&PairTable> {
+        match &self.net {
+            Net::Pairwise { fast } => fast.as_ref(),
+            Net::Triadic(_) => None,
+        }
+    }
+
+    /// The triadic network's data (its channels exist only in a triadic
+    /// network).
+    #[inline(always)]
+    fn triad(&self) -> &Triad {
+        match &self.net {
+            Net::Triadic(t) => t,
+            Net::Pairwise { .. } => unreachable!("triadic channels belong to a triadic network"),
+        }
     }
 
     /// Simulate one trial to simulation time `tau_end`.
@@ -259,8 +321,8 @@ impl TaskSsa {
             sc,
             st: &mut st,
         };
-        let stop = match &self.control {
-            None => match (&self.pair, fast) {
+        let stop = match self.feedback.as_ref().map(|f| &f.control) {
+            None => match (self.fast_pair(), fast) {
                 (Some(tab), true) => self.run_pair(tab, t),
                 _ => self.run_direct(t),
             },
@@ -286,8 +348,8 @@ impl TaskSsa {
     /// pairwise network of 2 to 4 tasks, a fleet of at least
     /// [`TaskSsa::INTERLEAVE_MIN_FLEET`], and no wall budget.
     pub fn interleaves(&self, budget: Budget) -> bool {
-        self.pair.is_some()
-            && self.control.is_none()
+        self.fast_pair().is_some()
+            && self.feedback.is_none()
             && budget.wall_s.is_none()
             && self.n_total >= Self::INTERLEAVE_MIN_FLEET
             && (2..=4).contains(&self.m)
@@ -328,9 +390,9 @@ impl TaskSsa {
         sc: &mut Scratch,
         lanes: bool,
     ) {
-        let open_loop = self.control.is_none() && budget.wall_s.is_none();
+        let open_loop = self.feedback.is_none() && budget.wall_s.is_none();
         let enough = batch.recs.len() >= Self::LANES;
-        if let (Some(tab), true) = (&self.pair, lanes && open_loop && enough) {
+        if let (Some(tab), true) = (self.fast_pair(), lanes && open_loop && enough) {
             let mask = self.floor == Floor::Mask;
             let ran = pair_kernel!(self.m, tab.c.len(), mask, |M, C, MASK| {
                 self.run_pair_lanes::<M, C, MASK, { Self::LANES }>(

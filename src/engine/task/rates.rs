@@ -1,7 +1,7 @@
 //! Propensities: one channel's rate and direction, the cumulative sums
 //! and their inversion, and Extrande's bound of the total.
 
-use super::{NetworkKind, Rate, Scratch, TaskSsa};
+use super::{Rate, Scratch, TaskSsa};
 use crate::engine::Floor;
 
 impl TaskSsa {
@@ -42,24 +42,20 @@ impl TaskSsa {
                 }
             }
             Rate::Triad { i, l, w } => {
-                let row = &self.weights[w..w + self.m];
+                let tr = self.triad();
+                let row = &tr.weights[w..w + self.m];
                 let mut acc = 0.0;
-                match self.kind {
-                    NetworkKind::Triadic {
-                        with_replacement: true,
-                    } => {
-                        for (jj, &wt) in row.iter().enumerate() {
-                            acc += wt * n[jj] as f64;
-                        }
+                if tr.with_replacement {
+                    for (jj, &wt) in row.iter().enumerate() {
+                        acc += wt * n[jj] as f64;
                     }
-                    _ => {
-                        for (jj, &wt) in row.iter().enumerate() {
-                            let nj = n[jj] - (jj == i) as i64 - (jj == l) as i64;
-                            acc += wt * nj.max(0) as f64;
-                        }
+                } else {
+                    for (jj, &wt) in row.iter().enumerate() {
+                        let nj = n[jj] - (jj == i) as i64 - (jj == l) as i64;
+                        acc += wt * nj.max(0) as f64;
                     }
                 }
-                ((n[i] * n[l]) as f64 * acc * self.triadic_norm, i, l)
+                ((n[i] * n[l]) as f64 * acc * tr.norm, i, l)
             }
             Rate::TriadCtrl { i, l } => (self.triad_ctrl(i, l, n, ystar, bounds), i, l),
         }
@@ -77,7 +73,7 @@ impl TaskSsa {
             ..Scratch::default()
         };
         let mut ystar = vec![0.0; self.m];
-        if let Some(ctl) = &self.control {
+        if let Some(ctl) = self.feedback.as_ref().map(|f| &f.control) {
             ctl.reference.eval_hint(0.0, &mut ystar, &mut 0);
         }
         self.eval(&self.initial, &ystar, None, &mut sc)

@@ -104,7 +104,7 @@ fn an_unbounded_total_rate_runs_the_checked_path_and_ends_non_finite() {
         loser: 1,
     }];
     let ssa = TaskSsa::new(2, vec![50, 50], &chans, 1.0, Floor::Off, None);
-    assert!(ssa.pair.is_none());
+    assert!(ssa.fast_pair().is_none());
     let mut rec = Recorder::new(grid(1.0, 4), 2);
     let budget = Budget {
         max_events: 1000,
@@ -125,9 +125,10 @@ fn an_unbounded_total_rate_runs_the_checked_path_and_ends_non_finite() {
         winner: 0,
         loser: 1,
     }];
-    assert!(TaskSsa::new(2, vec![50, 50], &chans, 1.0, Floor::Off, None)
-        .pair
-        .is_some());
+    let ssa = TaskSsa::new(2, vec![50, 50], &chans, 1.0, Floor::Off, None);
+    assert!(ssa.fast_pair().is_some());
+    assert_eq!(ssa.kind(), NetworkKind::Pairwise);
+    assert!(!ssa.is_controlled());
 }
 
 #[test]
@@ -137,7 +138,7 @@ fn fast_pairwise_path_draws_the_general_paths_trajectories() {
     for (name, m, init, chans) in networks() {
         for floor in [Floor::Reject, Floor::Mask, Floor::Off] {
             let ssa = TaskSsa::new(m, init.clone(), &chans, 1.0, floor, None);
-            assert!(ssa.pair.is_some(), "{name}: open-loop pairwise");
+            assert!(ssa.fast_pair().is_some(), "{name}: open-loop pairwise");
             for max_events in [u64::MAX, 37] {
                 let budget = Budget {
                     max_events,

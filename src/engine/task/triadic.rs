@@ -1,8 +1,7 @@
 //! The triadic imitation network (MODEL.md §5) and its controlled form
 //! (§6.1 payoffs in §5's channels): construction and the controlled rate.
 
-use super::extrande::ExtrandeTable;
-use super::{Control, NetworkKind, Rate, TaskSsa};
+use super::{Control, Feedback, Net, Rate, TaskSsa, Triad};
 use crate::engine::Floor;
 use crate::model::Model;
 
@@ -48,17 +47,17 @@ impl TaskSsa {
             n_total,
             initial,
             chans,
-            weights,
-            triadic_norm,
-            kind: NetworkKind::Triadic { with_replacement },
             floor,
             s,
-            control: None,
-            tri_g: Vec::new(),
-            tri_c: Vec::new(),
-            tri_k0: Vec::new(),
-            pair: None,
-            xtab: None,
+            net: Net::Triadic(Triad {
+                with_replacement,
+                weights,
+                norm: triadic_norm,
+                g: Vec::new(),
+                c: Vec::new(),
+                k0: Vec::new(),
+            }),
+            feedback: None,
         }
     }
 
@@ -89,14 +88,15 @@ impl TaskSsa {
                     .map(move |l| Rate::TriadCtrl { i, l })
             })
             .collect();
-        t.weights.clear();
-        t.tri_k0 = (0..m * m)
-            .map(|q| if controlled[q] { 0.0 } else { model.k[q] })
-            .collect();
-        t.tri_g = g;
-        t.tri_c = controlled;
-        t.control = Some(control);
-        t.xtab = ExtrandeTable::of(&t.control, s);
+        if let Net::Triadic(tr) = &mut t.net {
+            tr.weights.clear();
+            tr.k0 = (0..m * m)
+                .map(|q| if controlled[q] { 0.0 } else { model.k[q] })
+                .collect();
+            tr.g = g;
+            tr.c = controlled;
+        }
+        t.feedback = Some(Feedback::new(control, s));
         t
     }
 
@@ -117,12 +117,8 @@ impl TaskSsa {
         let m = self.m;
         let nf = self.n_total as f64;
         let (ni, nl) = (n[i] as f64, n[l] as f64);
-        let distinct = matches!(
-            self.kind,
-            NetworkKind::Triadic {
-                with_replacement: false
-            }
-        );
+        let tr = self.triad();
+        let distinct = !tr.with_replacement;
         let pick_y = |q: usize, coef: f64| -> f64 {
             match bounds {
                 None => ystar[q],
@@ -148,24 +144,24 @@ impl TaskSsa {
             // x = n_l A_ij - n_i A_lj = c0 + ci Y*_i + cl Y*_l
             let (mut c0, mut ci, mut cl) = (0.0, 0.0, 0.0);
             let qi = i * m + j;
-            if self.tri_c[qi] {
-                ci += nl * self.tri_g[qi] * nf;
-                c0 -= nl * self.tri_g[qi] * ni;
+            if tr.c[qi] {
+                ci += nl * tr.g[qi] * nf;
+                c0 -= nl * tr.g[qi] * ni;
             } else {
-                c0 += nl * ni * self.tri_k0[qi];
+                c0 += nl * ni * tr.k0[qi];
             }
             let ql = l * m + j;
-            if self.tri_c[ql] {
-                cl -= ni * self.tri_g[ql] * nf;
-                c0 += ni * self.tri_g[ql] * nl;
+            if tr.c[ql] {
+                cl -= ni * tr.g[ql] * nf;
+                c0 += ni * tr.g[ql] * nl;
             } else {
-                c0 -= ni * nl * self.tri_k0[ql];
+                c0 -= ni * nl * tr.k0[ql];
             }
             let x = c0 + ci * pick_y(i, ci) + cl * pick_y(l, cl);
             if x > 0.0 {
                 acc += x * w as f64;
             }
         }
-        self.s * acc * self.triadic_norm
+        self.s * acc * tr.norm
     }
 }
