@@ -473,6 +473,17 @@ fn tables_carry_their_provenance() {
             "{t}"
         );
     }
+    // The manifest carries the same provenance.
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["kind"], "sweep");
+    assert_eq!(m["engine"], "ssa");
+    assert_eq!(
+        m["axes"],
+        serde_json::json!([["control.method"], ["init.counts"]])
+    );
+    assert_eq!(m["seed"], 5);
+    assert!(m["spec"].as_str().unwrap().contains("name = \"small\""));
     // They are the axis columns `check` and `plot` find.
     let df = read_parquet(&out.join("trials.parquet")).unwrap();
     let names: Vec<String> = df

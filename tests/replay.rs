@@ -392,6 +392,15 @@ fn replay_tables_carry_the_same_provenance_as_a_sweep() {
             assert!(kv.contains_key(k), "{t}: {k}");
         }
         // The log's descriptors are its axes.
+        if t == "trials" {
+            let m: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap())
+                    .unwrap();
+            assert_eq!(m["kind"], "replay");
+            assert_eq!(m["engine"], "tank");
+            assert_eq!(m["axes"][0], serde_json::json!(["log"]));
+            assert!(m.get("seed").is_none());
+        }
         let axes = ensemble::output::schema::recorded_axes(&path)
             .unwrap()
             .unwrap();

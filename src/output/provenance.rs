@@ -1,7 +1,8 @@
 //! Where a folder of tables came from: one value, written the same way by
 //! `sweep` (and `baseline`, which is a sweep) and `replay` into the Parquet
-//! metadata of every table (`ensemble.*` keys). The manifests take its
-//! version and git revision; the rest of each manifest is its command's.
+//! metadata of every table (`ensemble.*` keys) and into `manifest.json`
+//! (its keys there; the rest of each manifest is its command's: run key,
+//! counts and timings of a sweep, the logs of a replay).
 
 use super::schema::AXES_KEY;
 use super::TableMeta;
@@ -98,5 +99,38 @@ impl Provenance {
         put("engine", self.engine.clone());
         pairs.push((AXES_KEY.into(), super::schema::axes_json(&self.axes)));
         TableMeta { pairs }
+    }
+
+    /// The provenance keys of `manifest.json`: `kind`, `engine`, `version`,
+    /// `git_rev`, `sets` and `axes`, and for a sweep `spec`, `spec_path`,
+    /// `spec_sha256`, `seed` and `replicates` (a replay names its specs per
+    /// log).
+    pub fn manifest_fields(&self) -> serde_json::Map<String, serde_json::Value> {
+        use serde_json::json;
+        let mut m = serde_json::Map::new();
+        let kind = match self.kind {
+            Kind::Sweep => "sweep",
+            Kind::Replay => "replay",
+        };
+        m.insert("kind".into(), json!(kind));
+        m.insert("engine".into(), json!(self.engine));
+        m.insert("version".into(), json!(Self::VERSION));
+        m.insert("git_rev".into(), json!(Self::GIT_REV));
+        m.insert("sets".into(), json!(self.sets));
+        m.insert("axes".into(), json!(self.axes));
+        if self.kind == Kind::Sweep {
+            if let Some(s) = self.specs.first() {
+                m.insert("spec".into(), json!(s.text));
+                m.insert("spec_path".into(), json!(s.origin));
+                m.insert("spec_sha256".into(), json!(s.sha256));
+            }
+            if let Some(seed) = self.seed {
+                m.insert("seed".into(), json!(seed));
+            }
+            if let Some(r) = self.replicates {
+                m.insert("replicates".into(), json!(r));
+            }
+        }
+        m
     }
 }

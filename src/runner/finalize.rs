@@ -5,7 +5,6 @@ use super::{part_name, parts_present, RunFile, PARTS};
 use crate::engine::StopReason;
 use crate::error::{Error, Result};
 use crate::output;
-use crate::output::provenance::Provenance;
 use crate::output::summary::{summary_frame, summary_metrics, CellAcc};
 use crate::output::tables::{timeseries_frame, trials_frame};
 use crate::output::{f64_col, i64_col, read_parquet_here, take_rows, u64_col, StreamWriter};
@@ -147,18 +146,9 @@ impl Finalizer {
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.as_secs())
             .unwrap_or(0);
-        let manifest = serde_json::json!({
+        let mut manifest = serde_json::json!({
             "name": sw.name,
             "run_key": rf.key,
-            "spec_path": sw.request.origin,
-            "spec_sha256": sw.spec_sha256,
-            "spec": sw.request.spec_text,
-            "sets": sw.request.sets,
-            "version": Provenance::VERSION,
-            "git_rev": Provenance::GIT_REV,
-            "engine": sw.engine(),
-            "seed": sw.seed,
-            "replicates": sw.replicates,
             "cells": sw.cells.len(),
             "trials": total,
             "failed_trials": failed,
@@ -176,6 +166,9 @@ impl Finalizer {
                 "timeseries": if sw.request.timeseries { Some("timeseries.parquet") } else { None },
             },
         });
+        if let Some(obj) = manifest.as_object_mut() {
+            obj.extend(sw.provenance().manifest_fields());
+        }
         output::write_atomic(
             &out.join("manifest.json"),
             serde_json::to_string_pretty(&manifest)

@@ -482,11 +482,7 @@ pub fn replay(paths: &[PathBuf], opts: &ReplayOptions) -> Result<ReplayReport> {
             }
         }
     }
-    let manifest = serde_json::json!({
-        "kind": "replay",
-        "version": Provenance::VERSION,
-        "git_rev": Provenance::GIT_REV,
-        "sets": opts.sets,
+    let mut manifest = serde_json::json!({
         "logs": logs.iter().map(|r| serde_json::json!({
             "path": r.log.path.display().to_string(),
             "bytes": r.log.stats.bytes,
@@ -497,6 +493,9 @@ pub fn replay(paths: &[PathBuf], opts: &ReplayOptions) -> Result<ReplayReport> {
         })).collect::<Vec<_>>(),
         "files": files.iter().map(|p| p.strip_prefix(out).unwrap_or(p).display().to_string()).collect::<Vec<_>>(),
     });
+    if let Some(obj) = manifest.as_object_mut() {
+        obj.extend(provenance.manifest_fields());
+    }
     let mp = out.join("manifest.json");
     let text = serde_json::to_string_pretty(&manifest)
         .map_err(|e| Error::table(&mp, format!("manifest: {e}")))?;
