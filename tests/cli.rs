@@ -502,13 +502,7 @@ fn recorded_axes_that_are_not_columns_are_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let spec = write(dir.path(), "small.toml", SMALL);
     let out = dir.path().join("o");
-    bin()
-        .arg("sweep")
-        .arg(&spec)
-        .args(["--quiet", "--out"])
-        .arg(&out)
-        .assert()
-        .success();
+    common::sweep(&spec, &out, &["--quiet"]).assert().success();
     // The same trials with metadata naming an axis the table lacks.
     let mut df = read_parquet(&out.join("trials.parquet")).unwrap();
     let meta = ensemble::output::TableMeta {
