@@ -3,7 +3,7 @@
 //! plain value; the runner executes it and [`crate::output`] turns its records
 //! into tables.
 
-use crate::engine::Outcome;
+use crate::engine::{Outcome, Recorder};
 use crate::error::{Error, Result};
 use crate::metrics::Tracking;
 use crate::output::provenance::{self, Provenance};
@@ -266,4 +266,57 @@ pub struct TrialRow {
     pub wall_s: f64,
     /// Recorded counts, `recorded * species` (with --timeseries).
     pub counts: Option<Vec<i64>>,
+}
+
+/// Sums over trials of one cell's recorded counts, for the ensemble mean
+/// (`rmse_of_mean`) with or without `--timeseries`. Integer sums, so that the
+/// mean is the same whatever the order the trials are added in (threads,
+/// shards, blocks). `sums[k * m + i]` sums task i at output time k over the
+/// `n[k]` trials that recorded time k (a failed trial records a prefix).
+#[derive(Debug, Clone)]
+pub struct MeanPart {
+    /// The cell's id.
+    pub cell: u32,
+    /// Tasks.
+    pub m: usize,
+    /// Summed counts, `sums[k * m + i]`.
+    pub sums: Vec<i64>,
+    /// Trials that recorded output time k.
+    pub n: Vec<u64>,
+}
+
+impl MeanPart {
+    /// An empty part of cell index `cell` of `sw`.
+    pub fn new(sw: &Sweep, cell: usize) -> MeanPart {
+        let k1 = sw.cells[cell].plan.t_grid.len();
+        let m = sw.species.len();
+        MeanPart {
+            cell: sw.cells[cell].id,
+            m,
+            sums: vec![0; k1 * m],
+            n: vec![0; k1],
+        }
+    }
+
+    /// Add one trial's recorded rows. Task counts are at most the fleet size,
+    /// far below what could overflow a block's sum.
+    pub fn record(&mut self, rec: &Recorder) {
+        let rows = rec.recorded();
+        for (s, &c) in self.sums.iter_mut().zip(&rec.counts[..rows * self.m]) {
+            *s += c;
+        }
+        for n in &mut self.n[..rows] {
+            *n += 1;
+        }
+    }
+
+    /// Add another part of the same cell.
+    pub fn add(&mut self, other: &MeanPart) {
+        for (s, o) in self.sums.iter_mut().zip(&other.sums) {
+            *s += o;
+        }
+        for (n, o) in self.n.iter_mut().zip(&other.n) {
+            *n += o;
+        }
+    }
 }

@@ -162,19 +162,7 @@ pub(super) fn write_ode(
     match format {
         Format::Parquet => {
             let path = out.ok_or_else(|| usage("--out", "parquet output needs --out FILE"))?;
-            use polars::prelude::*;
-            let mut cols = vec![Column::new(
-                "t".into(),
-                (0..n).map(|k| k as f64 * dt).collect::<Vec<f64>>(),
-            )];
-            for i in 0..m {
-                cols.push(Column::new(
-                    format!("y_{i}").into(),
-                    (0..n).map(|k| rows[k * m + i]).collect::<Vec<f64>>(),
-                ));
-            }
-            let mut df =
-                anyhow::Context::context(DataFrame::new_infer_height(cols), "building the table")?;
+            let mut df = ensemble::output::tables::ode_frame(m, dt, n, rows)?;
             ensemble::output::write_parquet(&path, &mut df, None)?;
         }
         Format::Csv | Format::Json => {

@@ -1,11 +1,12 @@
-//! Tables: writing and reading Parquet, and building the sweep's tables from
-//! its records ([`tables`], [`summary`]). Files are written to a temporary
-//! name and renamed into place, and every error carries its path. Outside
-//! this module polars is still named by the runner's part files (reading and
-//! stacking them, and its ensemble-mean parts), the replay's tables, `check`,
-//! the plot readers and the CLI's `ode --format parquet`.
+//! Tables: writing and reading Parquet, and building every table from its
+//! records (a sweep's in [`tables`] and [`summary`], a replay's in
+//! [`replay`]). Files are written to a temporary name and renamed into place,
+//! and every error carries its path. Outside this module polars is named only
+//! where tables are read back: the runner's part files (reading and stacking
+//! them), `check` and the plot readers.
 
 pub mod provenance;
+pub mod replay;
 pub mod schema;
 pub mod summary;
 pub mod tables;

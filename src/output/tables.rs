@@ -1,15 +1,15 @@
 //! The tables of a sweep built from its records ([`TrialRow`]): trials,
-//! timeseries and the axis columns, with the categories of the `engine` and
-//! `stop_reason` columns. The run loop produces records; this module and the
-//! summary ([`super::summary`]) turn them into polars frames (so do the
-//! runner's ensemble-mean parts and `ensemble ode --format parquet`).
+//! timeseries, the ensemble-mean parts, the axis columns and the table of
+//! `ensemble ode`, with the
+//! categories of the `engine` and `stop_reason` columns. The run loop produces records; this module and the
+//! summary ([`super::summary`]) turn them into polars frames.
 
 use crate::engine::StopReason;
 use crate::error::{Error, Result};
 use crate::metrics::Tracking;
 use crate::output::enum_column;
 use crate::spec::grid::canonical_value;
-use crate::sweep::{Sweep, TrialRow};
+use crate::sweep::{MeanPart, Sweep, TrialRow};
 use polars::prelude::*;
 
 /// The axis columns of a sweep for a list of cell ids: one per axis key,
@@ -270,4 +270,50 @@ pub fn timeseries_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
     cols.push(Column::new("fraction".into(), frac));
     cols.push(Column::new("ystar".into(), ystar));
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("timeseries", e))
+}
+
+/// The `mean` part of a block: one row per (cell, output time) with the
+/// number of trials and the sum of each task's count.
+pub fn mean_frame(sw: &Sweep, means: &[MeanPart]) -> Result<DataFrame> {
+    let m = sw.species.len();
+    let (mut cell, mut k, mut n) = (Vec::new(), Vec::new(), Vec::new());
+    let mut sums: Vec<Vec<i64>> = vec![Vec::new(); m];
+    for p in means {
+        for (q, &nk) in p.n.iter().enumerate() {
+            cell.push(p.cell);
+            k.push(q as u32);
+            n.push(nk);
+            for (i, col) in sums.iter_mut().enumerate() {
+                col.push(p.sums[q * m + i]);
+            }
+        }
+    }
+    let mut cols = vec![
+        Column::new("cell_id".into(), cell),
+        Column::new("k".into(), k),
+        Column::new("n".into(), n),
+    ];
+    for (i, col) in sums.into_iter().enumerate() {
+        cols.push(Column::new(format!("sum_task_{i}").into(), col));
+    }
+    DataFrame::new_infer_height(cols).map_err(|e| Error::table("mean part", e))
+}
+
+/// The table of `ensemble ode --format parquet`: `t` and `y_<i>` for the
+/// `n` output times `k dt`, from `rows` (`n * m` values, row k = time k).
+///
+/// # Errors
+/// Polars failures.
+pub fn ode_frame(m: usize, dt: f64, n: usize, rows: &[f64]) -> Result<DataFrame> {
+    let mut cols = vec![Column::new(
+        "t".into(),
+        (0..n).map(|k| k as f64 * dt).collect::<Vec<f64>>(),
+    )];
+    for i in 0..m {
+        cols.push(Column::new(
+            format!("y_{i}").into(),
+            (0..n).map(|k| rows[k * m + i]).collect::<Vec<f64>>(),
+        ));
+    }
+    DataFrame::new_infer_height(cols).map_err(|e| Error::table("ode", e))
 }

@@ -13,10 +13,10 @@ mod trials;
 
 use crate::error::{Error, Result};
 use crate::output;
-use crate::output::tables::{timeseries_frame, trials_frame};
+use crate::output::tables::{mean_frame, timeseries_frame, trials_frame};
 use crate::plan::Scratch;
 use crate::progress::Progress;
-use crate::sweep::{Request, Sweep, TrialRow};
+use crate::sweep::{MeanPart, Request, Sweep, TrialRow};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -24,7 +24,7 @@ use std::time::Instant;
 
 use finalize::{failed_in_part, Finalizer};
 use folder::{claim_run_file, remove_dir_if_present, run_replacing, RunIdentity};
-use trials::{mean_frame, run_chunk, trial_chunks, Block, MeanPart};
+use trials::{run_chunk, trial_chunks, Block};
 
 /// How to run.
 #[derive(Debug, Clone)]

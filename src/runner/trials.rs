@@ -2,12 +2,10 @@
 //! engine run and row, and the ensemble-mean parts of task models.
 
 use crate::engine::{Outcome, Recorder};
-use crate::error::{Error, Result};
 use crate::metrics;
 use crate::plan::{recorder, Scratch};
 use crate::rng::{trial_rng, trial_seed};
-use crate::sweep::{Sweep, TrialRow};
-use polars::prelude::*;
+use crate::sweep::{MeanPart, Sweep, TrialRow};
 use std::time::Instant;
 
 /// Trials per unit of parallel work: consecutive trials of one cell, so that
@@ -143,78 +141,4 @@ pub(super) fn trial_row(
 pub(super) struct Block {
     pub(super) rows: Vec<TrialRow>,
     pub(super) means: Vec<MeanPart>,
-}
-
-/// Sums over trials of one cell's recorded counts, for the ensemble mean
-/// (`rmse_of_mean`) with or without `--timeseries`. Integer sums, so that the
-/// mean is the same whatever the order the trials are added in (threads,
-/// shards, blocks). `sums[k * m + i]` sums task i at output time k over the
-/// `n[k]` trials that recorded time k (a failed trial records a prefix).
-#[derive(Debug, Clone)]
-pub(super) struct MeanPart {
-    pub(super) cell: u32,
-    pub(super) m: usize,
-    pub(super) sums: Vec<i64>,
-    pub(super) n: Vec<u64>,
-}
-
-impl MeanPart {
-    pub(super) fn new(sw: &Sweep, cell: usize) -> MeanPart {
-        let k1 = sw.cells[cell].plan.t_grid.len();
-        let m = sw.species.len();
-        MeanPart {
-            cell: sw.cells[cell].id,
-            m,
-            sums: vec![0; k1 * m],
-            n: vec![0; k1],
-        }
-    }
-
-    /// Add one trial's recorded rows. Task counts are at most the fleet size,
-    /// far below what could overflow a block's sum.
-    pub(super) fn record(&mut self, rec: &Recorder) {
-        let rows = rec.recorded();
-        for (s, &c) in self.sums.iter_mut().zip(&rec.counts[..rows * self.m]) {
-            *s += c;
-        }
-        for n in &mut self.n[..rows] {
-            *n += 1;
-        }
-    }
-
-    pub(super) fn add(&mut self, other: &MeanPart) {
-        for (s, o) in self.sums.iter_mut().zip(&other.sums) {
-            *s += o;
-        }
-        for (n, o) in self.n.iter_mut().zip(&other.n) {
-            *n += o;
-        }
-    }
-}
-
-/// The `mean` part of a block: one row per (cell, output time) with the
-/// number of trials and the sum of each task's count.
-pub(super) fn mean_frame(sw: &Sweep, means: &[MeanPart]) -> Result<DataFrame> {
-    let m = sw.species.len();
-    let (mut cell, mut k, mut n) = (Vec::new(), Vec::new(), Vec::new());
-    let mut sums: Vec<Vec<i64>> = vec![Vec::new(); m];
-    for p in means {
-        for (q, &nk) in p.n.iter().enumerate() {
-            cell.push(p.cell);
-            k.push(q as u32);
-            n.push(nk);
-            for (i, col) in sums.iter_mut().enumerate() {
-                col.push(p.sums[q * m + i]);
-            }
-        }
-    }
-    let mut cols = vec![
-        Column::new("cell_id".into(), cell),
-        Column::new("k".into(), k),
-        Column::new("n".into(), n),
-    ];
-    for (i, col) in sums.into_iter().enumerate() {
-        cols.push(Column::new(format!("sum_task_{i}").into(), col));
-    }
-    DataFrame::new_infer_height(cols).map_err(|e| Error::table("mean part", e))
 }

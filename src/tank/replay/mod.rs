@@ -25,19 +25,16 @@
 use crate::engine::{Outcome, StopReason};
 use crate::error::{Error, Result};
 use crate::metrics;
-use crate::output::provenance::{self, Provenance};
-use crate::output::{schema, write_atomic, write_parquet};
+use crate::output::write_atomic;
 use crate::sweep::{Request, Sweep, TrialRow};
 use crate::tank::log::{read_tank_log, ReadOptions, ReferenceModel, TankLog};
-use polars::prelude::*;
 use std::path::{Path, PathBuf};
 
 mod interactions;
-mod tables;
 
+pub use crate::output::replay::events_table;
+use crate::output::replay::write_tables;
 pub use interactions::interaction_stats;
-pub use tables::events_table;
-use tables::{file_name, interactions_table, names_of, timeseries_table, trials_table};
 
 /// What to replay and where.
 #[derive(Debug, Clone, Default)]
@@ -421,67 +418,8 @@ pub fn replay(paths: &[PathBuf], opts: &ReplayOptions) -> Result<ReplayReport> {
     for p in paths {
         logs.push(replay_one(p, opts)?);
     }
-    let trials = trials_table(&logs)?;
-    let timeseries = timeseries_table(&logs)?;
-    let interactions = interactions_table(&logs)?;
     let out = &opts.out;
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let provenance = Provenance {
-        kind: provenance::Kind::Replay,
-        engine: "tank".into(),
-        specs: logs
-            .iter()
-            .map(|r| provenance::SpecSource {
-                origin: file_name(&r.log.path),
-                text: r.spec_text.clone(),
-                sha256: String::new(),
-            })
-            .collect(),
-        sets: opts.sets.clone(),
-        seed: None,
-        replicates: None,
-        // The log's descriptors (and any grid axes of its spec): the columns
-        // between `engine` and the metrics.
-        axes: schema::inferred_trial_axes(&names_of(&trials))
-            .into_iter()
-            .map(|a| vec![a])
-            .collect(),
-    };
-    let meta = provenance.table_meta();
-    let mut files = Vec::new();
-    let mut put = |name: &str, mut df: DataFrame| -> Result<()> {
-        let p = out.join(name);
-        write_parquet(&p, &mut df, Some(&meta))?;
-        files.push(p);
-        Ok(())
-    };
-    put("trials.parquet", trials)?;
-    put("timeseries.parquet", timeseries)?;
-    put("interactions.parquet", interactions)?;
-    if opts.events {
-        if let [one] = logs.as_slice() {
-            put("events.parquet", events_table(&one.log)?)?;
-        } else {
-            let dir = out.join("events");
-            std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-            let mut seen = std::collections::BTreeSet::new();
-            for r in &logs {
-                let stem = r
-                    .log
-                    .path
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                if !seen.insert(stem.clone()) {
-                    return Err(Error::invalid(
-                        "--events",
-                        format!("two logs share the file stem `{stem}`; their events files would collide"),
-                    ));
-                }
-                put(&format!("events/{stem}.parquet"), events_table(&r.log)?)?;
-            }
-        }
-    }
+    let (mut files, provenance) = write_tables(&logs, out, &opts.sets, opts.events)?;
     let mut manifest = serde_json::json!({
         "logs": logs.iter().map(|r| serde_json::json!({
             "path": r.log.path.display().to_string(),

@@ -1,25 +1,28 @@
 //! The tables of a replay: trials (the sweep's columns with the log's
-//! descriptors), timeseries, events and interactions, one row group per log.
+//! descriptors), timeseries, events and interactions, one row group per log,
+//! and their writing with the replay's provenance.
 
-use super::{InteractionRow, Replayed};
 use crate::error::{Error, Result};
 use crate::output::enum_column;
+use crate::output::provenance::{self, Provenance};
 use crate::output::tables::{self as sweep_tables, ENGINE_NAMES};
+use crate::output::{schema, write_parquet};
 use crate::tank::log::TankLog;
+use crate::tank::replay::{InteractionRow, Replayed};
 use polars::prelude::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-pub(super) fn file_name(p: &Path) -> String {
+pub(crate) fn file_name(p: &Path) -> String {
     p.file_name()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| p.display().to_string())
 }
 
-pub(super) fn table_err(name: &str, e: PolarsError) -> Error {
+pub(crate) fn table_err(name: &str, e: PolarsError) -> Error {
     Error::table(name, e)
 }
 
-pub(super) fn stack(
+pub(crate) fn stack(
     acc: Option<DataFrame>,
     df: DataFrame,
     what: &str,
@@ -45,7 +48,7 @@ pub(super) fn stack(
 /// The trials table: the sweep's columns (engine "tank", cell_id = the log's
 /// position among the arguments) with the log's file name and facts after
 /// `engine`.
-pub(super) fn trials_table(logs: &[Replayed]) -> Result<DataFrame> {
+pub(crate) fn trials_table(logs: &[Replayed]) -> Result<DataFrame> {
     let mut out: Option<DataFrame> = None;
     for (i, r) in logs.iter().enumerate() {
         let mut df = sweep_tables::trials_frame(&r.sweep, std::slice::from_ref(&r.row))?;
@@ -73,7 +76,7 @@ pub(super) fn trials_table(logs: &[Replayed]) -> Result<DataFrame> {
     out.ok_or_else(|| Error::invalid("replay", "no logs given"))
 }
 
-pub(super) fn timeseries_table(logs: &[Replayed]) -> Result<DataFrame> {
+pub(crate) fn timeseries_table(logs: &[Replayed]) -> Result<DataFrame> {
     let mut out: Option<DataFrame> = None;
     for (i, r) in logs.iter().enumerate() {
         let mut df = sweep_tables::timeseries_frame(&r.sweep, std::slice::from_ref(&r.row))?;
@@ -129,7 +132,7 @@ pub fn events_table(log: &TankLog) -> Result<DataFrame> {
     DataFrame::new_infer_height(cols).map_err(|e| table_err("events", e))
 }
 
-pub(super) fn interactions_table(logs: &[Replayed]) -> Result<DataFrame> {
+pub(crate) fn interactions_table(logs: &[Replayed]) -> Result<DataFrame> {
     let mut cell = Vec::new();
     let mut name = Vec::new();
     let mut rows: Vec<&InteractionRow> = Vec::new();
@@ -166,9 +169,85 @@ pub(super) fn interactions_table(logs: &[Replayed]) -> Result<DataFrame> {
 }
 
 /// The column names of a frame.
-pub(super) fn names_of(df: &DataFrame) -> Vec<String> {
+pub(crate) fn names_of(df: &DataFrame) -> Vec<String> {
     df.get_column_names()
         .iter()
         .map(|s| s.to_string())
         .collect()
+}
+
+/// Write a replay's tables under `out` (trials, timeseries, interactions and,
+/// with `events`, the events of each log), each with the provenance's
+/// metadata. Returns the files written and the provenance.
+///
+/// # Errors
+/// Polars or I/O failures; two logs whose events files would collide
+/// (`--events`).
+pub(crate) fn write_tables(
+    logs: &[Replayed],
+    out: &Path,
+    sets: &[String],
+    events: bool,
+) -> Result<(Vec<PathBuf>, Provenance)> {
+    let trials = trials_table(logs)?;
+    let timeseries = timeseries_table(logs)?;
+    let interactions = interactions_table(logs)?;
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let provenance = Provenance {
+        kind: provenance::Kind::Replay,
+        engine: "tank".into(),
+        specs: logs
+            .iter()
+            .map(|r| provenance::SpecSource {
+                origin: file_name(&r.log.path),
+                text: r.spec_text.clone(),
+                sha256: String::new(),
+            })
+            .collect(),
+        sets: sets.to_vec(),
+        seed: None,
+        replicates: None,
+        // The log's descriptors (and any grid axes of its spec): the columns
+        // between `engine` and the metrics.
+        axes: schema::inferred_trial_axes(&names_of(&trials))
+            .into_iter()
+            .map(|a| vec![a])
+            .collect(),
+    };
+    let meta = provenance.table_meta();
+    let mut files = Vec::new();
+    let mut put = |name: &str, mut df: DataFrame| -> Result<()> {
+        let p = out.join(name);
+        write_parquet(&p, &mut df, Some(&meta))?;
+        files.push(p);
+        Ok(())
+    };
+    put("trials.parquet", trials)?;
+    put("timeseries.parquet", timeseries)?;
+    put("interactions.parquet", interactions)?;
+    if events {
+        if let [one] = logs {
+            put("events.parquet", events_table(&one.log)?)?;
+        } else {
+            let dir = out.join("events");
+            std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+            let mut seen = std::collections::BTreeSet::new();
+            for r in logs {
+                let stem = r
+                    .log
+                    .path
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                if !seen.insert(stem.clone()) {
+                    return Err(Error::invalid(
+                        "--events",
+                        format!("two logs share the file stem `{stem}`; their events files would collide"),
+                    ));
+                }
+                put(&format!("events/{stem}.parquet"), events_table(&r.log)?)?;
+            }
+        }
+    }
+    Ok((files, provenance))
 }
