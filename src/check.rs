@@ -6,7 +6,8 @@
 //! caller's.
 
 use crate::error::{Error, Result};
-use crate::output::{f64_col, read_parquet, schema, u64_col};
+use crate::output::schema::{self, trials};
+use crate::output::{f64_col, read_parquet, u64_col};
 use polars::prelude::*;
 use statrs::distribution::{ContinuousCDF, Discrete, Hypergeometric, StudentsT};
 use std::collections::BTreeMap;
@@ -63,7 +64,13 @@ impl CheckReport {
 }
 
 /// Columns that identify a trial or describe the run, never tested.
-const ID_COLUMNS: [&str; 5] = ["cell_id", "replicate", "seed", "engine", "stop_reason"];
+const ID_COLUMNS: [&str; 5] = [
+    trials::CELL_ID,
+    trials::REPLICATE,
+    trials::SEED,
+    trials::ENGINE,
+    trials::STOP_REASON,
+];
 
 /// Default metrics: the tracking errors (task models) or the final counts.
 fn default_metrics(df: &DataFrame) -> Vec<String> {
@@ -72,7 +79,7 @@ fn default_metrics(df: &DataFrame) -> Vec<String> {
         .iter()
         .map(|s| s.to_string())
         .collect();
-    let tracking: Vec<String> = ["rmse", "rmse_late", "mae", "max_abs_err"]
+    let tracking: Vec<String> = trials::TRACKING
         .iter()
         .filter(|m| names.iter().any(|n| n == *m))
         .map(|m| m.to_string())
@@ -82,7 +89,7 @@ fn default_metrics(df: &DataFrame) -> Vec<String> {
     }
     names
         .into_iter()
-        .filter(|n| n.starts_with("final_"))
+        .filter(|n| n.starts_with(trials::FINAL_PREFIX))
         .collect()
 }
 
@@ -124,7 +131,7 @@ fn load(dir: &Path) -> Result<(Sample, Vec<String>)> {
     let df = read_parquet(&path)?;
     let axes = axis_columns(&df, &path)?;
     let labels = cell_labels(&df, &axes, &path)?;
-    let cells = u64_col(&df, "cell_id")?;
+    let cells = u64_col(&df, trials::CELL_ID)?;
     let mut groups: BTreeMap<String, Vec<usize>> = BTreeMap::new();
     for (q, l) in labels.into_iter().enumerate() {
         let key = if l.is_empty() {
@@ -251,12 +258,12 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
         cols.push((m.clone(), b, c));
     }
     let ext = |df: &DataFrame| -> Option<Vec<bool>> {
-        let c = df.column("extinct").ok()?.bool().ok()?.clone();
+        let c = df.column(trials::EXTINCT).ok()?.bool().ok()?.clone();
         Some(c.iter().map(|v| v.unwrap_or(false)).collect())
     };
     let (be, ce) = (ext(&base.df), ext(&cand.df));
-    let b_rmse = f64_col(&base.df, "rmse").ok();
-    let c_rmse = f64_col(&cand.df, "rmse").ok();
+    let b_rmse = f64_col(&base.df, trials::RMSE).ok();
+    let c_rmse = f64_col(&cand.df, trials::RMSE).ok();
     let mut tests = Vec::new();
     for (cell, bi) in &base.groups {
         let ci = &cand.groups[cell];

@@ -574,3 +574,55 @@ fn tables_open_in_python() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+#[test]
+fn tables_have_the_columns_the_schema_names() {
+    use ensemble::output::schema::{inferred_trial_axes, summary, timeseries, trials};
+    let dir = tempfile::tempdir().unwrap();
+    let spec = write(dir.path(), "small.toml", SMALL);
+    let out = dir.path().join("o");
+    common::sweep(&spec, &out, &["--quiet", "--timeseries"])
+        .assert()
+        .success();
+    let names = |t: &str| -> Vec<String> {
+        read_parquet(&out.join(format!("{t}.parquet")))
+            .unwrap()
+            .get_column_names()
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let t = names("trials");
+    assert_eq!(
+        t[..4],
+        [
+            trials::CELL_ID,
+            trials::REPLICATE,
+            trials::SEED,
+            trials::ENGINE
+        ]
+    );
+    let axes = inferred_trial_axes(&t);
+    assert_eq!(axes, ["control.method", "init.counts"]);
+    assert_eq!(t[4 + axes.len()..8 + axes.len()], trials::TRACKING);
+    for c in [trials::BLOCKED_EVENTS, trials::EXTINCT, trials::STOP_REASON] {
+        assert!(t.iter().any(|n| n == c), "{c} in {t:?}");
+    }
+    assert!(t.last().unwrap().starts_with(trials::FINAL_PREFIX), "{t:?}");
+    let ts = names("timeseries");
+    assert_eq!(
+        ts,
+        [
+            trials::CELL_ID,
+            trials::REPLICATE,
+            timeseries::T,
+            timeseries::TASK,
+            timeseries::COUNT,
+            timeseries::FRACTION,
+            timeseries::YSTAR
+        ]
+    );
+    let s = names("summary");
+    assert_eq!(s[0], trials::CELL_ID);
+    assert_eq!(s[3..5], [summary::N, summary::N_FAILED]);
+}

@@ -1,6 +1,7 @@
-//! The layout of the tables that locates their grid axes: the metadata key
-//! that names them, and, for tables written before it existed, the columns
-//! that delimit them.
+//! The names of the tables' columns that their builders and readers share,
+//! and the layout that locates the grid axes: the metadata key that names
+//! them, and, for tables written before it existed, the columns that
+//! delimit them.
 //!
 //! A sweep's trials table is `cell_id, replicate, seed, engine`, then one
 //! column per grid axis key, then the metrics (from `rmse`, or from
@@ -11,6 +12,70 @@
 
 use crate::error::{Error, Result};
 use std::path::Path;
+
+/// The columns of the trials table (one row per trial) that builders and
+/// readers both name. The axis columns follow [`trials::ENGINE`]; the
+/// metrics start at [`trials::RMSE`] (task models) or
+/// [`trials::BLOCKED_EVENTS`].
+pub mod trials {
+    /// The cell's id (`u32`).
+    pub const CELL_ID: &str = "cell_id";
+    /// The replicate index (`u32`).
+    pub const REPLICATE: &str = "replicate";
+    /// The trial's seed (`u64`).
+    pub const SEED: &str = "seed";
+    /// The engine's name (categorical).
+    pub const ENGINE: &str = "engine";
+    /// The first tracking metric of a task model.
+    pub const RMSE: &str = "rmse";
+    /// The tracking metrics of a task model, in column order.
+    pub const TRACKING: [&str; 4] = [RMSE, "rmse_late", "mae", "max_abs_err"];
+    /// Events the extinction floor blocked: the first metric of every trial.
+    pub const BLOCKED_EVENTS: &str = "blocked_events";
+    /// Whether a task went extinct (task models).
+    pub const EXTINCT: &str = "extinct";
+    /// Why the trial stopped (categorical).
+    pub const STOP_REASON: &str = "stop_reason";
+    /// Prefix of the final counts, `final_<species>`.
+    pub const FINAL_PREFIX: &str = "final_";
+}
+
+/// The columns of the timeseries table (one row per trial, output time and
+/// task or species).
+pub mod timeseries {
+    /// Output time.
+    pub const T: &str = "t";
+    /// The task (categorical), task models.
+    pub const TASK: &str = "task";
+    /// The species (categorical), networks.
+    pub const SPECIES: &str = "species";
+    /// Robots in the task, or molecules of the species.
+    pub const COUNT: &str = "count";
+    /// `count / N` (task models).
+    pub const FRACTION: &str = "fraction";
+    /// The reference Y*_i(t) (task models).
+    pub const YSTAR: &str = "ystar";
+}
+
+/// The columns of a block's ensemble-mean part (one row per cell and output
+/// time).
+pub mod mean_part {
+    /// The output time's index.
+    pub const K: &str = "k";
+    /// Trials that recorded that time.
+    pub const N: &str = "n";
+    /// Prefix of the summed counts, `sum_task_<i>`.
+    pub const SUM_PREFIX: &str = "sum_task_";
+}
+
+/// The columns of the summary table (one row per cell). The axis columns sit
+/// between [`trials::CELL_ID`] and [`summary::N`].
+pub mod summary {
+    /// Trials in the cell.
+    pub const N: &str = "n";
+    /// Failed trials in the cell.
+    pub const N_FAILED: &str = "n_failed";
+}
 
 /// The Parquet metadata key of the grid axes: JSON, one array of keys per
 /// axis (a zip axis has several), in column order.
@@ -65,12 +130,12 @@ pub fn table_axes(path: &Path, names: &[String], summary: bool) -> Result<Vec<St
 pub fn inferred_trial_axes(names: &[String]) -> Vec<String> {
     let start = names
         .iter()
-        .position(|n| n == "engine")
+        .position(|n| n == trials::ENGINE)
         .map(|p| p + 1)
         .unwrap_or(0);
     let stop = names
         .iter()
-        .position(|n| n == "rmse" || n == "blocked_events")
+        .position(|n| n == trials::RMSE || n == trials::BLOCKED_EVENTS)
         .unwrap_or(names.len());
     names[start..stop.max(start)].to_vec()
 }
@@ -80,10 +145,13 @@ pub fn inferred_trial_axes(names: &[String]) -> Vec<String> {
 pub fn inferred_summary_axes(names: &[String]) -> Vec<String> {
     let start = names
         .iter()
-        .position(|n| n == "cell_id")
+        .position(|n| n == trials::CELL_ID)
         .map(|p| p + 1)
         .unwrap_or(0);
-    let stop = names.iter().position(|n| n == "n").unwrap_or(names.len());
+    let stop = names
+        .iter()
+        .position(|n| n == summary::N)
+        .unwrap_or(names.len());
     names[start..stop.max(start)].to_vec()
 }
 

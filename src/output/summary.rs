@@ -3,6 +3,7 @@
 //! interval of extinction, RMSE quantiles and the RMSE of the ensemble mean.
 
 use crate::error::{Error, Result};
+use crate::output::schema::{summary, trials};
 use crate::stats::{quantile_sorted, wilson95, Moments};
 use crate::sweep::Sweep;
 use polars::prelude::*;
@@ -115,14 +116,14 @@ pub(crate) fn summary_frame(
     k1: usize,
 ) -> Result<DataFrame> {
     let ids: Vec<u32> = sw.cells.iter().map(|c| c.id).collect();
-    let mut cols: Vec<Column> = vec![Column::new("cell_id".into(), ids.clone())];
+    let mut cols: Vec<Column> = vec![Column::new(trials::CELL_ID.into(), ids.clone())];
     cols.extend(super::tables::axis_columns(sw, &ids)?);
     cols.push(Column::new(
-        "n".into(),
+        summary::N.into(),
         acc.iter().map(|a| a.n).collect::<Vec<u64>>(),
     ));
     cols.push(Column::new(
-        "n_failed".into(),
+        summary::N_FAILED.into(),
         acc.iter().map(|a| a.failed).collect::<Vec<u64>>(),
     ));
     let opt = |v: f64| if v.is_finite() { Some(v) } else { None };

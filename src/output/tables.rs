@@ -8,6 +8,7 @@ use crate::engine::StopReason;
 use crate::error::{Error, Result};
 use crate::metrics::Tracking;
 use crate::output::enum_column;
+use crate::output::schema::{mean_part, timeseries, trials};
 use crate::spec::grid::canonical_value;
 use crate::sweep::{MeanPart, Sweep, TrialRow};
 use polars::prelude::*;
@@ -110,17 +111,17 @@ pub const ENGINE_NAMES: [&str; 3] = ["ssa", "micro", "tank"];
 pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
     let ids: Vec<u32> = rows.iter().map(|r| r.cell_id).collect();
     let mut cols: Vec<Column> = vec![
-        Column::new("cell_id".into(), ids.clone()),
+        Column::new(trials::CELL_ID.into(), ids.clone()),
         Column::new(
-            "replicate".into(),
+            trials::REPLICATE.into(),
             rows.iter().map(|r| r.replicate).collect::<Vec<u32>>(),
         ),
         Column::new(
-            "seed".into(),
+            trials::SEED.into(),
             rows.iter().map(|r| r.seed).collect::<Vec<u64>>(),
         ),
         enum_column(
-            "engine",
+            trials::ENGINE,
             rows.iter().map(|_| sw.engine()).collect(),
             &ENGINE_NAMES,
         )?,
@@ -131,10 +132,11 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         let tr = |f: &dyn Fn(&Tracking) -> f64| -> Vec<Option<f64>> {
             rows.iter().map(|r| r.tracking.as_ref().map(f)).collect()
         };
-        cols.push(Column::new("rmse".into(), tr(&|t| t.rmse)));
-        cols.push(Column::new("rmse_late".into(), tr(&|t| t.rmse_late)));
-        cols.push(Column::new("mae".into(), tr(&|t| t.mae)));
-        cols.push(Column::new("max_abs_err".into(), tr(&|t| t.max_abs_err)));
+        let [rmse, rmse_late, mae, max_abs_err] = trials::TRACKING;
+        cols.push(Column::new(rmse.into(), tr(&|t| t.rmse)));
+        cols.push(Column::new(rmse_late.into(), tr(&|t| t.rmse_late)));
+        cols.push(Column::new(mae.into(), tr(&|t| t.mae)));
+        cols.push(Column::new(max_abs_err.into(), tr(&|t| t.max_abs_err)));
         for i in 0..m {
             cols.push(Column::new(
                 format!("rmse_task_{i}").into(),
@@ -143,14 +145,14 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         }
     }
     cols.push(Column::new(
-        "blocked_events".into(),
+        trials::BLOCKED_EVENTS.into(),
         rows.iter()
             .map(|r| r.outcome.blocked_events)
             .collect::<Vec<u64>>(),
     ));
     if sw.task_model {
         cols.push(Column::new(
-            "extinct".into(),
+            trials::EXTINCT.into(),
             rows.iter()
                 .map(|r| r.outcome.t_extinct.is_some())
                 .collect::<Vec<bool>>(),
@@ -185,7 +187,7 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         ));
     }
     cols.push(enum_column(
-        "stop_reason",
+        trials::STOP_REASON,
         rows.iter().map(|r| r.outcome.stop.as_str()).collect(),
         &STOP_NAMES,
     )?);
@@ -205,7 +207,7 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
     }
     for (q, name) in sw.species.iter().enumerate() {
         cols.push(Column::new(
-            format!("final_{name}").into(),
+            format!("{}{name}", trials::FINAL_PREFIX).into(),
             rows.iter()
                 .map(|r| r.outcome.final_state[q])
                 .collect::<Vec<i64>>(),
@@ -252,23 +254,23 @@ pub fn timeseries_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         }
     }
     let mut cols = vec![
-        Column::new("cell_id".into(), cell),
-        Column::new("replicate".into(), rep),
-        Column::new("t".into(), t),
+        Column::new(trials::CELL_ID.into(), cell),
+        Column::new(trials::REPLICATE.into(), rep),
+        Column::new(timeseries::T.into(), t),
     ];
     if sw.task_model {
-        cols.push(Column::new("task".into(), task));
+        cols.push(Column::new(timeseries::TASK.into(), task));
     } else {
         let names: Vec<&str> = sw.species.iter().map(|s| s.as_str()).collect();
         cols.push(enum_column(
-            "species",
+            timeseries::SPECIES,
             task.iter().map(|&i| names[i as usize]).collect(),
             &names,
         )?);
     }
-    cols.push(Column::new("count".into(), count));
-    cols.push(Column::new("fraction".into(), frac));
-    cols.push(Column::new("ystar".into(), ystar));
+    cols.push(Column::new(timeseries::COUNT.into(), count));
+    cols.push(Column::new(timeseries::FRACTION.into(), frac));
+    cols.push(Column::new(timeseries::YSTAR.into(), ystar));
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("timeseries", e))
 }
 
@@ -289,12 +291,15 @@ pub fn mean_frame(sw: &Sweep, means: &[MeanPart]) -> Result<DataFrame> {
         }
     }
     let mut cols = vec![
-        Column::new("cell_id".into(), cell),
-        Column::new("k".into(), k),
-        Column::new("n".into(), n),
+        Column::new(trials::CELL_ID.into(), cell),
+        Column::new(mean_part::K.into(), k),
+        Column::new(mean_part::N.into(), n),
     ];
     for (i, col) in sums.into_iter().enumerate() {
-        cols.push(Column::new(format!("sum_task_{i}").into(), col));
+        cols.push(Column::new(
+            format!("{}{i}", mean_part::SUM_PREFIX).into(),
+            col,
+        ));
     }
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("mean part", e))
 }

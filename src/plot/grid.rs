@@ -4,7 +4,8 @@
 use super::figure::{Axis, ColourBar, Figure, Mark, Point, Series};
 use super::tables::{axis_columns, column_names, read_columns, tied, AxisColumn, RunDir};
 use crate::error::{Error, Result};
-use crate::output::{f64_col, schema};
+use crate::output::f64_col;
+use crate::output::schema::{self, summary, trials};
 use crate::stats::wilson95;
 use polars::prelude::SerReader;
 use std::path::Path;
@@ -164,7 +165,14 @@ fn metric_label(metric: &str) -> String {
 /// Most series an extinction figure draws: one colour each.
 const MAX_GROUPS: usize = 10;
 
-const ID_COLUMNS: [&str; 6] = ["cell_id", "replicate", "seed", "engine", "stop_reason", "n"];
+const ID_COLUMNS: [&str; 6] = [
+    trials::CELL_ID,
+    trials::REPLICATE,
+    trials::SEED,
+    trials::ENGINE,
+    trials::STOP_REASON,
+    summary::N,
+];
 
 fn metric_candidates(path: &Path, axes: &[String]) -> Result<Vec<String>> {
     let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;

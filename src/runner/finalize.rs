@@ -5,6 +5,7 @@ use super::{part_name, parts_present, RunFile, PARTS};
 use crate::engine::StopReason;
 use crate::error::{Error, Result};
 use crate::output;
+use crate::output::schema::{mean_part, trials};
 use crate::output::summary::{summary_frame, summary_metrics, CellAcc};
 use crate::output::tables::{timeseries_frame, trials_frame};
 use crate::output::{f64_col, i64_col, read_parquet_here, take_rows, u64_col, StreamWriter};
@@ -66,8 +67,14 @@ impl Finalizer {
     /// Append block `b` (all `sn` shards' parts).
     pub(super) fn add_block(&mut self, sw: &Sweep, parts: &Path, b: u64, sn: u64) -> Result<()> {
         parts_present(sw, parts, b, sn)?;
-        let df = load_block(parts, b, sn, "trials", &["cell_id", "replicate"])?;
-        let cells = u64_col(&df, "cell_id")?;
+        let df = load_block(
+            parts,
+            b,
+            sn,
+            "trials",
+            &[trials::CELL_ID, trials::REPLICATE],
+        )?;
+        let cells = u64_col(&df, trials::CELL_ID)?;
         let failed = failed_rows(&df, &self.trials_path)?;
         let cols: Vec<Vec<f64>> = self
             .names
@@ -76,7 +83,7 @@ impl Finalizer {
             .collect::<Result<_>>()?;
         let ext = if sw.task_model {
             Some(
-                df.column("extinct")
+                df.column(trials::EXTINCT)
                     .and_then(|c| c.bool().cloned())
                     .map_err(|e| Error::table(&self.trials_path, e))?,
             )
@@ -95,19 +102,25 @@ impl Finalizer {
         }
         self.tw.write(&df)?;
         if sw.task_model {
-            let mean = load_block(parts, b, sn, "mean", &["cell_id", "k"])?;
-            let c = u64_col(&mean, "cell_id")?;
-            let k = u64_col(&mean, "k")?;
-            let n = u64_col(&mean, "n")?;
+            let mean = load_block(parts, b, sn, "mean", &[trials::CELL_ID, mean_part::K])?;
+            let c = u64_col(&mean, trials::CELL_ID)?;
+            let k = u64_col(&mean, mean_part::K)?;
+            let n = u64_col(&mean, mean_part::N)?;
             let sums: Vec<Vec<i64>> = (0..self.m)
-                .map(|i| i64_col(&mean, &format!("sum_task_{i}")))
+                .map(|i| i64_col(&mean, &format!("{}{i}", mean_part::SUM_PREFIX)))
                 .collect::<Result<_>>()?;
             for r in 0..mean.height() {
                 self.acc[c[r] as usize].add_mean(k[r] as usize, n[r], sums.iter().map(|s| s[r]));
             }
         }
         if let Some(w) = self.tsw.as_mut() {
-            let ts = load_block(parts, b, sn, "timeseries", &["cell_id", "replicate"])?;
+            let ts = load_block(
+                parts,
+                b,
+                sn,
+                "timeseries",
+                &[trials::CELL_ID, trials::REPLICATE],
+            )?;
             w.write(&ts)?;
         }
         Ok(())
