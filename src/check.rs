@@ -394,7 +394,7 @@ pub fn compare_exact(baseline: &Path, candidate: &Path) -> Result<Vec<String>> {
             let keep: Vec<PlSmallStr> = df
                 .get_column_names()
                 .into_iter()
-                .filter(|n| !n.starts_with("wall_s"))
+                .filter(|n| !n.starts_with(trials::WALL_S))
                 .cloned()
                 .collect();
             df.select(keep).map_err(|e| Error::table(t, e))

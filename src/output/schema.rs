@@ -38,6 +38,20 @@ pub mod trials {
     pub const STOP_REASON: &str = "stop_reason";
     /// Prefix of the final counts, `final_<species>`.
     pub const FINAL_PREFIX: &str = "final_";
+    /// Prefix of the per-task RMSE, `rmse_task_<i>`.
+    pub const RMSE_TASK_PREFIX: &str = "rmse_task_";
+    /// First extinction time (reference clock), task models.
+    pub const T_EXTINCT: &str = "t_extinct";
+    /// Events that changed the state.
+    pub const EVENTS: &str = "events";
+    /// Candidates discarded by thinning (Extrande).
+    pub const THINNED_EVENTS: &str = "thinned_events";
+    /// The trial's wall-clock seconds (a timing column: `check --exact`
+    /// skips it).
+    pub const WALL_S: &str = "wall_s";
+    /// Prefix of the fraction of time each task spent at count 1,
+    /// `frac_time_at_one_task_<i>`.
+    pub const AT_ONE_PREFIX: &str = "frac_time_at_one_task_";
 }
 
 /// The columns of the timeseries table (one row per trial, output time and

@@ -85,11 +85,19 @@ impl CellAcc {
 pub(crate) fn summary_metrics(sw: &Sweep) -> Vec<String> {
     let mut v: Vec<String> = Vec::new();
     if sw.task_model {
-        v.extend(["rmse", "rmse_late", "mae", "max_abs_err"].map(String::from));
-        v.extend((0..sw.species.len()).map(|i| format!("rmse_task_{i}")));
-        v.push("t_extinct".into());
+        v.extend(trials::TRACKING.map(String::from));
+        v.extend((0..sw.species.len()).map(|i| format!("{}{i}", trials::RMSE_TASK_PREFIX)));
+        v.push(trials::T_EXTINCT.into());
     }
-    v.extend(["blocked_events", "events", "thinned_events", "wall_s"].map(String::from));
+    v.extend(
+        [
+            trials::BLOCKED_EVENTS,
+            trials::EVENTS,
+            trials::THINNED_EVENTS,
+            trials::WALL_S,
+        ]
+        .map(String::from),
+    );
     v.extend(
         sw.cells[0]
             .plan
@@ -98,9 +106,13 @@ pub(crate) fn summary_metrics(sw: &Sweep) -> Vec<String> {
             .map(|c| format!("{}_{c}", sw.engine())),
     );
     if sw.task_model {
-        v.extend((0..sw.species.len()).map(|i| format!("frac_time_at_one_task_{i}")));
+        v.extend((0..sw.species.len()).map(|i| format!("{}{i}", trials::AT_ONE_PREFIX)));
     }
-    v.extend(sw.species.iter().map(|s| format!("final_{s}")));
+    v.extend(
+        sw.species
+            .iter()
+            .map(|s| format!("{}{s}", trials::FINAL_PREFIX)),
+    );
     v
 }
 

@@ -139,7 +139,7 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         cols.push(Column::new(max_abs_err.into(), tr(&|t| t.max_abs_err)));
         for i in 0..m {
             cols.push(Column::new(
-                format!("rmse_task_{i}").into(),
+                format!("{}{i}", trials::RMSE_TASK_PREFIX).into(),
                 tr(&|t| t.rmse_task[i]),
             ));
         }
@@ -158,7 +158,7 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
                 .collect::<Vec<bool>>(),
         ));
         cols.push(Column::new(
-            "t_extinct".into(),
+            trials::T_EXTINCT.into(),
             rows.iter()
                 .map(|r| r.outcome.t_extinct)
                 .collect::<Vec<Option<f64>>>(),
@@ -171,11 +171,11 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         ));
     }
     cols.push(Column::new(
-        "events".into(),
+        trials::EVENTS.into(),
         rows.iter().map(|r| r.outcome.events).collect::<Vec<u64>>(),
     ));
     cols.push(Column::new(
-        "thinned_events".into(),
+        trials::THINNED_EVENTS.into(),
         rows.iter().map(|r| r.outcome.thinned).collect::<Vec<u64>>(),
     ));
     for (q, name) in sw.cells[0].plan.counters.iter().enumerate() {
@@ -192,13 +192,13 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         &STOP_NAMES,
     )?);
     cols.push(Column::new(
-        "wall_s".into(),
+        trials::WALL_S.into(),
         rows.iter().map(|r| r.wall_s).collect::<Vec<f64>>(),
     ));
     if sw.task_model {
         for i in 0..m {
             cols.push(Column::new(
-                format!("frac_time_at_one_task_{i}").into(),
+                format!("{}{i}", trials::AT_ONE_PREFIX).into(),
                 rows.iter()
                     .map(|r| r.outcome.time_at_one.get(i).copied())
                     .collect::<Vec<Option<f64>>>(),

@@ -155,7 +155,7 @@ fn metric_label(metric: &str) -> String {
         format!("{metric} (fraction of robots)")
     } else if metric.starts_with("p_extinct") || metric.starts_with("frac_time") {
         format!("{metric} (dimensionless)")
-    } else if metric.starts_with("t_extinct") || metric.starts_with("wall_s") {
+    } else if metric.starts_with(trials::T_EXTINCT) || metric.starts_with(trials::WALL_S) {
         format!("{metric} (s)")
     } else {
         metric.to_string()

@@ -76,12 +76,11 @@ pub(crate) fn valid_agent_id(id: &str) -> bool {
         && chars.all(|c| matches!(c, 'a'..='z' | '0'..='9' | '_'))
 }
 
-/// The `/tank/experiment` document as written (unknown keys are ignored;
-/// they stay in [`Experiment::json`]).
+/// The `/tank/experiment` document as written, after `format`, `model` and
+/// the model's `reference` keys were read (unknown keys are ignored; they
+/// stay in [`Experiment::json`]).
 #[derive(serde::Deserialize)]
 struct Document {
-    format: String,
-    model: String,
     reference: DocReference,
     alpha: BTreeMap<String, f64>,
     controller: String,
@@ -91,11 +90,11 @@ struct Document {
     initial_counts: Vec<i64>,
 }
 
-/// `reference`: `k` for example1, `mu` for example2, and `y0`.
+/// `reference`: `y0` here; `k` (example1) and `mu` (example2) are read from
+/// the document for its model only, so that the other model's keys may hold
+/// anything.
 #[derive(serde::Deserialize)]
 struct DocReference {
-    k: Option<BTreeMap<String, f64>>,
-    mu: Option<f64>,
     y0: Vec<f64>,
 }
 
@@ -124,28 +123,45 @@ fn document_error(e: serde_path_to_error::Error<serde_json::Error>) -> String {
 /// Parses and validates the experiment document.
 pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
     let json: Value = serde_json::from_str(text).map_err(|e| format!("invalid JSON: {e}"))?;
-    if !json.is_object() {
+    let Some(obj) = json.as_object() else {
         return Err("the document must be a JSON object".to_string());
-    }
-    let doc: Document = serde_path_to_error::deserialize(&json).map_err(document_error)?;
-    let format = doc.format.as_str();
+    };
+    // The format, the model and the shape of `reference` first: they decide
+    // how the rest is read.
+    let text_of = |key: &str| -> std::result::Result<&str, String> {
+        obj.get(key)
+            .ok_or_else(|| format!("missing required key `{key}`"))?
+            .as_str()
+            .ok_or_else(|| format!("`{key}` must be a string"))
+    };
+    let format = text_of("format")?;
     if format != FORMAT {
         return Err(format!(
             "unsupported format \"{format}\" (this reader reads \"{FORMAT}\")"
         ));
     }
-    let model_name = doc.model.as_str();
+    let model_name = text_of("model")?;
+    let reference = obj
+        .get("reference")
+        .ok_or("missing required key `reference`")?
+        .as_object()
+        .ok_or("`reference` must be an object")?;
+    let number = |v: &Value, key: &str| -> std::result::Result<f64, String> {
+        v.as_f64()
+            .ok_or_else(|| format!("`{key}` must be a number, got {v}"))
+    };
     let model = match model_name {
         "example1" => {
-            let k = doc
-                .reference
-                .k
-                .as_ref()
-                .ok_or("reference: missing required key `k`")?;
+            let k = reference
+                .get("k")
+                .ok_or("reference: missing required key `k`")?
+                .as_object()
+                .ok_or("`reference.k` must be an object")?;
             let kv = |key: &str| -> std::result::Result<f64, String> {
-                k.get(key)
-                    .copied()
-                    .ok_or_else(|| format!("missing required key `reference.k.{key}`"))
+                let v = k
+                    .get(key)
+                    .ok_or_else(|| format!("missing required key `reference.k.{key}`"))?;
+                number(v, &format!("reference.k.{key}"))
             };
             ReferenceModel::Example1 {
                 k10: kv("10")?,
@@ -154,18 +170,21 @@ pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
                 k21: kv("21")?,
             }
         }
-        "example2" => ReferenceModel::Example2 {
-            mu: doc
-                .reference
-                .mu
-                .ok_or("reference: missing required key `mu`")?,
-        },
+        "example2" => {
+            let mu = reference
+                .get("mu")
+                .ok_or("reference: missing required key `mu`")?;
+            ReferenceModel::Example2 {
+                mu: number(mu, "reference.mu")?,
+            }
+        }
         other => {
             return Err(format!(
                 "unknown `model` \"{other}\" (expected \"example1\" or \"example2\")"
             ))
         }
     };
+    let doc: Document = serde_path_to_error::deserialize(&json).map_err(document_error)?;
     let m = model.m();
     let y0 = doc.reference.y0;
     if y0.len() != m {
@@ -265,7 +284,7 @@ pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
     }
 
     Ok(Experiment {
-        format: doc.format,
+        format: format.to_string(),
         model,
         y0,
         alpha,
@@ -330,12 +349,43 @@ mod tests {
         let mut v = doc();
         v["reference"]["k"]["12"] = "x".into();
         assert!(
-            err(&v).starts_with("`reference.k.12`: invalid type"),
+            err(&v).starts_with("`reference.k.12` must be a number"),
             "{}",
             err(&v)
         );
         let mut v = doc();
         v.as_object_mut().unwrap().remove("alpha");
         assert_eq!(err(&v), "missing required key `alpha`");
+        // The format and the model are judged first.
+        let mut v = doc();
+        v["format"] = "tank-log/2".into();
+        v.as_object_mut().unwrap().remove("alpha");
+        assert!(err(&v).starts_with("unsupported format"), "{}", err(&v));
+        let mut v = doc();
+        v["model"] = "example3".into();
+        v.as_object_mut().unwrap().remove("alpha");
+        assert!(err(&v).starts_with("unknown `model`"), "{}", err(&v));
+        // `reference` must be an object, not a positional array.
+        let mut v = doc();
+        v["reference"] = serde_json::json!([null, 0.5, [0.2, 0.4, 0.4]]);
+        assert_eq!(err(&v), "`reference` must be an object");
+    }
+
+    #[test]
+    fn the_other_models_keys_may_hold_anything() {
+        // example1 with a `mu` and extra notes in `k`; example2 with the full
+        // matrix under `k`: each model reads only its own keys.
+        let mut v = doc();
+        v["reference"]["mu"] = "n/a".into();
+        v["reference"]["k"]["note"] = "from the lab sheet".into();
+        assert!(parse_experiment(&v.to_string()).is_ok());
+        let mut v = doc();
+        v["model"] = "example2".into();
+        v["reference"]["mu"] = 0.3.into();
+        v["reference"]["k"] = serde_json::json!([[0, 1], [1, 0]]);
+        v["reference"]["y0"] = serde_json::json!([0.25, 0.25, 0.25, 0.25]);
+        v["initial_counts"] = serde_json::json!([0, 1, 1, 0]);
+        let e = parse_experiment(&v.to_string()).unwrap();
+        assert_eq!(e.model, ReferenceModel::Example2 { mu: 0.3 });
     }
 }

@@ -178,9 +178,15 @@ fn spec_text_for(log: &TankLog, dt_out: Option<f64>) -> Result<(String, bool)> {
     spec.insert("init".into(), Value::Table(init));
     let body =
         toml::to_string(&spec).map_err(|e| err(&log.path, format!("the generated spec: {e}")))?;
+    // A control character in the path would end the comment: shown as `?`.
     let text = format!(
         "# Generated from the /tank/experiment document of {}.\n{body}",
-        log.path.display()
+        log.path
+            .display()
+            .to_string()
+            .chars()
+            .map(|c| if c.is_control() { '?' } else { c })
+            .collect::<String>()
     );
     Ok((text, false))
 }
