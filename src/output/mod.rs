@@ -1,10 +1,11 @@
 //! Tables: writing and reading Parquet, and building every table from its
 //! records (a sweep's in [`tables`] and [`summary`], a replay's in
-//! [`replay`]). Files are written to a temporary name and renamed into place,
-//! and every error carries its path. Outside this module polars is named only
-//! where tables are read back: the runner's part files (reading and stacking
-//! them), `check` and the plot readers.
+//! [`replay`]), and reading a block's part files back ([`parts`]). Files are
+//! written to a temporary name and renamed into place, and every error
+//! carries its path. Outside this module polars is named only by `check` and
+//! the plot readers.
 
+pub mod parts;
 pub mod provenance;
 pub mod replay;
 pub mod schema;

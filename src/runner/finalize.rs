@@ -2,15 +2,14 @@
 //! a run or at a merge): the same bytes either way, and the manifest last.
 
 use super::{part_name, parts_present, RunFile, PARTS};
-use crate::engine::StopReason;
 use crate::error::{Error, Result};
 use crate::output;
+use crate::output::parts::Block;
 use crate::output::schema::{mean_part, trials};
 use crate::output::summary::{summary_frame, summary_metrics, CellAcc};
 use crate::output::tables::{timeseries_frame, trials_frame};
-use crate::output::{f64_col, i64_col, read_parquet_here, take_rows, u64_col, StreamWriter};
+use crate::output::StreamWriter;
 use crate::sweep::Sweep;
-use polars::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -67,61 +66,38 @@ impl Finalizer {
     /// Append block `b` (all `sn` shards' parts).
     pub(super) fn add_block(&mut self, sw: &Sweep, parts: &Path, b: u64, sn: u64) -> Result<()> {
         parts_present(sw, parts, b, sn)?;
-        let df = load_block(
-            parts,
-            b,
-            sn,
-            "trials",
-            &[trials::CELL_ID, trials::REPLICATE],
-        )?;
-        let cells = u64_col(&df, trials::CELL_ID)?;
-        let failed = failed_rows(&df, &self.trials_path)?;
-        let cols: Vec<Vec<f64>> = self
-            .names
-            .iter()
-            .map(|n| f64_col(&df, n))
-            .collect::<Result<_>>()?;
-        let ext = if sw.task_model {
-            Some(
-                df.column(trials::EXTINCT)
-                    .and_then(|c| c.bool().cloned())
-                    .map_err(|e| Error::table(&self.trials_path, e))?,
-            )
-        } else {
-            None
+        let files = |what: &str| -> Vec<PathBuf> {
+            (0..sn)
+                .map(|si| parts.join(part_name(b, (si, sn), what)))
+                .collect()
         };
-        for r in 0..df.height() {
-            let extinct = ext.as_ref().is_some_and(|e| e.get(r) == Some(true));
-            self.acc[cells[r] as usize].add_trial(
-                failed[r],
+        let block = Block::load(&files("trials"), [trials::CELL_ID, trials::REPLICATE])?;
+        let v = block.trials_view(&self.names, sw.task_model, &self.trials_path)?;
+        for r in 0..v.cells.len() {
+            let extinct = v.extinct.as_ref().is_some_and(|e| e[r]);
+            self.acc[v.cells[r] as usize].add_trial(
+                v.failed[r],
                 extinct,
-                cols.iter().map(|c| c[r]),
+                v.metrics.iter().map(|c| c[r]),
                 sw.task_model,
             );
-            self.failed += failed[r] as u64;
+            self.failed += v.failed[r] as u64;
         }
-        self.tw.write(&df)?;
+        self.tw.write_block(&block)?;
         if sw.task_model {
-            let mean = load_block(parts, b, sn, "mean", &[trials::CELL_ID, mean_part::K])?;
-            let c = u64_col(&mean, trials::CELL_ID)?;
-            let k = u64_col(&mean, mean_part::K)?;
-            let n = u64_col(&mean, mean_part::N)?;
-            let sums: Vec<Vec<i64>> = (0..self.m)
-                .map(|i| i64_col(&mean, &format!("{}{i}", mean_part::SUM_PREFIX)))
-                .collect::<Result<_>>()?;
-            for r in 0..mean.height() {
-                self.acc[c[r] as usize].add_mean(k[r] as usize, n[r], sums.iter().map(|s| s[r]));
+            let mean =
+                Block::load(&files("mean"), [trials::CELL_ID, mean_part::K])?.mean_view(self.m)?;
+            for r in 0..mean.cells.len() {
+                self.acc[mean.cells[r] as usize].add_mean(
+                    mean.k[r] as usize,
+                    mean.n[r],
+                    mean.sums.iter().map(|s| s[r]),
+                );
             }
         }
         if let Some(w) = self.tsw.as_mut() {
-            let ts = load_block(
-                parts,
-                b,
-                sn,
-                "timeseries",
-                &[trials::CELL_ID, trials::REPLICATE],
-            )?;
-            w.write(&ts)?;
+            let ts = Block::load(&files("timeseries"), [trials::CELL_ID, trials::REPLICATE])?;
+            w.write_block(&ts)?;
         }
         Ok(())
     }
@@ -191,54 +167,4 @@ impl Finalizer {
         std::fs::remove_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
         Ok(failed)
     }
-}
-
-/// Failed trials in one trials part.
-pub(super) fn failed_in_part(path: &Path) -> Result<u64> {
-    let df = read_parquet_here(path)?;
-    Ok(failed_rows(&df, path)?.into_iter().filter(|&f| f).count() as u64)
-}
-
-/// Per row of a trials table, whether the trial failed (an unknown or null
-/// `stop_reason` counts as failed).
-pub(super) fn failed_rows(df: &DataFrame, path: &Path) -> Result<Vec<bool>> {
-    let stop = df
-        .column("stop_reason")
-        .and_then(|c| c.cast(&DataType::String))
-        .map_err(|e| Error::table(path, e))?;
-    let stop = stop.str().map_err(|e| Error::table(path, e))?;
-    Ok(stop
-        .iter()
-        .map(|s| s.and_then(StopReason::parse).is_none_or(StopReason::failed))
-        .collect())
-}
-
-/// Load the parts of one block (all shards) in trial order.
-pub(super) fn load_block(
-    parts: &Path,
-    b: u64,
-    sn: u64,
-    what: &str,
-    keys: &[&str],
-) -> Result<DataFrame> {
-    let mut frames = Vec::new();
-    for si in 0..sn {
-        frames.push(read_parquet_here(&parts.join(part_name(
-            b,
-            (si, sn),
-            what,
-        )))?);
-    }
-    if frames.len() == 1 {
-        return Ok(frames.pop().expect("one frame"));
-    }
-    let mut df = frames.remove(0);
-    for f in &frames {
-        df.vstack_mut(f).map_err(|e| Error::table(parts, e))?;
-    }
-    let a = u64_col(&df, keys[0])?;
-    let r = u64_col(&df, keys[1])?;
-    let mut order: Vec<usize> = (0..df.height()).collect();
-    order.sort_by_key(|&i| (a[i], r[i]));
-    take_rows(&df, &order)
 }

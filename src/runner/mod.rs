@@ -22,7 +22,8 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use finalize::{failed_in_part, Finalizer};
+use crate::output::parts::failed_in_part;
+use finalize::Finalizer;
 use folder::{claim_run_file, remove_dir_if_present, run_replacing, RunIdentity};
 use trials::{run_chunk, trial_chunks, Block};
 
