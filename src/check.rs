@@ -6,9 +6,9 @@
 //! caller's.
 
 use crate::error::{Error, Result};
+use crate::output::compare::table_diffs;
+use crate::output::read::Table;
 use crate::output::schema::{self, trials};
-use crate::output::{f64_col, read_parquet, u64_col};
-use polars::prelude::*;
 use statrs::distribution::{ContinuousCDF, Discrete, Hypergeometric, StudentsT};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -73,12 +73,8 @@ const ID_COLUMNS: [&str; 5] = [
 ];
 
 /// Default metrics: the tracking errors (task models) or the final counts.
-fn default_metrics(df: &DataFrame) -> Vec<String> {
-    let names: Vec<String> = df
-        .get_column_names()
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+fn default_metrics(df: &Table) -> Vec<String> {
+    let names = df.names();
     let tracking: Vec<String> = trials::TRACKING
         .iter()
         .filter(|m| names.iter().any(|n| n == *m))
@@ -94,28 +90,19 @@ fn default_metrics(df: &DataFrame) -> Vec<String> {
 }
 
 /// The grid axes of the trials table at `path` ([`schema::table_axes`]).
-fn axis_columns(df: &DataFrame, path: &Path) -> Result<Vec<String>> {
-    let names: Vec<String> = df
-        .get_column_names()
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    schema::table_axes(path, &names, false)
+fn axis_columns(df: &Table, path: &Path) -> Result<Vec<String>> {
+    schema::table_axes(path, &df.names(), false)
 }
 
-fn cell_labels(df: &DataFrame, axes: &[String], path: &Path) -> Result<Vec<String>> {
-    let mut labels = vec![String::new(); df.height()];
+fn cell_labels(df: &Table, axes: &[String]) -> Result<Vec<String>> {
+    let mut labels = vec![String::new(); df.rows()];
     for a in axes {
-        let c = df
-            .column(a)
-            .and_then(|c| c.cast(&DataType::String))
-            .map_err(|e| Error::table(path, e))?;
-        let s = c.str().map_err(|e| Error::table(path, e))?;
+        let s = df.text(a)?;
         for (q, l) in labels.iter_mut().enumerate() {
             if !l.is_empty() {
                 l.push_str(", ");
             }
-            l.push_str(&format!("{a}={}", s.get(q).unwrap_or("null")));
+            l.push_str(&format!("{a}={}", s[q].as_deref().unwrap_or("null")));
         }
     }
     Ok(labels)
@@ -123,15 +110,15 @@ fn cell_labels(df: &DataFrame, axes: &[String], path: &Path) -> Result<Vec<Strin
 
 struct Sample {
     groups: BTreeMap<String, Vec<usize>>,
-    df: DataFrame,
+    df: Table,
 }
 
 fn load(dir: &Path) -> Result<(Sample, Vec<String>)> {
     let path = dir.join("trials.parquet");
-    let df = read_parquet(&path)?;
+    let df = Table::read(&path)?;
     let axes = axis_columns(&df, &path)?;
-    let labels = cell_labels(&df, &axes, &path)?;
-    let cells = u64_col(&df, trials::CELL_ID)?;
+    let labels = cell_labels(&df, &axes)?;
+    let cells = df.u64(trials::CELL_ID)?;
     let mut groups: BTreeMap<String, Vec<usize>> = BTreeMap::new();
     for (q, l) in labels.into_iter().enumerate() {
         let key = if l.is_empty() {
@@ -243,13 +230,13 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
         if ID_COLUMNS.contains(&m.as_str()) {
             return Err(Error::invalid(format!("--metrics {m}"), "not a metric"));
         }
-        let b = f64_col(&base.df, m).map_err(|_| {
+        let b = base.df.f64(m).map_err(|_| {
             Error::invalid(
                 format!("--metrics {m}"),
                 "no such column in the baseline trials table",
             )
         })?;
-        let c = f64_col(&cand.df, m).map_err(|_| {
+        let c = cand.df.f64(m).map_err(|_| {
             Error::invalid(
                 format!("--metrics {m}"),
                 "no such column in the candidate trials table",
@@ -257,13 +244,12 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
         })?;
         cols.push((m.clone(), b, c));
     }
-    let ext = |df: &DataFrame| -> Option<Vec<bool>> {
-        let c = df.column(trials::EXTINCT).ok()?.bool().ok()?.clone();
-        Some(c.iter().map(|v| v.unwrap_or(false)).collect())
-    };
-    let (be, ce) = (ext(&base.df), ext(&cand.df));
-    let b_rmse = f64_col(&base.df, trials::RMSE).ok();
-    let c_rmse = f64_col(&cand.df, trials::RMSE).ok();
+    let (be, ce) = (
+        base.df.bools(trials::EXTINCT),
+        cand.df.bools(trials::EXTINCT),
+    );
+    let b_rmse = base.df.f64(trials::RMSE).ok();
+    let c_rmse = cand.df.f64(trials::RMSE).ok();
     let mut tests = Vec::new();
     for (cell, bi) in &base.groups {
         let ci = &cand.groups[cell];
@@ -390,96 +376,9 @@ pub fn compare_exact(baseline: &Path, candidate: &Path) -> Result<Vec<String>> {
             }
             _ => {}
         }
-        let strip = |df: DataFrame| -> Result<DataFrame> {
-            let keep: Vec<PlSmallStr> = df
-                .get_column_names()
-                .into_iter()
-                .filter(|n| !n.starts_with(trials::WALL_S))
-                .cloned()
-                .collect();
-            df.select(keep).map_err(|e| Error::table(t, e))
-        };
-        let b = strip(read_parquet(&bp)?)?;
-        let c = strip(read_parquet(&cp)?)?;
-        let (bn, cn) = (b.get_column_names(), c.get_column_names());
-        if bn != cn {
-            let only = |a: &[&PlSmallStr], o: &[&PlSmallStr]| -> Vec<String> {
-                a.iter()
-                    .filter(|n| !o.contains(n))
-                    .map(|n| n.to_string())
-                    .collect()
-            };
-            let (ob, oc) = (only(&bn, &cn), only(&cn, &bn));
-            diffs.push(if ob.is_empty() && oc.is_empty() {
-                format!("{t}: the columns come in another order")
-            } else {
-                format!(
-                    "{t}: columns only in the baseline: [{}]; only in the candidate: [{}]",
-                    ob.join(", "),
-                    oc.join(", ")
-                )
-            });
-        }
-        if b.height() != c.height() {
-            diffs.push(format!("{t}: {} rows against {}", b.height(), c.height()));
-            continue;
-        }
-        // The columns both have are compared whatever else differs.
-        for name in bn.iter().filter(|n| cn.contains(n)) {
-            let x = b.column(name).map_err(|e| Error::table(t, e))?;
-            let y = c.column(name).map_err(|e| Error::table(t, e))?;
-            // Compare types first: polars cannot compare two Enum columns of
-            // different categories (axis values in another order, say). Then
-            // the values, as text when both are categories.
-            let (x, y) = if x.dtype() != y.dtype() {
-                diffs.push(format!(
-                    "{t}: column {name} has type {} against {}",
-                    type_text(x.dtype()),
-                    type_text(y.dtype())
-                ));
-                let categories =
-                    |d: &DataType| matches!(d, DataType::Enum(..) | DataType::Categorical(..));
-                if !(categories(x.dtype()) && categories(y.dtype())) {
-                    continue;
-                }
-                let text =
-                    |col: &Column| col.cast(&DataType::String).map_err(|e| Error::table(t, e));
-                (text(x)?, text(y)?)
-            } else {
-                (x.clone(), y.clone())
-            };
-            if !x
-                .as_materialized_series()
-                .equals_missing(y.as_materialized_series())
-            {
-                let first = (0..b.height()).find(|&q| x.get(q).ok() != y.get(q).ok());
-                diffs.push(match first {
-                    Some(q) => format!(
-                        "{t}: column {name} differs first at row {q}: {:?} against {:?}",
-                        x.get(q).ok(),
-                        y.get(q).ok()
-                    ),
-                    None => format!("{t}: column {name} differs"),
-                });
-            }
-        }
+        diffs.extend(table_diffs(t, &bp, &cp)?);
     }
     Ok(diffs)
-}
-
-/// A column type for a message; an Enum with its categories in order.
-fn type_text(dt: &DataType) -> String {
-    match dt {
-        DataType::Enum(cats, _) => {
-            let names: Vec<String> = cats
-                .categories()
-                .values_iter()
-                .map(|s| format!("{s:?}"))
-                .collect();
-            format!("Enum[{}]", names.join(", "))
-        }
-        other => other.to_string(),
-    }
 }
 
 #[cfg(test)]

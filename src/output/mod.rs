@@ -1,12 +1,15 @@
 //! Tables: writing and reading Parquet, and building every table from its
 //! records (a sweep's in [`tables`] and [`summary`], a replay's in
-//! [`replay`]), and reading a block's part files back ([`parts`]). Files are
-//! written to a temporary name and renamed into place, and every error
-//! carries its path. Outside this module polars is named only by `check` and
-//! the plot readers.
+//! [`replay`]); reading tables back: a block's part files ([`parts`]), a
+//! table for analysis ([`read`]) and the exact comparison of two tables
+//! ([`compare`]). Files are written to a temporary name and renamed into
+//! place, and every error carries its path. Outside this module polars is
+//! named only by the plot readers.
 
+pub mod compare;
 pub mod parts;
 pub mod provenance;
+pub mod read;
 pub mod replay;
 pub mod schema;
 pub mod summary;
