@@ -1,7 +1,7 @@
 //! A block's part files read back for the final tables: the parts of all
 //! shards stacked in trial order, with the columns the summary folds (cells,
 //! failures, metrics, extinction) and the ensemble-mean sums taken out as
-//! plain vectors. The frames stay in here; the runner sees a [`Block`].
+//! plain vectors. The frames stay in here; the runner sees a [`PartBlock`].
 
 use super::schema::{mean_part, trials};
 use super::{f64_col, i64_col, read_parquet_here, take_rows, u64_col, StreamWriter};
@@ -11,7 +11,7 @@ use polars::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// The stacked parts of one block, in trial order.
-pub struct Block {
+pub struct PartBlock {
     frame: DataFrame,
 }
 
@@ -40,19 +40,19 @@ pub struct MeanView {
     pub sums: Vec<Vec<i64>>,
 }
 
-impl Block {
+impl PartBlock {
     /// Read the part files `paths` (one per shard) and stack them, sorted by
     /// the two key columns `keys` (trial order).
     ///
     /// # Errors
     /// A missing or malformed part (the error names it).
-    pub fn load(paths: &[PathBuf], keys: [&str; 2]) -> Result<Block> {
+    pub fn load(paths: &[PathBuf], keys: [&str; 2]) -> Result<PartBlock> {
         let mut frames = Vec::with_capacity(paths.len());
         for p in paths {
             frames.push(read_parquet_here(p)?);
         }
         if frames.len() == 1 {
-            return Ok(Block {
+            return Ok(PartBlock {
                 frame: frames.pop().expect("one frame"),
             });
         }
@@ -65,7 +65,7 @@ impl Block {
         let r = u64_col(&df, keys[1])?;
         let mut order: Vec<usize> = (0..df.height()).collect();
         order.sort_by_key(|&i| (a[i], r[i]));
-        Ok(Block {
+        Ok(PartBlock {
             frame: take_rows(&df, &order)?,
         })
     }
@@ -113,7 +113,7 @@ impl Block {
             k: u64_col(df, mean_part::K)?,
             n: u64_col(df, mean_part::N)?,
             sums: (0..m)
-                .map(|i| i64_col(df, &format!("{}{i}", mean_part::SUM_PREFIX)))
+                .map(|i| i64_col(df, &mean_part::sum(i)))
                 .collect::<Result<_>>()?,
         })
     }
@@ -124,7 +124,7 @@ impl StreamWriter {
     ///
     /// # Errors
     /// As [`StreamWriter::write`].
-    pub fn write_block(&mut self, b: &Block) -> Result<()> {
+    pub fn write_block(&mut self, b: &PartBlock) -> Result<()> {
         self.write(&b.frame)
     }
 }

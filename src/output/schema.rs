@@ -39,7 +39,7 @@ pub mod trials {
     /// Prefix of the final counts, `final_<species>`.
     pub const FINAL_PREFIX: &str = "final_";
     /// Prefix of the per-task RMSE, `rmse_task_<i>`.
-    pub const RMSE_TASK_PREFIX: &str = "rmse_task_";
+    const RMSE_TASK_PREFIX: &str = "rmse_task_";
     /// First extinction time (reference clock), task models.
     pub const T_EXTINCT: &str = "t_extinct";
     /// Events that changed the state.
@@ -51,7 +51,20 @@ pub mod trials {
     pub const WALL_S: &str = "wall_s";
     /// Prefix of the fraction of time each task spent at count 1,
     /// `frac_time_at_one_task_<i>`.
-    pub const AT_ONE_PREFIX: &str = "frac_time_at_one_task_";
+    const AT_ONE_PREFIX: &str = "frac_time_at_one_task_";
+
+    /// The final count of species (or task) `name`.
+    pub fn final_of(name: &str) -> String {
+        format!("{FINAL_PREFIX}{name}")
+    }
+    /// The RMSE of task `i`.
+    pub fn rmse_task(i: usize) -> String {
+        format!("{RMSE_TASK_PREFIX}{i}")
+    }
+    /// The fraction of time task `i` spent at count 1.
+    pub fn at_one(i: usize) -> String {
+        format!("{AT_ONE_PREFIX}{i}")
+    }
 }
 
 /// The columns of the timeseries table (one row per trial, output time and
@@ -79,7 +92,12 @@ pub mod mean_part {
     /// Trials that recorded that time.
     pub const N: &str = "n";
     /// Prefix of the summed counts, `sum_task_<i>`.
-    pub const SUM_PREFIX: &str = "sum_task_";
+    const SUM_PREFIX: &str = "sum_task_";
+
+    /// The summed counts of task `i`.
+    pub fn sum(i: usize) -> String {
+        format!("{SUM_PREFIX}{i}")
+    }
 }
 
 /// The columns of the summary table (one row per cell). The axis columns sit

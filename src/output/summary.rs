@@ -86,7 +86,7 @@ pub(crate) fn summary_metrics(sw: &Sweep) -> Vec<String> {
     let mut v: Vec<String> = Vec::new();
     if sw.task_model {
         v.extend(trials::TRACKING.map(String::from));
-        v.extend((0..sw.species.len()).map(|i| format!("{}{i}", trials::RMSE_TASK_PREFIX)));
+        v.extend((0..sw.species.len()).map(trials::rmse_task));
         v.push(trials::T_EXTINCT.into());
     }
     v.extend(
@@ -106,13 +106,9 @@ pub(crate) fn summary_metrics(sw: &Sweep) -> Vec<String> {
             .map(|c| format!("{}_{c}", sw.engine())),
     );
     if sw.task_model {
-        v.extend((0..sw.species.len()).map(|i| format!("{}{i}", trials::AT_ONE_PREFIX)));
+        v.extend((0..sw.species.len()).map(trials::at_one));
     }
-    v.extend(
-        sw.species
-            .iter()
-            .map(|s| format!("{}{s}", trials::FINAL_PREFIX)),
-    );
+    v.extend(sw.species.iter().map(|s| trials::final_of(s)));
     v
 }
 

@@ -139,7 +139,7 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         cols.push(Column::new(max_abs_err.into(), tr(&|t| t.max_abs_err)));
         for i in 0..m {
             cols.push(Column::new(
-                format!("{}{i}", trials::RMSE_TASK_PREFIX).into(),
+                trials::rmse_task(i).into(),
                 tr(&|t| t.rmse_task[i]),
             ));
         }
@@ -198,7 +198,7 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
     if sw.task_model {
         for i in 0..m {
             cols.push(Column::new(
-                format!("{}{i}", trials::AT_ONE_PREFIX).into(),
+                trials::at_one(i).into(),
                 rows.iter()
                     .map(|r| r.outcome.time_at_one.get(i).copied())
                     .collect::<Vec<Option<f64>>>(),
@@ -207,7 +207,7 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
     }
     for (q, name) in sw.species.iter().enumerate() {
         cols.push(Column::new(
-            format!("{}{name}", trials::FINAL_PREFIX).into(),
+            trials::final_of(name).into(),
             rows.iter()
                 .map(|r| r.outcome.final_state[q])
                 .collect::<Vec<i64>>(),
@@ -296,10 +296,7 @@ pub fn mean_frame(sw: &Sweep, means: &[MeanPart]) -> Result<DataFrame> {
         Column::new(mean_part::N.into(), n),
     ];
     for (i, col) in sums.into_iter().enumerate() {
-        cols.push(Column::new(
-            format!("{}{i}", mean_part::SUM_PREFIX).into(),
-            col,
-        ));
+        cols.push(Column::new(mean_part::sum(i).into(), col));
     }
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("mean part", e))
 }

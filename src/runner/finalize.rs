@@ -4,7 +4,7 @@
 use super::{part_name, parts_present, RunFile, PARTS};
 use crate::error::{Error, Result};
 use crate::output;
-use crate::output::parts::Block;
+use crate::output::parts::PartBlock;
 use crate::output::schema::{mean_part, trials};
 use crate::output::summary::{summary_frame, summary_metrics, CellAcc};
 use crate::output::tables::{timeseries_frame, trials_frame};
@@ -71,7 +71,7 @@ impl Finalizer {
                 .map(|si| parts.join(part_name(b, (si, sn), what)))
                 .collect()
         };
-        let block = Block::load(&files("trials"), [trials::CELL_ID, trials::REPLICATE])?;
+        let block = PartBlock::load(&files("trials"), [trials::CELL_ID, trials::REPLICATE])?;
         let v = block.trials_view(&self.names, sw.task_model, &self.trials_path)?;
         for r in 0..v.cells.len() {
             let extinct = v.extinct.as_ref().is_some_and(|e| e[r]);
@@ -85,8 +85,8 @@ impl Finalizer {
         }
         self.tw.write_block(&block)?;
         if sw.task_model {
-            let mean =
-                Block::load(&files("mean"), [trials::CELL_ID, mean_part::K])?.mean_view(self.m)?;
+            let mean = PartBlock::load(&files("mean"), [trials::CELL_ID, mean_part::K])?
+                .mean_view(self.m)?;
             for r in 0..mean.cells.len() {
                 self.acc[mean.cells[r] as usize].add_mean(
                     mean.k[r] as usize,
@@ -96,7 +96,7 @@ impl Finalizer {
             }
         }
         if let Some(w) = self.tsw.as_mut() {
-            let ts = Block::load(&files("timeseries"), [trials::CELL_ID, trials::REPLICATE])?;
+            let ts = PartBlock::load(&files("timeseries"), [trials::CELL_ID, trials::REPLICATE])?;
             w.write_block(&ts)?;
         }
         Ok(())
