@@ -114,7 +114,7 @@ struct Sample {
 }
 
 fn load(dir: &Path) -> Result<(Sample, Vec<String>)> {
-    let path = dir.join("trials.parquet");
+    let path = dir.join(schema::files::TRIALS);
     let df = Table::read(&path)?;
     let axes = axis_columns(&df, &path)?;
     let labels = cell_labels(&df, &axes)?;
@@ -282,7 +282,7 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
                 let (p1, p2) = (k1 as f64 / n1 as f64, k2 as f64 / n2 as f64);
                 tests.push(TestRow {
                     cell: cell.clone(),
-                    metric: "p_extinct".into(),
+                    metric: schema::summary::P_EXTINCT.into(),
                     test: "fisher",
                     baseline: p1,
                     candidate: p2,
@@ -342,16 +342,7 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
 /// Missing or malformed tables.
 pub fn compare_exact(baseline: &Path, candidate: &Path) -> Result<Vec<String>> {
     let mut diffs = Vec::new();
-    let mut tables: Vec<String> = [
-        "trials.parquet",
-        "summary.parquet",
-        "timeseries.parquet",
-        "interactions.parquet",
-        "events.parquet",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let mut tables: Vec<String> = schema::files::ALL.iter().map(|s| s.to_string()).collect();
     // A replay of several logs keeps one events table per log.
     let mut per_log = std::collections::BTreeSet::new();
     for dir in [baseline, candidate] {

@@ -408,3 +408,49 @@ fn replay_tables_carry_the_same_provenance_as_a_sweep() {
         assert!(axes.iter().any(|a| a == &["controller".to_string()]), "{t}");
     }
 }
+
+/// The replay's tables have exactly the columns `output::schema` names, so
+/// readers that use the schema find them.
+#[test]
+fn replay_columns_are_the_ones_the_schema_names() {
+    use ensemble::output::schema;
+    let tmp = tempfile::tempdir().unwrap();
+    let out = replay(tmp.path(), LOGS[0], &["--events"]);
+    let names = |t: &str| -> Vec<String> {
+        read_parquet(&out.join(t))
+            .unwrap()
+            .get_column_names()
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    };
+    assert_eq!(
+        names(schema::files::INTERACTIONS),
+        schema::interactions::ALL
+    );
+    let ev = names(schema::files::EVENTS);
+    assert_eq!(ev[..5], schema::events::LEADING);
+    let m = ev.len() - 5;
+    assert!(m >= 2, "{ev:?}");
+    let counts: Vec<String> = (0..m).map(schema::events::count).collect();
+    assert_eq!(ev[5..], counts[..]);
+    let tr = names(schema::files::TRIALS);
+    let engine = tr.iter().position(|c| c == schema::trials::ENGINE).unwrap();
+    assert_eq!(
+        tr[..engine + 1],
+        [
+            schema::trials::CELL_ID,
+            schema::trials::REPLICATE,
+            schema::trials::SEED,
+            schema::trials::ENGINE
+        ]
+    );
+    assert_eq!(
+        tr[engine + 1..engine + 1 + schema::replay::DESCRIPTORS.len()],
+        schema::replay::DESCRIPTORS
+    );
+    assert_eq!(
+        tr[engine + 1 + schema::replay::DESCRIPTORS.len()],
+        schema::trials::RMSE
+    );
+}

@@ -54,18 +54,23 @@ pub(crate) fn trials_table(logs: &[Replayed]) -> Result<DataFrame> {
         let mut df = sweep_tables::trials_frame(&r.sweep, std::slice::from_ref(&r.row))?;
         let e = &r.log.experiment;
         let n_phys = e.agents.iter().filter(|a| a.physical).count() as u32;
-        df.with_column(Column::new("cell_id".into(), [i as u32]))
+        df.with_column(Column::new(schema::trials::CELL_ID.into(), [i as u32]))
             .map_err(|e| table_err("trials", e))?;
-        df.with_column(enum_column("engine", vec!["tank"], &ENGINE_NAMES)?)
-            .map_err(|e| table_err("trials", e))?;
+        df.with_column(enum_column(
+            schema::trials::ENGINE,
+            vec!["tank"],
+            &ENGINE_NAMES,
+        )?)
+        .map_err(|e| table_err("trials", e))?;
+        let d = schema::replay::DESCRIPTORS;
         let extra = [
-            Column::new("log".into(), [file_name(&r.log.path)]),
-            Column::new("controller".into(), [e.controller.clone()]),
-            Column::new("sensing_radius_m".into(), [e.sensing_radius]),
-            Column::new("n_agents".into(), [r.log.n() as u32]),
-            Column::new("n_physical".into(), [n_phys]),
-            Column::new("task_messages".into(), [r.log.task_messages]),
-            Column::new("partial".into(), [r.log.partial.is_some()]),
+            Column::new(d[0].into(), [file_name(&r.log.path)]),
+            Column::new(d[1].into(), [e.controller.clone()]),
+            Column::new(d[2].into(), [e.sensing_radius]),
+            Column::new(d[3].into(), [r.log.n() as u32]),
+            Column::new(d[4].into(), [n_phys]),
+            Column::new(d[5].into(), [r.log.task_messages]),
+            Column::new(d[6].into(), [r.log.partial.is_some()]),
         ];
         for (k, c) in extra.into_iter().enumerate() {
             df.insert_column(4 + k, c)
@@ -81,8 +86,11 @@ pub(crate) fn timeseries_table(logs: &[Replayed]) -> Result<DataFrame> {
     for (i, r) in logs.iter().enumerate() {
         let mut df = sweep_tables::timeseries_frame(&r.sweep, std::slice::from_ref(&r.row))?;
         let h = df.height();
-        df.with_column(Column::new("cell_id".into(), vec![i as u32; h]))
-            .map_err(|e| table_err("timeseries", e))?;
+        df.with_column(Column::new(
+            schema::trials::CELL_ID.into(),
+            vec![i as u32; h],
+        ))
+        .map_err(|e| table_err("timeseries", e))?;
         out = Some(stack(out, df, "timeseries", &r.log.path)?);
     }
     out.ok_or_else(|| Error::invalid("replay", "no logs given"))
@@ -95,29 +103,30 @@ pub(crate) fn timeseries_table(logs: &[Replayed]) -> Result<DataFrame> {
 /// Polars failures.
 pub fn events_table(log: &TankLog) -> Result<DataFrame> {
     let rows = log.count_rows();
+    let h = schema::events::LEADING;
     let mut cols = vec![
         Column::new(
-            "log_time_ns".into(),
+            h[0].into(),
             rows.iter().map(|r| r.log_time_ns).collect::<Vec<u64>>(),
         ),
         Column::new(
-            "t_s".into(),
+            h[1].into(),
             rows.iter().map(|r| r.t_s).collect::<Vec<f64>>(),
         ),
         Column::new(
-            "agent".into(),
+            h[2].into(),
             rows.iter()
                 .map(|r| r.agent.clone())
                 .collect::<Vec<Option<String>>>(),
         ),
         Column::new(
-            "from_task".into(),
+            h[3].into(),
             rows.iter()
                 .map(|r| r.from.map(|v| v as u32))
                 .collect::<Vec<Option<u32>>>(),
         ),
         Column::new(
-            "to_task".into(),
+            h[4].into(),
             rows.iter()
                 .map(|r| r.to.map(|v| v as u32))
                 .collect::<Vec<Option<u32>>>(),
@@ -125,7 +134,7 @@ pub fn events_table(log: &TankLog) -> Result<DataFrame> {
     ];
     for i in 0..log.m() {
         cols.push(Column::new(
-            format!("count_{i}").into(),
+            schema::events::count(i).into(),
             rows.iter().map(|r| r.counts[i]).collect::<Vec<i64>>(),
         ));
     }
@@ -146,24 +155,22 @@ pub(crate) fn interactions_table(logs: &[Replayed]) -> Result<DataFrame> {
     let f = |g: fn(&InteractionRow) -> f64| rows.iter().map(|r| g(r)).collect::<Vec<f64>>();
     let u = |g: fn(&InteractionRow) -> u64| rows.iter().map(|r| g(r)).collect::<Vec<u64>>();
     let t = |g: fn(&InteractionRow) -> u32| rows.iter().map(|r| g(r)).collect::<Vec<u32>>();
+    let n = schema::interactions::ALL;
     let cols = vec![
-        Column::new("cell_id".into(), cell),
-        Column::new("log".into(), name),
-        Column::new("radius_m".into(), f(|r| r.radius_m)),
-        Column::new("from_task".into(), t(|r| r.from_task)),
-        Column::new("to_task".into(), t(|r| r.to_task)),
-        Column::new("switches".into(), u(|r| r.switches)),
-        Column::new("exposure_pair_s".into(), f(|r| r.exposure_pair_s)),
-        Column::new("rate_per_pair_per_s".into(), f(|r| r.rate_per_pair_per_s)),
-        Column::new("rate_per_pair_se".into(), f(|r| r.rate_per_pair_se)),
-        Column::new("rate_ode_per_s".into(), f(|r| r.rate_ode_per_s)),
-        Column::new("encounters".into(), u(|r| r.encounters)),
-        Column::new("contact_pair_s".into(), f(|r| r.contact_pair_s)),
-        Column::new("switches_in_contact".into(), u(|r| r.switches_in_contact)),
-        Column::new(
-            "rate_in_contact_per_s".into(),
-            f(|r| r.rate_in_contact_per_s),
-        ),
+        Column::new(n[0].into(), cell),
+        Column::new(n[1].into(), name),
+        Column::new(n[2].into(), f(|r| r.radius_m)),
+        Column::new(n[3].into(), t(|r| r.from_task)),
+        Column::new(n[4].into(), t(|r| r.to_task)),
+        Column::new(n[5].into(), u(|r| r.switches)),
+        Column::new(n[6].into(), f(|r| r.exposure_pair_s)),
+        Column::new(n[7].into(), f(|r| r.rate_per_pair_per_s)),
+        Column::new(n[8].into(), f(|r| r.rate_per_pair_se)),
+        Column::new(n[9].into(), f(|r| r.rate_ode_per_s)),
+        Column::new(n[10].into(), u(|r| r.encounters)),
+        Column::new(n[11].into(), f(|r| r.contact_pair_s)),
+        Column::new(n[12].into(), u(|r| r.switches_in_contact)),
+        Column::new(n[13].into(), f(|r| r.rate_in_contact_per_s)),
     ];
     DataFrame::new_infer_height(cols).map_err(|e| table_err("interactions", e))
 }
@@ -222,12 +229,12 @@ pub(crate) fn write_tables(
         files.push(p);
         Ok(())
     };
-    put("trials.parquet", trials)?;
-    put("timeseries.parquet", timeseries)?;
-    put("interactions.parquet", interactions)?;
+    put(schema::files::TRIALS, trials)?;
+    put(schema::files::TIMESERIES, timeseries)?;
+    put(schema::files::INTERACTIONS, interactions)?;
     if events {
         if let [one] = logs {
-            put("events.parquet", events_table(&one.log)?)?;
+            put(schema::files::EVENTS, events_table(&one.log)?)?;
         } else {
             let dir = out.join("events");
             std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;

@@ -101,12 +101,109 @@ pub mod mean_part {
 }
 
 /// The columns of the summary table (one row per cell). The axis columns sit
-/// between [`trials::CELL_ID`] and [`summary::N`].
+/// between [`trials::CELL_ID`] and [`summary::N`]; then come five
+/// statistics of every trial metric ([`summary::STATS`]), and for task
+/// models the extinction probability, RMSE quantiles and the RMSE of the
+/// ensemble mean.
 pub mod summary {
     /// Trials in the cell.
     pub const N: &str = "n";
     /// Failed trials in the cell.
     pub const N_FAILED: &str = "n_failed";
+    /// The suffixes of the statistics of each trial metric, in column order:
+    /// mean, standard deviation, standard error and the Student-t 95%
+    /// interval of the mean.
+    pub const STATS: [&str; 5] = ["_mean", "_sd", "_se", "_ci95_lo", "_ci95_hi"];
+    /// The fraction of trials in which a task went extinct.
+    pub const P_EXTINCT: &str = "p_extinct";
+    /// The Wilson 95% interval of [`P_EXTINCT`].
+    pub const P_EXTINCT_CI: [&str; 2] = ["p_extinct_ci95_lo", "p_extinct_ci95_hi"];
+    /// The RMSE quantiles, with their probabilities.
+    pub const RMSE_QUANTILES: [(f64, &str); 5] = [
+        (0.05, "rmse_q05"),
+        (0.25, "rmse_q25"),
+        (0.5, "rmse_q50"),
+        (0.75, "rmse_q75"),
+        (0.95, "rmse_q95"),
+    ];
+    /// The RMSE of the ensemble-mean fraction against the reference.
+    pub const RMSE_OF_MEAN: &str = "rmse_of_mean";
+
+    /// The column of statistic `suffix` (one of [`STATS`]) of `metric`.
+    pub fn stat(metric: &str, suffix: &str) -> String {
+        format!("{metric}{suffix}")
+    }
+    /// The trial metric whose statistic `column` is, if it is one.
+    pub fn metric_of(column: &str) -> Option<&str> {
+        STATS.iter().find_map(|s| column.strip_suffix(s))
+    }
+}
+
+/// The descriptor columns a replay's trials table has after
+/// [`trials::ENGINE`], in order; they play the part of axes.
+pub mod replay {
+    /// The log's file name.
+    pub const LOG: &str = "log";
+    /// The descriptors, in column order.
+    pub const DESCRIPTORS: [&str; 7] = [
+        LOG,
+        "controller",
+        "sensing_radius_m",
+        "n_agents",
+        "n_physical",
+        "task_messages",
+        "partial",
+    ];
+}
+
+/// The columns of a replay's events table (one row per task message), the
+/// ground-truth columns of the fixtures.
+pub mod events {
+    /// The leading columns, in order; the counts follow.
+    pub const LEADING: [&str; 5] = ["log_time_ns", "t_s", "agent", "from_task", "to_task"];
+
+    /// The count of task `i` after the event.
+    pub fn count(i: usize) -> String {
+        format!("count_{i}")
+    }
+}
+
+/// The columns of a replay's interactions table (one row per log, radius
+/// and ordered task pair), in order.
+pub mod interactions {
+    /// Every column, in order.
+    pub const ALL: [&str; 14] = [
+        super::trials::CELL_ID,
+        super::replay::LOG,
+        "radius_m",
+        "from_task",
+        "to_task",
+        "switches",
+        "exposure_pair_s",
+        "rate_per_pair_per_s",
+        "rate_per_pair_se",
+        "rate_ode_per_s",
+        "encounters",
+        "contact_pair_s",
+        "switches_in_contact",
+        "rate_in_contact_per_s",
+    ];
+}
+
+/// The file names of the tables in a results folder.
+pub mod files {
+    /// One row per trial.
+    pub const TRIALS: &str = "trials.parquet";
+    /// One row per cell.
+    pub const SUMMARY: &str = "summary.parquet";
+    /// One row per trial, output time and task (with `--timeseries`).
+    pub const TIMESERIES: &str = "timeseries.parquet";
+    /// A replay's rates per task pair.
+    pub const INTERACTIONS: &str = "interactions.parquet";
+    /// A replay's task messages (one log).
+    pub const EVENTS: &str = "events.parquet";
+    /// Every table, in the order `check --exact` compares them.
+    pub const ALL: [&str; 5] = [TRIALS, SUMMARY, TIMESERIES, INTERACTIONS, EVENTS];
 }
 
 /// The Parquet metadata key of the grid axes: JSON, one array of keys per
@@ -212,6 +309,18 @@ mod tests {
         assert!(inferred_trial_axes(&t).is_empty());
         let u = s(&["cell_id", "x", "n", "n_failed"]);
         assert_eq!(inferred_summary_axes(&u), s(&["x"]));
+    }
+
+    #[test]
+    fn summary_statistics_name_their_metric() {
+        for suffix in summary::STATS {
+            let c = summary::stat("rmse_late", suffix);
+            assert_eq!(summary::metric_of(&c), Some("rmse_late"), "{c}");
+        }
+        assert_eq!(summary::metric_of("p_extinct"), None);
+        assert_eq!(summary::metric_of("rmse_q05"), None);
+        // A metric whose name ends like a statistic keeps that ending.
+        assert_eq!(summary::metric_of("x_se_mean"), Some("x_se"));
     }
 
     #[test]

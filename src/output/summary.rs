@@ -138,41 +138,41 @@ pub(crate) fn summary_frame(
     for (q, name) in names.iter().enumerate() {
         let mom: Vec<&Moments> = acc.iter().map(|a| &a.metrics[q]).collect();
         cols.push(Column::new(
-            format!("{name}_mean").into(),
+            summary::stat(name, summary::STATS[0]).into(),
             mom.iter().map(|m| opt(m.mean())).collect::<Vec<_>>(),
         ));
         cols.push(Column::new(
-            format!("{name}_sd").into(),
+            summary::stat(name, summary::STATS[1]).into(),
             mom.iter().map(|m| opt(m.sd())).collect::<Vec<_>>(),
         ));
         cols.push(Column::new(
-            format!("{name}_se").into(),
+            summary::stat(name, summary::STATS[2]).into(),
             mom.iter().map(|m| opt(m.se())).collect::<Vec<_>>(),
         ));
         cols.push(Column::new(
-            format!("{name}_ci95_lo").into(),
+            summary::stat(name, summary::STATS[3]).into(),
             mom.iter().map(|m| opt(m.ci95().0)).collect::<Vec<_>>(),
         ));
         cols.push(Column::new(
-            format!("{name}_ci95_hi").into(),
+            summary::stat(name, summary::STATS[4]).into(),
             mom.iter().map(|m| opt(m.ci95().1)).collect::<Vec<_>>(),
         ));
     }
     if sw.task_model {
         cols.push(Column::new(
-            "p_extinct".into(),
+            summary::P_EXTINCT.into(),
             acc.iter()
                 .map(|a| a.extinct as f64 / a.n.max(1) as f64)
                 .collect::<Vec<f64>>(),
         ));
         cols.push(Column::new(
-            "p_extinct_ci95_lo".into(),
+            summary::P_EXTINCT_CI[0].into(),
             acc.iter()
                 .map(|a| wilson95(a.extinct, a.n).0)
                 .collect::<Vec<f64>>(),
         ));
         cols.push(Column::new(
-            "p_extinct_ci95_hi".into(),
+            summary::P_EXTINCT_CI[1].into(),
             acc.iter()
                 .map(|a| wilson95(a.extinct, a.n).1)
                 .collect::<Vec<f64>>(),
@@ -180,15 +180,9 @@ pub(crate) fn summary_frame(
         for a in acc.iter_mut() {
             a.rmse.sort_by(f64::total_cmp);
         }
-        for (p, label) in [
-            (0.05, "q05"),
-            (0.25, "q25"),
-            (0.5, "q50"),
-            (0.75, "q75"),
-            (0.95, "q95"),
-        ] {
+        for (p, label) in summary::RMSE_QUANTILES {
             cols.push(Column::new(
-                format!("rmse_{label}").into(),
+                label.into(),
                 acc.iter()
                     .map(|a| opt(quantile_sorted(&a.rmse, p)))
                     .collect::<Vec<_>>(),
@@ -219,7 +213,7 @@ pub(crate) fn summary_frame(
                 Some((s / (k1 * m) as f64).sqrt())
             })
             .collect();
-        cols.push(Column::new("rmse_of_mean".into(), rom));
+        cols.push(Column::new(summary::RMSE_OF_MEAN.into(), rom));
     }
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("summary", e))
 }

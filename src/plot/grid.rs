@@ -242,15 +242,12 @@ pub fn heatmap(
                 }
                 // The summary's own columns, without the five statistics of
                 // every trial metric.
-                let stats = ["_mean", "_sd", "_se", "_ci95_lo", "_ci95_hi"];
                 let cell: Vec<&str> = cands
                     .iter()
                     .map(String::as_str)
                     .filter(|c| {
-                        !stats.iter().any(|s| {
-                            c.strip_suffix(s)
-                                .is_some_and(|base| tmetrics.iter().any(|t| t == base))
-                        })
+                        !crate::output::schema::summary::metric_of(c)
+                            .is_some_and(|base| tmetrics.iter().any(|t| t == base))
                     })
                     .collect();
                 return Err(Error::invalid(

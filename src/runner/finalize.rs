@@ -5,7 +5,7 @@ use super::{part_name, parts_present, RunFile, PARTS};
 use crate::error::{Error, Result};
 use crate::output;
 use crate::output::parts::PartBlock;
-use crate::output::schema::{mean_part, trials};
+use crate::output::schema::{files, mean_part, trials};
 use crate::output::summary::{summary_frame, summary_metrics, CellAcc};
 use crate::output::tables::{timeseries_frame, trials_frame};
 use crate::output::StreamWriter;
@@ -32,11 +32,11 @@ pub(super) struct Finalizer {
 impl Finalizer {
     pub(super) fn new(sw: &Sweep, out: &Path) -> Result<Finalizer> {
         let meta = sw.table_meta();
-        let trials_path = out.join("trials.parquet");
+        let trials_path = out.join(files::TRIALS);
         let tw = StreamWriter::create(&trials_path, Some(meta.clone()))?;
         let tsw = if sw.request.timeseries {
             Some(StreamWriter::create(
-                &out.join("timeseries.parquet"),
+                &out.join(files::TIMESERIES),
                 Some(meta.clone()),
             )?)
         } else {
@@ -129,7 +129,7 @@ impl Finalizer {
             w.finish(Some(&timeseries_frame(sw, &[])?))?;
         }
         let mut summary = summary_frame(sw, &names, &mut acc, m, k1)?;
-        output::write_parquet(&out.join("summary.parquet"), &mut summary, Some(&meta))?;
+        output::write_parquet(&out.join(files::SUMMARY), &mut summary, Some(&meta))?;
         // Manifest last: its presence marks a finished run.
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -150,9 +150,9 @@ impl Finalizer {
             "finalize_wall_s": start.elapsed().as_secs_f64(),
             "notes": sw.cells.iter().flat_map(|c| c.plan.notes.iter().map(move |n| format!("cell {}: {n}", c.id))).collect::<Vec<_>>(),
             "tables": {
-                "trials": "trials.parquet",
-                "summary": "summary.parquet",
-                "timeseries": if sw.request.timeseries { Some("timeseries.parquet") } else { None },
+                "trials": files::TRIALS,
+                "summary": files::SUMMARY,
+                "timeseries": if sw.request.timeseries { Some(files::TIMESERIES) } else { None },
             },
         });
         if let Some(obj) = manifest.as_object_mut() {

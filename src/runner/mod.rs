@@ -369,9 +369,9 @@ pub fn merge(dir: &Path, threads: usize) -> Result<RunReport> {
 
 /// The files a finished sweep adds to its folder.
 const FINAL_FILES: [&str; 4] = [
-    "trials.parquet",
-    "timeseries.parquet",
-    "summary.parquet",
+    crate::output::schema::files::TRIALS,
+    crate::output::schema::files::TIMESERIES,
+    crate::output::schema::files::SUMMARY,
     "manifest.json",
 ];
 
