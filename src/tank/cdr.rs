@@ -82,6 +82,7 @@ struct Body<'a> {
 }
 
 impl<'a> Body<'a> {
+    #[inline]
     fn align(&mut self, n: usize) {
         let r = self.pos % n;
         if r != 0 {
@@ -89,34 +90,46 @@ impl<'a> Body<'a> {
         }
     }
 
+    // The fixed-size reads are inlined and their error is built out of
+    // line: a pose is seven of them, and they are the replay's hot path.
+    #[inline]
     fn take<const N: usize>(&mut self, field: &str) -> Result<[u8; N], String> {
         self.align(N);
-        let chunk = self
+        let Some(chunk) = self
             .pos
             .checked_add(N)
             .and_then(|end| self.buf.get(self.pos..end))
-            .ok_or_else(|| {
-                format!(
-                    "payload too short for {}: field `{field}` needs {N} bytes at body offset {} but the body has {}",
-                    self.ty,
-                    self.pos,
-                    self.buf.len()
-                )
-            })?;
+        else {
+            return Err(self.too_short(field, N));
+        };
         let mut a = [0u8; N];
         a.copy_from_slice(chunk);
         self.pos += N;
         Ok(a)
     }
 
+    #[cold]
+    #[inline(never)]
+    fn too_short(&self, field: &str, n: usize) -> String {
+        format!(
+            "payload too short for {}: field `{field}` needs {n} bytes at body offset {} but the body has {}",
+            self.ty,
+            self.pos,
+            self.buf.len()
+        )
+    }
+
+    #[inline]
     fn i32(&mut self, field: &str) -> Result<i32, String> {
         Ok(i32::from_le_bytes(self.take(field)?))
     }
 
+    #[inline]
     fn u32(&mut self, field: &str) -> Result<u32, String> {
         Ok(u32::from_le_bytes(self.take(field)?))
     }
 
+    #[inline]
     fn f64(&mut self, field: &str) -> Result<f64, String> {
         Ok(f64::from_le_bytes(self.take(field)?))
     }
