@@ -1,9 +1,11 @@
 //! Extrande thinning (MODEL.md §6.4) for the controlled networks, with
-//! piecewise-constant bounds of the reference.
+//! piecewise-constant bounds of the reference tabulated once per cell: the
+//! general loop (any network, every propensity at every candidate), and the
+//! pairwise loop, which bounds each channel and looks at one.
 
 use super::rates::pick;
-use super::{Control, Method, TaskSsa, Trial};
-use crate::engine::StopReason;
+use super::{Control, Method, Rate, TaskSsa, Trial};
+use crate::engine::{Floor, StopReason};
 use crate::rng::{exp1, unit01};
 use std::sync::Arc;
 
@@ -18,6 +20,46 @@ pub(super) struct ExtrandeTable {
     pub(super) hi: Vec<f64>,
 }
 
+/// A channel of a controlled pairwise network as [`TaskSsa::run_extrande_pair`]
+/// reads it.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum PairChan {
+    /// Fixed: `c n_win n_lose`, the same at every time.
+    Fixed { c: f64, win: usize, lose: usize },
+    /// Controlled entry (i, j): `gn |N Y*_i - n_i| n_j [n_i >= 1]`; `flip`
+    /// when the gain is negative (the direction is reversed).
+    Ctrl {
+        i: usize,
+        j: usize,
+        gn: f64,
+        flip: bool,
+    },
+}
+
+impl PairChan {
+    /// The channels of `chans` if they are all pairwise (fixed or
+    /// controlled).
+    pub(super) fn of(chans: &[Rate]) -> Option<Vec<PairChan>> {
+        chans
+            .iter()
+            .map(|ch| match *ch {
+                Rate::Pair { c, winner, loser } => Some(PairChan::Fixed {
+                    c,
+                    win: winner,
+                    lose: loser,
+                }),
+                Rate::Ctrl { i, j, g, gn } => Some(PairChan::Ctrl {
+                    i,
+                    j,
+                    gn,
+                    flip: g < 0.0,
+                }),
+                Rate::Triad { .. } | Rate::TriadCtrl { .. } => None,
+            })
+            .collect()
+    }
+}
+
 impl ExtrandeTable {
     /// The table of `control` if it runs Extrande. With look-ahead `h`, the
     /// Lipschitz bound of §6.4 spreads `s Λ h` on each side of Y*; the pieces
@@ -29,15 +71,218 @@ impl ExtrandeTable {
         };
         let width = s * ctl.lambda * h;
         let p = ctl.reference.bound_pieces(width, s * h / 16.0);
-        Some(Arc::new(ExtrandeTable {
-            ends: p.ends.iter().map(|&t| t / s).collect(),
-            lo: p.lo,
-            hi: p.hi,
-        }))
+        let m = ctl.reference.m();
+        let mut tab = ExtrandeTable {
+            ends: Vec::with_capacity(p.ends.len()),
+            lo: Vec::with_capacity(p.lo.len()),
+            hi: Vec::with_capacity(p.hi.len()),
+        };
+        // Consecutive pieces merge while the union of their bounds stays
+        // within `width`: the integration steps are far shorter than the
+        // time Y* takes to move by `width`, and every piece costs an empty
+        // window (one evaluation of B) per trial.
+        let piece = |k: usize| (&p.lo[k * m..(k + 1) * m], &p.hi[k * m..(k + 1) * m]);
+        let np = p.ends.len();
+        let mut k = 0;
+        while k < np {
+            let (l0, h0) = piece(k);
+            let (mut lo, mut hi) = (l0.to_vec(), h0.to_vec());
+            while k + 1 < np {
+                let (pl, ph) = piece(k + 1);
+                if (0..m).any(|i| ph[i].max(hi[i]) - pl[i].min(lo[i]) > width) {
+                    break;
+                }
+                for i in 0..m {
+                    lo[i] = lo[i].min(pl[i]);
+                    hi[i] = hi[i].max(ph[i]);
+                }
+                k += 1;
+            }
+            tab.ends.push(p.ends[k] / s);
+            tab.lo.extend_from_slice(&lo);
+            tab.hi.extend_from_slice(&hi);
+            k += 1;
+        }
+        debug_assert_eq!(tab.lo.len(), tab.ends.len() * m);
+        Some(Arc::new(tab))
     }
 }
 
+impl ExtrandeTable {
+    /// The piece holding simulation time `t`.
+    pub(super) fn piece(&self, t: f64) -> usize {
+        self.ends.partition_point(|&e| e <= t)
+    }
+
+    /// The lower and upper bounds of Y* in piece `k`.
+    #[inline]
+    pub(super) fn bounds(&self, k: usize, m: usize) -> (&[f64], &[f64]) {
+        (&self.lo[k * m..(k + 1) * m], &self.hi[k * m..(k + 1) * m])
+    }
+}
+
+/// The bounds of each channel of `chans` at counts `n` over a piece with
+/// bounds `lo`, `hi` of Y*, as cumulative sums in `cum`; returns their total
+/// B. A controlled channel's bound is its propensity with `|N Y*_i - n_i|` at
+/// its maximum over `[lo_i, hi_i]`; a fixed channel's is its propensity. The
+/// mask floor is left to the acceptance (a controlled channel's loser
+/// depends on the sign of `N Y*_i - n_i`).
+#[inline]
+pub(super) fn channel_bounds(
+    chans: &[PairChan],
+    nf: f64,
+    n: &[i64],
+    lo: &[f64],
+    hi: &[f64],
+    cum: &mut [f64],
+) -> f64 {
+    let mut acc = 0.0;
+    for (ch, c) in chans.iter().zip(cum.iter_mut()) {
+        acc += match *ch {
+            PairChan::Fixed { c, win, lose } => c * (n[win] * n[lose]) as f64,
+            PairChan::Ctrl { i, j, gn, .. } => {
+                if n[i] < 1 {
+                    0.0
+                } else {
+                    let ni = n[i] as f64;
+                    let mag = (nf * lo[i] - ni).abs().max((nf * hi[i] - ni).abs());
+                    gn * mag * n[j] as f64
+                }
+            }
+        };
+        *c = acc;
+    }
+    acc
+}
+
 impl TaskSsa {
+    /// Extrande (§6.4) with the bounds of [`ExtrandeTable`], channel by
+    /// channel, for a controlled pairwise network. The candidates of the
+    /// whole network form a Poisson process of rate `B`, the sum of the
+    /// channels' bounds `b_c` over the current piece and counts; a candidate
+    /// belongs to channel `c` with probability `b_c / B` (the uniform `u B`
+    /// inverted over the bounds) and fires with probability `a_c(t) / b_c`
+    /// (the remainder of `u B` in `c`'s slot is uniform on `[0, b_c)`), so
+    /// channel `c` fires at rate `a_c(t)`: exact, as the loop over every
+    /// propensity is. Only the chosen channel's propensity is wanted, and
+    /// only when the piece's bounds do not settle the comparison: where
+    /// `N Y*_i - n_i` keeps one sign over the piece, a remainder below the
+    /// smallest propensity there fires without evaluating Y*. Windows, the
+    /// Exp(1) budget and B as in [`TaskSsa::run_extrande`]; a B that is
+    /// infinite ends the trial as `non_finite`.
+    pub(super) fn run_extrande_pair(
+        &self,
+        ctl: &Control,
+        tab: &ExtrandeTable,
+        chans: &[PairChan],
+        t: Trial<'_>,
+    ) -> StopReason {
+        let Trial {
+            tau_end,
+            watch,
+            rng,
+            rec,
+            sc,
+            st,
+        } = t;
+        let hint = &mut 0usize;
+        let s = self.s;
+        let m = self.m;
+        let nf = self.n_total as f64;
+        let mask = self.floor == Floor::Mask;
+        let cum = &mut sc.cum[..chans.len()];
+        let mut k = tab.piece(st.t);
+        let mut e = exp1(rng);
+        let mut b = f64::NAN;
+        let mut next_rec = rec.next_time();
+        loop {
+            if st.t >= tau_end {
+                rec.fill(&st.n);
+                return StopReason::TEnd;
+            }
+            let w_end = tab.ends[k].min(tau_end);
+            let (lo, hi) = tab.bounds(k, m);
+            if b.is_nan() {
+                b = channel_bounds(chans, nf, &st.n, lo, hi, cum);
+                if b == f64::INFINITY {
+                    return StopReason::NonFinite;
+                }
+                if b.is_nan() {
+                    // As a bound of 0: no candidate can be placed.
+                    b = 0.0;
+                }
+            }
+            let mass = b * (w_end - st.t);
+            if !(b > 0.0) || !(e < mass) {
+                // No candidate before the end of the window.
+                if b > 0.0 {
+                    e -= mass;
+                }
+                st.t = w_end;
+                if tab.ends[k] <= tau_end {
+                    k += 1;
+                    b = f64::NAN;
+                }
+                continue;
+            }
+            let tn = (st.t + e / b).min(w_end);
+            e = exp1(rng);
+            st.t = tn;
+            let u = unit01(rng) * b;
+            let q = pick(cum, u);
+            let below = if q == 0 { 0.0 } else { cum[q - 1] };
+            let (r, bq) = (u - below, cum[q] - below);
+            let fire = match chans[q] {
+                // Rounding can leave u at the top of the last slot.
+                _ if !(r < bq) => None,
+                // A fixed channel's propensity is its bound.
+                PairChan::Fixed { win, lose, .. } => Some((win, lose)),
+                PairChan::Ctrl { i, j, gn, flip } => {
+                    let ni = st.n[i] as f64;
+                    let nj = st.n[j] as f64;
+                    let (dlo, dhi) = (nf * lo[i] - ni, nf * hi[i] - ni);
+                    // The sign of N Y*_i - n_i where the bounds settle it, and
+                    // the smallest propensity over the piece.
+                    let settled = if dlo > 0.0 {
+                        Some((true, gn * dlo * nj))
+                    } else if dhi < 0.0 {
+                        Some((false, gn * -dhi * nj))
+                    } else {
+                        None
+                    };
+                    let up = match settled {
+                        Some((up, least)) if r < least => Some(up),
+                        _ => {
+                            let d = nf * ctl.reference.eval_one(s * tn, i, hint) - ni;
+                            let a = gn * d.abs() * nj;
+                            debug_assert!(
+                                a <= bq * (1.0 + 1e-9) + 1e-12,
+                                "Extrande bound violated: a = {a} > b = {bq} in channel {q}"
+                            );
+                            (r < a).then_some(d >= 0.0)
+                        }
+                    };
+                    up.map(|up| if up != flip { (i, j) } else { (j, i) })
+                }
+            };
+            match fire {
+                Some((win, lose)) if !(mask && st.n[lose] <= 1) => {
+                    if tn > next_rec {
+                        rec.before(tn, &st.n);
+                        next_rec = rec.next_time();
+                    }
+                    self.apply(st, win, lose);
+                    // The counts (may) have changed.
+                    b = f64::NAN;
+                    if let Some(r) = watch.check(st.selections) {
+                        return r;
+                    }
+                }
+                _ => st.thinned += 1,
+            }
+        }
+    }
+
     /// Extrande (§6.4) with the bounds of [`ExtrandeTable`]: a look-ahead
     /// window runs to the end of the current piece (or to the next candidate),
     /// with `B` from the piece's bounds of Y* and the current counts. One

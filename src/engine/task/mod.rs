@@ -12,7 +12,7 @@ use crate::model::ode::Trajectory;
 use crate::rng::TrialRng;
 use std::sync::Arc;
 
-use extrande::ExtrandeTable;
+use extrande::{ExtrandeTable, PairChan};
 use pair::{pair_kernel, PairTable};
 
 mod direct;
@@ -123,13 +123,17 @@ struct Triad {
 struct Feedback {
     control: Control,
     xtab: Option<Arc<ExtrandeTable>>,
+    /// The channels of a pairwise network as its Extrande loop reads them
+    /// (`None` for a triadic one).
+    pair: Option<Vec<PairChan>>,
 }
 
 impl Feedback {
-    fn new(control: Control, s: f64) -> Feedback {
+    fn new(control: Control, s: f64, chans: &[Rate]) -> Feedback {
         Feedback {
             xtab: ExtrandeTable::of(&control, s),
             control,
+            pair: PairChan::of(chans),
         }
     }
 }
@@ -215,6 +219,7 @@ impl TaskSsa {
             && pair.c.len() == chans.len()
             && !chans.is_empty()
             && pair.win.iter().zip(&pair.lose).all(|(w, l)| w != l);
+        let feedback = control.map(|c| Feedback::new(c, s, &chans));
         TaskSsa {
             m,
             n_total: initial.iter().sum(),
@@ -225,7 +230,7 @@ impl TaskSsa {
             net: Net::Pairwise {
                 fast: all_pair.then_some(pair),
             },
-            feedback: control.map(|c| Feedback::new(c, s)),
+            feedback,
         }
     }
 
@@ -327,7 +332,13 @@ impl TaskSsa {
                 _ => self.run_direct(t),
             },
             Some(ctl) => match ctl.method {
-                Method::Extrande { .. } => self.run_extrande(ctl, t),
+                Method::Extrande { .. } => match self.feedback.as_ref().map(|f| (&f.xtab, &f.pair))
+                {
+                    Some((Some(tab), Some(chans))) if fast => {
+                        self.run_extrande_pair(ctl, tab, chans, t)
+                    }
+                    _ => self.run_extrande(ctl, t),
+                },
                 Method::Frozen { h } => self.run_frozen(ctl, h, t),
             },
         };

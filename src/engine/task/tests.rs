@@ -309,3 +309,175 @@ fn interleaved_batches_draw_each_trials_own_trajectory() {
         "{out_of_order} batches finished out of order"
     );
 }
+
+/// The controlled SSA of a shipped sweep's single cell.
+fn shipped_controlled(spec: &str, extra: &[(&str, toml::Value)]) -> (TaskSsa, f64, Arc<Vec<f64>>) {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/");
+    let text = std::fs::read_to_string(format!("{path}{spec}.toml")).unwrap();
+    let mut t = crate::spec::parse_table(&text, spec).unwrap();
+    for (k, v) in extra {
+        crate::spec::set_dotted(&mut t, k, v.clone()).unwrap();
+    }
+    let plan = crate::plan::CellPlan::new(&crate::spec::typed(&t, spec).unwrap()).unwrap();
+    match plan.engine {
+        crate::plan::EnginePlan::Task(ssa) => (ssa, plan.tau_end, plan.tau_grid),
+        _ => panic!("{spec} is a task SSA"),
+    }
+}
+
+/// Extrande is exact only if every channel's bound holds wherever a
+/// candidate can fall: at 10^6 random times (and at every piece's ends) and
+/// random counts, no propensity exceeds its channel's bound over the piece,
+/// and the one-component evaluation of Y* is the full one's, bit for bit.
+#[test]
+fn extrande_channel_bounds_hold_at_a_million_candidates() {
+    use super::extrande::channel_bounds;
+    use rand::Rng;
+    let cases: [(&str, Vec<(&str, toml::Value)>); 3] = [
+        ("ssa1c", vec![]),
+        ("ssa2c", vec![]),
+        (
+            "ssa1c",
+            vec![
+                ("control.sign_mode", "signed".into()),
+                ("ssa.floor", "mask".into()),
+            ],
+        ),
+    ];
+    let mut rng = trial_rng(7);
+    for (spec, extra) in &cases {
+        let (ssa, tau_end, _) = shipped_controlled(spec, extra);
+        let f = ssa.feedback.as_ref().unwrap();
+        let (tab, chans) = (f.xtab.as_deref().unwrap(), f.pair.as_deref().unwrap());
+        let ctl = &f.control;
+        let (m, nt, nc) = (ssa.m, ssa.n_total, chans.len());
+        let mut cum = vec![0.0; nc];
+        let mut ystar = vec![0.0; m];
+        let mut n = vec![0i64; m];
+        let (mut checked, mut violations) = (0u64, 0u64);
+        let (mut h1, mut h2) = (0usize, 0usize);
+        let draws = 1_000_000 / cases.len();
+        let ends: Vec<f64> = tab.ends.iter().copied().filter(|&e| e <= tau_end).collect();
+        for q in 0..draws + 2 * ends.len() {
+            // Random times, then both sides of each piece's end.
+            let t = if q < draws {
+                rng.random::<f64>() * tau_end
+            } else {
+                let e = ends[(q - draws) / 2];
+                if q % 2 == 0 {
+                    e
+                } else {
+                    f64::from_bits(e.to_bits() + 1).min(tau_end)
+                }
+            };
+            // Random counts summing to N, zeros included.
+            let mut left = nt;
+            for c in n[..m - 1].iter_mut() {
+                *c = rng.random_range(0..=left);
+                left -= *c;
+            }
+            n[m - 1] = left;
+            n.rotate_left(q % m);
+            let k = tab.piece(t);
+            let (lo, hi) = tab.bounds(k, m);
+            channel_bounds(chans, nt as f64, &n, lo, hi, &mut cum);
+            ctl.reference.eval_hint(ssa.s * t, &mut ystar, &mut h1);
+            for (i, &y) in ystar.iter().enumerate() {
+                assert_eq!(
+                    ctl.reference.eval_one(ssa.s * t, i, &mut h2).to_bits(),
+                    y.to_bits()
+                );
+            }
+            for (c, ch) in ssa.chans.iter().enumerate() {
+                let (a, _, _) = ssa.rate(ch, &n, &ystar, None);
+                let slot = cum[c] - if c == 0 { 0.0 } else { cum[c - 1] };
+                checked += 1;
+                // The bound of one channel, computed alone.
+                let alone = channel_bounds(&chans[c..=c], nt as f64, &n, lo, hi, &mut [0.0]);
+                if a > alone {
+                    if violations < 3 {
+                        eprintln!("{spec} t={t} n={n:?} {ch:?}: a = {a} > {alone}, Y* = {ystar:?} in [{lo:?}, {hi:?}]");
+                    }
+                    violations += 1;
+                }
+                // Its slot among the cumulative sums is the bound up to their
+                // rounding.
+                let total = cum[nc - 1];
+                assert!(
+                    (slot - alone).abs() <= 1e-14 * total,
+                    "{spec}: slot {slot} against bound {alone} (B = {total})"
+                );
+            }
+        }
+        assert_eq!(
+            violations, 0,
+            "{spec} {extra:?}: {violations} of {checked} channel evaluations above their bound"
+        );
+        assert!(checked >= 1_000_000 / cases.len() as u64);
+    }
+}
+
+/// The channel-by-channel Extrande loop of a pairwise network and the loop
+/// over every propensity simulate the same process: over 3000 trials each
+/// (independent streams), the means of the events, the thinned candidates
+/// and the counts at four times agree within 5 standard errors, with fixed
+/// channels (SSA2c), the mask floor and a negative gain.
+#[test]
+fn extrande_by_channel_and_over_all_propensities_agree_in_law() {
+    let cases: [(&str, Vec<(&str, toml::Value)>); 3] = [
+        ("ssa1c", vec![]),
+        ("ssa2c", vec![]),
+        (
+            "ssa1c",
+            vec![
+                ("control.sign_mode", "signed".into()),
+                ("ssa.floor", "mask".into()),
+            ],
+        ),
+    ];
+    let trials = 3000u64;
+    for (spec, extra) in &cases {
+        let (ssa, tau_end, grid) = shipped_controlled(spec, extra);
+        let m = ssa.m;
+        let k1 = grid.len();
+        let at: Vec<usize> = [k1 / 8, k1 / 4, k1 / 2, k1 - 1].to_vec();
+        // Per path: sums and sums of squares of events, thinned, and the
+        // counts at the times `at`.
+        let nq = 2 + at.len() * m;
+        let mut stats = [vec![(0.0f64, 0.0f64); nq], vec![(0.0, 0.0); nq]];
+        let budget = Budget {
+            max_events: 10_000_000,
+            wall_s: None,
+        };
+        for (p, fast) in [(0usize, true), (1, false)] {
+            let mut rec = Recorder::new(grid.clone(), m);
+            let mut sc = Scratch::default();
+            for r in 0..trials {
+                let mut rng = trial_rng(trial_seed(99, spec, r + p as u64 * trials));
+                let o = ssa.simulate_with(tau_end, budget, &mut rng, &mut rec, &mut sc, fast);
+                assert_eq!(o.stop, StopReason::TEnd);
+                let mut v = vec![o.events as f64, o.thinned as f64];
+                for &k in &at {
+                    v.extend(rec.counts[k * m..(k + 1) * m].iter().map(|&c| c as f64));
+                }
+                for (s, x) in stats[p].iter_mut().zip(v) {
+                    s.0 += x;
+                    s.1 += x * x;
+                }
+            }
+        }
+        let n = trials as f64;
+        let mean = |s: (f64, f64)| s.0 / n;
+        let var = |s: (f64, f64)| (s.1 / n - (s.0 / n).powi(2)).max(0.0) / (n - 1.0) * n;
+        for (q, (&a, &b)) in stats[0].iter().zip(&stats[1]).enumerate() {
+            let se = ((var(a) + var(b)) / n).sqrt();
+            let diff = mean(a) - mean(b);
+            assert!(
+                diff.abs() <= 5.0 * se + 1e-12,
+                "{spec} {extra:?}, quantity {q}: by channel {} against all propensities {} (difference {diff}, SE {se})",
+                mean(a),
+                mean(b)
+            );
+        }
+    }
+}

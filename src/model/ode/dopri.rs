@@ -117,29 +117,62 @@ impl DenseSolution {
             out[..d].copy_from_slice(&self.x0);
             return;
         }
+        let (i, theta) = self.locate(t, hint);
+        for (k, o) in out[..d].iter_mut().enumerate() {
+            *o = self.horner(i, theta, k);
+        }
+    }
+
+    /// Component `k` of the state at `t`, exactly as [`DenseSolution::eval_hint`]
+    /// computes it.
+    #[inline]
+    pub fn eval_one(&self, t: f64, k: usize, hint: &mut usize) -> f64 {
+        if self.starts.is_empty() {
+            return self.x0[k];
+        }
+        let (i, theta) = self.locate(t, hint);
+        self.horner(i, theta, k)
+    }
+
+    /// The step holding `t` (clamped to the solution's interval) and the
+    /// position in it, from the cursor `hint`: the hint's step, else a
+    /// galloping search forward from it (queries that move on by many steps
+    /// cost the logarithm of the distance), else a search of every step.
+    #[inline]
+    fn locate(&self, t: f64, hint: &mut usize) -> (usize, f64) {
         let t = t.clamp(self.t0, self.t_end);
-        let n = self.starts.len();
+        let s = &self.starts;
+        let n = s.len();
         let mut i = (*hint).min(n - 1);
-        if self.starts[i] > t || (i + 1 < n && self.starts[i + 1] <= t) {
-            // Try the next step first (monotone queries), else search.
-            if i + 1 < n && self.starts[i + 1] <= t && (i + 2 >= n || self.starts[i + 2] > t) {
-                i += 1;
-            } else {
-                i = self.step_index(t);
-            }
+        if !(s[i] <= t) {
+            i = self.step_index(t);
+        } else if i + 1 < n && s[i + 1] <= t {
+            // s[lo] <= t; widen until s[hi] > t (or the end).
+            let mut lo = i + 1;
+            let mut width = 1;
+            let hi = loop {
+                let hi = lo.saturating_add(width);
+                if hi >= n || s[hi] > t {
+                    break hi.min(n);
+                }
+                lo = hi;
+                width *= 2;
+            };
+            // The last step in [lo, hi) that starts at or before t.
+            i = lo + s[lo..hi].partition_point(|&v| v <= t) - 1;
         }
         *hint = i;
-        let theta = ((t - self.starts[i]) / self.steps[i]).clamp(0.0, 1.0);
+        (i, ((t - s[i]) / self.steps[i]).clamp(0.0, 1.0))
+    }
+
+    /// Component `k` of step `i`'s dense-output polynomial at `theta`.
+    #[inline(always)]
+    fn horner(&self, i: usize, theta: f64, k: usize) -> f64 {
+        let d = self.dim;
         let th1 = 1.0 - theta;
         let c = &self.coef[i * 5 * d..(i + 1) * 5 * d];
-        for k in 0..d {
-            let r1 = c[k];
-            let r2 = c[d + k];
-            let r3 = c[2 * d + k];
-            let r4 = c[3 * d + k];
-            let r5 = c[4 * d + k];
-            out[k] = r1 + theta * (r2 + th1 * (r3 + theta * (r4 + th1 * r5)));
-        }
+        let (r1, r2, r3, r4, r5) = (c[k], c[d + k], c[2 * d + k], c[3 * d + k], c[4 * d + k]);
+        r1 + theta * (r2 + th1 * (r3 + theta * (r4 + th1 * r5)))
     }
 }
 

@@ -79,6 +79,25 @@ impl Trajectory {
         }
     }
 
+    /// `Y_i(t)` alone, exactly as [`Trajectory::eval_hint`] computes it.
+    #[inline]
+    pub fn eval_one(&self, t: f64, i: usize, hint: &mut usize) -> f64 {
+        let q = if self.active.len() == self.m {
+            i
+        } else {
+            match self.active.iter().position(|&a| a == i) {
+                Some(q) => q,
+                None => return 0.0,
+            }
+        };
+        let z = self.sol.eval_one(t, q, hint);
+        if self.log {
+            z.exp()
+        } else {
+            z
+        }
+    }
+
     /// Bounds of Y(t) over `t` in `[ta, tb]`: `lo[i] <= Y_i(t) <= hi[i]` for
     /// the values [`Trajectory::eval`] returns there, rounding included (the
     /// Bernstein hull of each step's dense-output polynomial, with a margin).
