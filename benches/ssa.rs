@@ -617,12 +617,12 @@ fn ratios(pairs: &[Pair], rounds: usize, scale: f64) {
     }
 }
 
-/// W4: the controlled pairwise SSA (Extrande) of `sweeps/ssa1c.toml` and
-/// `sweeps/ssa2c.toml` against the same cell with `control.enabled = false`,
+/// W4: the controlled pairwise SSA (Extrande) of `sweeps/ssa1c.toml`
+/// against the same cell with `control.enabled = false`,
 /// in ns per fired event, interleaved, best of `rounds`.
 fn controlled_ratios(rounds: usize, scale: f64) {
     println!("\ncontrolled (Extrande) vs the same cell open loop, ns per fired event, best of {rounds} interleaved rounds:");
-    for (origin, text) in [("sweeps/ssa1c.toml", SSA1C), ("sweeps/ssa2c.toml", SSA2C)] {
+    for (origin, text) in [("sweeps/ssa1c.toml", SSA1C)] {
         let closed = plan(origin, text, Vec::new());
         let open = plan(origin, text, vec!["control.enabled=false".into()]);
         let n = ((2000.0 * scale).round() as usize).max(1);

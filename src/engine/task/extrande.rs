@@ -18,45 +18,62 @@ pub(super) struct ExtrandeTable {
     pub(super) ends: Vec<f64>,
     pub(super) lo: Vec<f64>,
     pub(super) hi: Vec<f64>,
+    /// `N lo` and `N hi`: the bounds in robots.
+    nlo: Vec<f64>,
+    nhi: Vec<f64>,
 }
 
-/// A channel of a controlled pairwise network as [`TaskSsa::run_extrande_pair`]
-/// reads it.
-#[derive(Debug, Clone, Copy)]
-pub(super) enum PairChan {
-    /// Fixed: `c n_win n_lose`, the same at every time.
-    Fixed { c: f64, win: usize, lose: usize },
+/// The channels of a controlled pairwise network as
+/// [`TaskSsa::run_extrande_pair`] reads them: the controlled ones, then the
+/// fixed ones, in plain arrays (this is also the order of their bounds'
+/// cumulative sums).
+#[derive(Debug, Clone, Default)]
+pub(super) struct PairChans {
     /// Controlled entry (i, j): `gn |N Y*_i - n_i| n_j [n_i >= 1]`; `flip`
     /// when the gain is negative (the direction is reversed).
-    Ctrl {
-        i: usize,
-        j: usize,
-        gn: f64,
-        flip: bool,
-    },
+    ci: Vec<usize>,
+    cj: Vec<usize>,
+    gn: Vec<f64>,
+    flip: Vec<bool>,
+    /// Fixed: `c n_win n_lose`, the same at every time.
+    fc: Vec<f64>,
+    fw: Vec<usize>,
+    fl: Vec<usize>,
+    /// The network's index of the channel at each position.
+    pub(super) order: Vec<usize>,
 }
 
-impl PairChan {
+impl PairChans {
     /// The channels of `chans` if they are all pairwise (fixed or
     /// controlled).
-    pub(super) fn of(chans: &[Rate]) -> Option<Vec<PairChan>> {
-        chans
-            .iter()
-            .map(|ch| match *ch {
-                Rate::Pair { c, winner, loser } => Some(PairChan::Fixed {
-                    c,
-                    win: winner,
-                    lose: loser,
-                }),
-                Rate::Ctrl { i, j, g, gn } => Some(PairChan::Ctrl {
-                    i,
-                    j,
-                    gn,
-                    flip: g < 0.0,
-                }),
-                Rate::Triad { .. } | Rate::TriadCtrl { .. } => None,
-            })
-            .collect()
+    pub(super) fn of(chans: &[Rate]) -> Option<PairChans> {
+        let mut p = PairChans::default();
+        let mut fixed = Vec::new();
+        for (q, ch) in chans.iter().enumerate() {
+            match *ch {
+                Rate::Pair { c, winner, loser } => {
+                    p.fc.push(c);
+                    p.fw.push(winner);
+                    p.fl.push(loser);
+                    fixed.push(q);
+                }
+                Rate::Ctrl { i, j, g, gn } => {
+                    p.ci.push(i);
+                    p.cj.push(j);
+                    p.gn.push(gn);
+                    p.flip.push(g < 0.0);
+                    p.order.push(q);
+                }
+                Rate::Triad { .. } | Rate::TriadCtrl { .. } => return None,
+            }
+        }
+        p.order.extend(fixed);
+        Some(p)
+    }
+
+    /// Number of channels.
+    pub(super) fn len(&self) -> usize {
+        self.order.len()
     }
 }
 
@@ -65,7 +82,7 @@ impl ExtrandeTable {
     /// Lipschitz bound of §6.4 spreads `s Λ h` on each side of Y*; the pieces
     /// are as long as possible with bounds at most `s Λ h` wide (so at least as
     /// tight), and no shorter than `h / 16`.
-    pub(super) fn of(ctl: &Control, s: f64) -> Option<Arc<ExtrandeTable>> {
+    pub(super) fn of(ctl: &Control, s: f64, nf: f64) -> Option<Arc<ExtrandeTable>> {
         let Method::Extrande { h } = ctl.method else {
             return None;
         };
@@ -76,6 +93,8 @@ impl ExtrandeTable {
             ends: Vec::with_capacity(p.ends.len()),
             lo: Vec::with_capacity(p.lo.len()),
             hi: Vec::with_capacity(p.hi.len()),
+            nlo: Vec::new(),
+            nhi: Vec::new(),
         };
         // Consecutive pieces merge while the union of their bounds stays
         // within `width`: the integration steps are far shorter than the
@@ -104,6 +123,8 @@ impl ExtrandeTable {
             k += 1;
         }
         debug_assert_eq!(tab.lo.len(), tab.ends.len() * m);
+        tab.nlo = tab.lo.iter().map(|v| nf * v).collect();
+        tab.nhi = tab.hi.iter().map(|v| nf * v).collect();
         Some(Arc::new(tab))
     }
 }
@@ -119,38 +140,49 @@ impl ExtrandeTable {
     pub(super) fn bounds(&self, k: usize, m: usize) -> (&[f64], &[f64]) {
         (&self.lo[k * m..(k + 1) * m], &self.hi[k * m..(k + 1) * m])
     }
+
+    /// The bounds of `N Y*` in piece `k`.
+    #[inline]
+    pub(super) fn robots(&self, k: usize, m: usize) -> (&[f64], &[f64]) {
+        (&self.nlo[k * m..(k + 1) * m], &self.nhi[k * m..(k + 1) * m])
+    }
 }
 
-/// The bounds of each channel of `chans` at counts `n` over a piece with
-/// bounds `lo`, `hi` of Y*, as cumulative sums in `cum`; returns their total
-/// B. A controlled channel's bound is its propensity with `|N Y*_i - n_i|` at
-/// its maximum over `[lo_i, hi_i]`; a fixed channel's is its propensity. The
-/// mask floor is left to the acceptance (a controlled channel's loser
-/// depends on the sign of `N Y*_i - n_i`).
+/// The bounds of each channel of `ch` at counts `n` over a piece where
+/// `N Y*` lies in `[nlo, nhi]`, as cumulative sums in `cum` (in the order of
+/// [`PairChans`]); returns their total B. A controlled channel's bound is its
+/// propensity with `|N Y*_i - n_i|` at its maximum over the piece; a fixed
+/// channel's is its propensity. The mask floor is left to the acceptance (a
+/// controlled channel's loser depends on the sign of `N Y*_i - n_i`).
 #[inline]
 pub(super) fn channel_bounds(
-    chans: &[PairChan],
-    nf: f64,
+    ch: &PairChans,
     n: &[i64],
-    lo: &[f64],
-    hi: &[f64],
+    nlo: &[f64],
+    nhi: &[f64],
     cum: &mut [f64],
 ) -> f64 {
     let mut acc = 0.0;
-    for (ch, c) in chans.iter().zip(cum.iter_mut()) {
-        acc += match *ch {
-            PairChan::Fixed { c, win, lose } => c * (n[win] * n[lose]) as f64,
-            PairChan::Ctrl { i, j, gn, .. } => {
-                if n[i] < 1 {
-                    0.0
-                } else {
-                    let ni = n[i] as f64;
-                    let mag = (nf * lo[i] - ni).abs().max((nf * hi[i] - ni).abs());
-                    gn * mag * n[j] as f64
-                }
-            }
-        };
+    let nc = ch.ci.len();
+    let (cum_c, cum_f) = cum.split_at_mut(nc);
+    for ((((&i, &j), &gn), c), _) in ch
+        .ci
+        .iter()
+        .zip(&ch.cj)
+        .zip(&ch.gn)
+        .zip(cum_c.iter_mut())
+        .zip(0..nc)
+    {
+        let ni = n[i] as f64;
+        let mag = (nlo[i] - ni).abs().max((nhi[i] - ni).abs());
+        // [n_i >= 1] without a branch.
+        let on = (n[i] >= 1) as u8 as f64;
+        acc += gn * mag * n[j] as f64 * on;
         *c = acc;
+    }
+    for (((&c, &w), &l), out) in ch.fc.iter().zip(&ch.fw).zip(&ch.fl).zip(cum_f.iter_mut()) {
+        acc += c * (n[w] * n[l]) as f64;
+        *out = acc;
     }
     acc
 }
@@ -168,13 +200,13 @@ impl TaskSsa {
     /// only when the piece's bounds do not settle the comparison: where
     /// `N Y*_i - n_i` keeps one sign over the piece, a remainder below the
     /// smallest propensity there fires without evaluating Y*. Windows, the
-    /// Exp(1) budget and B as in [`TaskSsa::run_extrande`]; a B that is
-    /// infinite ends the trial as `non_finite`.
+    /// Exp(1) budget and B as in [`TaskSsa::run_extrande`]; a B
+    /// that is not finite ends the trial as `non_finite`.
     pub(super) fn run_extrande_pair(
         &self,
         ctl: &Control,
         tab: &ExtrandeTable,
-        chans: &[PairChan],
+        chans: &PairChans,
         t: Trial<'_>,
     ) -> StopReason {
         let Trial {
@@ -190,7 +222,9 @@ impl TaskSsa {
         let m = self.m;
         let nf = self.n_total as f64;
         let mask = self.floor == Floor::Mask;
-        let cum = &mut sc.cum[..chans.len()];
+        let nc = chans.len();
+        let ncc = chans.ci.len();
+        let cum = &mut sc.cum[..nc];
         let mut k = tab.piece(st.t);
         let mut e = exp1(rng);
         let mut b = f64::NAN;
@@ -201,15 +235,13 @@ impl TaskSsa {
                 return StopReason::TEnd;
             }
             let w_end = tab.ends[k].min(tau_end);
-            let (lo, hi) = tab.bounds(k, m);
+            let (nlo, nhi) = tab.robots(k, m);
             if b.is_nan() {
-                b = channel_bounds(chans, nf, &st.n, lo, hi, cum);
-                if b == f64::INFINITY {
+                b = channel_bounds(chans, &st.n, nlo, nhi, cum);
+                if !b.is_finite() {
+                    // Finite gains, rates and counts cannot get here but by
+                    // overflow.
                     return StopReason::NonFinite;
-                }
-                if b.is_nan() {
-                    // As a bound of 0: no candidate can be placed.
-                    b = 0.0;
                 }
             }
             let mass = b * (w_end - st.t);
@@ -229,41 +261,44 @@ impl TaskSsa {
             e = exp1(rng);
             st.t = tn;
             let u = unit01(rng) * b;
-            let q = pick(cum, u);
+            // The first slot whose sum exceeds u, without a branch per slot.
+            let q = cum[..nc - 1].iter().filter(|&&c| c <= u).count();
             let below = if q == 0 { 0.0 } else { cum[q - 1] };
             let (r, bq) = (u - below, cum[q] - below);
-            let fire = match chans[q] {
+            let fire = if !(r < bq) {
                 // Rounding can leave u at the top of the last slot.
-                _ if !(r < bq) => None,
+                None
+            } else if q >= ncc {
                 // A fixed channel's propensity is its bound.
-                PairChan::Fixed { win, lose, .. } => Some((win, lose)),
-                PairChan::Ctrl { i, j, gn, flip } => {
-                    let ni = st.n[i] as f64;
-                    let nj = st.n[j] as f64;
-                    let (dlo, dhi) = (nf * lo[i] - ni, nf * hi[i] - ni);
-                    // The sign of N Y*_i - n_i where the bounds settle it, and
-                    // the smallest propensity over the piece.
-                    let settled = if dlo > 0.0 {
-                        Some((true, gn * dlo * nj))
-                    } else if dhi < 0.0 {
-                        Some((false, gn * -dhi * nj))
-                    } else {
-                        None
-                    };
-                    let up = match settled {
-                        Some((up, least)) if r < least => Some(up),
-                        _ => {
-                            let d = nf * ctl.reference.eval_one(s * tn, i, hint) - ni;
-                            let a = gn * d.abs() * nj;
-                            debug_assert!(
-                                a <= bq * (1.0 + 1e-9) + 1e-12,
-                                "Extrande bound violated: a = {a} > b = {bq} in channel {q}"
-                            );
-                            (r < a).then_some(d >= 0.0)
-                        }
-                    };
-                    up.map(|up| if up != flip { (i, j) } else { (j, i) })
-                }
+                Some((chans.fw[q - ncc], chans.fl[q - ncc]))
+            } else {
+                let (i, j) = (chans.ci[q], chans.cj[q]);
+                let ni = st.n[i] as f64;
+                let nj = st.n[j] as f64;
+                let gn = chans.gn[q];
+                let (dlo, dhi) = (nlo[i] - ni, nhi[i] - ni);
+                // The sign of N Y*_i - n_i where the bounds settle it, and the
+                // smallest propensity over the piece.
+                let settled = if dlo > 0.0 {
+                    Some((true, gn * dlo * nj))
+                } else if dhi < 0.0 {
+                    Some((false, gn * -dhi * nj))
+                } else {
+                    None
+                };
+                let up = match settled {
+                    Some((up, least)) if r < least => Some(up),
+                    _ => {
+                        let d = nf * ctl.reference.eval_one(s * tn, i, hint) - ni;
+                        let a = gn * d.abs() * nj;
+                        debug_assert!(
+                            a <= bq * (1.0 + 1e-9) + 1e-12,
+                            "Extrande bound violated: a = {a} > b = {bq} in channel {q}"
+                        );
+                        (r < a).then_some(d >= 0.0)
+                    }
+                };
+                up.map(|up| if up != chans.flip[q] { (i, j) } else { (j, i) })
             };
             match fire {
                 Some((win, lose)) if !(mask && st.n[lose] <= 1) => {
@@ -308,7 +343,7 @@ impl TaskSsa {
             .expect("Extrande has its table");
         let mut ystar = std::mem::take(&mut sc.ystar);
         // The piece holding st.t.
-        let mut k = tab.ends.partition_point(|&e| e <= st.t);
+        let mut k = tab.piece(st.t);
         let mut e = exp1(rng);
         // B of the current piece and counts (NaN: to be evaluated).
         let mut b = f64::NAN;
@@ -319,7 +354,7 @@ impl TaskSsa {
             }
             let w_end = tab.ends[k].min(tau_end);
             if b.is_nan() {
-                let (lo, hi) = (&tab.lo[k * m..(k + 1) * m], &tab.hi[k * m..(k + 1) * m]);
+                let (lo, hi) = tab.bounds(k, m);
                 b = self.bound_total(&st.n, lo, hi);
                 if b.is_nan() {
                     // As a bound of 0: no candidate can be placed.

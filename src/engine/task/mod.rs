@@ -12,7 +12,7 @@ use crate::model::ode::Trajectory;
 use crate::rng::TrialRng;
 use std::sync::Arc;
 
-use extrande::{ExtrandeTable, PairChan};
+use extrande::{ExtrandeTable, PairChans};
 use pair::{pair_kernel, PairTable};
 
 mod direct;
@@ -125,15 +125,15 @@ struct Feedback {
     xtab: Option<Arc<ExtrandeTable>>,
     /// The channels of a pairwise network as its Extrande loop reads them
     /// (`None` for a triadic one).
-    pair: Option<Vec<PairChan>>,
+    pair: Option<PairChans>,
 }
 
 impl Feedback {
-    fn new(control: Control, s: f64, chans: &[Rate]) -> Feedback {
+    fn new(control: Control, s: f64, nf: f64, chans: &[Rate]) -> Feedback {
         Feedback {
-            xtab: ExtrandeTable::of(&control, s),
+            xtab: ExtrandeTable::of(&control, s, nf),
             control,
-            pair: PairChan::of(chans),
+            pair: PairChans::of(chans),
         }
     }
 }
@@ -219,7 +219,7 @@ impl TaskSsa {
             && pair.c.len() == chans.len()
             && !chans.is_empty()
             && pair.win.iter().zip(&pair.lose).all(|(w, l)| w != l);
-        let feedback = control.map(|c| Feedback::new(c, s, &chans));
+        let feedback = control.map(|c| Feedback::new(c, s, nf, &chans));
         TaskSsa {
             m,
             n_total: initial.iter().sum(),

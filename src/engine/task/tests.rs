@@ -331,7 +331,7 @@ fn shipped_controlled(spec: &str, extra: &[(&str, toml::Value)]) -> (TaskSsa, f6
 /// and the one-component evaluation of Y* is the full one's, bit for bit.
 #[test]
 fn extrande_channel_bounds_hold_at_a_million_candidates() {
-    use super::extrande::channel_bounds;
+    use super::extrande::{channel_bounds, PairChans};
     use rand::Rng;
     let cases: [(&str, Vec<(&str, toml::Value)>); 3] = [
         ("ssa1c", vec![]),
@@ -348,7 +348,7 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
     for (spec, extra) in &cases {
         let (ssa, tau_end, _) = shipped_controlled(spec, extra);
         let f = ssa.feedback.as_ref().unwrap();
-        let (tab, chans) = (f.xtab.as_deref().unwrap(), f.pair.as_deref().unwrap());
+        let (tab, chans) = (f.xtab.as_deref().unwrap(), f.pair.as_ref().unwrap());
         let ctl = &f.control;
         let (m, nt, nc) = (ssa.m, ssa.n_total, chans.len());
         let mut cum = vec![0.0; nc];
@@ -379,8 +379,8 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
             n[m - 1] = left;
             n.rotate_left(q % m);
             let k = tab.piece(t);
-            let (lo, hi) = tab.bounds(k, m);
-            channel_bounds(chans, nt as f64, &n, lo, hi, &mut cum);
+            let (nlo, nhi) = tab.robots(k, m);
+            channel_bounds(chans, &n, nlo, nhi, &mut cum);
             ctl.reference.eval_hint(ssa.s * t, &mut ystar, &mut h1);
             for (i, &y) in ystar.iter().enumerate() {
                 assert_eq!(
@@ -388,15 +388,17 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
                     y.to_bits()
                 );
             }
-            for (c, ch) in ssa.chans.iter().enumerate() {
+            for (p, &c) in chans.order.iter().enumerate() {
+                let ch = &ssa.chans[c];
                 let (a, _, _) = ssa.rate(ch, &n, &ystar, None);
-                let slot = cum[c] - if c == 0 { 0.0 } else { cum[c - 1] };
+                let slot = cum[p] - if p == 0 { 0.0 } else { cum[p - 1] };
                 checked += 1;
-                // The bound of one channel, computed alone.
-                let alone = channel_bounds(&chans[c..=c], nt as f64, &n, lo, hi, &mut [0.0]);
+                // The bound of the channel, computed alone.
+                let one = PairChans::of(std::slice::from_ref(ch)).unwrap();
+                let alone = channel_bounds(&one, &n, nlo, nhi, &mut [0.0]);
                 if a > alone {
                     if violations < 3 {
-                        eprintln!("{spec} t={t} n={n:?} {ch:?}: a = {a} > {alone}, Y* = {ystar:?} in [{lo:?}, {hi:?}]");
+                        eprintln!("{spec} t={t} n={n:?} {ch:?}: a = {a} > {alone}, Y* = {ystar:?} in [{nlo:?}, {nhi:?}] / N");
                     }
                     violations += 1;
                 }

@@ -96,7 +96,7 @@ impl TaskSsa {
             tr.g = g;
             tr.c = controlled;
         }
-        t.feedback = Some(Feedback::new(control, s, &t.chans));
+        t.feedback = Some(Feedback::new(control, s, t.n_total as f64, &t.chans));
         t
     }
 
