@@ -29,18 +29,24 @@ pub(super) struct ExtrandeTable {
 /// cumulative sums).
 #[derive(Debug, Clone, Default)]
 pub(super) struct PairChans {
-    /// Controlled entry (i, j): `gn |N Y*_i - n_i| n_j [n_i >= 1]`; `flip`
-    /// when the gain is negative (the direction is reversed).
-    ci: Vec<usize>,
-    cj: Vec<usize>,
-    gn: Vec<f64>,
-    flip: Vec<bool>,
+    /// The controlled entries.
+    ctrl: Vec<CtrlChan>,
     /// Fixed: `c n_win n_lose`, the same at every time.
     fc: Vec<f64>,
     fw: Vec<usize>,
     fl: Vec<usize>,
     /// The network's index of the channel at each position.
     pub(super) order: Vec<usize>,
+}
+
+/// Controlled entry (i, j): `gn |N Y*_i - n_i| n_j [n_i >= 1]`; `flip` when
+/// the gain is negative (the direction is reversed).
+#[derive(Debug, Clone, Copy)]
+struct CtrlChan {
+    i: usize,
+    j: usize,
+    gn: f64,
+    flip: bool,
 }
 
 impl PairChans {
@@ -58,10 +64,12 @@ impl PairChans {
                     fixed.push(q);
                 }
                 Rate::Ctrl { i, j, g, gn } => {
-                    p.ci.push(i);
-                    p.cj.push(j);
-                    p.gn.push(gn);
-                    p.flip.push(g < 0.0);
+                    p.ctrl.push(CtrlChan {
+                        i,
+                        j,
+                        gn,
+                        flip: g < 0.0,
+                    });
                     p.order.push(q);
                 }
                 Rate::Triad { .. } | Rate::TriadCtrl { .. } => return None,
@@ -163,22 +171,16 @@ pub(super) fn channel_bounds(
     cum: &mut [f64],
 ) -> f64 {
     let mut acc = 0.0;
-    let nc = ch.ci.len();
+    let nc = ch.ctrl.len();
     let (cum_c, cum_f) = cum.split_at_mut(nc);
-    for ((((&i, &j), &gn), c), _) in ch
-        .ci
-        .iter()
-        .zip(&ch.cj)
-        .zip(&ch.gn)
-        .zip(cum_c.iter_mut())
-        .zip(0..nc)
-    {
-        let ni = n[i] as f64;
-        let mag = (nlo[i] - ni).abs().max((nhi[i] - ni).abs());
+    for (c, out) in ch.ctrl.iter().zip(cum_c) {
+        let (ni, nj) = (n[c.i], n[c.j]);
+        let x = ni as f64;
+        let mag = (nlo[c.i] - x).abs().max((nhi[c.i] - x).abs());
         // [n_i >= 1] without a branch.
-        let on = (n[i] >= 1) as u8 as f64;
-        acc += gn * mag * n[j] as f64 * on;
-        *c = acc;
+        let on = (ni >= 1) as u8 as f64;
+        acc += c.gn * mag * nj as f64 * on;
+        *out = acc;
     }
     for (((&c, &w), &l), out) in ch.fc.iter().zip(&ch.fw).zip(&ch.fl).zip(cum_f.iter_mut()) {
         acc += c * (n[w] * n[l]) as f64;
@@ -223,7 +225,7 @@ impl TaskSsa {
         let nf = self.n_total as f64;
         let mask = self.floor == Floor::Mask;
         let nc = chans.len();
-        let ncc = chans.ci.len();
+        let ncc = chans.ctrl.len();
         let cum = &mut sc.cum[..nc];
         let mut k = tab.piece(st.t);
         let mut e = exp1(rng);
@@ -272,10 +274,9 @@ impl TaskSsa {
                 // A fixed channel's propensity is its bound.
                 Some((chans.fw[q - ncc], chans.fl[q - ncc]))
             } else {
-                let (i, j) = (chans.ci[q], chans.cj[q]);
+                let CtrlChan { i, j, gn, flip } = chans.ctrl[q];
                 let ni = st.n[i] as f64;
                 let nj = st.n[j] as f64;
-                let gn = chans.gn[q];
                 let (dlo, dhi) = (nlo[i] - ni, nhi[i] - ni);
                 // The sign of N Y*_i - n_i where the bounds settle it, and the
                 // smallest propensity over the piece.
@@ -298,7 +299,7 @@ impl TaskSsa {
                         (r < a).then_some(d >= 0.0)
                     }
                 };
-                up.map(|up| if up != chans.flip[q] { (i, j) } else { (j, i) })
+                up.map(|up| if up != flip { (i, j) } else { (j, i) })
             };
             match fire {
                 Some((win, lose)) if !(mask && st.n[lose] <= 1) => {
