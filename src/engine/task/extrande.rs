@@ -149,6 +149,36 @@ impl ExtrandeTable {
         (&self.lo[k * m..(k + 1) * m], &self.hi[k * m..(k + 1) * m])
     }
 
+    /// The next candidate of the window that runs from `t` to the end of
+    /// piece `k` (or `tau_end`), with bound `b` and what is left of the
+    /// Exp(1) variate `e`; or, when the window holds none, `None`, with `b w`
+    /// of `e` spent (exact by memorylessness), `t` at the window's end and,
+    /// if the piece ended, `k` on the next one and `b` to be evaluated (NaN).
+    #[inline(always)]
+    pub(super) fn candidate(
+        &self,
+        t: &mut f64,
+        k: &mut usize,
+        e: &mut f64,
+        b: &mut f64,
+        tau_end: f64,
+    ) -> Option<f64> {
+        let w_end = self.ends[*k].min(tau_end);
+        let mass = *b * (w_end - *t);
+        if !(*b > 0.0) || !(*e < mass) {
+            if *b > 0.0 {
+                *e -= mass;
+            }
+            *t = w_end;
+            if self.ends[*k] <= tau_end {
+                *k += 1;
+                *b = f64::NAN;
+            }
+            return None;
+        }
+        Some((*t + *e / *b).min(w_end))
+    }
+
     /// The bounds of `N Y*` in piece `k`.
     #[inline]
     pub(super) fn robots(&self, k: usize, m: usize) -> (&[f64], &[f64]) {
@@ -236,7 +266,6 @@ impl TaskSsa {
                 rec.fill(&st.n);
                 return StopReason::TEnd;
             }
-            let w_end = tab.ends[k].min(tau_end);
             let (nlo, nhi) = tab.robots(k, m);
             if b.is_nan() {
                 b = channel_bounds(chans, &st.n, nlo, nhi, cum);
@@ -246,20 +275,9 @@ impl TaskSsa {
                     return StopReason::NonFinite;
                 }
             }
-            let mass = b * (w_end - st.t);
-            if !(b > 0.0) || !(e < mass) {
-                // No candidate before the end of the window.
-                if b > 0.0 {
-                    e -= mass;
-                }
-                st.t = w_end;
-                if tab.ends[k] <= tau_end {
-                    k += 1;
-                    b = f64::NAN;
-                }
+            let Some(tn) = tab.candidate(&mut st.t, &mut k, &mut e, &mut b, tau_end) else {
                 continue;
-            }
-            let tn = (st.t + e / b).min(w_end);
+            };
             e = exp1(rng);
             st.t = tn;
             let u = unit01(rng) * b;
@@ -353,7 +371,6 @@ impl TaskSsa {
                 rec.fill(&st.n);
                 break StopReason::TEnd;
             }
-            let w_end = tab.ends[k].min(tau_end);
             if b.is_nan() {
                 let (lo, hi) = tab.bounds(k, m);
                 b = self.bound_total(&st.n, lo, hi);
@@ -362,20 +379,9 @@ impl TaskSsa {
                     b = 0.0;
                 }
             }
-            let mass = b * (w_end - st.t);
-            if !(b > 0.0) || !(e < mass) {
-                // No candidate before the end of the window.
-                if b > 0.0 {
-                    e -= mass;
-                }
-                st.t = w_end;
-                if tab.ends[k] <= tau_end {
-                    k += 1;
-                    b = f64::NAN;
-                }
+            let Some(tn) = tab.candidate(&mut st.t, &mut k, &mut e, &mut b, tau_end) else {
                 continue;
-            }
-            let tn = (st.t + e / b).min(w_end);
+            };
             e = exp1(rng);
             rec.before(tn, &st.n);
             st.t = tn;

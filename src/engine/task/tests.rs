@@ -325,15 +325,10 @@ fn shipped_controlled(spec: &str, extra: &[(&str, toml::Value)]) -> (TaskSsa, f6
     }
 }
 
-/// Extrande is exact only if every channel's bound holds wherever a
-/// candidate can fall: at 10^6 random times (and at every piece's ends) and
-/// random counts, no propensity exceeds its channel's bound over the piece,
-/// and the one-component evaluation of Y* is the full one's, bit for bit.
-#[test]
-fn extrande_channel_bounds_hold_at_a_million_candidates() {
-    use super::extrande::{channel_bounds, PairChans};
-    use rand::Rng;
-    let cases: [(&str, Vec<(&str, toml::Value)>); 3] = [
+/// The controlled cells of the Extrande tests: SSA1c, SSA2c (with fixed
+/// channels), and SSA1c with signed gains under the mask floor.
+fn controlled_cases() -> [(&'static str, Vec<(&'static str, toml::Value)>); 3] {
+    [
         ("ssa1c", vec![]),
         ("ssa2c", vec![]),
         (
@@ -343,7 +338,18 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
                 ("ssa.floor", "mask".into()),
             ],
         ),
-    ];
+    ]
+}
+
+/// Extrande is exact only if every channel's bound holds wherever a
+/// candidate can fall: at 10^6 random times (and at every piece's ends) and
+/// random counts, no propensity exceeds its channel's bound over the piece,
+/// and the one-component evaluation of Y* is the full one's, bit for bit.
+#[test]
+fn extrande_channel_bounds_hold_at_a_million_candidates() {
+    use super::extrande::{channel_bounds, PairChans};
+    use rand::Rng;
+    let cases = controlled_cases();
     let mut rng = trial_rng(7);
     for (spec, extra) in &cases {
         let (ssa, tau_end, _) = shipped_controlled(spec, extra);
@@ -426,17 +432,7 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
 /// channels (SSA2c), the mask floor and a negative gain.
 #[test]
 fn extrande_by_channel_and_over_all_propensities_agree_in_law() {
-    let cases: [(&str, Vec<(&str, toml::Value)>); 3] = [
-        ("ssa1c", vec![]),
-        ("ssa2c", vec![]),
-        (
-            "ssa1c",
-            vec![
-                ("control.sign_mode", "signed".into()),
-                ("ssa.floor", "mask".into()),
-            ],
-        ),
-    ];
+    let cases = controlled_cases();
     let trials = 3000u64;
     for (spec, extra) in &cases {
         let (ssa, tau_end, grid) = shipped_controlled(spec, extra);
