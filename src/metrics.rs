@@ -38,28 +38,24 @@ pub fn tracking(plan: &CellPlan, counts: &[i64], recorded: usize) -> Option<Trac
     let reference = plan.reference.as_ref()?;
     let m = plan.n_species();
     let k1 = plan.t_grid.len();
-    if recorded < k1 || plan.n_total <= 0 {
+    if recorded < k1 || plan.n_total <= 0 || m == 0 {
         return None;
     }
     let inv_n = 1.0 / plan.n_total as f64;
-    let mut sq = 0.0;
-    let mut sq_late = 0.0;
-    let mut abs = 0.0;
-    let mut mx = 0.0f64;
+    let mut acc = Sums::default();
     let mut per = vec![0.0; m];
-    for k in 0..k1 {
-        for i in 0..m {
-            let e = counts[k * m + i] as f64 * inv_n - reference[k * m + i];
-            let e2 = e * e;
-            sq += e2;
-            per[i] += e2;
-            if k >= plan.late_from {
-                sq_late += e2;
-            }
-            abs += e.abs();
-            mx = mx.max(e.abs());
-        }
-    }
+    // Output times before late_from, then from it: each sum adds the same
+    // terms in the same order as one loop over (k, i) would.
+    let late = plan.late_from.min(k1) * m;
+    let (counts, reference) = (&counts[..k1 * m], &reference[..k1 * m]);
+    acc.add::<false>(&counts[..late], &reference[..late], inv_n, &mut per);
+    acc.add::<true>(&counts[late..], &reference[late..], inv_n, &mut per);
+    let Sums {
+        sq,
+        sq_late,
+        abs,
+        mx,
+    } = acc;
     let n_late = (k1 - plan.late_from.min(k1)) * m;
     Some(Tracking {
         rmse: (sq / (k1 * m) as f64).sqrt(),
@@ -72,6 +68,44 @@ pub fn tracking(plan: &CellPlan, counts: &[i64], recorded: usize) -> Option<Trac
         max_abs_err: mx,
         rmse_task: per.iter().map(|&p| (p / k1 as f64).sqrt()).collect(),
     })
+}
+
+/// The running sums of [`tracking`].
+#[derive(Default)]
+struct Sums {
+    sq: f64,
+    sq_late: f64,
+    abs: f64,
+    mx: f64,
+}
+
+impl Sums {
+    /// Add the errors of whole rows of `counts` (M per output time) against
+    /// `reference`, into the sums and the per-task squares `per`; `LATE`:
+    /// the rows count towards the late RMSE.
+    #[inline(always)]
+    fn add<const LATE: bool>(
+        &mut self,
+        counts: &[i64],
+        reference: &[f64],
+        inv_n: f64,
+        per: &mut [f64],
+    ) {
+        let m = per.len();
+        for (c, r) in counts.chunks_exact(m).zip(reference.chunks_exact(m)) {
+            for ((&c, &r), p) in c.iter().zip(r).zip(per.iter_mut()) {
+                let e = c as f64 * inv_n - r;
+                let e2 = e * e;
+                self.sq += e2;
+                *p += e2;
+                if LATE {
+                    self.sq_late += e2;
+                }
+                self.abs += e.abs();
+                self.mx = self.mx.max(e.abs());
+            }
+        }
+    }
 }
 
 /// Whether the trial saw an extinction.
