@@ -622,35 +622,34 @@ fn ratios(pairs: &[Pair], rounds: usize, scale: f64) {
 /// in ns per fired event, interleaved, best of `rounds`.
 fn controlled_ratios(rounds: usize, scale: f64) {
     println!("\ncontrolled (Extrande) vs the same cell open loop, ns per fired event, best of {rounds} interleaved rounds:");
-    for (origin, text) in [("sweeps/ssa1c.toml", SSA1C)] {
-        let closed = plan(origin, text, Vec::new());
-        let open = plan(origin, text, vec!["control.enabled=false".into()]);
-        let n = ((2000.0 * scale).round() as usize).max(1);
-        let seeds = seeds(n, &format!("w4 {origin}"));
-        let mut scratch = Scratch::default();
-        let (tc, to) = (
-            run_ours(&closed, &seeds, &mut scratch),
-            run_ours(&open, &seeds, &mut scratch),
-        );
-        let (mut bc, mut bo) = (f64::INFINITY, f64::INFINITY);
-        for _ in 0..rounds {
-            let t0 = Instant::now();
-            black_box(run_ours(&closed, black_box(&seeds), &mut scratch));
-            bc = bc.min(t0.elapsed().as_secs_f64());
-            let t0 = Instant::now();
-            black_box(run_ours(&open, black_box(&seeds), &mut scratch));
-            bo = bo.min(t0.elapsed().as_secs_f64());
-        }
-        let (nc, no) = (bc * 1e9 / tc.events as f64, bo * 1e9 / to.events as f64);
-        println!(
-            "ratio controlled/open-loop per fired event {origin} N={}: {:.2} ({nc:.1} against {no:.1} ns; {:.1} and {:.1} events/trial, {:.1} thinned candidates/trial)",
-            closed.n_total,
-            nc / no,
-            tc.events as f64 / n as f64,
-            to.events as f64 / n as f64,
-            tc.thinned as f64 / n as f64,
-        );
+    let (origin, text) = ("sweeps/ssa1c.toml", SSA1C);
+    let closed = plan(origin, text, Vec::new());
+    let open = plan(origin, text, vec!["control.enabled=false".into()]);
+    let n = ((2000.0 * scale).round() as usize).max(1);
+    let seeds = seeds(n, &format!("w4 {origin}"));
+    let mut scratch = Scratch::default();
+    let (tc, to) = (
+        run_ours(&closed, &seeds, &mut scratch),
+        run_ours(&open, &seeds, &mut scratch),
+    );
+    let (mut bc, mut bo) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..rounds {
+        let t0 = Instant::now();
+        black_box(run_ours(&closed, black_box(&seeds), &mut scratch));
+        bc = bc.min(t0.elapsed().as_secs_f64());
+        let t0 = Instant::now();
+        black_box(run_ours(&open, black_box(&seeds), &mut scratch));
+        bo = bo.min(t0.elapsed().as_secs_f64());
     }
+    let (nc, no) = (bc * 1e9 / tc.events as f64, bo * 1e9 / to.events as f64);
+    println!(
+        "ratio controlled/open-loop per fired event {origin} N={}: {:.2} ({nc:.1} against {no:.1} ns; {:.1} and {:.1} events/trial, {:.1} thinned candidates/trial)",
+        closed.n_total,
+        nc / no,
+        tc.events as f64 / n as f64,
+        to.events as f64 / n as f64,
+        tc.thinned as f64 / n as f64,
+    );
 }
 
 fn main() {

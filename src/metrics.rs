@@ -56,7 +56,7 @@ pub fn tracking(plan: &CellPlan, counts: &[i64], recorded: usize) -> Option<Trac
         abs,
         mx,
     } = acc;
-    let n_late = (k1 - plan.late_from.min(k1)) * m;
+    let n_late = k1 * m - late;
     Some(Tracking {
         rmse: (sq / (k1 * m) as f64).sqrt(),
         rmse_late: if n_late > 0 {

@@ -35,8 +35,6 @@ pub(super) struct PairChans {
     fc: Vec<f64>,
     fw: Vec<usize>,
     fl: Vec<usize>,
-    /// The network's index of the channel at each position.
-    pub(super) order: Vec<usize>,
 }
 
 /// Controlled entry (i, j): `gn |N Y*_i - n_i| n_j [n_i >= 1]`; `flip` when
@@ -54,14 +52,12 @@ impl PairChans {
     /// controlled).
     pub(super) fn of(chans: &[Rate]) -> Option<PairChans> {
         let mut p = PairChans::default();
-        let mut fixed = Vec::new();
-        for (q, ch) in chans.iter().enumerate() {
+        for ch in chans {
             match *ch {
                 Rate::Pair { c, winner, loser } => {
                     p.fc.push(c);
                     p.fw.push(winner);
                     p.fl.push(loser);
-                    fixed.push(q);
                 }
                 Rate::Ctrl { i, j, g, gn } => {
                     p.ctrl.push(CtrlChan {
@@ -70,18 +66,16 @@ impl PairChans {
                         gn,
                         flip: g < 0.0,
                     });
-                    p.order.push(q);
                 }
                 Rate::Triad { .. } | Rate::TriadCtrl { .. } => return None,
             }
         }
-        p.order.extend(fixed);
         Some(p)
     }
 
     /// Number of channels.
     pub(super) fn len(&self) -> usize {
-        self.order.len()
+        self.ctrl.len() + self.fc.len()
     }
 }
 

@@ -358,6 +358,11 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
         let ctl = &f.control;
         let (m, nt, nc) = (ssa.m, ssa.n_total, chans.len());
         let mut cum = vec![0.0; nc];
+        // The bounds' sums list the controlled channels, then the fixed ones.
+        let (ctrl, fixed): (Vec<usize>, Vec<usize>) =
+            (0..ssa.chans.len()).partition(|&c| matches!(ssa.chans[c], Rate::Ctrl { .. }));
+        let order: Vec<usize> = ctrl.into_iter().chain(fixed).collect();
+        assert_eq!(order.len(), nc);
         let mut ystar = vec![0.0; m];
         let mut n = vec![0i64; m];
         let (mut checked, mut violations) = (0u64, 0u64);
@@ -394,7 +399,7 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
                     y.to_bits()
                 );
             }
-            for (p, &c) in chans.order.iter().enumerate() {
+            for (p, &c) in order.iter().enumerate() {
                 let ch = &ssa.chans[c];
                 let (a, _, _) = ssa.rate(ch, &n, &ystar, None);
                 let slot = cum[p] - if p == 0 { 0.0 } else { cum[p - 1] };
