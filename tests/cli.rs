@@ -184,6 +184,7 @@ fn bad_specs_are_named_and_leave_nothing() {
         ("zero_reps", SMALL.replace("replicates = 7", "replicates = 0"), "replicates"),
         ("bad_enum", SMALL.replace("[\"extrande\", \"frozen\"]", "[\"extrande\", \"frozzen\"]"), "frozzen"),
         ("non_edge_gain", SMALL.replace("\"10\" = 0.03", "\"01\" = 0.03"), "control.gains.01"),
+        ("overflowing_gain", SMALL.replace("\"10\" = 0.03", "\"10\" = 1e308"), "control.gains.10: N = 42 times the per-pair gain 1e308 overflows"),
         ("negative_rate", "[network]\nspecies = [\"X\"]\n[[network.reaction]]\nreactants = { X = 1 }\nrate = -1.0\n".into(), "network.reaction[0].rate"),
         ("unknown_species", "[network]\nspecies = [\"X\"]\n[[network.reaction]]\nreactants = { Y = 1 }\nrate = 1.0\n".into(), "unknown species `Y`"),
         ("order4", "[network]\nspecies = [\"X\"]\n[[network.reaction]]\nreactants = { X = 4 }\nrate = 1.0\n".into(), "order 4"),

@@ -180,6 +180,12 @@ pub(super) fn task_plan(
             } else {
                 v
             };
+            if !gv.is_finite() {
+                return Err(Error::invalid(
+                    format!("control.gains.{key}"),
+                    format!("N = {nf} times the per-pair gain {v:e} overflows"),
+                ));
+            }
             if c.sign_mode == SignMode::Signed {
                 gv *= model.kij(i, j).signum();
             }

@@ -368,9 +368,10 @@ impl TaskSsa {
             if b.is_nan() {
                 let (lo, hi) = tab.bounds(k, m);
                 b = self.bound_total(&st.n, lo, hi);
-                if b.is_nan() {
-                    // As a bound of 0: no candidate can be placed.
-                    b = 0.0;
+                if !b.is_finite() {
+                    // As in run_extrande_pair: only an overflow gets here,
+                    // and an infinite B would place every candidate at st.t.
+                    break StopReason::NonFinite;
                 }
             }
             let Some(tn) = tab.candidate(&mut st.t, &mut k, &mut e, &mut b, tau_end) else {

@@ -484,3 +484,23 @@ fn extrande_by_channel_and_over_all_propensities_agree_in_law() {
         }
     }
 }
+
+/// A bound B that overflows ends the trial as `non_finite`, in the pairwise
+/// loop and in the loop over all propensities (the triadic network's): an
+/// infinite B would place every candidate at the same time, for ever.
+#[test]
+fn an_overflowing_extrande_bound_ends_non_finite() {
+    // N * 1e306 is finite; the bound, times counts, is not.
+    let (ssa, tau_end, grid) =
+        shipped_controlled("ssa1c", &[("control.gains.10", toml::Value::from(1e306))]);
+    for fast in [true, false] {
+        let mut rec = Recorder::new(grid.clone(), ssa.m);
+        let budget = Budget {
+            max_events: 1000,
+            wall_s: None,
+        };
+        let mut sc = Scratch::default();
+        let o = ssa.simulate_with(tau_end, budget, &mut trial_rng(3), &mut rec, &mut sc, fast);
+        assert_eq!(o.stop, StopReason::NonFinite, "fast = {fast}: {o:?}");
+    }
+}
