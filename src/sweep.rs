@@ -148,7 +148,10 @@ impl Sweep {
             } else {
                 format!("{origin} (cell {key})")
             };
-            let typed = spec::typed(&t, &cell_origin)?;
+            let mut typed = spec::typed(&t, &cell_origin)?;
+            typed.base_dir = std::path::Path::new(&origin)
+                .parent()
+                .map(|p| p.to_path_buf());
             let plan = CellPlan::new(&typed).map_err(|e| spec_err(&cell_origin, e))?;
             cells.push(Cell {
                 id: id as u32,
@@ -211,7 +214,7 @@ impl Sweep {
     /// A key that changes whenever the tables would: spec, overrides,
     /// replicates, seed, timeseries, block size, shard count and the build.
     pub fn run_key(&self, shards: u64) -> String {
-        let text = format!(
+        let mut text = format!(
             "{}\u{1f}{}\u{1f}{}\u{1f}{}\u{1f}{}\u{1f}{}\u{1f}{}\u{1f}{}\u{1f}{}",
             self.request.spec_text,
             self.request.sets.join("\u{1e}"),
@@ -223,7 +226,27 @@ impl Sweep {
             env!("CARGO_PKG_VERSION"),
             env!("ENSEMBLE_GIT_REV"),
         );
+        // A reference read from a file: its bytes are part of the run.
+        for r in self.references() {
+            text.push('\u{1f}');
+            text.push_str(&r);
+        }
         sha256_hex(text.as_bytes())
+    }
+
+    /// The distinct references given as data (table or expression) of the
+    /// cells, as JSON objects, in cell order.
+    pub fn references(&self) -> Vec<String> {
+        let mut out: Vec<String> = Vec::new();
+        for c in &self.cells {
+            if let Some(info) = &c.plan.reference_info {
+                let j = serde_json::to_string(info).expect("plain fields");
+                if !out.contains(&j) {
+                    out.push(j);
+                }
+            }
+        }
+        out
     }
 
     /// Where this sweep's tables come from.
@@ -240,6 +263,7 @@ impl Sweep {
             seed: Some(self.seed),
             replicates: Some(self.replicates),
             axes: self.grid.axes.iter().map(|a| a.keys.clone()).collect(),
+            references: self.references(),
         }
     }
 

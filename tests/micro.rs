@@ -499,6 +499,7 @@ fn controlled_micro_matches_the_controlled_ssa() {
         method: Method::Extrande {
             h: 0.02 / (s * lambda),
         },
+        k_max: Vec::new(),
     };
     let ssa = TaskSsa::new(m, init, &channels, s, Floor::Reject, Some(control));
     let g = grid(0.5 / s, 20);

@@ -46,6 +46,10 @@ pub struct Provenance {
     /// The grid axes: the keys of each axis (several for a zip axis), which
     /// are also the names of the axis columns of the tables.
     pub axes: Vec<Vec<String>>,
+    /// The references given as data (`reference.kind` = "table" or
+    /// "expression"), one JSON object each: kind, path and SHA-256 of the
+    /// file, or the formulas; interpolation, knots and their time range.
+    pub references: Vec<String>,
 }
 
 impl Provenance {
@@ -60,7 +64,8 @@ impl Provenance {
     /// `ensemble.spec.<i>` per log. Both write `ensemble.kind`,
     /// `ensemble.engine`, `ensemble.sets`, `ensemble.version`,
     /// `ensemble.git_rev` and `ensemble.axes` (JSON, one array of keys per
-    /// axis).
+    /// axis), and `ensemble.reference` (a JSON array) where a reference is
+    /// given as data.
     pub fn table_meta(&self) -> TableMeta {
         let mut pairs: Vec<(String, String)> = Vec::new();
         let mut put = |k: &str, v: String| pairs.push((format!("ensemble.{k}"), v));
@@ -97,6 +102,9 @@ impl Provenance {
             .into(),
         );
         put("engine", self.engine.clone());
+        if !self.references.is_empty() {
+            put("reference", format!("[{}]", self.references.join(",")));
+        }
         pairs.push((AXES_KEY.into(), super::schema::axes_json(&self.axes)));
         TableMeta { pairs }
     }
@@ -118,6 +126,14 @@ impl Provenance {
         m.insert("git_rev".into(), json!(Self::GIT_REV));
         m.insert("sets".into(), json!(self.sets));
         m.insert("axes".into(), json!(self.axes));
+        if !self.references.is_empty() {
+            let refs: Vec<serde_json::Value> = self
+                .references
+                .iter()
+                .map(|r| serde_json::from_str(r).expect("written as JSON"))
+                .collect();
+            m.insert("reference".into(), json!(refs));
+        }
         if self.kind == Kind::Sweep {
             if let Some(s) = self.specs.first() {
                 m.insert("spec".into(), json!(s.text));

@@ -220,6 +220,7 @@ pub(crate) fn write_tables(
             .into_iter()
             .map(|a| vec![a])
             .collect(),
+        references: Vec::new(),
     };
     let meta = provenance.table_meta();
     let mut files = Vec::new();

@@ -2,6 +2,7 @@
 //! output grid on both clocks, the reference samples for the metrics, budgets.
 //! Prepared once per cell and shared (read-only) by the cell's trials.
 
+pub mod reference;
 mod task;
 
 use task::task_plan;
@@ -69,6 +70,8 @@ pub struct CellPlan {
     pub tau_end: f64,
     /// Y* at `t_grid`, M values per row (task models).
     pub reference: Option<Vec<f64>>,
+    /// A reference given as data (table or expression): what it is.
+    pub reference_info: Option<reference::ReferenceInfo>,
     /// First output index of `rmse_late`.
     pub late_from: usize,
     /// Budgets.
@@ -161,6 +164,7 @@ impl CellPlan {
                     t_grid,
                     tau_end: t_end,
                     reference: None,
+                    reference_info: None,
                     late_from,
                     budget,
                     notes: Vec::new(),
@@ -170,6 +174,7 @@ impl CellPlan {
                 spec,
                 Model::from_spec(ms)?,
                 t_end,
+                dt_out,
                 t_grid,
                 late_from,
                 budget,

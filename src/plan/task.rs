@@ -10,8 +10,8 @@ use crate::error::{Error, Result};
 use crate::model::ode::{solve_replicator, Tolerances, Trajectory};
 use crate::model::{parse_entry_key, validate_simplex, Model};
 use crate::spec::{
-    CompareClock, EngineName, GainUnits, MethodName, MuMode, RateMode, ReferenceKind, Sampling,
-    SignMode, Spec, SsaNetwork,
+    CompareClock, ControlSpec, EngineName, GainUnits, KMax, LawName, MethodName, MuMode, RateMode,
+    ReferenceKind, Sampling, SignMode, Spec, SsaNetwork,
 };
 use std::sync::Arc;
 
@@ -127,6 +127,7 @@ pub(super) fn task_plan(
     spec: &Spec,
     model: Model,
     t_end: f64,
+    dt_out: f64,
     t_grid: Vec<f64>,
     late_from: usize,
     budget: Budget,
@@ -202,6 +203,11 @@ pub(super) fn task_plan(
             }
         }
     }
+    // The law's saturation (checked even when the controller is off).
+    let k_max = match &spec.control {
+        Some(c) => law_k_max(c, m, &controlled)?,
+        None => Vec::new(),
+    };
     let control = spec.control.clone().filter(|c| c.enabled != Some(false));
     if control.is_none() {
         controlled.iter_mut().for_each(|c| *c = false);
@@ -289,6 +295,16 @@ pub(super) fn task_plan(
         }
     };
     let floor: Floor = ssa.floor;
+    // A reference from data: what the controller tracks and the metrics'
+    // truth.
+    let data_ref = super::reference::load(
+        &spec.reference,
+        spec.base_dir.as_deref(),
+        &model,
+        t_end,
+        dt_out,
+    )?
+    .map(|(tr, info)| (Arc::new(tr), info));
     // The controller, shared by both networks.
     let mut ctl = None;
     if let Some(c) = &control {
@@ -298,18 +314,29 @@ pub(super) fn task_plan(
                 "no gains: give at least one, keyed \"ij\", or set control.enabled = false",
             ));
         }
-        let lambda = model.lipschitz_bound();
-        let h = c.lookahead.unwrap_or(0.02 / (s * lambda));
+        let lambda = match &data_ref {
+            Some((tr, _)) => tr.knots().map_or(0.0, |k| k.slope_bound()),
+            None => model.lipschitz_bound(),
+        };
+        // A constant reference moves by nothing in any window.
+        let h = c.lookahead.unwrap_or(if lambda > 0.0 {
+            0.02 / (s * lambda)
+        } else {
+            t_end / s
+        });
         if !(h.is_finite() && h > 0.0) {
             return Err(Error::invalid(
                 "control.lookahead",
                 format!("must be positive, got {h}"),
             ));
         }
-        let reference = Arc::new(
-            solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())
-                .map_err(|e| reference_failed(e, "the controller's reference", &model.k, m))?,
-        );
+        let reference = match &data_ref {
+            Some((tr, _)) => tr.clone(),
+            None => Arc::new(
+                solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())
+                    .map_err(|e| reference_failed(e, "the controller's reference", &model.k, m))?,
+            ),
+        };
         let method = match c.method {
             MethodName::Extrande => Method::Extrande { h },
             MethodName::Frozen => Method::Frozen { h },
@@ -318,6 +345,7 @@ pub(super) fn task_plan(
             reference,
             lambda,
             method,
+            k_max: k_max.clone(),
         });
     }
     let floor = match &micro_spec {
@@ -326,8 +354,9 @@ pub(super) fn task_plan(
     };
     let mut counters: Vec<String> = Vec::new();
     let engine = if let Some(ms) = &micro_spec {
+        let saturated = ctl.is_some() && !k_max.is_empty();
         let reference = ctl.map(|c| c.reference);
-        let micro = Micro::new(ms, m, &model.k, initial, s, floor, g, controlled, reference)
+        let mut micro = Micro::new(ms, m, &model.k, initial, s, floor, g, controlled, reference)
             .map_err(|e| match e {
                 Error::Invalid { topic, msg }
                     if !topic.starts_with("micro") && topic != "model" =>
@@ -336,6 +365,9 @@ pub(super) fn task_plan(
                 }
                 other => other,
             })?;
+        if saturated {
+            micro.saturate(&k_max)?;
+        }
         counters = micro
             .counter_names()
             .iter()
@@ -395,16 +427,20 @@ pub(super) fn task_plan(
         CompareClock::Reference => (t_grid.iter().map(|&t| t / s).collect::<Vec<_>>(), t_end / s),
         CompareClock::Simulation => (t_grid.clone(), t_end),
     };
-    let ref_traj: Trajectory = match spec.reference {
-        ReferenceKind::Replicator => {
-            solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())
-                .map_err(|e| reference_failed(e, "the replicator reference", &model.k, m))?
-        }
-        ReferenceKind::PairwiseMeanField => {
+    let ref_traj: Arc<Trajectory> = match (&data_ref, spec.reference.kind) {
+        (Some((tr, _)), _) => tr.clone(),
+        (None, ReferenceKind::PairwiseMeanField) => {
             let mf = model.pairwise_mean_field();
-            solve_replicator(&mf.k, m, &model.y0, t_end, Tolerances::default())
-                .map_err(|e| reference_failed(e, "the pairwise mean-field reference", &mf.k, m))?
+            Arc::new(
+                solve_replicator(&mf.k, m, &model.y0, t_end, Tolerances::default()).map_err(
+                    |e| reference_failed(e, "the pairwise mean-field reference", &mf.k, m),
+                )?,
+            )
         }
+        (None, _) => Arc::new(
+            solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())
+                .map_err(|e| reference_failed(e, "the replicator reference", &model.k, m))?,
+        ),
     };
     let mut reference = vec![0.0; t_grid.len() * m];
     let mut hint = 0;
@@ -425,10 +461,66 @@ pub(super) fn task_plan(
         t_grid,
         tau_end,
         reference: Some(reference),
+        reference_info: data_ref.map(|(_, info)| info),
         late_from,
         budget,
         notes,
     })
+}
+
+/// The saturation `k_max` of every entry under `law = "saturated"` (`M * M`
+/// values, infinite where unclipped), or empty under the paper's law.
+fn law_k_max(c: &ControlSpec, m: usize, controlled: &[bool]) -> Result<Vec<f64>> {
+    let check = |key: &str, v: f64| -> Result<f64> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(Error::invalid(
+                key,
+                format!("must be positive and finite (ODE units), got {v}"),
+            ))
+        }
+    };
+    match (c.law, &c.k_max) {
+        (LawName::Paper, None) => Ok(Vec::new()),
+        (LawName::Paper, Some(_)) => Err(Error::invalid(
+            "control.k_max",
+            "applies to control.law = \"saturated\"",
+        )),
+        (LawName::Saturated, None) => Err(Error::invalid(
+            "control.k_max",
+            "control.law = \"saturated\" needs the bound on |K^c_ij|: k_max = 2.0, or per entry k_max = { \"10\" = 2.0 }",
+        )),
+        (LawName::Saturated, Some(KMax::One(v))) => {
+            let v = check("control.k_max", *v)?;
+            Ok((0..m * m)
+                .map(|q| if controlled[q] { v } else { f64::INFINITY })
+                .collect())
+        }
+        (LawName::Saturated, Some(KMax::Entries(map))) => {
+            let mut out = vec![f64::INFINITY; m * m];
+            let mut named: Vec<(usize, String)> = Vec::new();
+            for (key, &v) in map {
+                let topic = format!("control.k_max.{key}");
+                let (i, j) = parse_entry_key(key, m, "control.k_max")?;
+                if !controlled[i * m + j] {
+                    return Err(Error::invalid(
+                        topic,
+                        format!("({i},{j}) is not a controlled entry (give it a gain)"),
+                    ));
+                }
+                if let Some((_, prev)) = named.iter().find(|(q, _)| *q == i * m + j) {
+                    return Err(Error::invalid(
+                        topic,
+                        format!("entry ({i},{j}) is also given as `{prev}`"),
+                    ));
+                }
+                out[i * m + j] = check(&topic, v)?;
+                named.push((i * m + j, key.clone()));
+            }
+            Ok(out)
+        }
+    }
 }
 
 /// A reference ODE that cannot be integrated, as an error about the model that

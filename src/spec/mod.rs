@@ -46,15 +46,123 @@ pub enum CompareClock {
     Simulation,
 }
 
-/// Which trajectory the tracking metrics use as truth.
+/// What Y*(t) is (MODEL.md §12.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum ReferenceKind {
     /// The replicator with K from `model.y0` (the controller's reference).
     #[default]
     Replicator,
-    /// The replicator with K - K^T (what the pairwise SSA follows).
+    /// The replicator with K - K^T (what the pairwise SSA follows); the
+    /// controller still tracks the replicator.
     PairwiseMeanField,
+    /// Knots read from a CSV or Parquet file.
+    Table,
+    /// One formula in t per task, sampled onto knots.
+    Expression,
+}
+
+impl ReferenceKind {
+    /// Name in specs and metadata.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ReferenceKind::Replicator => "replicator",
+            ReferenceKind::PairwiseMeanField => "pairwise_mean_field",
+            ReferenceKind::Table => "table",
+            ReferenceKind::Expression => "expression",
+        }
+    }
+}
+
+/// `reference.interpolation`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Interpolation {
+    /// Straight lines between rows.
+    #[default]
+    Linear,
+    /// A row holds until the next.
+    Step,
+}
+
+/// `reference.extrapolate`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Extrapolate {
+    /// The table must cover [0, t_end].
+    #[default]
+    Error,
+    /// The first row before the table, the last after it.
+    Hold,
+}
+
+/// `reference`: a kind name (the shorthand) or a `[reference]` table.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ReferenceSpec {
+    /// What Y*(t) is.
+    pub kind: ReferenceKind,
+    /// The table file (kind = "table"), relative to the spec file.
+    pub path: Option<String>,
+    /// Name of the time column (default "t").
+    pub time_column: Option<String>,
+    /// Reference time per unit of the file's time column (default 1).
+    pub time_scale: Option<f64>,
+    /// Between rows.
+    pub interpolation: Option<Interpolation>,
+    /// Outside the rows.
+    pub extrapolate: Option<Extrapolate>,
+    /// One formula in t per task (kind = "expression").
+    pub formulas: Option<Vec<String>>,
+    /// Sampling step of the formulas (default dt_out / 10).
+    pub dt_sample: Option<f64>,
+}
+
+/// The keys of a `[reference]` table.
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct ReferenceTable {
+    #[serde(default)]
+    kind: ReferenceKind,
+    path: Option<String>,
+    time_column: Option<String>,
+    time_scale: Option<f64>,
+    interpolation: Option<Interpolation>,
+    extrapolate: Option<Extrapolate>,
+    formulas: Option<Vec<String>>,
+    dt_sample: Option<f64>,
+}
+
+impl<'de> Deserialize<'de> for ReferenceSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = ReferenceSpec;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a reference kind (\"replicator\", \"pairwise_mean_field\") or a [reference] table")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<ReferenceSpec, E> {
+                let kind = ReferenceKind::deserialize(serde::de::value::StrDeserializer::<E>::new(v))?;
+                Ok(ReferenceSpec {
+                    kind,
+                    ..ReferenceSpec::default()
+                })
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> std::result::Result<ReferenceSpec, A::Error> {
+                let t = ReferenceTable::deserialize(serde::de::value::MapAccessDeserializer::new(map))?;
+                Ok(ReferenceSpec {
+                    kind: t.kind,
+                    path: t.path,
+                    time_column: t.time_column,
+                    time_scale: t.time_scale,
+                    interpolation: t.interpolation,
+                    extrapolate: t.extrapolate,
+                    formulas: t.formulas,
+                    dt_sample: t.dt_sample,
+                })
+            }
+        }
+        d.deserialize_any(V)
+    }
 }
 
 /// The whole spec file (grid tables excluded: see [`grid`]).
@@ -83,9 +191,10 @@ pub struct Spec {
     /// Clock of the tracking metrics.
     #[serde(default)]
     pub compare_clock: CompareClock,
-    /// Truth of the tracking metrics.
+    /// The reference Y*(t): truth of the tracking metrics and, for the
+    /// table and expression kinds, what the controller tracks.
     #[serde(default)]
-    pub reference: ReferenceKind,
+    pub reference: ReferenceSpec,
     /// Reference time from which `rmse_late` is computed (default t_end / 2).
     pub late_from: Option<f64>,
     /// `[model]`.
@@ -100,6 +209,10 @@ pub struct Spec {
     pub network: Option<NetworkSpec>,
     /// `[micro]` (engine = "micro").
     pub micro: Option<crate::engine::micro::MicroSpec>,
+    /// The folder of the spec file, against which its relative paths
+    /// (`reference.path`) are read; set by the sweep, not by the file.
+    #[serde(skip)]
+    pub base_dir: Option<std::path::PathBuf>,
 }
 
 /// `[init]`: initial counts.
@@ -215,6 +328,37 @@ pub enum SignMode {
     Signed,
 }
 
+/// `control.law` (MODEL.md §12.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LawName {
+    /// K^c_ij = G_ij (Y*_i / Y_i - 1).
+    #[default]
+    Paper,
+    /// The paper's law clipped to [-k_max, k_max].
+    Saturated,
+}
+
+impl LawName {
+    /// Name in specs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LawName::Paper => "paper",
+            LawName::Saturated => "saturated",
+        }
+    }
+}
+
+/// `control.k_max`: one value for every controlled entry, or per entry.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum KMax {
+    /// Every controlled entry.
+    One(f64),
+    /// Per controlled entry, keyed "ij".
+    Entries(BTreeMap<String, f64>),
+}
+
 /// `[control]`.
 #[derive(Debug, Clone, Deserialize, Default, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -238,6 +382,11 @@ pub struct ControlSpec {
     pub sign_mode: SignMode,
     /// Extrande look-ahead H in simulation time (default 0.02 / (s * Lambda)).
     pub lookahead: Option<f64>,
+    /// The feedback law.
+    #[serde(default)]
+    pub law: LawName,
+    /// The saturation of `law = "saturated"` (ODE units).
+    pub k_max: Option<KMax>,
 }
 
 /// Parse TOML text into a table, naming the file on error.

@@ -200,7 +200,10 @@ impl Micro {
                         ));
                     }
                     any_ctrl = true;
-                    ChanKind::Ctrl { g: gains[q] }
+                    ChanKind::Ctrl {
+                        g: gains[q],
+                        k_max: f64::INFINITY,
+                    }
                 } else {
                     let (winner, loser) = if k[q] > 0.0 { (i, j) } else { (j, i) };
                     ChanKind::Fixed {

@@ -177,8 +177,9 @@ enum ChanKind {
         winner: usize,
         loser: usize,
     },
-    /// Controlled entry with signed gain `g` (ODE units).
-    Ctrl { g: f64 },
+    /// Controlled entry with signed gain `g` (ODE units), its |K^c| at most
+    /// `k_max` (infinite under the paper's law).
+    Ctrl { g: f64, k_max: f64 },
 }
 
 /// A task pair {p, q} (p < q) with its one or two channels.
@@ -303,10 +304,30 @@ impl Micro {
         self.chans
             .iter()
             .filter_map(|c| match c.kind {
-                ChanKind::Ctrl { g } => Some(((c.i, c.j), g)),
+                ChanKind::Ctrl { g, .. } => Some(((c.i, c.j), g)),
                 ChanKind::Fixed { .. } => None,
             })
             .collect()
+    }
+    /// `law = "saturated"`: clip each controlled entry's |K^c_ij| to
+    /// `k_max[i M + j]` (ODE units; `M * M` values, infinite where unclipped).
+    ///
+    /// # Errors
+    /// The paper's calibration, whose radius formula has no saturated form.
+    pub fn saturate(&mut self, k_max: &[f64]) -> Result<()> {
+        let m = self.m;
+        if self.calibration == Calibration::Paper {
+            return Err(Error::invalid(
+                "control.law",
+                "\"saturated\" needs micro.calibration = \"consistent\" (the paper's radius formula has no saturated form)",
+            ));
+        }
+        for c in &mut self.chans {
+            if let ChanKind::Ctrl { k_max: km, .. } = &mut c.kind {
+                *km = k_max[c.i * m + c.j];
+            }
+        }
+        Ok(())
     }
     /// The radius cap in use.
     pub fn r_cap(&self) -> f64 {

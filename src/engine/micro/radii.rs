@@ -95,13 +95,20 @@ impl RadiusRule for Consistent {
                 loser,
                 ..
             } => (kappa, winner, loser, false),
-            ChanKind::Ctrl { g } => {
+            ChanKind::Ctrl { g, k_max } => {
+                let nf = m.n_total as f64;
                 if !(e.yi > 0.0) {
-                    // Zero estimate: the cap, recruiting into task i.
-                    return (m.curve.kappa_cap(), i, j, true);
+                    // Zero estimate: the cap, recruiting into task i (at
+                    // most the saturated rate).
+                    let sat = m.s * k_max / nf;
+                    return (m.curve.kappa_cap().min(sat), i, j, sat >= m.curve.kappa_cap());
                 }
                 let err = ystar[i] - e.yi;
-                let mag = m.s * g.abs() * err.abs() / (m.n_total as f64 * e.yi);
+                let mag = if k_max.is_finite() {
+                    m.s * (g * err / e.yi).abs().min(k_max) / nf
+                } else {
+                    m.s * g.abs() * err.abs() / (nf * e.yi)
+                };
                 if g * err >= 0.0 {
                     (mag, i, j, false)
                 } else {
@@ -168,7 +175,7 @@ impl RadiusRule for Paper {
             ChanKind::Fixed {
                 sk, winner, loser, ..
             } => (m.area * sk, m.v_paper * e.ci * e.cj, winner, loser),
-            ChanKind::Ctrl { g } => {
+            ChanKind::Ctrl { g, .. } => {
                 let num = m.area * m.s * g * (ystar[i] * e.size - e.ci);
                 let (w, l) = if num >= 0.0 { (i, j) } else { (j, i) };
                 (num, m.v_paper * e.cj, w, l)

@@ -16,6 +16,10 @@ use std::sync::Arc;
 #[derive(Debug)]
 pub(super) struct ExtrandeTable {
     pub(super) ends: Vec<f64>,
+    /// The latest candidate time of each piece: its end, or for bounds that
+    /// hold only on the half-open piece (a reference given as knots), the
+    /// float before it.
+    last: Vec<f64>,
     pub(super) lo: Vec<f64>,
     pub(super) hi: Vec<f64>,
     /// `N lo` and `N hi`: the bounds in robots.
@@ -37,13 +41,15 @@ pub(super) struct PairChans {
     fl: Vec<usize>,
 }
 
-/// Controlled entry (i, j): `gn |N Y*_i - n_i| n_j [n_i >= 1]`; `flip` when
-/// the gain is negative (the direction is reversed).
+/// Controlled entry (i, j): `min(gn |N Y*_i - n_i|, cn n_i) n_j [n_i >= 1]`
+/// (`cn` infinite under the paper's law); `flip` when the gain is negative
+/// (the direction is reversed).
 #[derive(Debug, Clone, Copy)]
 struct CtrlChan {
     i: usize,
     j: usize,
     gn: f64,
+    cn: f64,
     flip: bool,
 }
 
@@ -59,11 +65,12 @@ impl PairChans {
                     p.fw.push(winner);
                     p.fl.push(loser);
                 }
-                Rate::Ctrl { i, j, g, gn } => {
+                Rate::Ctrl { i, j, g, gn, cn } => {
                     p.ctrl.push(CtrlChan {
                         i,
                         j,
                         gn,
+                        cn,
                         flip: g < 0.0,
                     });
                 }
@@ -93,6 +100,7 @@ impl ExtrandeTable {
         let m = ctl.reference.m();
         let mut tab = ExtrandeTable {
             ends: Vec::with_capacity(p.ends.len()),
+            last: Vec::new(),
             lo: Vec::with_capacity(p.lo.len()),
             hi: Vec::with_capacity(p.hi.len()),
             nlo: Vec::new(),
@@ -119,16 +127,42 @@ impl ExtrandeTable {
                 }
                 k += 1;
             }
-            tab.ends.push(p.ends[k] / s);
+            tab.ends.push(if p.exact {
+                preimage(p.ends[k], s)
+            } else {
+                p.ends[k] / s
+            });
             tab.lo.extend_from_slice(&lo);
             tab.hi.extend_from_slice(&hi);
             k += 1;
         }
         debug_assert_eq!(tab.lo.len(), tab.ends.len() * m);
+        tab.last = if p.exact {
+            tab.ends.iter().map(|e| e.next_down()).collect()
+        } else {
+            tab.ends.clone()
+        };
         tab.nlo = tab.lo.iter().map(|v| nf * v).collect();
         tab.nhi = tab.hi.iter().map(|v| nf * v).collect();
         Some(Arc::new(tab))
     }
+}
+
+/// The smallest simulation time `tau` with `s tau >= e` in floating point:
+/// the reference is evaluated at `s tau`, so a piece ending at `e` on the
+/// reference clock holds exactly the `tau` below this one.
+fn preimage(e: f64, s: f64) -> f64 {
+    if !e.is_finite() {
+        return e;
+    }
+    let mut tau = e / s;
+    while s * tau >= e {
+        tau = tau.next_down();
+    }
+    while s * tau < e {
+        tau = tau.next_up();
+    }
+    tau
 }
 
 impl ExtrandeTable {
@@ -170,7 +204,12 @@ impl ExtrandeTable {
             }
             return None;
         }
-        Some((*t + *e / *b).min(w_end))
+        let cap = if self.ends[*k] <= tau_end {
+            self.last[*k]
+        } else {
+            tau_end
+        };
+        Some((*t + *e / *b).min(cap))
     }
 
     /// The bounds of `N Y*` in piece `k`.
@@ -201,9 +240,10 @@ pub(super) fn channel_bounds(
         let (ni, nj) = (n[c.i], n[c.j]);
         let x = ni as f64;
         let mag = (nlo[c.i] - x).abs().max((nhi[c.i] - x).abs());
-        // [n_i >= 1] without a branch.
+        // [n_i >= 1] without a branch (the saturation is monotone in mag; at
+        // n_i = 0 the cap is 0 or NaN, and the indicator zeroes the term).
         let on = (ni >= 1) as u8 as f64;
-        acc += c.gn * mag * nj as f64 * on;
+        acc += (c.gn * mag).min(c.cn * x) * nj as f64 * on;
         *out = acc;
     }
     for (((&c, &w), &l), out) in ch.fc.iter().zip(&ch.fw).zip(&ch.fl).zip(cum_f.iter_mut()) {
@@ -286,16 +326,23 @@ impl TaskSsa {
                 // A fixed channel's propensity is its bound.
                 Some((chans.fw[q - ncc], chans.fl[q - ncc]))
             } else {
-                let CtrlChan { i, j, gn, flip } = chans.ctrl[q];
+                let CtrlChan {
+                    i,
+                    j,
+                    gn,
+                    cn,
+                    flip,
+                } = chans.ctrl[q];
                 let ni = st.n[i] as f64;
                 let nj = st.n[j] as f64;
                 let (dlo, dhi) = (nlo[i] - ni, nhi[i] - ni);
                 // The sign of N Y*_i - n_i where the bounds settle it, and the
                 // smallest propensity over the piece.
+                let cap = cn * ni;
                 let settled = if dlo > 0.0 {
-                    Some((true, gn * dlo * nj))
+                    Some((true, (gn * dlo).min(cap) * nj))
                 } else if dhi < 0.0 {
-                    Some((false, gn * -dhi * nj))
+                    Some((false, (gn * -dhi).min(cap) * nj))
                 } else {
                     None
                 };
@@ -303,7 +350,7 @@ impl TaskSsa {
                     Some((up, least)) if r < least => Some(up),
                     _ => {
                         let d = nf * ctl.reference.eval_one(s * tn, i, hint) - ni;
-                        let a = gn * d.abs() * nj;
+                        let a = (gn * d.abs()).min(cap) * nj;
                         debug_assert!(
                             a <= bq * (1.0 + 1e-9) + 1e-12,
                             "Extrande bound violated: a = {a} > b = {bq} in channel {q}"

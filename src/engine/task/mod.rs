@@ -60,6 +60,17 @@ pub struct Control {
     pub lambda: f64,
     /// The exact or approximate method.
     pub method: Method,
+    /// `law = "saturated"`: the bound on `|K^c_ij|` (ODE units) of each
+    /// entry, `M * M` values (infinite where unclipped); empty under the
+    /// paper's law.
+    pub k_max: Vec<f64>,
+}
+
+impl Control {
+    /// The saturation of entry (i, j) (infinite if none).
+    pub fn k_max(&self, i: usize, j: usize, m: usize) -> f64 {
+        self.k_max.get(i * m + j).copied().unwrap_or(f64::INFINITY)
+    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -68,8 +79,16 @@ enum Rate {
     Pair { c: f64, winner: usize, loser: usize },
     /// Controlled entry (i, j) with signed gain `g` (already times s):
     /// `|g| |N Y*_i - n_i| n_j / N [n_i >= 1]`, evaluated as
-    /// `gn |N Y*_i - n_i| n_j` with `gn = |g| / N`.
-    Ctrl { i: usize, j: usize, g: f64, gn: f64 },
+    /// `gn |N Y*_i - n_i| n_j` with `gn = |g| / N`; saturated at
+    /// `cn n_i n_j` with `cn = s k_max / N` (infinite for the paper's law,
+    /// where the minimum leaves the product as it is).
+    Ctrl {
+        i: usize,
+        j: usize,
+        g: f64,
+        gn: f64,
+        cn: f64,
+    },
     /// Triadic l -> i, with the weights row of (i, l).
     Triad { i: usize, l: usize, w: usize },
     /// Controlled triadic l -> i (payoff K^c(t, n/N) of §6.1 in §5's channel).
@@ -115,6 +134,9 @@ struct Triad {
     g: Vec<f64>,
     c: Vec<bool>,
     k0: Vec<f64>,
+    /// `law = "saturated"`: `|K^c_ij| <= k_max[ij]` (empty under the
+    /// paper's law).
+    k_max: Vec<f64>,
 }
 
 /// A controlled network's reference and method, with Extrande's bounds of
@@ -192,6 +214,7 @@ impl TaskSsa {
                     j,
                     g: s * g,
                     gn: (s * g).abs() / nf,
+                    cn: s * control.as_ref().map_or(f64::INFINITY, |c| c.k_max(i, j, m)) / nf,
                 },
             })
             .collect();

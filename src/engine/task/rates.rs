@@ -19,7 +19,7 @@ impl TaskSsa {
         let nf = self.n_total as f64;
         match *ch {
             Rate::Pair { c, winner, loser } => (c * (n[winner] * n[loser]) as f64, winner, loser),
-            Rate::Ctrl { i, j, g, gn } => {
+            Rate::Ctrl { i, j, g, gn, cn } => {
                 if n[i] < 1 {
                     (0.0, i, j)
                 } else {
@@ -33,7 +33,9 @@ impl TaskSsa {
                             ((nf * lo[i] - ni).abs().max((nf * hi[i] - ni).abs()), 0.0)
                         }
                     };
-                    let a = gn * mag * n[j] as f64;
+                    // With n_i >= 1, `cn n_i` is infinite under the
+                    // paper's law and the minimum is `gn mag` itself.
+                    let a = (gn * mag).min(cn * ni) * n[j] as f64;
                     if g * d >= 0.0 {
                         (a, i, j)
                     } else {

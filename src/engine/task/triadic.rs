@@ -56,6 +56,7 @@ impl TaskSsa {
                 g: Vec::new(),
                 c: Vec::new(),
                 k0: Vec::new(),
+                k_max: Vec::new(),
             }),
             feedback: None,
         }
@@ -95,6 +96,7 @@ impl TaskSsa {
                 .collect();
             tr.g = g;
             tr.c = controlled;
+            tr.k_max = control.k_max.clone();
         }
         t.feedback = Some(Feedback::new(control, s, t.n_total as f64, &t.chans));
         t
@@ -157,7 +159,33 @@ impl TaskSsa {
             } else {
                 c0 -= ni * nl * tr.k0[ql];
             }
-            let x = c0 + ci * pick_y(i, ci) + cl * pick_y(l, cl);
+            let (yi, yl) = (pick_y(i, ci), pick_y(l, cl));
+            let mut x = c0 + ci * yi + cl * yl;
+            if !tr.k_max.is_empty() {
+                // law = "saturated": A_qj = n_q K^c_qj is clipped to
+                // [-k_max n_q, k_max n_q]. Clipping is monotone, so the
+                // maximum over the box still takes Y* where it was taken
+                // above; where neither entry clips, x is the paper's.
+                let clip = |q: usize, e: usize, y: f64| -> (f64, bool) {
+                    let nq = n[q] as f64;
+                    let raw = tr.g[e] * (nf * y - nq);
+                    let cap = tr.k_max[e] * nq;
+                    (raw.clamp(-cap, cap), raw.abs() > cap)
+                };
+                let (a_ij, c_ij) = if tr.c[qi] {
+                    clip(i, qi, yi)
+                } else {
+                    (ni * tr.k0[qi], false)
+                };
+                let (a_lj, c_lj) = if tr.c[ql] {
+                    clip(l, ql, yl)
+                } else {
+                    (nl * tr.k0[ql], false)
+                };
+                if c_ij || c_lj {
+                    x = nl * a_ij - ni * a_lj;
+                }
+            }
             if x > 0.0 {
                 acc += x * w as f64;
             }

@@ -10,10 +10,12 @@
 //! Cross-checked in tests against closed forms (exp, first integral H).
 
 mod dopri;
+mod knots;
 
 use crate::error::{Error, Result};
 
 pub use dopri::{integrate, DenseSolution, Tolerances};
+pub use knots::{Interp, Knots};
 
 /// Piecewise-constant bounds of a [`Trajectory`] ([`Trajectory::bound_pieces`]):
 /// piece `k` covers `[ends[k-1], ends[k])` (from 0; the last piece ends at
@@ -26,30 +28,64 @@ pub struct BoundPieces {
     pub lo: Vec<f64>,
     /// Upper bounds, M per piece.
     pub hi: Vec<f64>,
+    /// The bounds hold exactly on each half-open piece `[a, b)` and no
+    /// further (a step reference jumps at `b`); otherwise they hold on the
+    /// closed piece with a margin.
+    pub exact: bool,
 }
 
-/// A trajectory Y(t) on the simplex, evaluable at any t in `[0, t_end]`.
+/// A trajectory Y(t) on the simplex, evaluable at any t in `[0, t_end]`
+/// (and beyond, where it holds its value at the end): an ODE's dense
+/// output, or a reference given as knots.
 #[derive(Debug, Clone)]
 pub struct Trajectory {
     m: usize,
-    sol: DenseSolution,
-    /// Components integrated (in log coordinates when `log`); the others are 0.
-    active: Vec<usize>,
-    log: bool,
+    repr: Repr,
+}
+
+#[derive(Debug, Clone)]
+enum Repr {
+    Ode {
+        sol: DenseSolution,
+        /// Components integrated (in log coordinates when `log`); the others are 0.
+        active: Vec<usize>,
+        log: bool,
+    },
+    Knots(Knots),
 }
 
 impl Trajectory {
+    /// A reference given as knots.
+    pub fn from_knots(knots: Knots) -> Trajectory {
+        Trajectory {
+            m: knots.m(),
+            repr: Repr::Knots(knots),
+        }
+    }
+    /// The knots, for a reference given as knots.
+    pub fn knots(&self) -> Option<&Knots> {
+        match &self.repr {
+            Repr::Knots(k) => Some(k),
+            Repr::Ode { .. } => None,
+        }
+    }
     /// Number of tasks.
     pub fn m(&self) -> usize {
         self.m
     }
-    /// End time.
+    /// End time (of the integration, or the last knot).
     pub fn t_end(&self) -> f64 {
-        self.sol.t_end()
+        match &self.repr {
+            Repr::Ode { sol, .. } => sol.t_end(),
+            Repr::Knots(k) => k.t_end(),
+        }
     }
-    /// Accepted steps of the integration.
+    /// Accepted steps of the integration (knots: their number).
     pub fn steps(&self) -> usize {
-        self.sol.accepted
+        match &self.repr {
+            Repr::Ode { sol, .. } => sol.accepted,
+            Repr::Knots(k) => k.times().len(),
+        }
     }
 
     /// Y(t) into `y` (length M).
@@ -61,9 +97,13 @@ impl Trajectory {
     /// Y(t) with a cursor hint for monotone queries.
     #[inline]
     pub fn eval_hint(&self, t: f64, y: &mut [f64], hint: &mut usize) {
-        if self.active.len() == self.m {
-            self.sol.eval_hint(t, y, hint);
-            if self.log {
+        let (sol, active, log) = match &self.repr {
+            Repr::Ode { sol, active, log } => (sol, active, *log),
+            Repr::Knots(k) => return k.eval_hint(t, y, hint),
+        };
+        if active.len() == self.m {
+            sol.eval_hint(t, y, hint);
+            if log {
                 for v in y.iter_mut().take(self.m) {
                     *v = v.exp();
                 }
@@ -71,27 +111,31 @@ impl Trajectory {
             return;
         }
         let mut z = [0.0f64; 64];
-        let z = &mut z[..self.active.len()];
-        self.sol.eval_hint(t, z, hint);
+        let z = &mut z[..active.len()];
+        sol.eval_hint(t, z, hint);
         y[..self.m].iter_mut().for_each(|v| *v = 0.0);
-        for (q, &i) in self.active.iter().enumerate() {
-            y[i] = if self.log { z[q].exp() } else { z[q] };
+        for (q, &i) in active.iter().enumerate() {
+            y[i] = if log { z[q].exp() } else { z[q] };
         }
     }
 
     /// `Y_i(t)` alone, exactly as [`Trajectory::eval_hint`] computes it.
     #[inline]
     pub fn eval_one(&self, t: f64, i: usize, hint: &mut usize) -> f64 {
-        let q = if self.active.len() == self.m {
+        let (sol, active, log) = match &self.repr {
+            Repr::Ode { sol, active, log } => (sol, active, *log),
+            Repr::Knots(k) => return k.eval_one(t, i, hint),
+        };
+        let q = if active.len() == self.m {
             i
         } else {
-            match self.active.iter().position(|&a| a == i) {
+            match active.iter().position(|&a| a == i) {
                 Some(q) => q,
                 None => return 0.0,
             }
         };
-        let z = self.sol.eval_one(t, q, hint);
-        if self.log {
+        let z = sol.eval_one(t, q, hint);
+        if log {
             z.exp()
         } else {
             z
@@ -100,16 +144,21 @@ impl Trajectory {
 
     /// Bounds of Y(t) over `t` in `[ta, tb]`: `lo[i] <= Y_i(t) <= hi[i]` for
     /// the values [`Trajectory::eval`] returns there, rounding included (the
-    /// Bernstein hull of each step's dense-output polynomial, with a margin).
+    /// Bernstein hull of each step's dense-output polynomial, with a margin;
+    /// for knots, the values at the ends and the knots inside, exactly).
     pub fn bounds(&self, ta: f64, tb: f64, lo: &mut [f64], hi: &mut [f64]) {
+        let (sol, active, log) = match &self.repr {
+            Repr::Ode { sol, active, log } => (sol, active, *log),
+            Repr::Knots(k) => return k.bounds(ta, tb, lo, hi),
+        };
         let mut zl = [0.0f64; MAX_TASKS];
         let mut zh = [0.0f64; MAX_TASKS];
-        let na = self.active.len();
-        self.sol.hull(ta, tb, &mut zl[..na], &mut zh[..na]);
+        let na = active.len();
+        sol.hull(ta, tb, &mut zl[..na], &mut zh[..na]);
         lo[..self.m].fill(0.0);
         hi[..self.m].fill(0.0);
-        for (q, &i) in self.active.iter().enumerate() {
-            if self.log {
+        for (q, &i) in active.iter().enumerate() {
+            if log {
                 // exp is monotone and within an ulp.
                 lo[i] = zl[q].exp() * (1.0 - 1e-12);
                 hi[i] = zh[q].exp() * (1.0 + 1e-12);
@@ -122,13 +171,19 @@ impl Trajectory {
 
     /// Piecewise-constant bounds of Y over `[0, t_end]`: every integration
     /// step is halved until the bounds of each of its pieces are at most
-    /// `width` wide in every task, or a piece is shorter than `min_len`.
+    /// `width` wide in every task, or a piece is shorter than `min_len`
+    /// (knots: [`Knots::bound_pieces`], exact on half-open pieces).
     pub fn bound_pieces(&self, width: f64, min_len: f64) -> BoundPieces {
+        let sol = match &self.repr {
+            Repr::Ode { sol, .. } => sol,
+            Repr::Knots(k) => return k.bound_pieces(width, min_len),
+        };
         let m = self.m;
         let mut out = BoundPieces {
             ends: Vec::new(),
             lo: Vec::new(),
             hi: Vec::new(),
+            exact: false,
         };
         let (mut lo, mut hi) = (vec![0.0; m], vec![0.0; m]);
         let push = |out: &mut BoundPieces, end: f64, lo: &[f64], hi: &[f64]| {
@@ -136,9 +191,9 @@ impl Trajectory {
             out.lo.extend_from_slice(lo);
             out.hi.extend_from_slice(hi);
         };
-        let starts = &self.sol.starts;
+        let starts = &sol.starts;
         for (i, &a) in starts.iter().enumerate() {
-            let b = starts.get(i + 1).copied().unwrap_or(self.sol.t_end);
+            let b = starts.get(i + 1).copied().unwrap_or(sol.t_end);
             let mut parts = 1usize;
             loop {
                 let len = (b - a) / parts as f64;
@@ -174,7 +229,7 @@ impl Trajectory {
             }
         }
         // After the end, eval holds the value at t_end.
-        let te = self.sol.t_end;
+        let te = sol.t_end;
         self.bounds(te, te, &mut lo, &mut hi);
         push(&mut out, f64::INFINITY, &lo, &hi);
         out
@@ -242,9 +297,11 @@ pub fn solve_replicator(
     let sol = integrate(rhs, 0.0, &z0, t_end, tol)?;
     Ok(Trajectory {
         m,
-        sol,
-        active,
-        log: true,
+        repr: Repr::Ode {
+            sol,
+            active,
+            log: true,
+        },
     })
 }
 
@@ -276,6 +333,29 @@ pub fn solve_closed_loop(
     t_end: f64,
     tol: Tolerances,
 ) -> Result<Trajectory> {
+    solve_closed_loop_law(kind, k0, g, &[], m, reference, y0, t_end, tol)
+}
+
+/// [`solve_closed_loop`] under a saturated law (MODEL.md §12.2): the
+/// controlled entry's `K^c_ij = g_ij (Y*_i / Y_i - 1)` is clipped to
+/// `[-k_max_ij, k_max_ij]`, so `P_ij = clip(g_ij (Y*_i - Y_i), -k_max_ij Y_i,
+/// k_max_ij Y_i) Y_j`. `k_max` holds `M * M` values (infinite where
+/// unclipped), or is empty for the paper's law.
+///
+/// # Errors
+/// An integration failure.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_closed_loop_law(
+    kind: ClosedLoop,
+    k0: &[f64],
+    g: &[f64],
+    k_max: &[f64],
+    m: usize,
+    reference: &Trajectory,
+    y0: &[f64],
+    t_end: f64,
+    tol: Tolerances,
+) -> Result<Trajectory> {
     let mut ystar = vec![0.0; m];
     let mut p = vec![0.0; m * m];
     let mut hint = 0usize;
@@ -284,7 +364,13 @@ pub fn solve_closed_loop(
         for i in 0..m {
             let e = ystar[i] - y[i];
             for j in 0..m {
-                p[i * m + j] = g[i * m + j] * e * y[j] + k0[i * m + j] * y[i] * y[j];
+                let q = i * m + j;
+                let mut u = g[q] * e;
+                if let Some(&km) = k_max.get(q).filter(|v| v.is_finite()) {
+                    let cap = km * y[i].max(0.0);
+                    u = u.clamp(-cap, cap);
+                }
+                p[q] = u * y[j] + k0[q] * y[i] * y[j];
             }
         }
         match kind {
@@ -311,9 +397,11 @@ pub fn solve_closed_loop(
     let sol = integrate(rhs, 0.0, y0, t_end, tol)?;
     Ok(Trajectory {
         m,
-        sol,
-        active: (0..m).collect(),
-        log: false,
+        repr: Repr::Ode {
+            sol,
+            active: (0..m).collect(),
+            log: false,
+        },
     })
 }
 
