@@ -104,6 +104,12 @@ sweep calibration sweeps/calibration.toml
 plot calibration.png "$RUNS/calibration" --kind heatmap --x micro.calibration --y micro.interaction
 plot calibration-fired.png "$RUNS/calibration" --kind heatmap --x micro.calibration --y micro.interaction --metric micro_fired
 
+step "References from data and feedback laws: a tide schedule, paper vs saturated law"
+sweep tide sweeps/tide.toml
+plot tide.png "$RUNS/tide" --kind band --cell 1
+sweep laws sweeps/laws.toml
+plot laws.png "$RUNS/laws" --kind heatmap --x control.law --y init.N --where control.gains.10=12.24
+
 step "Tank replay against a simulated ensemble of the same parameters"
 rm -rf "${RUNS:?}/tank"
 "$BIN" replay tests/data/tank/ex1_centralized_s101.mcap --out "$RUNS/tank"

@@ -13,6 +13,7 @@ mod micro;
 mod model;
 mod plot;
 mod record;
+mod reference;
 mod replay;
 mod ssa;
 mod tank_read;

@@ -208,6 +208,11 @@ pub(super) fn task_plan(
         Some(c) => law_k_max(c, m, &controlled)?,
         None => Vec::new(),
     };
+    if let Some(c) = spec.control.as_ref().filter(|c| c.k_max.is_some()) {
+        if c.law == LawName::Paper {
+            notes.push("control.k_max is checked but not used: control.law = \"paper\"".into());
+        }
+    }
     let control = spec.control.clone().filter(|c| c.enabled != Some(false));
     if control.is_none() {
         controlled.iter_mut().for_each(|c| *c = false);
@@ -483,10 +488,15 @@ fn law_k_max(c: &ControlSpec, m: usize, controlled: &[bool]) -> Result<Vec<f64>>
     };
     match (c.law, &c.k_max) {
         (LawName::Paper, None) => Ok(Vec::new()),
-        (LawName::Paper, Some(_)) => Err(Error::invalid(
-            "control.k_max",
-            "applies to control.law = \"saturated\"",
-        )),
+        // Checked (so that a grid over control.law can keep one k_max), not
+        // used.
+        (LawName::Paper, Some(_)) => {
+            let sat = ControlSpec {
+                law: LawName::Saturated,
+                ..c.clone()
+            };
+            law_k_max(&sat, m, controlled).map(|_| Vec::new())
+        }
         (LawName::Saturated, None) => Err(Error::invalid(
             "control.k_max",
             "control.law = \"saturated\" needs the bound on |K^c_ij|: k_max = 2.0, or per entry k_max = { \"10\" = 2.0 }",

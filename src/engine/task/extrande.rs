@@ -137,6 +137,13 @@ impl ExtrandeTable {
             k += 1;
         }
         debug_assert_eq!(tab.lo.len(), tab.ends.len() * m);
+        if p.exact {
+            // Exact bounds hold each propensity; a relative margin (as the
+            // dense output's bounds have) also holds their sums, which the
+            // loops add in other orders than the bounds'.
+            tab.lo.iter_mut().for_each(|v| *v *= 1.0 - 1e-12);
+            tab.hi.iter_mut().for_each(|v| *v *= 1.0 + 1e-12);
+        }
         tab.last = if p.exact {
             tab.ends.iter().map(|e| e.next_down()).collect()
         } else {

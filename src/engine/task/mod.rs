@@ -269,6 +269,10 @@ impl TaskSsa {
     pub fn initial(&self) -> &[i64] {
         &self.initial
     }
+    /// The controller (reference, method and law) of a controlled network.
+    pub fn control(&self) -> Option<&Control> {
+        self.feedback.as_ref().map(|f| &f.control)
+    }
     /// Number of channels.
     pub fn n_channels(&self) -> usize {
         self.chans.len()

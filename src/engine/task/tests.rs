@@ -326,9 +326,39 @@ fn shipped_controlled(spec: &str, extra: &[(&str, toml::Value)]) -> (TaskSsa, f6
 }
 
 /// The controlled cells of the Extrande tests: SSA1c, SSA2c (with fixed
-/// channels), and SSA1c with signed gains under the mask floor.
-fn controlled_cases() -> [(&'static str, Vec<(&'static str, toml::Value)>); 3] {
-    [
+/// channels), SSA1c with signed gains under the mask floor, and SSA1c with
+/// each reference kind and law of MODEL.md §12: the shipped tide table
+/// (linear, and step at a time scale s != 1, where the pieces' ends map to
+/// the simulation clock by exact preimage), a formula, and the saturated law
+/// (with a formula).
+fn controlled_cases() -> Vec<(&'static str, Vec<(&'static str, toml::Value)>)> {
+    let tide: Vec<(&'static str, toml::Value)> = vec![
+        ("reference.kind", "table".into()),
+        (
+            "reference.path",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/data/tide_schedule.csv").into(),
+        ),
+        ("reference.time_column", "time_s".into()),
+        ("reference.time_scale", (1.0 / 3600.0).into()),
+    ];
+    let formula: Vec<(&'static str, toml::Value)> = vec![
+        ("reference.kind", "expression".into()),
+        (
+            "reference.formulas",
+            toml::Value::Array(vec![
+                "0.1".into(),
+                "0.45 + 0.3*sin(2*pi*t/12.42)".into(),
+                "0.45 - 0.3*sin(2*pi*t/12.42)".into(),
+            ]),
+        ),
+    ];
+    let mut step = tide.clone();
+    step.push(("reference.interpolation", "step".into()));
+    step.push(("ssa.time_scale", 0.37.into()));
+    let mut saturated = formula.clone();
+    saturated.push(("control.law", "saturated".into()));
+    saturated.push(("control.k_max", 0.5.into()));
+    vec![
         ("ssa1c", vec![]),
         ("ssa2c", vec![]),
         (
@@ -338,6 +368,10 @@ fn controlled_cases() -> [(&'static str, Vec<(&'static str, toml::Value)>); 3] {
                 ("ssa.floor", "mask".into()),
             ],
         ),
+        ("ssa1c", tide),
+        ("ssa1c", step),
+        ("ssa1c", formula),
+        ("ssa1c", saturated),
     ]
 }
 
@@ -502,5 +536,59 @@ fn an_overflowing_extrande_bound_ends_non_finite() {
         let mut sc = Scratch::default();
         let o = ssa.simulate_with(tau_end, budget, &mut trial_rng(3), &mut rec, &mut sc, fast);
         assert_eq!(o.stop, StopReason::NonFinite, "fast = {fast}: {o:?}");
+    }
+}
+
+/// The loop over every propensity (the triadic network's) is exact only if
+/// its bound B over a piece holds the total a0 at every time of the piece:
+/// 300,000 random times and counts per case, the triadic network under each
+/// reference kind and law of the pairwise cases, and zero violations beyond
+/// rounding. B and a0 add their terms in different orders, and a clipped
+/// term of the saturated law is the same constant in both, so B can fall an
+/// ulp below a0; the acceptance `u B < a0` resolves 2^-53, so such an
+/// excess is no bias. Anything above 1e-12 relative is counted.
+#[test]
+fn triadic_extrande_bounds_hold_for_every_reference_and_law() {
+    use rand::Rng;
+    let mut rng = trial_rng(11);
+    for (spec, extra) in controlled_cases().iter().filter(|(s, _)| *s == "ssa1c") {
+        let mut extra = extra.clone();
+        extra.push(("ssa.network", "triadic".into()));
+        let (ssa, tau_end, _) = shipped_controlled(spec, &extra);
+        let f = ssa.feedback.as_ref().unwrap();
+        let tab = f.xtab.as_deref().unwrap();
+        let (m, nt) = (ssa.m, ssa.n_total);
+        let mut sc = Scratch {
+            cum: vec![0.0; ssa.chans.len()],
+            win: vec![0; ssa.chans.len()],
+            lose: vec![0; ssa.chans.len()],
+            ..Scratch::default()
+        };
+        let mut ystar = vec![0.0; m];
+        let mut n = vec![0i64; m];
+        let (mut violations, mut hint) = (0u64, 0usize);
+        let draws = 300_000;
+        for q in 0..draws {
+            let t = rng.random::<f64>() * tau_end;
+            let mut left = nt;
+            for c in n[..m - 1].iter_mut() {
+                *c = rng.random_range(0..=left);
+                left -= *c;
+            }
+            n[m - 1] = left;
+            n.rotate_left(q % m);
+            let k = tab.piece(t);
+            let (lo, hi) = tab.bounds(k, m);
+            let b = ssa.bound_total(&n, lo, hi);
+            f.control.reference.eval_hint(ssa.s * t, &mut ystar, &mut hint);
+            let a0 = ssa.eval(&n, &ystar, None, &mut sc);
+            if a0 > b * (1.0 + 1e-12) {
+                if violations < 3 {
+                    eprintln!("{extra:?} t={t} n={n:?}: a0 = {a0} > B = {b}");
+                }
+                violations += 1;
+            }
+        }
+        assert_eq!(violations, 0, "{extra:?}: {violations} of {draws} totals above B");
     }
 }

@@ -1,0 +1,455 @@
+//! References from data and feedback laws (MODEL.md §12): tables and
+//! formulas as Y*(t), the saturated law, their checks and their provenance.
+
+use crate::common::{bin, resolve, spec, sweep, write};
+use ensemble::engine::StopReason;
+use ensemble::model::ode::{
+    solve_closed_loop, solve_closed_loop_law, solve_replicator, ClosedLoop, Tolerances, Trajectory,
+};
+use ensemble::plan::{recorder, CellPlan, EnginePlan, Scratch};
+use ensemble::rng::{trial_rng, trial_seed};
+use predicates::prelude::*;
+use std::path::Path;
+
+/// The shipped tide schedule (time in seconds).
+fn tide_csv() -> String {
+    format!(
+        "{}/sweeps/data/tide_schedule.csv",
+        env!("CARGO_MANIFEST_DIR")
+    )
+}
+
+/// Example 1's replicator Y*(t) at `dt` on [0, 100], as a CSV table with
+/// every value written exactly (shortest round-trip form).
+fn replicator_csv(dir: &Path, dt: f64) -> std::path::PathBuf {
+    let k = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
+    let tr = solve_replicator(&k, 3, &[0.2, 0.2, 0.6], 100.0, Tolerances::default()).unwrap();
+    let n = (100.0 / dt).round() as usize + 1;
+    let mut text = String::from("t,0,1,2\n");
+    let mut y = [0.0; 3];
+    for q in 0..n {
+        let t = q as f64 * dt;
+        tr.eval(t, &mut y);
+        text.push_str(&format!("{t},{},{},{}\n", y[0], y[1], y[2]));
+    }
+    write(dir, "replicator.csv", &text)
+}
+
+/// The controller of a cell's task SSA.
+fn control(plan: &CellPlan) -> &ensemble::engine::task::Control {
+    match &plan.engine {
+        EnginePlan::Task(ssa) => ssa.control().expect("a controlled cell"),
+        _ => panic!("a task SSA"),
+    }
+}
+
+/// SSA1c's gains in ODE units at fleet size `n` (G = N alpha).
+fn ssa1c_gains(n: f64) -> Vec<f64> {
+    let mut g = vec![0.0; 9];
+    for (i, j, a) in [(1, 0, 0.03), (1, 2, 0.003), (2, 0, 0.0225), (2, 1, 0.006)] {
+        g[i * 3 + j] = n * a;
+    }
+    g
+}
+
+#[test]
+fn a_table_of_the_replicator_is_the_replicator() {
+    // MODEL.md §12.1: Y*(t) tabulated at dt = 0.01 and read back as a linear
+    // table drives the controlled mean-field ODE to within 1e-5 of the one
+    // driven by the replicator itself.
+    let dir = tempfile::tempdir().unwrap();
+    let csv = replicator_csv(dir.path(), 0.01);
+    let text = std::fs::read_to_string(spec("ssa1c")).unwrap();
+    let sw = resolve(
+        &text,
+        &[
+            "reference.kind=\"table\"",
+            &format!("reference.path=\"{}\"", csv.display()),
+        ],
+    );
+    let plan = &sw.cells[0].plan;
+    let table = &control(plan).reference;
+    assert!(table.knots().is_some());
+    let k = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
+    let rep = solve_replicator(&k, 3, &[0.2, 0.2, 0.6], 100.0, Tolerances::default()).unwrap();
+    let g = ssa1c_gains(102.0);
+    let y0 = [2.0 / 102.0, 50.0 / 102.0, 50.0 / 102.0];
+    let tol = Tolerances {
+        rtol: 1e-10,
+        atol: 1e-12,
+    };
+    let mut worst: f64 = 0.0;
+    for kind in [ClosedLoop::PairwiseMeanField, ClosedLoop::Replicator] {
+        let run = |r: &Trajectory| {
+            solve_closed_loop(kind, &[0.0; 9], &g, 3, r, &y0, 100.0, tol).unwrap()
+        };
+        let (a, b) = (run(&rep), run(table));
+        let (mut ya, mut yb) = ([0.0; 3], [0.0; 3]);
+        for q in 0..=1000 {
+            let t = q as f64 * 0.1;
+            a.eval(t, &mut ya);
+            b.eval(t, &mut yb);
+            for i in 0..3 {
+                worst = worst.max((ya[i] - yb[i]).abs());
+            }
+        }
+    }
+    assert!(worst < 1e-5, "closed loops differ by {worst:e}");
+
+    // The controlled SSA with the table passes the statistical gate against
+    // the replicator-reference run (300 replicates each; thinning draws
+    // differently, so the streams differ).
+    let a = dir.path().join("replicator");
+    let b = dir.path().join("table");
+    sweep(spec("ssa1c"), &a, &["--replicates", "300", "--quiet"])
+        .assert()
+        .success();
+    sweep(
+        spec("ssa1c"),
+        &b,
+        &[
+            "--replicates",
+            "300",
+            "--quiet",
+            "--set",
+            "reference.kind=\"table\"",
+            "--set",
+            &format!("reference.path=\"{}\"", csv.display()),
+        ],
+    )
+    .assert()
+    .success();
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&a)
+        .arg("--candidate")
+        .arg(&b)
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("no cell moved"));
+}
+
+/// The ensemble mean of `runs` trials and its standard error, per output
+/// time and task.
+fn ensemble_stats(plan: &CellPlan, runs: u64, master: u64) -> (Vec<f64>, Vec<f64>) {
+    let m = plan.n_species();
+    let k1 = plan.t_grid.len();
+    let n = plan.n_total as f64;
+    let (mut s1, mut s2) = (vec![0.0; k1 * m], vec![0.0; k1 * m]);
+    let mut sc = Scratch::default();
+    for r in 0..runs {
+        let mut rng = trial_rng(trial_seed(master, "reference", r));
+        let out = plan.run(&mut rng, &mut sc);
+        assert_eq!(out.stop, StopReason::TEnd);
+        for (q, &c) in recorder(&sc).counts[..k1 * m].iter().enumerate() {
+            let y = c as f64 / n;
+            s1[q] += y;
+            s2[q] += y * y;
+        }
+    }
+    let rf = runs as f64;
+    let mean: Vec<f64> = s1.iter().map(|s| s / rf).collect();
+    let se = s2
+        .iter()
+        .zip(&mean)
+        .map(|(s, mu)| ((s / rf - mu * mu) * rf / (rf - 1.0)).max(0.0).sqrt() / rf.sqrt())
+        .collect();
+    (mean, se)
+}
+
+#[test]
+fn every_reference_kind_and_law_tracks_its_own_mean_field_at_n_1020() {
+    // MODEL.md §6.4's validation, for each reference kind and law: SSA1c's
+    // per-pair gains at N = 1020, n0 = [20, 500, 500], 50 runs, output every
+    // 0.5; the ensemble mean against the controlled pairwise mean-field ODE
+    // with the same reference and law. Every point within 4.5 SE (the SE
+    // floored at 1e-3, the O(1/N) size of the mean field's own error).
+    // The saturated law runs with Fig. 3a's gains in ODE units (weaker than
+    // N alpha at N = 1020), so that it clips for long stretches. Under the
+    // tide formula its mean field's own error at N = 1020 is larger (the
+    // clip is a kink in the drift): measured 4.7e-3 RMSE, 4.5 SE at 100 runs,
+    // against 5.0e-4 and 1.4 SE at N = 10200, so that case runs at N = 10200.
+    let tide = tide_csv();
+    let tide_sets = [
+        "reference.kind=\"table\"".to_string(),
+        format!("reference.path=\"{tide}\""),
+        "reference.time_column=\"time_s\"".into(),
+        "reference.time_scale=0.000277777777777777777778".into(),
+    ];
+    let formula = [
+        "reference.kind=\"expression\"".to_string(),
+        "reference.formulas=[\"0.1\", \"0.45 + 0.3*sin(2*pi*t/12.42)\", \"0.45 - 0.3*sin(2*pi*t/12.42)\"]".into(),
+    ];
+    let saturated = [
+        "control.law=\"saturated\"".to_string(),
+        "control.k_max=0.5".into(),
+        "control.gain_units=\"ode\"".into(),
+        "control.gains={\"10\" = 3.06, \"12\" = 0.306, \"20\" = 2.295, \"21\" = 0.612}".into(),
+    ];
+    let mut step = tide_sets.to_vec();
+    step.push("reference.interpolation=\"step\"".into());
+    let mut sat_formula = formula.to_vec();
+    sat_formula.extend(saturated.iter().cloned());
+    let cases: Vec<(&str, Vec<String>, f64)> = vec![
+        ("table, linear", tide_sets.to_vec(), 1020.0),
+        ("table, step", step, 1020.0),
+        ("expression", formula.to_vec(), 1020.0),
+        ("replicator, saturated", saturated.to_vec(), 1020.0),
+        ("expression, saturated", sat_formula, 10200.0),
+    ];
+    let text = std::fs::read_to_string(spec("ssa1c")).unwrap();
+    for (name, extra, n) in &cases {
+        let n0 = [n / 51.0, n * 25.0 / 51.0, n * 25.0 / 51.0];
+        let mut sets = vec![
+            format!("init.counts=[{},{},{}]", n0[0], n0[1], n0[2]),
+            "dt_out=0.5".into(),
+            "t_end=50.0".into(),
+        ];
+        sets.extend(extra.iter().cloned());
+        let sets: Vec<&str> = sets.iter().map(|s| s.as_str()).collect();
+        let sw = resolve(&text, &sets);
+        let plan = &sw.cells[0].plan;
+        let ctl = control(plan);
+        let runs: u64 = std::env::var("RUNS").ok().and_then(|v| v.parse().ok()).unwrap_or(50); let (mean, se) = ensemble_stats(plan, runs, 17);
+        let y0 = n0.map(|c| c / n);
+        let g = if extra.iter().any(|s| s.contains("gain_units")) {
+            ssa1c_gains(102.0)
+        } else {
+            ssa1c_gains(*n)
+        };
+        let mf = solve_closed_loop_law(
+            ClosedLoop::PairwiseMeanField,
+            &[0.0; 9],
+            &g,
+            &ctl.k_max,
+            3,
+            &ctl.reference,
+            &y0,
+            50.0,
+            Tolerances::default(),
+        )
+        .unwrap();
+        let mut y = [0.0; 3];
+        let (mut zmax, mut at) = (0.0f64, (0.0, 0));
+        let mut sum_sq = 0.0;
+        for (k, &t) in plan.t_grid.iter().enumerate() {
+            mf.eval(t, &mut y);
+            for i in 0..3 {
+                let d = mean[k * 3 + i] - y[i];
+                sum_sq += d * d;
+                let z = d.abs() / se[k * 3 + i].max(1e-3); if z > 3.0 { eprintln!("  t {t} task {i}: d {d:.2e} se {:.2e}", se[k*3+i]); }
+                if z > zmax {
+                    (zmax, at) = (z, (t, i));
+                }
+            }
+        }
+        let rmse = (sum_sq / (plan.t_grid.len() * 3) as f64).sqrt();
+        eprintln!("{name}: RMSE of the mean against its mean field {rmse:.2e}, max |z| {zmax:.2} at t = {}, task {}", at.0, at.1);
+        assert!(
+            zmax <= 4.5,
+            "{name}: the ensemble mean leaves its mean field by {zmax:.2} SE at t = {}, task {} (RMSE {rmse:.2e})",
+            at.0,
+            at.1
+        );
+    }
+}
+
+#[test]
+fn a_saturated_law_that_never_clips_is_the_paper_law() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["ssa1c", "ssa2c"] {
+        let a = dir.path().join(format!("{name}_paper"));
+        let b = dir.path().join(format!("{name}_saturated"));
+        sweep(spec(name), &a, &["--replicates", "20", "--timeseries", "--quiet"])
+            .assert()
+            .success();
+        sweep(
+            spec(name),
+            &b,
+            &[
+                "--replicates",
+                "20",
+                "--timeseries",
+                "--quiet",
+                "--set",
+                "control.law=\"saturated\"",
+                "--set",
+                "control.k_max=1e300",
+            ],
+        )
+        .assert()
+        .success();
+        bin()
+            .args(["check", "--exact", "--baseline"])
+            .arg(&a)
+            .arg("--candidate")
+            .arg(&b)
+            .assert()
+            .success();
+    }
+}
+
+#[test]
+fn bad_tables_and_laws_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = "t,0,1,2\n0,0.2,0.2,0.6\n50,0.3,0.3,0.4\n100,0.2,0.4,0.4\n";
+    let cases: Vec<(&str, String, Vec<&str>)> = vec![
+        (
+            "unsorted",
+            good.replace("50,", "120,"),
+            vec!["row 3", "column `t`", "increase"],
+        ),
+        (
+            "negative",
+            good.replace("50,0.3,0.3,0.4", "50,-0.1,0.7,0.4"),
+            vec!["row 2", "column `0`", "-0.1"],
+        ),
+        (
+            "sum",
+            good.replace("50,0.3,0.3,0.4", "50,0.3,0.3,0.1"),
+            vec!["row 2", "sum to 0.7"],
+        ),
+        (
+            "missing_task",
+            good.replace("t,0,1,2", "t,0,1,x"),
+            vec!["no column for task 2"],
+        ),
+        (
+            "short",
+            good.replace("100,0.2,0.4,0.4\n", ""),
+            vec!["ends at t = 50", "before t_end = 100"],
+        ),
+        (
+            "not_a_number",
+            good.replace("50,0.3", "50,abc"),
+            vec!["row 2", "column `0`", "`abc` is not a number"],
+        ),
+    ];
+    for (name, table, needles) in &cases {
+        let csv = write(dir.path(), &format!("{name}.csv"), table);
+        let out = dir.path().join(format!("out_{name}"));
+        let mut pred = predicate::str::contains(format!("{name}.csv")).boxed();
+        for n in needles {
+            pred = pred.and(predicate::str::contains(*n)).boxed();
+        }
+        sweep(
+            spec("ssa1c"),
+            &out,
+            &[
+                "--set",
+                "reference.kind=\"table\"",
+                "--set",
+                &format!("reference.path=\"{}\"", csv.display()),
+            ],
+        )
+        .assert()
+        .code(2)
+        .stderr(pred);
+        assert!(!out.exists(), "{name}: output folder was created");
+    }
+    // Keys and laws.
+    let sets: Vec<(&str, Vec<&str>, &str)> = vec![
+        (
+            "path_for_replicator",
+            vec!["reference.path=\"x.csv\""],
+            "reference.path: applies to kind = \"table\"",
+        ),
+        (
+            "no_formulas",
+            vec!["reference.kind=\"expression\""],
+            "reference.formulas",
+        ),
+        (
+            "unknown_variable",
+            vec![
+                "reference.kind=\"expression\"",
+                "reference.formulas=[\"x\", \"1\", \"1\"]",
+            ],
+            "unknown variable `x`",
+        ),
+        (
+            "negative_formula",
+            vec![
+                "reference.kind=\"expression\"",
+                "reference.formulas=[\"0.5 - t\", \"1\", \"1\"]",
+            ],
+            "reference.formulas[0]",
+        ),
+        (
+            "unknown_key",
+            vec!["reference.kind=\"table\"", "reference.pth=\"x.csv\""],
+            "unknown field `pth`",
+        ),
+        ("no_k_max", vec!["control.law=\"saturated\""], "control.k_max"),
+        (
+            "k_max_for_paper_checked",
+            vec!["control.k_max=-1.0"],
+            "control.k_max: must be positive",
+        ),
+        (
+            "k_max_uncontrolled",
+            vec!["control.law=\"saturated\"", "control.k_max={\"01\" = 1.0}"],
+            "control.k_max.01",
+        ),
+        (
+            "k_max_zero",
+            vec!["control.law=\"saturated\"", "control.k_max=0.0"],
+            "must be positive",
+        ),
+    ];
+    for (name, s, needle) in &sets {
+        let out = dir.path().join(format!("out_{name}"));
+        let mut args = Vec::new();
+        for v in s {
+            args.push("--set");
+            args.push(v);
+        }
+        sweep(spec("ssa1c"), &out, &args)
+            .assert()
+            .code(2)
+            .stderr(predicate::str::contains(*needle).and(predicate::str::contains("ssa1c.toml")));
+    }
+}
+
+#[test]
+fn a_reference_file_is_read_beside_its_spec_and_recorded() {
+    // A relative path is read from the spec's folder; the manifest and the
+    // tables' metadata carry the file's SHA-256, and a changed file is a
+    // different run (resume refuses to mix the two).
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("data")).unwrap();
+    let table = "t,0,1,2\n0,0.1,0.45,0.45\n100,0.1,0.3,0.6\n";
+    write(&dir.path().join("data"), "plan.csv", table);
+    let text = std::fs::read_to_string(spec("ssa1c"))
+        .unwrap()
+        .replace("[model]", "[reference]\nkind = \"table\"\npath = \"data/plan.csv\"\n\n[model]");
+    let sp = write(dir.path(), "plan.toml", &text);
+    let out = dir.path().join("out");
+    sweep(&sp, &out, &["--quiet"]).assert().success();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    let r = &manifest["reference"][0];
+    assert_eq!(r["kind"], "table");
+    assert_eq!(r["path"], "data/plan.csv");
+    assert_eq!(
+        r["sha256"],
+        ensemble::sweep::sha256_hex(table.as_bytes()),
+        "{manifest}"
+    );
+    assert_eq!(r["knots"], 2);
+    let meta = ensemble::output::read_metadata(&out.join("trials.parquet")).unwrap();
+    let v = meta
+        .iter()
+        .find(|(k, _)| k == "ensemble.reference")
+        .map(|(_, v)| v.clone())
+        .expect("ensemble.reference in the metadata");
+    assert!(v.contains(&ensemble::sweep::sha256_hex(table.as_bytes())), "{v}");
+    // Another file, same spec: the run key differs, so resuming into the
+    // folder is refused.
+    write(
+        &dir.path().join("data"),
+        "plan.csv",
+        &table.replace("0.3,0.6", "0.6,0.3"),
+    );
+    sweep(&sp, &out, &["--quiet", "--resume"]).assert().failure();
+}
