@@ -80,9 +80,8 @@ fn a_table_of_the_replicator_is_the_replicator() {
     };
     let mut worst: f64 = 0.0;
     for kind in [ClosedLoop::PairwiseMeanField, ClosedLoop::Replicator] {
-        let run = |r: &Trajectory| {
-            solve_closed_loop(kind, &[0.0; 9], &g, 3, r, &y0, 100.0, tol).unwrap()
-        };
+        let run =
+            |r: &Trajectory| solve_closed_loop(kind, &[0.0; 9], &g, 3, r, &y0, 100.0, tol).unwrap();
         let (a, b) = (run(&rep), run(table));
         let (mut ya, mut yb) = ([0.0; 3], [0.0; 3]);
         for q in 0..=1000 {
@@ -210,7 +209,11 @@ fn every_reference_kind_and_law_tracks_its_own_mean_field_at_n_1020() {
         let sw = resolve(&text, &sets);
         let plan = &sw.cells[0].plan;
         let ctl = control(plan);
-        let runs: u64 = std::env::var("RUNS").ok().and_then(|v| v.parse().ok()).unwrap_or(50); let (mean, se) = ensemble_stats(plan, runs, 17);
+        let runs: u64 = std::env::var("RUNS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(50);
+        let (mean, se) = ensemble_stats(plan, runs, 17);
         let y0 = n0.map(|c| c / n);
         let g = if extra.iter().any(|s| s.contains("gain_units")) {
             ssa1c_gains(102.0)
@@ -237,7 +240,10 @@ fn every_reference_kind_and_law_tracks_its_own_mean_field_at_n_1020() {
             for i in 0..3 {
                 let d = mean[k * 3 + i] - y[i];
                 sum_sq += d * d;
-                let z = d.abs() / se[k * 3 + i].max(1e-3); if z > 3.0 { eprintln!("  t {t} task {i}: d {d:.2e} se {:.2e}", se[k*3+i]); }
+                let z = d.abs() / se[k * 3 + i].max(1e-3);
+                if z > 3.0 {
+                    eprintln!("  t {t} task {i}: d {d:.2e} se {:.2e}", se[k * 3 + i]);
+                }
                 if z > zmax {
                     (zmax, at) = (z, (t, i));
                 }
@@ -260,9 +266,13 @@ fn a_saturated_law_that_never_clips_is_the_paper_law() {
     for name in ["ssa1c", "ssa2c"] {
         let a = dir.path().join(format!("{name}_paper"));
         let b = dir.path().join(format!("{name}_saturated"));
-        sweep(spec(name), &a, &["--replicates", "20", "--timeseries", "--quiet"])
-            .assert()
-            .success();
+        sweep(
+            spec(name),
+            &a,
+            &["--replicates", "20", "--timeseries", "--quiet"],
+        )
+        .assert()
+        .success();
         sweep(
             spec(name),
             &b,
@@ -380,7 +390,11 @@ fn bad_tables_and_laws_are_named() {
             vec!["reference.kind=\"table\"", "reference.pth=\"x.csv\""],
             "unknown field `pth`",
         ),
-        ("no_k_max", vec!["control.law=\"saturated\""], "control.k_max"),
+        (
+            "no_k_max",
+            vec!["control.law=\"saturated\""],
+            "control.k_max",
+        ),
         (
             "k_max_for_paper_checked",
             vec!["control.k_max=-1.0"],
@@ -420,9 +434,10 @@ fn a_reference_file_is_read_beside_its_spec_and_recorded() {
     std::fs::create_dir(dir.path().join("data")).unwrap();
     let table = "t,0,1,2\n0,0.1,0.45,0.45\n100,0.1,0.3,0.6\n";
     write(&dir.path().join("data"), "plan.csv", table);
-    let text = std::fs::read_to_string(spec("ssa1c"))
-        .unwrap()
-        .replace("[model]", "[reference]\nkind = \"table\"\npath = \"data/plan.csv\"\n\n[model]");
+    let text = std::fs::read_to_string(spec("ssa1c")).unwrap().replace(
+        "[model]",
+        "[reference]\nkind = \"table\"\npath = \"data/plan.csv\"\n\n[model]",
+    );
     let sp = write(dir.path(), "plan.toml", &text);
     let out = dir.path().join("out");
     sweep(&sp, &out, &["--quiet"]).assert().success();
@@ -443,7 +458,10 @@ fn a_reference_file_is_read_beside_its_spec_and_recorded() {
         .find(|(k, _)| k == "ensemble.reference")
         .map(|(_, v)| v.clone())
         .expect("ensemble.reference in the metadata");
-    assert!(v.contains(&ensemble::sweep::sha256_hex(table.as_bytes())), "{v}");
+    assert!(
+        v.contains(&ensemble::sweep::sha256_hex(table.as_bytes())),
+        "{v}"
+    );
     // Another file, same spec: the run key differs, so resuming into the
     // folder is refused.
     write(
@@ -451,5 +469,57 @@ fn a_reference_file_is_read_beside_its_spec_and_recorded() {
         "plan.csv",
         &table.replace("0.3,0.6", "0.6,0.3"),
     );
-    sweep(&sp, &out, &["--quiet", "--resume"]).assert().failure();
+    sweep(&sp, &out, &["--quiet", "--resume"])
+        .assert()
+        .failure();
+}
+
+#[test]
+fn ode_prints_a_specs_reference() {
+    // `ensemble ode SPEC --reference` samples the reference the runs use:
+    // the tide table's rows at their times (every 10 minutes), converted to
+    // hours.
+    let out = bin()
+        .args(["ode", &spec("tide"), "--reference", "--dt-out", "0.5"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 201, "t = 0, 0.5, ..., 100 (the spec's t_end)");
+    let table = std::fs::read_to_string(tide_csv()).unwrap();
+    let data: Vec<Vec<f64>> = table
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    for (k, row) in rows.iter().enumerate() {
+        // Output time k/2 hours is table row 3k (600 s apart).
+        let d = &data[3 * k];
+        assert!((d[0] / 3600.0 - row[0]).abs() < 1e-12);
+        for i in 0..3 {
+            assert!(
+                (row[1 + i] - d[2 + i]).abs() < 1e-9,
+                "t = {}: task {i}: {} against the table's {}",
+                row[0],
+                row[1 + i],
+                d[2 + i]
+            );
+        }
+    }
+    // A preset has no spec to read the reference from.
+    bin()
+        .args(["ode", "example1", "--reference"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("--reference"));
 }

@@ -44,9 +44,14 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             t_end,
             dt_out,
             mean_field,
+            reference,
             format,
             out,
         } => {
+            if reference {
+                return spec_reference(&model, t_end, dt_out, format, out);
+            }
+            let t_end = t_end.unwrap_or(100.0);
             let m = load_model(&model)?;
             let y0 = y0.unwrap_or_else(|| m.y0.clone());
             validate_simplex(&y0, m.m, "--y0")?;
@@ -428,6 +433,77 @@ pub(super) fn record(run: &RunArgs, sw: &Sweep) -> anyhow::Result<()> {
 
 pub(super) fn usage(topic: &str, msg: impl Into<String>) -> anyhow::Error {
     Error::invalid(topic, msg).into()
+}
+
+/// `ensemble ode SPEC --reference`: the reference of a spec file, sampled
+/// every `dt_out` on `[0, t_end]` (the spec's t_end by default).
+fn spec_reference(
+    a: &ModelArgs,
+    t_end: Option<f64>,
+    dt_out: f64,
+    format: super::Format,
+    out: Option<PathBuf>,
+) -> anyhow::Result<i32> {
+    let path = match (&a.positional, &a.model) {
+        (Some(p), None) | (None, Some(p)) if p != "example1" && p != "example2" => p.clone(),
+        _ => {
+            return Err(usage(
+                "--reference",
+                "needs MODEL to be a spec file (its [reference] and [model])",
+            ))
+        }
+    };
+    let text = ensemble::input::read_text(std::path::Path::new(&path))?;
+    let table = spec::parse_table(&text, &path)?;
+    let mut typed = spec::typed(&table, &path)?;
+    typed.base_dir = std::path::Path::new(&path)
+        .parent()
+        .map(|p| p.to_path_buf());
+    let named = |e: Error| match e {
+        Error::Invalid { topic, msg } => Error::Spec {
+            path: path.clone(),
+            msg: format!("{topic}: {msg}"),
+        },
+        other => other,
+    };
+    let ms = typed.model.clone().ok_or_else(|| Error::Spec {
+        path: path.clone(),
+        msg: "no [model] table".into(),
+    })?;
+    let m = Model::from_spec(&ms).map_err(named)?;
+    let t_end = t_end.or(typed.t_end).unwrap_or(100.0);
+    if !(t_end.is_finite() && t_end > 0.0) {
+        return Err(usage("--t-end", "must be positive"));
+    }
+    if !(dt_out.is_finite() && dt_out > 0.0) || t_end / dt_out > 1e7 {
+        return Err(usage(
+            "--dt-out",
+            "must be positive, with at most 10^7 output times",
+        ));
+    }
+    let dt_ref = typed.dt_out.unwrap_or(0.1);
+    let traj = match ensemble::plan::reference::load(
+        &typed.reference,
+        typed.base_dir.as_deref(),
+        &m,
+        t_end,
+        dt_ref,
+    )
+    .map_err(named)?
+    {
+        Some((tr, _)) => tr,
+        None => {
+            let k = match typed.reference.kind {
+                spec::ReferenceKind::PairwiseMeanField => m.pairwise_mean_field().k,
+                _ => m.k.clone(),
+            };
+            solve_replicator(&k, m.m, &m.y0, t_end, Tolerances::default())?
+        }
+    };
+    let n = (t_end / dt_out + 1e-9).floor() as usize + 1;
+    let rows = traj.sample(dt_out, n);
+    write_ode(m.m, dt_out, n, &rows, format, out)?;
+    Ok(exit::OK)
 }
 
 pub(super) fn load_model(a: &ModelArgs) -> anyhow::Result<Model> {

@@ -61,15 +61,20 @@ enum Command {
         /// Initial fractions, comma-separated (default: the model's y0).
         #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         y0: Option<Vec<f64>>,
-        /// End time.
-        #[arg(long, default_value_t = 100.0)]
-        t_end: f64,
+        /// End time [default: 100; with --reference, the spec's t_end].
+        #[arg(long)]
+        t_end: Option<f64>,
         /// Output spacing.
         #[arg(long, default_value_t = 0.1)]
         dt_out: f64,
         /// Integrate the mean field of an SSA network instead of the replicator.
         #[arg(long, value_enum)]
         mean_field: Option<MeanField>,
+        /// Print the spec's reference Y*(t) (MODEL is a spec file): a
+        /// `[reference]` table or formulas as the runs see them (the spec's
+        /// t_end unless --t-end is given), or the ODE its kind names.
+        #[arg(long, conflicts_with_all = ["mean_field", "y0"])]
+        reference: bool,
         /// Output format.
         #[arg(long, value_enum, default_value_t = Format::Csv)]
         format: Format,

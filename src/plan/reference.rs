@@ -364,7 +364,10 @@ fn load_expression(
     if formulas.len() != m {
         return Err(Error::invalid(
             "reference.formulas",
-            format!("has {} formulas but the model has {m} tasks", formulas.len()),
+            format!(
+                "has {} formulas but the model has {m} tasks",
+                formulas.len()
+            ),
         ));
     }
     let dt = spec.dt_sample.unwrap_or(dt_out / 10.0);

@@ -140,15 +140,23 @@ impl<'de> Deserialize<'de> for ReferenceSpec {
             fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
                 f.write_str("a reference kind (\"replicator\", \"pairwise_mean_field\") or a [reference] table")
             }
-            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<ReferenceSpec, E> {
-                let kind = ReferenceKind::deserialize(serde::de::value::StrDeserializer::<E>::new(v))?;
+            fn visit_str<E: serde::de::Error>(
+                self,
+                v: &str,
+            ) -> std::result::Result<ReferenceSpec, E> {
+                let kind =
+                    ReferenceKind::deserialize(serde::de::value::StrDeserializer::<E>::new(v))?;
                 Ok(ReferenceSpec {
                     kind,
                     ..ReferenceSpec::default()
                 })
             }
-            fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> std::result::Result<ReferenceSpec, A::Error> {
-                let t = ReferenceTable::deserialize(serde::de::value::MapAccessDeserializer::new(map))?;
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                map: A,
+            ) -> std::result::Result<ReferenceSpec, A::Error> {
+                let t =
+                    ReferenceTable::deserialize(serde::de::value::MapAccessDeserializer::new(map))?;
                 Ok(ReferenceSpec {
                     kind: t.kind,
                     path: t.path,

@@ -333,13 +333,7 @@ impl TaskSsa {
                 // A fixed channel's propensity is its bound.
                 Some((chans.fw[q - ncc], chans.fl[q - ncc]))
             } else {
-                let CtrlChan {
-                    i,
-                    j,
-                    gn,
-                    cn,
-                    flip,
-                } = chans.ctrl[q];
+                let CtrlChan { i, j, gn, cn, flip } = chans.ctrl[q];
                 let ni = st.n[i] as f64;
                 let nj = st.n[j] as f64;
                 let (dlo, dhi) = (nlo[i] - ni, nhi[i] - ni);

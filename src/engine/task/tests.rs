@@ -580,7 +580,9 @@ fn triadic_extrande_bounds_hold_for_every_reference_and_law() {
             let k = tab.piece(t);
             let (lo, hi) = tab.bounds(k, m);
             let b = ssa.bound_total(&n, lo, hi);
-            f.control.reference.eval_hint(ssa.s * t, &mut ystar, &mut hint);
+            f.control
+                .reference
+                .eval_hint(ssa.s * t, &mut ystar, &mut hint);
             let a0 = ssa.eval(&n, &ystar, None, &mut sc);
             if a0 > b * (1.0 + 1e-12) {
                 if violations < 3 {
@@ -589,6 +591,9 @@ fn triadic_extrande_bounds_hold_for_every_reference_and_law() {
                 violations += 1;
             }
         }
-        assert_eq!(violations, 0, "{extra:?}: {violations} of {draws} totals above B");
+        assert_eq!(
+            violations, 0,
+            "{extra:?}: {violations} of {draws} totals above B"
+        );
     }
 }

@@ -267,14 +267,13 @@ mod tests {
                         continue;
                     }
                     kn.eval_hint(t, &mut y, &mut hint);
-                    for i in 0..3 {
+                    for (i, &v) in y.iter().enumerate() {
                         let (l, h) = (p.lo[k * 3 + i], p.hi[k * 3 + i]);
                         assert!(
-                            l <= y[i] && y[i] <= h,
-                            "{interp:?} piece {k} [{a}, {b}) t {t}: {l} <= {} <= {h}",
-                            y[i]
+                            l <= v && v <= h,
+                            "{interp:?} piece {k} [{a}, {b}) t {t}: {l} <= {v} <= {h}"
                         );
-                        assert_eq!(y[i], kn.eval_one(t, i, &mut 0));
+                        assert_eq!(v, kn.eval_one(t, i, &mut 0));
                     }
                 }
                 if interp == Interp::Linear && b.is_finite() {
