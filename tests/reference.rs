@@ -523,3 +523,129 @@ fn ode_prints_a_specs_reference() {
         .code(2)
         .stderr(predicate::str::contains("--reference"));
 }
+
+/// A random M x M payoff matrix (zero diagonal, entries in [-1, 1]) as a
+/// TOML nested list, and ring gains keyed "ij" (or "i,j" above 10 tasks).
+fn random_model(m: usize, seed: u64) -> (String, String) {
+    let mut st = seed;
+    let mut unit = || {
+        st = st
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (st >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let rows: Vec<String> = (0..m)
+        .map(|i| {
+            let r: Vec<String> = (0..m)
+                .map(|j| {
+                    if i == j {
+                        "0.0".into()
+                    } else {
+                        format!("{:.3}", 2.0 * unit() - 1.0)
+                    }
+                })
+                .collect();
+            format!("[{}]", r.join(", "))
+        })
+        .collect();
+    let sep = if m > 10 { "," } else { "" };
+    let gains: Vec<String> = (0..m)
+        .map(|i| format!("\"{i}{sep}{}\" = 0.5", (i + 1) % m))
+        .collect();
+    (format!("[{}]", rows.join(", ")), gains.join(", "))
+}
+
+#[test]
+fn eight_and_sixteen_tasks_run_in_every_engine() {
+    // MODEL.md's models for any M (up to ode::MAX_TASKS = 64): random
+    // payoff matrices with M = 8 and 16 in the pairwise and triadic SSA,
+    // open and controlled, and on point robots; `analyze` reports M - 1
+    // simplex eigenvalues; and at N = 1000 M the open-loop pairwise SSA's
+    // ensemble mean follows its mean field (K - K^T), RMSE below 0.01.
+    let dir = tempfile::tempdir().unwrap();
+    for m in [8usize, 16] {
+        let (payoff, gains) = random_model(m, m as u64);
+        let base = format!(
+            "replicates = 6\nseed = 3\nt_end = 10.0\ndt_out = 0.5\n[model]\npayoff = {payoff}\n[init]\nN = {}\n",
+            10 * m
+        );
+        let controlled = format!("{base}[control]\ngains = {{ {gains} }}\n");
+        let micro = controlled.replace("replicates = 6", "replicates = 2\nengine = \"micro\"")
+            + "[micro]\ntime_scale = 0.1\n";
+        for (name, text, extra) in [
+            ("open", base.clone(), vec![]),
+            (
+                "open_triadic",
+                base.clone(),
+                vec!["--set", "ssa.network=\"triadic\""],
+            ),
+            ("controlled", controlled.clone(), vec![]),
+            (
+                "controlled_triadic",
+                controlled.clone(),
+                vec!["--set", "ssa.network=\"triadic\""],
+            ),
+            (
+                "controlled_saturated",
+                controlled.clone(),
+                vec![
+                    "--set",
+                    "control.law=\"saturated\"",
+                    "--set",
+                    "control.k_max=0.2",
+                ],
+            ),
+            ("micro", micro, vec![]),
+        ] {
+            let sp = write(dir.path(), &format!("m{m}_{name}.toml"), &text);
+            let out = dir.path().join(format!("out_{m}_{name}"));
+            let mut args = vec!["--quiet", "--timeseries"];
+            args.extend(extra);
+            sweep(&sp, &out, &args).assert().success();
+            let manifest: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap())
+                    .unwrap();
+            assert_eq!(manifest["failed_trials"], 0, "M = {m}, {name}");
+        }
+        let sp = write(dir.path(), &format!("m{m}.toml"), &base);
+        let a = bin().args(["analyze", "--json"]).arg(&sp).output().unwrap();
+        assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&a.stdout).unwrap();
+        let eig = v["eigenvalues"]["simplex"].as_array().map(|e| e.len());
+        assert_eq!(eig, Some(m - 1), "M = {m}: {v}");
+        // Law of large numbers: the pairwise SSA follows K - K^T.
+        let big = base
+            .replace(&format!("N = {}", 10 * m), &format!("N = {}", 1000 * m))
+            .replace("replicates = 6", "replicates = 20")
+            + "";
+        let sp = write(dir.path(), &format!("m{m}_big.toml"), &big);
+        let out = dir.path().join(format!("big_{m}"));
+        sweep(
+            &sp,
+            &out,
+            &[
+                "--quiet",
+                "--timeseries",
+                "--set",
+                "reference=\"pairwise_mean_field\"",
+            ],
+        )
+        .assert()
+        .success();
+        let df = ensemble::output::read_parquet(&out.join("summary.parquet")).unwrap();
+        let r = ensemble::output::f64_col(&df, "rmse_of_mean").unwrap()[0];
+        eprintln!("M = {m}: RMSE of the ensemble mean against K - K^T {r:.2e}");
+        assert!(r < 0.01, "M = {m}: RMSE of the mean against K - K^T {r}");
+    }
+    // Above the limit: a clear error.
+    let (payoff, _) = random_model(65, 1);
+    let sp = write(
+        dir.path(),
+        "m65.toml",
+        &format!("[model]\npayoff = {payoff}\n[init]\nN = 650\n"),
+    );
+    sweep(&sp, dir.path().join("out65"), &[])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("at most 64 tasks"));
+}

@@ -171,6 +171,12 @@ impl Model {
                 format!("a model needs at least 2 tasks, got {m}"),
             ));
         }
+        if m > ode::MAX_TASKS {
+            return Err(Error::invalid(
+                "model.payoff",
+                format!("at most {} tasks are supported, got {m}", ode::MAX_TASKS),
+            ));
+        }
         for i in 0..m {
             for j in 0..m {
                 let v = k[i * m + j];

@@ -48,8 +48,9 @@ impl Format {
     }
 }
 
-/// Colours of tasks and series (task i gets colour i).
-const PALETTE: [(u8, u8, u8); 10] = [
+/// Colours of tasks and series (task i gets colour i): ten strong colours,
+/// then their light variants, so that up to 20 tasks are told apart.
+const PALETTE: [(u8, u8, u8); 20] = [
     (31, 119, 180),
     (255, 127, 14),
     (44, 160, 44),
@@ -60,6 +61,16 @@ const PALETTE: [(u8, u8, u8); 10] = [
     (127, 127, 127),
     (188, 189, 34),
     (23, 190, 207),
+    (174, 199, 232),
+    (255, 187, 120),
+    (152, 223, 138),
+    (255, 152, 150),
+    (197, 176, 213),
+    (196, 156, 148),
+    (247, 182, 210),
+    (199, 199, 199),
+    (219, 219, 141),
+    (158, 218, 229),
 ];
 
 /// The colour of palette entry `i`.
