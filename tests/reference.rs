@@ -649,3 +649,58 @@ fn eight_and_sixteen_tasks_run_in_every_engine() {
         .code(2)
         .stderr(predicate::str::contains("at most 64 tasks"));
 }
+
+#[test]
+fn point_robots_track_a_table_and_record_it() {
+    // The micro engine reads the same reference: the `ystar` column of its
+    // trajectories is the tide table interpolated linearly at every output
+    // time (t = 0, 0.1, ... hours; rows every 1/6 hour).
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("micro_tide");
+    sweep(
+        spec("fig4a"),
+        &out,
+        &[
+            "--replicates",
+            "1",
+            "--quiet",
+            "--timeseries",
+            "--set",
+            "t_end=10.0",
+            "--set",
+            "reference.kind=\"table\"",
+            "--set",
+            &format!("reference.path=\"{}\"", tide_csv()),
+            "--set",
+            "reference.time_column=\"time_s\"",
+            "--set",
+            "reference.time_scale=0.000277777777777777777778",
+        ],
+    )
+    .assert()
+    .success();
+    let table = std::fs::read_to_string(tide_csv()).unwrap();
+    let data: Vec<Vec<f64>> = table
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    let df = ensemble::output::read_parquet(&out.join("timeseries.parquet")).unwrap();
+    let t = ensemble::output::f64_col(&df, "t").unwrap();
+    let ystar = ensemble::output::f64_col(&df, "ystar").unwrap();
+    let task = ensemble::output::i64_col(&df, "task").unwrap();
+    assert_eq!(t.len(), 101 * 3);
+    for q in 0..t.len() {
+        let hours = t[q];
+        let k = ((hours * 6.0) as usize).min(data.len() - 2);
+        let w = hours * 6.0 - k as f64;
+        let i = task[q] as usize;
+        let want = data[k][2 + i] + w * (data[k + 1][2 + i] - data[k][2 + i]);
+        assert!(
+            (ystar[q] - want).abs() < 1e-9,
+            "t = {hours}, task {i}: ystar {} against the table's {want}",
+            ystar[q]
+        );
+    }
+}
