@@ -37,6 +37,8 @@ pub(super) struct PairChans {
     ctrl: Vec<CtrlChan>,
     /// Fixed: `c n_win n_lose`, the same at every time.
     fc: Vec<f64>,
+    /// Whether a controlled entry has a finite cap (`law = "saturated"`).
+    saturated: bool,
     fw: Vec<usize>,
     fl: Vec<usize>,
 }
@@ -66,6 +68,7 @@ impl PairChans {
                     p.fl.push(loser);
                 }
                 Rate::Ctrl { i, j, g, gn, cn } => {
+                    p.saturated |= cn.is_finite();
                     p.ctrl.push(CtrlChan {
                         i,
                         j,
@@ -240,6 +243,23 @@ pub(super) fn channel_bounds(
     nhi: &[f64],
     cum: &mut [f64],
 ) -> f64 {
+    // The paper's law has no cap: its loop keeps the plain product.
+    if ch.saturated {
+        bounds_of::<true>(ch, n, nlo, nhi, cum)
+    } else {
+        bounds_of::<false>(ch, n, nlo, nhi, cum)
+    }
+}
+
+/// [`channel_bounds`], with the saturation's cap when `SAT`.
+#[inline(always)]
+fn bounds_of<const SAT: bool>(
+    ch: &PairChans,
+    n: &[i64],
+    nlo: &[f64],
+    nhi: &[f64],
+    cum: &mut [f64],
+) -> f64 {
     let mut acc = 0.0;
     let nc = ch.ctrl.len();
     let (cum_c, cum_f) = cum.split_at_mut(nc);
@@ -250,7 +270,12 @@ pub(super) fn channel_bounds(
         // [n_i >= 1] without a branch (the saturation is monotone in mag; at
         // n_i = 0 the cap is 0 or NaN, and the indicator zeroes the term).
         let on = (ni >= 1) as u8 as f64;
-        acc += (c.gn * mag).min(c.cn * x) * nj as f64 * on;
+        let r = if SAT {
+            (c.gn * mag).min(c.cn * x)
+        } else {
+            c.gn * mag
+        };
+        acc += r * nj as f64 * on;
         *out = acc;
     }
     for (((&c, &w), &l), out) in ch.fc.iter().zip(&ch.fw).zip(&ch.fl).zip(cum_f.iter_mut()) {

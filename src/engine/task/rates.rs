@@ -33,9 +33,13 @@ impl TaskSsa {
                             ((nf * lo[i] - ni).abs().max((nf * hi[i] - ni).abs()), 0.0)
                         }
                     };
-                    // With n_i >= 1, `cn n_i` is infinite under the
-                    // paper's law and the minimum is `gn mag` itself.
-                    let a = (gn * mag).min(cn * ni) * n[j] as f64;
+                    // The paper's law (cn infinite) keeps the plain product.
+                    let r = if cn.is_finite() {
+                        (gn * mag).min(cn * ni)
+                    } else {
+                        gn * mag
+                    };
+                    let a = r * n[j] as f64;
                     if g * d >= 0.0 {
                         (a, i, j)
                     } else {
