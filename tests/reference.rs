@@ -704,3 +704,37 @@ fn point_robots_track_a_table_and_record_it() {
         );
     }
 }
+
+#[test]
+fn plots_name_a_reference_given_as_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("tide");
+    sweep(
+        spec("tide"),
+        &out,
+        &[
+            "--replicates",
+            "2",
+            "--quiet",
+            "--timeseries",
+            "--set",
+            "t_end=5.0",
+        ],
+    )
+    .assert()
+    .success();
+    for fig in [
+        ensemble::plot::trajectories(&out, 0, 2).unwrap(),
+        ensemble::plot::band(&out, 0, ensemble::plot::BandMethod::default()).unwrap(),
+    ] {
+        let legends: Vec<&str> = fig
+            .series
+            .iter()
+            .filter_map(|s| s.legend.as_deref())
+            .collect();
+        assert!(
+            legends.contains(&"task 1: reference Y*(t), table data/tide_schedule.csv"),
+            "{legends:?}"
+        );
+    }
+}

@@ -89,8 +89,9 @@ pub fn trajectories(dir: &Path, cell: u32, trials: usize) -> Result<Figure> {
     let cs = read_cell(&run.timeseries()?, cell)?;
     let mut series = Vec::new();
     if cs.has_reference() {
+        let label = run.reference_label();
         for i in 0..cs.m {
-            series.push(reference_series(&cs, i, "reference Y*(t)"));
+            series.push(reference_series(&cs, i, &label));
         }
     }
     let shown = trials.min(cs.runs.len());
@@ -208,8 +209,9 @@ pub fn band(dir: &Path, cell: u32, method: BandMethod) -> Result<Figure> {
     let cs = read_cell(&run.timeseries()?, cell)?;
     let mut series = band_series(&cs, method, "");
     if cs.has_reference() {
+        let label = run.reference_label();
         for i in 0..cs.m {
-            series.push(reference_series(&cs, i, "reference Y*(t)").dashed());
+            series.push(reference_series(&cs, i, &label).dashed());
         }
     }
     Ok(Figure {

@@ -20,6 +20,29 @@ pub struct RunDir {
 }
 
 impl RunDir {
+    /// The legend label of Y*(t): `reference Y*(t)`, naming the table file
+    /// or `formulas` when the run's one reference was given as data
+    /// (manifest `reference`).
+    pub fn reference_label(&self) -> String {
+        let base = "reference Y*(t)";
+        let refs = self
+            .manifest
+            .as_ref()
+            .and_then(|m| m.get("reference"))
+            .and_then(|r| r.as_array());
+        match refs.map(|r| r.as_slice()) {
+            Some([r]) => match (
+                r.get("kind").and_then(|k| k.as_str()),
+                r.get("path").and_then(|p| p.as_str()),
+            ) {
+                (Some("table"), Some(p)) => format!("{base}, table {p}"),
+                (Some("expression"), _) => format!("{base}, formulas"),
+                _ => base.to_string(),
+            },
+            _ => base.to_string(),
+        }
+    }
+
     /// The extinction floor every trial ran with, from the manifest's spec and
     /// `--set` overrides: `None` when it is "off", varies over the grid, or the
     /// folder has no spec (a replay).
