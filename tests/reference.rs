@@ -19,6 +19,17 @@ fn tide_csv() -> String {
     )
 }
 
+/// The tide table's data rows: time (s), tide (m), Y*_0, Y*_1, Y*_2.
+fn tide_rows() -> Vec<Vec<f64>> {
+    std::fs::read_to_string(tide_csv())
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect()
+}
+
 /// Example 1's replicator Y*(t) at `dt` on [0, 100], as a CSV table with
 /// every value written exactly (shortest round-trip form).
 fn replicator_csv(dir: &Path, dt: f64) -> std::path::PathBuf {
@@ -495,13 +506,7 @@ fn ode_prints_a_specs_reference() {
         .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
         .collect();
     assert_eq!(rows.len(), 201, "t = 0, 0.5, ..., 100 (the spec's t_end)");
-    let table = std::fs::read_to_string(tide_csv()).unwrap();
-    let data: Vec<Vec<f64>> = table
-        .lines()
-        .filter(|l| !l.starts_with('#'))
-        .skip(1)
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
-        .collect();
+    let data = tide_rows();
     for (k, row) in rows.iter().enumerate() {
         // Output time k/2 hours is table row 3k (600 s apart).
         let d = &data[3 * k];
@@ -679,13 +684,7 @@ fn point_robots_track_a_table_and_record_it() {
     )
     .assert()
     .success();
-    let table = std::fs::read_to_string(tide_csv()).unwrap();
-    let data: Vec<Vec<f64>> = table
-        .lines()
-        .filter(|l| !l.starts_with('#'))
-        .skip(1)
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
-        .collect();
+    let data = tide_rows();
     let df = ensemble::output::read_parquet(&out.join("timeseries.parquet")).unwrap();
     let t = ensemble::output::f64_col(&df, "t").unwrap();
     let ystar = ensemble::output::f64_col(&df, "ystar").unwrap();
@@ -737,4 +736,80 @@ fn plots_name_a_reference_given_as_data() {
             "{legends:?}"
         );
     }
+}
+
+#[test]
+fn a_parquet_table_is_the_csv_table() {
+    // The same knots as CSV and as Parquet (task columns by name, a time
+    // column in minutes) give identical tables; a Parquet column with a null
+    // is named.
+    use polars::prelude::*;
+    let dir = tempfile::tempdir().unwrap();
+    let t = [0.0, 1500.0, 3000.0, 4500.0, 6000.0];
+    let y0 = [0.1, 0.1, 0.1, 0.1, 0.1];
+    let y1 = [0.6, 0.3, 0.45, 0.2, 0.5];
+    let y2: Vec<f64> = y1.iter().map(|v| 0.9 - v).collect();
+    let mut csv = String::from("minutes,0,1,2\n");
+    for q in 0..t.len() {
+        csv.push_str(&format!("{},{},{},{}\n", t[q], y0[q], y1[q], y2[q]));
+    }
+    let csv = write(dir.path(), "plan.csv", &csv);
+    let parquet = |name: &str, y1: Vec<Option<f64>>| {
+        let mut df = df!(
+            "minutes" => t.to_vec(),
+            "0" => y0.to_vec(),
+            "1" => y1,
+            "2" => y2.clone(),
+        )
+        .unwrap();
+        let p = dir.path().join(name);
+        ParquetWriter::new(std::fs::File::create(&p).unwrap())
+            .finish(&mut df)
+            .unwrap();
+        p
+    };
+    let good = parquet("plan.parquet", y1.iter().map(|&v| Some(v)).collect());
+    let run = |path: &Path, out: &str| {
+        let out = dir.path().join(out);
+        let assert = sweep(
+            spec("ssa1c"),
+            &out,
+            &[
+                "--replicates",
+                "10",
+                "--quiet",
+                "--timeseries",
+                "--set",
+                "reference.kind=\"table\"",
+                "--set",
+                &format!("reference.path=\"{}\"", path.display()),
+                "--set",
+                "reference.time_column=\"minutes\"",
+                "--set",
+                "reference.time_scale=0.0166666666666666666667",
+            ],
+        )
+        .assert();
+        (out, assert)
+    };
+    let (a, ra) = run(&csv, "csv");
+    ra.success();
+    let (b, rb) = run(&good, "parquet");
+    rb.success();
+    bin()
+        .args(["check", "--exact", "--baseline"])
+        .arg(&a)
+        .arg("--candidate")
+        .arg(&b)
+        .assert()
+        .success();
+    let mut holed: Vec<Option<f64>> = y1.iter().map(|&v| Some(v)).collect();
+    holed[2] = None;
+    let bad = parquet("holed.parquet", holed);
+    let (_, rc) = run(&bad, "holed");
+    rc.code(2).stderr(
+        predicate::str::contains("holed.parquet")
+            .and(predicate::str::contains("row 3, column `1`"))
+            .and(predicate::str::contains("`null` is not a number")),
+    );
 }

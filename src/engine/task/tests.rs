@@ -310,6 +310,20 @@ fn interleaved_batches_draw_each_trials_own_trajectory() {
     );
 }
 
+/// Random counts summing to `nt`, zeros included, rotated by `q` so that
+/// every task takes every position.
+fn random_counts(rng: &mut crate::rng::TrialRng, nt: i64, q: usize, n: &mut [i64]) {
+    use rand::Rng;
+    let m = n.len();
+    let mut left = nt;
+    for c in n[..m - 1].iter_mut() {
+        *c = rng.random_range(0..=left);
+        left -= *c;
+    }
+    n[m - 1] = left;
+    n.rotate_left(q % m);
+}
+
 /// The controlled SSA of a shipped sweep's single cell.
 fn shipped_controlled(spec: &str, extra: &[(&str, toml::Value)]) -> (TaskSsa, f64, Arc<Vec<f64>>) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/");
@@ -415,14 +429,7 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
                     f64::from_bits(e.to_bits() + 1).min(tau_end)
                 }
             };
-            // Random counts summing to N, zeros included.
-            let mut left = nt;
-            for c in n[..m - 1].iter_mut() {
-                *c = rng.random_range(0..=left);
-                left -= *c;
-            }
-            n[m - 1] = left;
-            n.rotate_left(q % m);
+            random_counts(&mut rng, nt, q, &mut n);
             let k = tab.piece(t);
             let (nlo, nhi) = tab.robots(k, m);
             channel_bounds(chans, &n, nlo, nhi, &mut cum);
@@ -570,13 +577,7 @@ fn triadic_extrande_bounds_hold_for_every_reference_and_law() {
         let draws = 300_000;
         for q in 0..draws {
             let t = rng.random::<f64>() * tau_end;
-            let mut left = nt;
-            for c in n[..m - 1].iter_mut() {
-                *c = rng.random_range(0..=left);
-                left -= *c;
-            }
-            n[m - 1] = left;
-            n.rotate_left(q % m);
+            random_counts(&mut rng, nt, q, &mut n);
             let k = tab.piece(t);
             let (lo, hi) = tab.bounds(k, m);
             let b = ssa.bound_total(&n, lo, hi);

@@ -146,20 +146,8 @@ impl DenseSolution {
         let mut i = (*hint).min(n - 1);
         if !(s[i] <= t) {
             i = self.step_index(t);
-        } else if i + 1 < n && s[i + 1] <= t {
-            // s[lo] <= t; widen until s[hi] > t (or the end).
-            let mut lo = i + 1;
-            let mut width = 1;
-            let hi = loop {
-                let hi = lo.saturating_add(width);
-                if hi >= n || s[hi] > t {
-                    break hi.min(n);
-                }
-                lo = hi;
-                width *= 2;
-            };
-            // The last step in [lo, hi) that starts at or before t.
-            i = lo + s[lo..hi].partition_point(|&v| v <= t) - 1;
+        } else {
+            i = super::gallop(s, i, t);
         }
         *hint = i;
         (i, ((t - s[i]) / self.steps[i]).clamp(0.0, 1.0))

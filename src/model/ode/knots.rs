@@ -87,18 +87,8 @@ impl Knots {
         let mut i = (*hint).min(n - 1);
         if !(s[i] <= t) {
             i = s.partition_point(|&v| v <= t).saturating_sub(1);
-        } else if i + 1 < n && s[i + 1] <= t {
-            let mut lo = i + 1;
-            let mut width = 1;
-            let hi = loop {
-                let hi = lo.saturating_add(width);
-                if hi >= n || s[hi] > t {
-                    break hi.min(n);
-                }
-                lo = hi;
-                width *= 2;
-            };
-            i = lo + s[lo..hi].partition_point(|&v| v <= t) - 1;
+        } else {
+            i = super::gallop(s, i, t);
         }
         *hint = i;
         i

@@ -250,6 +250,31 @@ impl Trajectory {
     }
 }
 
+/// The last index `q >= i` with `s[q] <= t`, given `s[i] <= t` and `s`
+/// increasing: the cursor's own entry, else a galloping search forward from
+/// it (queries that move on by many entries cost the logarithm of the
+/// distance).
+#[inline(always)]
+fn gallop(s: &[f64], i: usize, t: f64) -> usize {
+    let n = s.len();
+    if !(i + 1 < n && s[i + 1] <= t) {
+        return i;
+    }
+    // s[lo] <= t; widen until s[hi] > t (or the end).
+    let mut lo = i + 1;
+    let mut width = 1;
+    let hi = loop {
+        let hi = lo.saturating_add(width);
+        if hi >= n || s[hi] > t {
+            break hi.min(n);
+        }
+        lo = hi;
+        width *= 2;
+    };
+    // The last entry in [lo, hi) at or before t.
+    lo + s[lo..hi].partition_point(|&v| v <= t) - 1
+}
+
 /// Maximum number of tasks supported by the fixed-size scratch of [`Trajectory`].
 pub const MAX_TASKS: usize = 64;
 
