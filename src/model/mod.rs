@@ -6,6 +6,7 @@
 //! immutable afterwards. Nothing here knows about files or engines.
 
 pub mod analysis;
+pub mod law;
 pub mod ode;
 
 use crate::error::{Error, Result};
