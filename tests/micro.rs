@@ -500,6 +500,7 @@ fn controlled_micro_matches_the_controlled_ssa() {
             h: 0.02 / (s * lambda),
         },
         k_max: Vec::new(),
+        formula: None,
     };
     let ssa = TaskSsa::new(m, init, &channels, s, Floor::Reject, Some(control));
     let g = grid(0.5 / s, 20);

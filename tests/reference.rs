@@ -813,3 +813,156 @@ fn a_parquet_table_is_the_csv_table() {
             .and(predicate::str::contains("`null` is not a number")),
     );
 }
+
+#[test]
+fn a_formula_law_runs_and_tracks_its_own_mean_field() {
+    // law = "expression" (MODEL.md §12.2). The paper's law written as a
+    // formula passes the statistical gate against law = "paper" on the same
+    // seeds (not bit for bit: s |K^c| n_i n_j / N and the count form
+    // s G |d| n_j / N round differently, and the formula runs in the loop
+    // over every propensity, which draws differently). A saturating tanh law
+    // at N = 1020 (50 runs) tracks its own controlled mean field, with the
+    // replicator reference and with a formula reference.
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("paper");
+    let b = dir.path().join("formula");
+    sweep(spec("ssa1c"), &a, &["--replicates", "300", "--quiet"])
+        .assert()
+        .success();
+    sweep(
+        spec("ssa1c"),
+        &b,
+        &[
+            "--replicates",
+            "300",
+            "--quiet",
+            "--set",
+            "control.law=\"expression\"",
+            "--set",
+            "control.formula=\"G * (Ystar_i / Y_i - 1)\"",
+        ],
+    )
+    .assert()
+    .success();
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&a)
+        .arg("--candidate")
+        .arg(&b)
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("no cell moved"));
+
+    let text = std::fs::read_to_string(spec("ssa1c")).unwrap();
+    let formula_ref = [
+        "reference.kind=\"expression\"",
+        "reference.formulas=[\"0.1\", \"0.45 + 0.3*sin(2*pi*t/12.42)\", \"0.45 - 0.3*sin(2*pi*t/12.42)\"]",
+    ];
+    for refs in [&[][..], &formula_ref[..]] {
+        let mut sets = vec![
+            "init.counts=[20,500,500]",
+            "dt_out=0.5",
+            "t_end=50.0",
+            "control.law=\"expression\"",
+            "control.formula=\"G * tanh((Ystar_i - Y_i) / Y_i)\"",
+        ];
+        sets.extend_from_slice(refs);
+        let sw = resolve(&text, &sets);
+        let plan = &sw.cells[0].plan;
+        let ctl = control(plan);
+        let law = ctl.formula.as_deref().expect("the formula law");
+        let (mean, se) = ensemble_stats(plan, 50, 23);
+        let g = ssa1c_gains(1020.0);
+        let controlled: Vec<bool> = g.iter().map(|&v| v != 0.0).collect();
+        let y0 = [20.0 / 1020.0, 500.0 / 1020.0, 500.0 / 1020.0];
+        let mf = ensemble::model::ode::solve_closed_loop_formula(
+            ClosedLoop::PairwiseMeanField,
+            &[0.0; 9],
+            &g,
+            &controlled,
+            law,
+            1020.0,
+            3,
+            &ctl.reference,
+            &y0,
+            50.0,
+            Tolerances::default(),
+        )
+        .unwrap();
+        let (mut zmax, mut sum_sq) = (0.0f64, 0.0);
+        let mut y = [0.0; 3];
+        for (k, &t) in plan.t_grid.iter().enumerate() {
+            mf.eval(t, &mut y);
+            for i in 0..3 {
+                let d = mean[k * 3 + i] - y[i];
+                sum_sq += d * d;
+                zmax = zmax.max(d.abs() / se[k * 3 + i].max(1e-3));
+            }
+        }
+        let rmse = (sum_sq / (plan.t_grid.len() * 3) as f64).sqrt();
+        eprintln!("tanh law {refs:?}: RMSE of the mean against its mean field {rmse:.2e}, max |z| {zmax:.2}");
+        assert!(
+            zmax <= 4.5,
+            "tanh law {refs:?}: {zmax:.2} SE (RMSE {rmse:.2e})"
+        );
+    }
+}
+
+#[test]
+fn formula_laws_that_cannot_run_are_refused_or_fail_visibly() {
+    let dir = tempfile::tempdir().unwrap();
+    let law = |f: &str| {
+        vec![
+            "--set".to_string(),
+            "control.law=\"expression\"".to_string(),
+            "--set".to_string(),
+            format!("control.formula=\"{f}\""),
+        ]
+    };
+    for (name, mut args, needle) in [
+        ("tan", law("G * tan(Ystar_i - Y_i)"), "interval form"),
+        ("unknown", law("G * x"), "unknown variable `x`"),
+        (
+            "triadic",
+            law("G * (Ystar_i / Y_i - 1)"),
+            "runs in the pairwise network",
+        ),
+        (
+            "missing",
+            vec!["--set".into(), "control.law=\"expression\"".into()],
+            "needs the formula",
+        ),
+    ] {
+        if name == "triadic" {
+            args.extend(["--set".into(), "ssa.network=\"triadic\"".into()]);
+        }
+        let args: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+        sweep(spec("ssa1c"), dir.path().join(name), &args)
+            .assert()
+            .code(2)
+            .stderr(predicate::str::contains(needle).and(predicate::str::contains("control.")));
+    }
+    // A formula whose range over a window has no bound (a divisor that
+    // crosses 0 as Y* moves) ends its trials as non_finite, never biased.
+    let out = dir.path().join("unbounded");
+    let args = law("G / (Ystar_1 - 0.3)");
+    let mut args: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+    args.extend(["--replicates", "3", "--quiet"]);
+    sweep(spec("ssa1c"), &out, &args).assert().failure();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["failed_trials"], 3, "{manifest}");
+    let df = ensemble::output::read_parquet(&out.join("trials.parquet")).unwrap();
+    let stops = df
+        .column("stop_reason")
+        .unwrap()
+        .cast(&polars::prelude::DataType::String)
+        .unwrap();
+    let stops: Vec<String> = stops
+        .str()
+        .unwrap()
+        .iter()
+        .map(|v| v.unwrap_or("").to_string())
+        .collect();
+    assert!(stops.iter().all(|s| s == "non_finite"), "{stops:?}");
+}

@@ -209,8 +209,55 @@ pub(super) fn task_plan(
         None => Vec::new(),
     };
     if let Some(c) = spec.control.as_ref().filter(|c| c.k_max.is_some()) {
-        if c.law == LawName::Paper {
-            notes.push("control.k_max is checked but not used: control.law = \"paper\"".into());
+        if c.law != LawName::Saturated {
+            notes.push(format!(
+                "control.k_max is checked but not used: control.law = \"{}\"",
+                c.law.as_str()
+            ));
+        }
+    }
+    // The formula law (checked whatever the law, used by "expression").
+    let mut formula = None;
+    if let Some(c) = &spec.control {
+        match (&c.formula, c.law) {
+            (Some(f), law) => {
+                let parsed = crate::model::law::ExprLaw::parse(f, m, "control.formula")?;
+                if law == LawName::Expression {
+                    if !parsed.has_interval_form() {
+                        return Err(Error::invalid(
+                            "control.formula",
+                            format!("`{f}` uses an operator without an interval form (the supported ones: + - * / ^, min, max, abs, sqrt, exp, ln, sin, cos, tanh), so Extrande cannot bound it"),
+                        ));
+                    }
+                    formula = Some(Arc::new(parsed));
+                } else {
+                    notes.push(format!(
+                        "control.formula is checked but not used: control.law = \"{}\"",
+                        law.as_str()
+                    ));
+                }
+            }
+            (None, LawName::Expression) => {
+                return Err(Error::invalid(
+                    "control.formula",
+                    "control.law = \"expression\" needs the formula of K^c_ij, e.g. formula = \"G * (Ystar_i / Y_i - 1)\"",
+                ))
+            }
+            (None, _) => {}
+        }
+        if c.law == LawName::Expression && c.enabled != Some(false) {
+            if micro_spec.is_some() {
+                return Err(Error::invalid(
+                    "control.law",
+                    "\"expression\" runs in the pairwise SSA; the micro engine takes \"paper\" or \"saturated\"",
+                ));
+            }
+            if ssa.network == SsaNetwork::Triadic {
+                return Err(Error::invalid(
+                    "control.law",
+                    "\"expression\" runs in the pairwise network; the triadic one takes \"paper\" or \"saturated\"",
+                ));
+            }
         }
     }
     let control = spec.control.clone().filter(|c| c.enabled != Some(false));
@@ -351,6 +398,7 @@ pub(super) fn task_plan(
             lambda,
             method,
             k_max: k_max.clone(),
+            formula: formula.clone(),
         });
     }
     let floor = match &micro_spec {
@@ -487,10 +535,10 @@ fn law_k_max(c: &ControlSpec, m: usize, controlled: &[bool]) -> Result<Vec<f64>>
         }
     };
     match (c.law, &c.k_max) {
-        (LawName::Paper, None) => Ok(Vec::new()),
+        (LawName::Paper | LawName::Expression, None) => Ok(Vec::new()),
         // Checked (so that a grid over control.law can keep one k_max), not
         // used.
-        (LawName::Paper, Some(_)) => {
+        (LawName::Paper | LawName::Expression, Some(_)) => {
             let sat = ControlSpec {
                 law: LawName::Saturated,
                 ..c.clone()

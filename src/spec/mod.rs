@@ -345,6 +345,8 @@ pub enum LawName {
     Paper,
     /// The paper's law clipped to [-k_max, k_max].
     Saturated,
+    /// K^c_ij given by `control.formula`.
+    Expression,
 }
 
 impl LawName {
@@ -353,6 +355,7 @@ impl LawName {
         match self {
             LawName::Paper => "paper",
             LawName::Saturated => "saturated",
+            LawName::Expression => "expression",
         }
     }
 }
@@ -395,6 +398,9 @@ pub struct ControlSpec {
     pub law: LawName,
     /// The saturation of `law = "saturated"` (ODE units).
     pub k_max: Option<KMax>,
+    /// K^c_ij of `law = "expression"`, one formula for every controlled
+    /// entry.
+    pub formula: Option<String>,
 }
 
 /// Parse TOML text into a table, naming the file on error.

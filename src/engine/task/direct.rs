@@ -20,7 +20,7 @@ impl TaskSsa {
         } = t;
         let empty: [f64; 0] = [];
         loop {
-            let a0 = self.eval(&st.n, &empty, None, sc);
+            let a0 = self.eval(&st.n, &empty, None, (0.0, 0.0), sc);
             if !(a0 > 0.0 && a0 < f64::INFINITY) {
                 if !(a0 <= 0.0) {
                     return StopReason::NonFinite;
@@ -63,7 +63,7 @@ impl TaskSsa {
                 break StopReason::TEnd;
             }
             ctl.reference.eval_hint(s * st.t, &mut ystar, hint);
-            let a0 = self.eval(&st.n, &ystar, None, sc);
+            let a0 = self.eval(&st.n, &ystar, None, (s * st.t, s * st.t), sc);
             if !a0.is_finite() {
                 break StopReason::NonFinite;
             }

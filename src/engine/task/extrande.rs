@@ -77,7 +77,7 @@ impl PairChans {
                         flip: g < 0.0,
                     });
                 }
-                Rate::Triad { .. } | Rate::TriadCtrl { .. } => return None,
+                Rate::Triad { .. } | Rate::TriadCtrl { .. } | Rate::CtrlExpr { .. } => return None,
             }
         }
         Some(p)
@@ -440,7 +440,10 @@ impl TaskSsa {
             }
             if b.is_nan() {
                 let (lo, hi) = tab.bounds(k, m);
-                b = self.bound_total(&st.n, lo, hi);
+                // The piece's window of reference time.
+                let ta = if k == 0 { 0.0 } else { tab.ends[k - 1] };
+                let win = (s * ta, s * tab.ends[k].min(tau_end));
+                b = self.bound_total(&st.n, lo, hi, win);
                 if !b.is_finite() {
                     // As in run_extrande_pair: only an overflow gets here,
                     // and an infinite B would place every candidate at st.t.
@@ -454,7 +457,11 @@ impl TaskSsa {
             rec.before(tn, &st.n);
             st.t = tn;
             ctl.reference.eval_hint(s * tn, &mut ystar, hint);
-            let a0 = self.eval(&st.n, &ystar, None, sc);
+            let a0 = self.eval(&st.n, &ystar, None, (s * tn, s * tn), sc);
+            if !a0.is_finite() {
+                // A formula law that is not finite here.
+                break StopReason::NonFinite;
+            }
             debug_assert!(
                 a0 <= b * (1.0 + 1e-9) + 1e-12,
                 "Extrande bound violated: a0 = {a0} > B = {b}"

@@ -64,6 +64,8 @@ pub struct Control {
     /// entry, `M * M` values (infinite where unclipped); empty under the
     /// paper's law.
     pub k_max: Vec<f64>,
+    /// `law = "expression"`: K^c_ij as a formula (pairwise network only).
+    pub formula: Option<Arc<crate::model::law::ExprLaw>>,
 }
 
 impl Control {
@@ -89,6 +91,10 @@ enum Rate {
         gn: f64,
         cn: f64,
     },
+    /// Controlled entry (i, j) under `law = "expression"`: `s |K^c_ij|
+    /// n_i n_j / N` with K^c from the formula, `g` the signed gain in ODE
+    /// units; its direction is the sign of K^c.
+    CtrlExpr { i: usize, j: usize, g: f64 },
     /// Triadic l -> i, with the weights row of (i, l).
     Triad { i: usize, l: usize, w: usize },
     /// Controlled triadic l -> i (payoff K^c(t, n/N) of §6.1 in §5's channel).
@@ -209,6 +215,11 @@ impl TaskSsa {
             .iter()
             .map(|c| match *c {
                 ChannelSpec::Pair { c, winner, loser } => Rate::Pair { c, winner, loser },
+                ChannelSpec::Ctrl { i, j, g }
+                    if control.as_ref().is_some_and(|c| c.formula.is_some()) =>
+                {
+                    Rate::CtrlExpr { i, j, g }
+                }
                 ChannelSpec::Ctrl { i, j, g } => Rate::Ctrl {
                     i,
                     j,

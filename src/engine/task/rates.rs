@@ -8,6 +8,8 @@ impl TaskSsa {
     /// The propensity of one channel and its direction (winner, loser) at
     /// state `n` (and reference `ystar` for controlled channels); `bounds`
     /// replaces `|N Y*_i - n_i|` by its maximum over `[lo, hi]` (Extrande).
+    /// `t` is the reference time, or with `bounds` the window `[ta, tb]` of
+    /// reference time (read by formula laws only).
     #[inline(always)]
     pub(super) fn rate(
         &self,
@@ -15,6 +17,7 @@ impl TaskSsa {
         n: &[i64],
         ystar: &[f64],
         bounds: Option<(&[f64], &[f64])>,
+        t: (f64, f64),
     ) -> (f64, usize, usize) {
         let nf = self.n_total as f64;
         match *ch {
@@ -44,6 +47,40 @@ impl TaskSsa {
                         (a, i, j)
                     } else {
                         (a, j, i)
+                    }
+                }
+            }
+            Rate::CtrlExpr { i, j, g } => {
+                let nn = (n[i] * n[j]) as f64;
+                if nn == 0.0 {
+                    return (0.0, i, j);
+                }
+                let law = self
+                    .feedback
+                    .as_ref()
+                    .and_then(|f| f.control.formula.as_deref())
+                    .expect("a formula entry has its law");
+                let x = crate::model::law::State::Counts(n);
+                let scale = self.s * nn / nf;
+                match bounds {
+                    None => {
+                        let k = law.k(t.0, (i, j), g, x, nf, ystar);
+                        // A K that is not finite makes a0 NaN or infinite: the
+                        // loops end the trial as non_finite.
+                        if k >= 0.0 {
+                            (scale * k, i, j)
+                        } else if k < 0.0 {
+                            (scale * -k, j, i)
+                        } else {
+                            (f64::NAN, i, j)
+                        }
+                    }
+                    Some((lo, hi)) => {
+                        let mag = law
+                            .k_range(t, (i, j), g, x, nf, lo, hi)
+                            .filter(|r| r.is_bounded())
+                            .map_or(f64::INFINITY, |r| r.mag());
+                        (scale * mag, i, j)
                     }
                 }
             }
@@ -82,7 +119,7 @@ impl TaskSsa {
         if let Some(ctl) = self.feedback.as_ref().map(|f| &f.control) {
             ctl.reference.eval_hint(0.0, &mut ystar, &mut 0);
         }
-        self.eval(&self.initial, &ystar, None, &mut sc)
+        self.eval(&self.initial, &ystar, None, (0.0, 0.0), &mut sc)
     }
 
     /// Propensities at state `n` (and reference `ystar` for controlled
@@ -94,6 +131,7 @@ impl TaskSsa {
         n: &[i64],
         ystar: &[f64],
         bounds: Option<(&[f64], &[f64])>,
+        t: (f64, f64),
         sc: &mut Scratch,
     ) -> f64 {
         let mask = self.floor == Floor::Mask && bounds.is_none();
@@ -104,7 +142,7 @@ impl TaskSsa {
             .zip(sc.win.iter_mut())
             .zip(sc.lose.iter_mut())
         {
-            let (a, w, l) = self.rate(ch, n, ystar, bounds);
+            let (a, w, l) = self.rate(ch, n, ystar, bounds, t);
             // Mask floor: a channel whose loser has count 1 cannot fire.
             *cum = if mask && n[l] <= 1 { 0.0 } else { a };
             *win = w;
@@ -114,12 +152,13 @@ impl TaskSsa {
     }
 
     /// Extrande's bound `B`: the total of the propensities with
-    /// `|N Y*_i - n_i|` at its maximum over `[lo, hi]`.
+    /// `|N Y*_i - n_i|` at its maximum over `[lo, hi]` (a formula law: its
+    /// range over the reference-time window `win` and the box).
     #[inline]
-    pub(super) fn bound_total(&self, n: &[i64], lo: &[f64], hi: &[f64]) -> f64 {
+    pub(super) fn bound_total(&self, n: &[i64], lo: &[f64], hi: &[f64], win: (f64, f64)) -> f64 {
         let mut b = 0.0;
         for ch in &self.chans {
-            b += self.rate(ch, n, lo, Some((lo, hi))).0;
+            b += self.rate(ch, n, lo, Some((lo, hi)), win).0;
         }
         b
     }

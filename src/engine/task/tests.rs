@@ -442,7 +442,7 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
             }
             for (p, &c) in order.iter().enumerate() {
                 let ch = &ssa.chans[c];
-                let (a, _, _) = ssa.rate(ch, &n, &ystar, None);
+                let (a, _, _) = ssa.rate(ch, &n, &ystar, None, (ssa.s * t, ssa.s * t));
                 let slot = cum[p] - if p == 0 { 0.0 } else { cum[p - 1] };
                 checked += 1;
                 // The bound of the channel, computed alone.
@@ -546,6 +546,45 @@ fn an_overflowing_extrande_bound_ends_non_finite() {
     }
 }
 
+/// Totals a0 above the bound B of their piece (beyond 1e-12 relative), at
+/// `draws` random times and counts, for a network Extrande runs in the loop
+/// over every propensity.
+fn total_bound_violations(ssa: &TaskSsa, tau_end: f64, draws: usize, seed: u64) -> u64 {
+    use rand::Rng;
+    let mut rng = trial_rng(seed);
+    let f = ssa.feedback.as_ref().unwrap();
+    let tab = f.xtab.as_deref().unwrap();
+    let (m, nt) = (ssa.m, ssa.n_total);
+    let mut sc = Scratch {
+        cum: vec![0.0; ssa.chans.len()],
+        win: vec![0; ssa.chans.len()],
+        lose: vec![0; ssa.chans.len()],
+        ..Scratch::default()
+    };
+    let mut ystar = vec![0.0; m];
+    let mut n = vec![0i64; m];
+    let (mut violations, mut hint) = (0u64, 0usize);
+    for q in 0..draws {
+        let t = rng.random::<f64>() * tau_end;
+        random_counts(&mut rng, nt, q, &mut n);
+        let k = tab.piece(t);
+        let (lo, hi) = tab.bounds(k, m);
+        let ta = if k == 0 { 0.0 } else { tab.ends[k - 1] };
+        let b = ssa.bound_total(&n, lo, hi, (ssa.s * ta, ssa.s * tab.ends[k].min(tau_end)));
+        f.control
+            .reference
+            .eval_hint(ssa.s * t, &mut ystar, &mut hint);
+        let a0 = ssa.eval(&n, &ystar, None, (ssa.s * t, ssa.s * t), &mut sc);
+        if a0 > b * (1.0 + 1e-12) {
+            if violations < 3 {
+                eprintln!("t={t} n={n:?}: a0 = {a0} > B = {b}");
+            }
+            violations += 1;
+        }
+    }
+    violations
+}
+
 /// The loop over every propensity (the triadic network's) is exact only if
 /// its bound B over a piece holds the total a0 at every time of the piece:
 /// 300,000 random times and counts per case, the triadic network under each
@@ -556,45 +595,42 @@ fn an_overflowing_extrande_bound_ends_non_finite() {
 /// excess is no bias. Anything above 1e-12 relative is counted.
 #[test]
 fn triadic_extrande_bounds_hold_for_every_reference_and_law() {
-    use rand::Rng;
-    let mut rng = trial_rng(11);
     for (spec, extra) in controlled_cases().iter().filter(|(s, _)| *s == "ssa1c") {
         let mut extra = extra.clone();
         extra.push(("ssa.network", "triadic".into()));
         let (ssa, tau_end, _) = shipped_controlled(spec, &extra);
-        let f = ssa.feedback.as_ref().unwrap();
-        let tab = f.xtab.as_deref().unwrap();
-        let (m, nt) = (ssa.m, ssa.n_total);
-        let mut sc = Scratch {
-            cum: vec![0.0; ssa.chans.len()],
-            win: vec![0; ssa.chans.len()],
-            lose: vec![0; ssa.chans.len()],
-            ..Scratch::default()
-        };
-        let mut ystar = vec![0.0; m];
-        let mut n = vec![0i64; m];
-        let (mut violations, mut hint) = (0u64, 0usize);
-        let draws = 300_000;
-        for q in 0..draws {
-            let t = rng.random::<f64>() * tau_end;
-            random_counts(&mut rng, nt, q, &mut n);
-            let k = tab.piece(t);
-            let (lo, hi) = tab.bounds(k, m);
-            let b = ssa.bound_total(&n, lo, hi);
-            f.control
-                .reference
-                .eval_hint(ssa.s * t, &mut ystar, &mut hint);
-            let a0 = ssa.eval(&n, &ystar, None, &mut sc);
-            if a0 > b * (1.0 + 1e-12) {
-                if violations < 3 {
-                    eprintln!("{extra:?} t={t} n={n:?}: a0 = {a0} > B = {b}");
-                }
-                violations += 1;
-            }
+        let v = total_bound_violations(&ssa, tau_end, 300_000, 11);
+        assert_eq!(v, 0, "{extra:?}: {v} of 300000 totals above B");
+    }
+}
+
+/// A formula law (`law = "expression"`) is bounded by its interval range:
+/// the pairwise network under formulas (the paper's law written out, a
+/// tanh law, one in t and Y* of another task) with the replicator, the tide
+/// table and a formula reference, 200,000 random times and counts each, no
+/// total above its bound.
+#[test]
+fn formula_law_bounds_hold() {
+    let laws = [
+        "G * (Ystar_i / Y_i - 1)",
+        "G * tanh(2 * (Ystar_i - Y_i) / Y_i)",
+        "G * (Ystar_i - Y_i) / Y_i * (1 + 0.5 * sin(t)) + 0.1 * (Ystar_j - Y_j)",
+    ];
+    let refs = controlled_cases();
+    for law in laws {
+        for (spec, extra) in refs.iter().filter(|(s, e)| {
+            *s == "ssa1c"
+                && !e
+                    .iter()
+                    .any(|(k, _)| k.starts_with("control.") || *k == "ssa.floor")
+        }) {
+            let mut extra = extra.clone();
+            extra.push(("control.law", "expression".into()));
+            extra.push(("control.formula", law.into()));
+            let (ssa, tau_end, _) = shipped_controlled(spec, &extra);
+            assert!(ssa.feedback.as_ref().unwrap().pair.is_none());
+            let v = total_bound_violations(&ssa, tau_end, 200_000, 13);
+            assert_eq!(v, 0, "{law} {extra:?}: {v} of 200000 totals above B");
         }
-        assert_eq!(
-            violations, 0,
-            "{extra:?}: {violations} of {draws} totals above B"
-        );
     }
 }

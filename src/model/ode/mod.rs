@@ -361,6 +361,57 @@ pub fn solve_closed_loop(
     solve_closed_loop_law(kind, k0, g, &[], m, reference, y0, t_end, tol)
 }
 
+/// A closed loop of §6.2 under `law = "expression"`: the controlled entry
+/// (`controlled[ij]`) contributes `P_ij = K^c_ij(t, Y, Y*) Y_i Y_j` with K^c
+/// from the formula (gain `g_ij`, fleet size `nf` for the formula's `n_k` and
+/// `N`), a fixed one `K0_ij Y_i Y_j`.
+///
+/// # Errors
+/// An integration failure.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_closed_loop_formula(
+    kind: ClosedLoop,
+    k0: &[f64],
+    g: &[f64],
+    controlled: &[bool],
+    law: &crate::model::law::ExprLaw,
+    nf: f64,
+    m: usize,
+    reference: &Trajectory,
+    y0: &[f64],
+    t_end: f64,
+    tol: Tolerances,
+) -> Result<Trajectory> {
+    let mut ystar = vec![0.0; m];
+    let mut p = vec![0.0; m * m];
+    let mut hint = 0usize;
+    let rhs = |t: f64, y: &[f64], dy: &mut [f64]| {
+        reference.eval_hint(t, &mut ystar, &mut hint);
+        let x = crate::model::law::State::Fractions(y);
+        for i in 0..m {
+            for j in 0..m {
+                let q = i * m + j;
+                let k = if controlled[q] {
+                    law.k(t, (i, j), g[q], x, nf, &ystar)
+                } else {
+                    k0[q]
+                };
+                p[q] = k * y[i] * y[j];
+            }
+        }
+        closed_loop_rhs(kind, &p, y, m, dy);
+    };
+    let sol = integrate(rhs, 0.0, y0, t_end, tol)?;
+    Ok(Trajectory {
+        m,
+        repr: Repr::Ode {
+            sol,
+            active: (0..m).collect(),
+            log: false,
+        },
+    })
+}
+
 /// [`solve_closed_loop`] under a saturated law (MODEL.md §12.2): the
 /// controlled entry's `K^c_ij = g_ij (Y*_i / Y_i - 1)` is clipped to
 /// `[-k_max_ij, k_max_ij]`, so `P_ij = clip(g_ij (Y*_i - Y_i), -k_max_ij Y_i,
@@ -398,26 +449,7 @@ pub fn solve_closed_loop_law(
                 p[q] = u * y[j] + k0[q] * y[i] * y[j];
             }
         }
-        match kind {
-            ClosedLoop::Replicator => {
-                let phi: f64 = p.iter().sum();
-                for i in 0..m {
-                    let row: f64 = p[i * m..(i + 1) * m].iter().sum();
-                    dy[i] = row - y[i] * phi;
-                }
-            }
-            ClosedLoop::PairwiseMeanField => {
-                for i in 0..m {
-                    let mut s = 0.0;
-                    for j in 0..m {
-                        if j != i {
-                            s += p[i * m + j] - p[j * m + i];
-                        }
-                    }
-                    dy[i] = s;
-                }
-            }
-        }
+        closed_loop_rhs(kind, &p, y, m, dy);
     };
     let sol = integrate(rhs, 0.0, y0, t_end, tol)?;
     Ok(Trajectory {
@@ -428,6 +460,31 @@ pub fn solve_closed_loop_law(
             log: false,
         },
     })
+}
+
+/// dY/dt of a closed loop from the pair flows `P_ij` (§6.2).
+#[inline]
+fn closed_loop_rhs(kind: ClosedLoop, p: &[f64], y: &[f64], m: usize, dy: &mut [f64]) {
+    match kind {
+        ClosedLoop::Replicator => {
+            let phi: f64 = p.iter().sum();
+            for i in 0..m {
+                let row: f64 = p[i * m..(i + 1) * m].iter().sum();
+                dy[i] = row - y[i] * phi;
+            }
+        }
+        ClosedLoop::PairwiseMeanField => {
+            for i in 0..m {
+                let mut s = 0.0;
+                for j in 0..m {
+                    if j != i {
+                        s += p[i * m + j] - p[j * m + i];
+                    }
+                }
+                dy[i] = s;
+            }
+        }
+    }
 }
 
 #[cfg(test)]
