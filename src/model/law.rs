@@ -7,8 +7,8 @@
 //! The interval evaluator is exmex's parser over [`Interval`], a data type
 //! with its own operator factory ([`IntervalOps`]): the operators whose range
 //! over an interval is known in closed form. A formula with any other
-//! operator parses in f64 but has no interval form, and then needs the
-//! user's `rate_bound`.
+//! operator parses in f64 but has no interval form: Extrande cannot bound
+//! it, and the spec refuses it.
 
 use crate::error::{Error, Result};
 use exmex::{BinOp, Express, FlatEx, MakeOperators, Operator};
