@@ -340,6 +340,7 @@ fn bad_tables_and_laws_are_named() {
             good.replace("100,0.2,0.4,0.4\n", ""),
             vec!["ends at t = 50", "before t_end = 100"],
         ),
+        ("empty", String::new(), vec!["has no columns"]),
         (
             "not_a_number",
             good.replace("50,0.3", "50,abc"),

@@ -301,6 +301,9 @@ fn read_csv(bytes: &[u8]) -> std::result::Result<Columns, String> {
         .iter()
         .map(|h| h.to_string())
         .collect();
+    if names.is_empty() {
+        return Err("has no columns (a header row names the time and task columns)".into());
+    }
     let mut values: Vec<Vec<std::result::Result<f64, String>>> = vec![Vec::new(); names.len()];
     for (r, rec) in rd.records().enumerate() {
         let rec = rec.map_err(|e| format!("row {}: {e}", r + 1))?;
