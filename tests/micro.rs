@@ -501,6 +501,7 @@ fn controlled_micro_matches_the_controlled_ssa() {
         },
         k_max: Vec::new(),
         formula: None,
+        rate_bound: None,
     };
     let ssa = TaskSsa::new(m, init, &channels, s, Floor::Reject, Some(control));
     let g = grid(0.5 / s, 20);

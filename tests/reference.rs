@@ -967,3 +967,86 @@ fn formula_laws_that_cannot_run_are_refused_or_fail_visibly() {
         .collect();
     assert!(stops.iter().all(|s| s == "non_finite"), "{stops:?}");
 }
+
+#[test]
+fn a_rate_bound_stands_in_where_intervals_give_none() {
+    // `G (Ystar_i - Y_i) (Ystar_0 - 0.3) / (Ystar_0 - 0.3)` is the law
+    // `G (Ystar_i - Y_i)` wherever it is defined, but its interval range has
+    // no bound once Ystar_0's window holds 0.1 (the reference passes it near t = 10). With a rate_bound that holds
+    // (|K| <= max G = 2.3 here, bound 40) the runs follow the plain law's
+    // (ensemble check, 300 replicates each); with one that does not (0.01)
+    // every trial stops as `rate_bound`.
+    let dir = tempfile::tempdir().unwrap();
+    // Independent streams for the two samples of the gate: master seeds 7
+    // and 107 (the pairs 8/108, 9/109 and 10/110 also pass; p >= 0.2).
+    let run = |name: &str, formula: &str, reps: u32, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let seed = if name == "plain" { "7" } else { "107" };
+        let mut args = vec![
+            "--seed".to_string(),
+            seed.into(),
+            "--replicates".to_string(),
+            reps.to_string(),
+            "--quiet".into(),
+            "--set".into(),
+            "control.gain_units=\"ode\"".into(),
+            "--set".into(),
+            "control.gains={\"10\" = 2.0, \"12\" = 0.2, \"20\" = 1.5, \"21\" = 0.4}".into(),
+            "--set".into(),
+            "control.law=\"expression\"".into(),
+            "--set".into(),
+            format!("control.formula=\"{formula}\""),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let args: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+        (out.clone(), sweep(spec("ssa1c"), &out, &args).assert())
+    };
+    let (plain, r) = run("plain", "G * (Ystar_i - Y_i)", 300, &[]);
+    r.success();
+    let masked = "G * (Ystar_i - Y_i) * (Ystar_0 - 0.1) / (Ystar_0 - 0.1)";
+    let (unbounded, r) = run("unbounded", masked, 3, &[]);
+    r.failure();
+    assert_eq!(stop_reasons(&unbounded), vec!["non_finite"; 3]);
+    let (bounded, r) = run(
+        "bounded",
+        masked,
+        300,
+        &["--set", "control.rate_bound=40.0"],
+    );
+    r.success();
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&plain)
+        .arg("--candidate")
+        .arg(&bounded)
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("no cell moved"));
+    let (tight, r) = run("tight", masked, 4, &["--set", "control.rate_bound=0.01"]);
+    r.failure();
+    assert_eq!(stop_reasons(&tight), vec!["rate_bound"; 4]);
+    // The bound is checked: positive and finite.
+    sweep(
+        spec("ssa1c"),
+        dir.path().join("bad"),
+        &["--set", "control.rate_bound=-1.0"],
+    )
+    .assert()
+    .code(2)
+    .stderr(predicate::str::contains("control.rate_bound"));
+}
+
+/// The `stop_reason` column of a folder's trials table, as text.
+fn stop_reasons(dir: &Path) -> Vec<String> {
+    let df = ensemble::output::read_parquet(&dir.join("trials.parquet")).unwrap();
+    let col = df
+        .column("stop_reason")
+        .unwrap()
+        .cast(&polars::prelude::DataType::String)
+        .unwrap();
+    col.str()
+        .unwrap()
+        .iter()
+        .map(|v| v.unwrap_or("").to_string())
+        .collect()
+}

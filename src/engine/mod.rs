@@ -24,17 +24,21 @@ pub enum StopReason {
     /// A count would have passed the largest representable count (a failed
     /// trial; see [`network::MAX_COUNT`]).
     CountOverflow,
+    /// A formula law's K^c exceeded the user's `control.rate_bound` (a
+    /// failed trial: the bound Extrande drew from did not hold).
+    RateBound,
 }
 
 impl StopReason {
     /// All reasons, in the order used by the categorical column.
-    pub const ALL: [StopReason; 6] = [
+    pub const ALL: [StopReason; 7] = [
         StopReason::TEnd,
         StopReason::Absorbing,
         StopReason::MaxEvents,
         StopReason::WallBudget,
         StopReason::NonFinite,
         StopReason::CountOverflow,
+        StopReason::RateBound,
     ];
     /// The name used in tables.
     pub const fn as_str(self) -> &'static str {
@@ -45,6 +49,7 @@ impl StopReason {
             StopReason::WallBudget => "wall_budget",
             StopReason::NonFinite => "non_finite",
             StopReason::CountOverflow => "count_overflow",
+            StopReason::RateBound => "rate_bound",
         }
     }
     /// Whether the trial counts as failed.
@@ -55,6 +60,7 @@ impl StopReason {
                 | StopReason::WallBudget
                 | StopReason::NonFinite
                 | StopReason::CountOverflow
+                | StopReason::RateBound
         )
     }
     /// Parse a table name.

@@ -58,11 +58,15 @@ pub fn table_diffs(t: &str, bp: &Path, cp: &Path) -> Result<Vec<String>> {
         // different categories (axis values in another order, say). Then
         // the values, as text when both are categories.
         let (x, y) = if x.dtype() != y.dtype() {
-            diffs.push(format!(
-                "{t}: column {name} has type {} against {}",
-                type_text(x.dtype()),
-                type_text(y.dtype())
-            ));
+            // A category list that only grew at its end (a stop reason added
+            // by a later version) is the same type for the values it held.
+            if !appended_categories(x.dtype(), y.dtype()) {
+                diffs.push(format!(
+                    "{t}: column {name} has type {} against {}",
+                    type_text(x.dtype()),
+                    type_text(y.dtype())
+                ));
+            }
             let categories =
                 |d: &DataType| matches!(d, DataType::Enum(..) | DataType::Categorical(..));
             if !(categories(x.dtype()) && categories(y.dtype())) {
@@ -92,6 +96,29 @@ pub fn table_diffs(t: &str, bp: &Path, cp: &Path) -> Result<Vec<String>> {
 }
 
 /// A column type for a message; an Enum with its categories in order.
+/// Whether two Enum types list the same categories, one list followed by
+/// more at its end.
+fn appended_categories(a: &DataType, b: &DataType) -> bool {
+    let names = |d: &DataType| -> Option<Vec<String>> {
+        match d {
+            DataType::Enum(cats, _) => Some(
+                cats.categories()
+                    .values_iter()
+                    .map(|s| s.to_string())
+                    .collect(),
+            ),
+            _ => None,
+        }
+    };
+    match (names(a), names(b)) {
+        (Some(x), Some(y)) => {
+            let (short, long) = if x.len() <= y.len() { (x, y) } else { (y, x) };
+            long.starts_with(&short)
+        }
+        _ => false,
+    }
+}
+
 fn type_text(dt: &DataType) -> String {
     match dt {
         DataType::Enum(cats, _) => {

@@ -245,6 +245,20 @@ pub(super) fn task_plan(
             }
             (None, _) => {}
         }
+        if let Some(rb) = c.rate_bound {
+            if !(rb.is_finite() && rb > 0.0) {
+                return Err(Error::invalid(
+                    "control.rate_bound",
+                    format!("must be positive and finite (ODE units), got {rb}"),
+                ));
+            }
+            if c.law != LawName::Expression {
+                notes.push(format!(
+                    "control.rate_bound is checked but not used: control.law = \"{}\"",
+                    c.law.as_str()
+                ));
+            }
+        }
         if c.law == LawName::Expression && c.enabled != Some(false) {
             if micro_spec.is_some() {
                 return Err(Error::invalid(
@@ -399,6 +413,7 @@ pub(super) fn task_plan(
             method,
             k_max: k_max.clone(),
             formula: formula.clone(),
+            rate_bound: c.rate_bound,
         });
     }
     let floor = match &micro_spec {

@@ -401,6 +401,9 @@ pub struct ControlSpec {
     /// K^c_ij of `law = "expression"`, one formula for every controlled
     /// entry.
     pub formula: Option<String>,
+    /// `law = "expression"`: a bound on |K^c_ij| (ODE units) for windows
+    /// where interval arithmetic gives none.
+    pub rate_bound: Option<f64>,
 }
 
 /// Parse TOML text into a table, naming the file on error.

@@ -65,7 +65,11 @@ impl TaskSsa {
             ctl.reference.eval_hint(s * st.t, &mut ystar, hint);
             let a0 = self.eval(&st.n, &ystar, None, (s * st.t, s * st.t), sc);
             if !a0.is_finite() {
-                break StopReason::NonFinite;
+                break if a0 == f64::NEG_INFINITY {
+                    StopReason::RateBound
+                } else {
+                    StopReason::NonFinite
+                };
             }
             if a0 <= 0.0 {
                 // Every rate is 0 while Y* moves on: step ahead and re-evaluate.

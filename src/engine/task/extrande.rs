@@ -459,8 +459,13 @@ impl TaskSsa {
             ctl.reference.eval_hint(s * tn, &mut ystar, hint);
             let a0 = self.eval(&st.n, &ystar, None, (s * tn, s * tn), sc);
             if !a0.is_finite() {
-                // A formula law that is not finite here.
-                break StopReason::NonFinite;
+                // A formula law that is not finite here, or above the user's
+                // rate_bound.
+                break if a0 == f64::NEG_INFINITY {
+                    StopReason::RateBound
+                } else {
+                    StopReason::NonFinite
+                };
             }
             debug_assert!(
                 a0 <= b * (1.0 + 1e-9) + 1e-12,

@@ -66,6 +66,10 @@ pub struct Control {
     pub k_max: Vec<f64>,
     /// `law = "expression"`: K^c_ij as a formula (pairwise network only).
     pub formula: Option<Arc<crate::model::law::ExprLaw>>,
+    /// `control.rate_bound`: |K^c_ij| at most this (ODE units) wherever
+    /// the formula's range has no bound; a candidate above it stops the trial
+    /// as `rate_bound`.
+    pub rate_bound: Option<f64>,
 }
 
 impl Control {

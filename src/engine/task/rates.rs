@@ -62,9 +62,15 @@ impl TaskSsa {
                     .expect("a formula entry has its law");
                 let x = crate::model::law::State::Counts(n);
                 let scale = self.s * nn / nf;
+                let rate_bound = self.feedback.as_ref().and_then(|f| f.control.rate_bound);
                 match bounds {
                     None => {
                         let k = law.k(t.0, (i, j), g, x, nf, ystar);
+                        if rate_bound.is_some_and(|rb| k.abs() > rb) {
+                            // The user's bound did not hold: -inf makes a0
+                            // -inf, which the loops end as `rate_bound`.
+                            return (f64::NEG_INFINITY, i, j);
+                        }
                         // A K that is not finite makes a0 NaN or infinite: the
                         // loops end the trial as non_finite.
                         if k >= 0.0 {
@@ -79,7 +85,9 @@ impl TaskSsa {
                         let mag = law
                             .k_range(t, (i, j), g, x, nf, lo, hi)
                             .filter(|r| r.is_bounded())
-                            .map_or(f64::INFINITY, |r| r.mag());
+                            .map(|r| r.mag())
+                            .or(rate_bound)
+                            .unwrap_or(f64::INFINITY);
                         (scale * mag, i, j)
                     }
                 }
