@@ -382,33 +382,21 @@ pub fn solve_closed_loop_formula(
     t_end: f64,
     tol: Tolerances,
 ) -> Result<Trajectory> {
-    let mut ystar = vec![0.0; m];
-    let mut p = vec![0.0; m * m];
-    let mut hint = 0usize;
-    let rhs = |t: f64, y: &[f64], dy: &mut [f64]| {
-        reference.eval_hint(t, &mut ystar, &mut hint);
-        let x = crate::model::law::State::Fractions(y);
-        for i in 0..m {
-            for j in 0..m {
-                let q = i * m + j;
-                let k = if controlled[q] {
-                    law.k(t, (i, j), g[q], x, nf, &ystar)
-                } else {
-                    k0[q]
-                };
-                p[q] = k * y[i] * y[j];
-            }
-        }
-        closed_loop_rhs(kind, &p, y, m, dy);
-    };
-    let sol = integrate(rhs, 0.0, y0, t_end, tol)?;
-    Ok(Trajectory {
-        m,
-        repr: Repr::Ode {
-            sol,
-            active: (0..m).collect(),
-            log: false,
-        },
+    closed_loop(kind, m, reference, y0, t_end, tol, |t, i, j, y, ystar| {
+        let q = i * m + j;
+        let k = if controlled[q] {
+            law.k(
+                t,
+                (i, j),
+                g[q],
+                crate::model::law::State::Fractions(y),
+                nf,
+                ystar,
+            )
+        } else {
+            k0[q]
+        };
+        k * y[i] * y[j]
     })
 }
 
@@ -432,21 +420,39 @@ pub fn solve_closed_loop_law(
     t_end: f64,
     tol: Tolerances,
 ) -> Result<Trajectory> {
+    closed_loop(kind, m, reference, y0, t_end, tol, |_, i, j, y, ystar| {
+        let q = i * m + j;
+        let mut u = g[q] * (ystar[i] - y[i]);
+        if let Some(&km) = k_max.get(q).filter(|v| v.is_finite()) {
+            let cap = km * y[i].max(0.0);
+            u = u.clamp(-cap, cap);
+        }
+        u * y[j] + k0[q] * y[i] * y[j]
+    })
+}
+
+/// Integrate a closed loop of §6.2 in linear coordinates from the pair flow
+/// `flow(t, i, j, Y, Y*) = P_ij`.
+fn closed_loop<F>(
+    kind: ClosedLoop,
+    m: usize,
+    reference: &Trajectory,
+    y0: &[f64],
+    t_end: f64,
+    tol: Tolerances,
+    mut flow: F,
+) -> Result<Trajectory>
+where
+    F: FnMut(f64, usize, usize, &[f64], &[f64]) -> f64,
+{
     let mut ystar = vec![0.0; m];
     let mut p = vec![0.0; m * m];
     let mut hint = 0usize;
     let rhs = |t: f64, y: &[f64], dy: &mut [f64]| {
         reference.eval_hint(t, &mut ystar, &mut hint);
         for i in 0..m {
-            let e = ystar[i] - y[i];
             for j in 0..m {
-                let q = i * m + j;
-                let mut u = g[q] * e;
-                if let Some(&km) = k_max.get(q).filter(|v| v.is_finite()) {
-                    let cap = km * y[i].max(0.0);
-                    u = u.clamp(-cap, cap);
-                }
-                p[q] = u * y[j] + k0[q] * y[i] * y[j];
+                p[i * m + j] = flow(t, i, j, y, &ystar);
             }
         }
         closed_loop_rhs(kind, &p, y, m, dy);
