@@ -46,6 +46,30 @@ fn replicator_csv(dir: &Path, dt: f64) -> std::path::PathBuf {
     write(dir, "replicator.csv", &text)
 }
 
+/// `ensemble check`: the candidate's cells have not moved from the
+/// baseline's (the statistical gate).
+fn gate_passes(baseline: &Path, candidate: &Path) {
+    bin()
+        .args(["check", "--baseline"])
+        .arg(baseline)
+        .arg("--candidate")
+        .arg(candidate)
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("no cell moved"));
+}
+
+/// `ensemble check --exact`: the two folders' tables are identical.
+fn identical(baseline: &Path, candidate: &Path) {
+    bin()
+        .args(["check", "--exact", "--baseline"])
+        .arg(baseline)
+        .arg("--candidate")
+        .arg(candidate)
+        .assert()
+        .success();
+}
+
 /// The controller of a cell's task SSA.
 fn control(plan: &CellPlan) -> &ensemble::engine::task::Control {
     match &plan.engine {
@@ -129,14 +153,7 @@ fn a_table_of_the_replicator_is_the_replicator() {
     )
     .assert()
     .success();
-    bin()
-        .args(["check", "--baseline"])
-        .arg(&a)
-        .arg("--candidate")
-        .arg(&b)
-        .assert()
-        .success()
-        .stdout(predicate::str::contains("no cell moved"));
+    gate_passes(&a, &b);
 }
 
 /// The ensemble mean of `runs` trials and its standard error, per output
@@ -300,13 +317,7 @@ fn a_saturated_law_that_never_clips_is_the_paper_law() {
         )
         .assert()
         .success();
-        bin()
-            .args(["check", "--exact", "--baseline"])
-            .arg(&a)
-            .arg("--candidate")
-            .arg(&b)
-            .assert()
-            .success();
+        identical(&a, &b);
     }
 }
 
@@ -797,13 +808,7 @@ fn a_parquet_table_is_the_csv_table() {
     ra.success();
     let (b, rb) = run(&good, "parquet");
     rb.success();
-    bin()
-        .args(["check", "--exact", "--baseline"])
-        .arg(&a)
-        .arg("--candidate")
-        .arg(&b)
-        .assert()
-        .success();
+    identical(&a, &b);
     let mut holed: Vec<Option<f64>> = y1.iter().map(|&v| Some(v)).collect();
     holed[2] = None;
     let bad = parquet("holed.parquet", holed);
@@ -845,14 +850,7 @@ fn a_formula_law_runs_and_tracks_its_own_mean_field() {
     )
     .assert()
     .success();
-    bin()
-        .args(["check", "--baseline"])
-        .arg(&a)
-        .arg("--candidate")
-        .arg(&b)
-        .assert()
-        .success()
-        .stdout(predicate::str::contains("no cell moved"));
+    gate_passes(&a, &b);
 
     let text = std::fs::read_to_string(spec("ssa1c")).unwrap();
     let formula_ref = [
@@ -1014,14 +1012,7 @@ fn a_rate_bound_stands_in_where_intervals_give_none() {
         &["--set", "control.rate_bound=40.0"],
     );
     r.success();
-    bin()
-        .args(["check", "--baseline"])
-        .arg(&plain)
-        .arg("--candidate")
-        .arg(&bounded)
-        .assert()
-        .success()
-        .stdout(predicate::str::contains("no cell moved"));
+    gate_passes(&plain, &bounded);
     let (tight, r) = run("tight", masked, 4, &["--set", "control.rate_bound=0.01"]);
     r.failure();
     assert_eq!(stop_reasons(&tight), vec!["rate_bound"; 4]);

@@ -453,12 +453,12 @@ fn spec_reference(
             ))
         }
     };
+    // The model as the other model commands read it (with --param), and
+    // the spec's reference, read beside the file.
+    let m = load_model(a)?;
     let text = ensemble::input::read_text(std::path::Path::new(&path))?;
-    let table = spec::parse_table(&text, &path)?;
-    let mut typed = spec::typed(&table, &path)?;
-    typed.base_dir = std::path::Path::new(&path)
-        .parent()
-        .map(|p| p.to_path_buf());
+    let typed = spec::typed(&spec::parse_table(&text, &path)?, &path)?;
+    let base_dir = std::path::Path::new(&path).parent();
     let named = |e: Error| match e {
         Error::Invalid { topic, msg } => Error::Spec {
             path: path.clone(),
@@ -466,11 +466,6 @@ fn spec_reference(
         },
         other => other,
     };
-    let ms = typed.model.clone().ok_or_else(|| Error::Spec {
-        path: path.clone(),
-        msg: "no [model] table".into(),
-    })?;
-    let m = Model::from_spec(&ms).map_err(named)?;
     let t_end = t_end.or(typed.t_end).unwrap_or(100.0);
     if !(t_end.is_finite() && t_end > 0.0) {
         return Err(usage("--t-end", "must be positive"));
@@ -482,14 +477,8 @@ fn spec_reference(
         ));
     }
     let dt_ref = typed.dt_out.unwrap_or(0.1);
-    let traj = match ensemble::plan::reference::load(
-        &typed.reference,
-        typed.base_dir.as_deref(),
-        &m,
-        t_end,
-        dt_ref,
-    )
-    .map_err(named)?
+    let traj = match ensemble::plan::reference::load(&typed.reference, base_dir, &m, t_end, dt_ref)
+        .map_err(named)?
     {
         Some((tr, _)) => tr,
         None => {

@@ -34,7 +34,7 @@ pub struct ReferenceInfo {
     pub interpolation: &'static str,
     /// Number of knots.
     pub knots: usize,
-    /// First and last knot time (reference clock).
+    /// First knot time (reference clock).
     pub t_first: f64,
     /// Last knot time (reference clock).
     pub t_last: f64,

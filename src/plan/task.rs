@@ -205,7 +205,7 @@ pub(super) fn task_plan(
     }
     // The law's saturation (checked even when the controller is off).
     let k_max = match &spec.control {
-        Some(c) => law_k_max(c, m, &controlled)?,
+        Some(c) => law_k_max(c, m, &edges, &controlled)?,
         None => Vec::new(),
     };
     if let Some(c) = spec.control.as_ref().filter(|c| c.k_max.is_some()) {
@@ -538,8 +538,13 @@ pub(super) fn task_plan(
 
 /// The saturation `k_max` of every entry under `law = "saturated"` (`M * M`
 /// values, infinite where unclipped), or empty under the paper's law.
-fn law_k_max(c: &ControlSpec, m: usize, controlled: &[bool]) -> Result<Vec<f64>> {
-    let check = |key: &str, v: f64| -> Result<f64> {
+fn law_k_max(
+    c: &ControlSpec,
+    m: usize,
+    edges: &[(usize, usize)],
+    controlled: &[bool],
+) -> Result<Vec<f64>> {
+    let positive = |key: &str, v: f64| -> Result<f64> {
         if v.is_finite() && v > 0.0 {
             Ok(v)
         } else {
@@ -549,50 +554,40 @@ fn law_k_max(c: &ControlSpec, m: usize, controlled: &[bool]) -> Result<Vec<f64>>
             ))
         }
     };
-    match (c.law, &c.k_max) {
-        (LawName::Paper | LawName::Expression, None) => Ok(Vec::new()),
-        // Checked (so that a grid over control.law can keep one k_max), not
-        // used.
-        (LawName::Paper | LawName::Expression, Some(_)) => {
-            let sat = ControlSpec {
-                law: LawName::Saturated,
-                ..c.clone()
-            };
-            law_k_max(&sat, m, controlled).map(|_| Vec::new())
+    // Checked under every law (so that a grid over control.law can keep one
+    // k_max), used only by "saturated".
+    let table = match &c.k_max {
+        None => None,
+        Some(KMax::One(v)) => {
+            let v = positive("control.k_max", *v)?;
+            Some(
+                (0..m * m)
+                    .map(|q| if controlled[q] { v } else { f64::INFINITY })
+                    .collect::<Vec<f64>>(),
+            )
         }
-        (LawName::Saturated, None) => Err(Error::invalid(
-            "control.k_max",
-            "control.law = \"saturated\" needs the bound on |K^c_ij|: k_max = 2.0, or per entry k_max = { \"10\" = 2.0 }",
-        )),
-        (LawName::Saturated, Some(KMax::One(v))) => {
-            let v = check("control.k_max", *v)?;
-            Ok((0..m * m)
-                .map(|q| if controlled[q] { v } else { f64::INFINITY })
-                .collect())
-        }
-        (LawName::Saturated, Some(KMax::Entries(map))) => {
+        Some(KMax::Entries(map)) => {
             let mut out = vec![f64::INFINITY; m * m];
-            let mut named: Vec<(usize, String)> = Vec::new();
-            for (key, &v) in map {
+            for (i, j, v, key) in entries(map, m, edges, "control.k_max")? {
                 let topic = format!("control.k_max.{key}");
-                let (i, j) = parse_entry_key(key, m, "control.k_max")?;
                 if !controlled[i * m + j] {
                     return Err(Error::invalid(
                         topic,
                         format!("({i},{j}) is not a controlled entry (give it a gain)"),
                     ));
                 }
-                if let Some((_, prev)) = named.iter().find(|(q, _)| *q == i * m + j) {
-                    return Err(Error::invalid(
-                        topic,
-                        format!("entry ({i},{j}) is also given as `{prev}`"),
-                    ));
-                }
-                out[i * m + j] = check(&topic, v)?;
-                named.push((i * m + j, key.clone()));
+                out[i * m + j] = positive(&topic, v)?;
             }
-            Ok(out)
+            Some(out)
         }
+    };
+    match (c.law, table) {
+        (LawName::Saturated, Some(t)) => Ok(t),
+        (LawName::Saturated, None) => Err(Error::invalid(
+            "control.k_max",
+            "control.law = \"saturated\" needs the bound on |K^c_ij|: k_max = 2.0, or per entry k_max = { \"10\" = 2.0 }",
+        )),
+        _ => Ok(Vec::new()),
     }
 }
 

@@ -97,9 +97,11 @@ pub enum Extrapolate {
 }
 
 /// `reference`: a kind name (the shorthand) or a `[reference]` table.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ReferenceSpec {
     /// What Y*(t) is.
+    #[serde(default)]
     pub kind: ReferenceKind,
     /// The table file (kind = "table"), relative to the spec file.
     pub path: Option<String>,
@@ -117,60 +119,34 @@ pub struct ReferenceSpec {
     pub dt_sample: Option<f64>,
 }
 
-/// The keys of a `[reference]` table.
-#[derive(Debug, Clone, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-struct ReferenceTable {
-    #[serde(default)]
-    kind: ReferenceKind,
-    path: Option<String>,
-    time_column: Option<String>,
-    time_scale: Option<f64>,
-    interpolation: Option<Interpolation>,
-    extrapolate: Option<Extrapolate>,
-    formulas: Option<Vec<String>>,
-    dt_sample: Option<f64>,
-}
-
-impl<'de> Deserialize<'de> for ReferenceSpec {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
-        struct V;
-        impl<'de> serde::de::Visitor<'de> for V {
-            type Value = ReferenceSpec;
-            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("a reference kind (\"replicator\", \"pairwise_mean_field\") or a [reference] table")
-            }
-            fn visit_str<E: serde::de::Error>(
-                self,
-                v: &str,
-            ) -> std::result::Result<ReferenceSpec, E> {
-                let kind =
-                    ReferenceKind::deserialize(serde::de::value::StrDeserializer::<E>::new(v))?;
-                Ok(ReferenceSpec {
-                    kind,
-                    ..ReferenceSpec::default()
-                })
-            }
-            fn visit_map<A: serde::de::MapAccess<'de>>(
-                self,
-                map: A,
-            ) -> std::result::Result<ReferenceSpec, A::Error> {
-                let t =
-                    ReferenceTable::deserialize(serde::de::value::MapAccessDeserializer::new(map))?;
-                Ok(ReferenceSpec {
-                    kind: t.kind,
-                    path: t.path,
-                    time_column: t.time_column,
-                    time_scale: t.time_scale,
-                    interpolation: t.interpolation,
-                    extrapolate: t.extrapolate,
-                    formulas: t.formulas,
-                    dt_sample: t.dt_sample,
-                })
-            }
+/// `reference`: the kind's name (the shorthand), or the `[reference]`
+/// table.
+fn reference_field<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> std::result::Result<ReferenceSpec, D::Error> {
+    struct V;
+    impl<'de> serde::de::Visitor<'de> for V {
+        type Value = ReferenceSpec;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str(
+                "a reference kind (\"replicator\", \"pairwise_mean_field\") or a [reference] table",
+            )
         }
-        d.deserialize_any(V)
+        fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<ReferenceSpec, E> {
+            let kind = ReferenceKind::deserialize(serde::de::value::StrDeserializer::<E>::new(v))?;
+            Ok(ReferenceSpec {
+                kind,
+                ..ReferenceSpec::default()
+            })
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(
+            self,
+            map: A,
+        ) -> std::result::Result<ReferenceSpec, A::Error> {
+            ReferenceSpec::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+        }
     }
+    d.deserialize_any(V)
 }
 
 /// The whole spec file (grid tables excluded: see [`grid`]).
@@ -201,7 +177,7 @@ pub struct Spec {
     pub compare_clock: CompareClock,
     /// The reference Y*(t): truth of the tracking metrics and, for the
     /// table and expression kinds, what the controller tracks.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "reference_field")]
     pub reference: ReferenceSpec,
     /// Reference time from which `rmse_late` is computed (default t_end / 2).
     pub late_from: Option<f64>,

@@ -16,10 +16,9 @@ use std::sync::Arc;
 #[derive(Debug)]
 pub(super) struct ExtrandeTable {
     pub(super) ends: Vec<f64>,
-    /// The latest candidate time of each piece: its end, or for bounds that
-    /// hold only on the half-open piece (a reference given as knots), the
-    /// float before it.
-    last: Vec<f64>,
+    /// The bounds hold only on each half-open piece (a reference given as
+    /// knots): a piece's latest candidate is the float before its end.
+    exact: bool,
     pub(super) lo: Vec<f64>,
     pub(super) hi: Vec<f64>,
     /// `N lo` and `N hi`: the bounds in robots.
@@ -103,7 +102,7 @@ impl ExtrandeTable {
         let m = ctl.reference.m();
         let mut tab = ExtrandeTable {
             ends: Vec::with_capacity(p.ends.len()),
-            last: Vec::new(),
+            exact: p.exact,
             lo: Vec::with_capacity(p.lo.len()),
             hi: Vec::with_capacity(p.hi.len()),
             nlo: Vec::new(),
@@ -147,11 +146,6 @@ impl ExtrandeTable {
             tab.lo.iter_mut().for_each(|v| *v *= 1.0 - 1e-12);
             tab.hi.iter_mut().for_each(|v| *v *= 1.0 + 1e-12);
         }
-        tab.last = if p.exact {
-            tab.ends.iter().map(|e| e.next_down()).collect()
-        } else {
-            tab.ends.clone()
-        };
         tab.nlo = tab.lo.iter().map(|v| nf * v).collect();
         tab.nhi = tab.hi.iter().map(|v| nf * v).collect();
         Some(Arc::new(tab))
@@ -214,10 +208,12 @@ impl ExtrandeTable {
             }
             return None;
         }
-        let cap = if self.ends[*k] <= tau_end {
-            self.last[*k]
-        } else {
+        let cap = if self.ends[*k] > tau_end {
             tau_end
+        } else if self.exact {
+            self.ends[*k].next_down()
+        } else {
+            self.ends[*k]
         };
         Some((*t + *e / *b).min(cap))
     }
