@@ -201,6 +201,16 @@ impl Sweep {
         self.spec.engine.as_str()
     }
 
+    /// Whether the trials table has a `stop_detail` column: some cell
+    /// controls with a formula law, whose failures can name the entry and
+    /// the time.
+    pub fn stop_details(&self) -> bool {
+        self.cells.iter().any(|c| match &c.plan.engine {
+            crate::plan::EnginePlan::Task(t) => t.control().is_some_and(|c| c.formula.is_some()),
+            _ => false,
+        })
+    }
+
     /// Trials per part file (depends only on the sweep, never on threads).
     pub fn block_size(&self) -> u64 {
         if self.request.timeseries {

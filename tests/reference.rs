@@ -196,6 +196,9 @@ fn every_reference_kind_and_law_tracks_its_own_mean_field_at_n_1020() {
     // tide formula its mean field's own error at N = 1020 is larger (the
     // clip is a kink in the drift): measured 4.7e-3 RMSE, 4.5 SE at 100 runs,
     // against 5.0e-4 and 1.4 SE at N = 10200, so that case runs at N = 10200.
+    // The saturated triadic network tracks the saturated controlled
+    // replicator (measured: max 2.8 SE; its ensemble mean differs from the
+    // unsaturated law's by 0.0125 at t = 32, about 12 SE, so the clip is seen).
     let tide = tide_csv();
     let tide_sets = [
         "reference.kind=\"table\"".to_string(),
@@ -217,12 +220,15 @@ fn every_reference_kind_and_law_tracks_its_own_mean_field_at_n_1020() {
     step.push("reference.interpolation=\"step\"".into());
     let mut sat_formula = formula.to_vec();
     sat_formula.extend(saturated.iter().cloned());
+    let mut sat_triadic = saturated.to_vec();
+    sat_triadic.push("ssa.network=\"triadic\"".into());
     let cases: Vec<(&str, Vec<String>, f64)> = vec![
         ("table, linear", tide_sets.to_vec(), 1020.0),
         ("table, step", step, 1020.0),
         ("expression", formula.to_vec(), 1020.0),
         ("replicator, saturated", saturated.to_vec(), 1020.0),
         ("expression, saturated", sat_formula, 10200.0),
+        ("triadic, saturated", sat_triadic, 1020.0),
     ];
     let text = std::fs::read_to_string(spec("ssa1c")).unwrap();
     for (name, extra, n) in &cases {
@@ -248,8 +254,14 @@ fn every_reference_kind_and_law_tracks_its_own_mean_field_at_n_1020() {
         } else {
             ssa1c_gains(*n)
         };
+        // The triadic network's mean field is the controlled replicator.
+        let kind = if extra.iter().any(|s| s.contains("triadic")) {
+            ClosedLoop::Replicator
+        } else {
+            ClosedLoop::PairwiseMeanField
+        };
         let mf = solve_closed_loop_law(
-            ClosedLoop::PairwiseMeanField,
+            kind,
             &[0.0; 9],
             &g,
             &ctl.k_max,
@@ -1014,8 +1026,51 @@ fn a_rate_bound_stands_in_where_intervals_give_none() {
     r.success();
     gate_passes(&plain, &bounded);
     let (tight, r) = run("tight", masked, 4, &["--set", "control.rate_bound=0.01"]);
-    r.failure();
+    let r = r.failure();
     assert_eq!(stop_reasons(&tight), vec!["rate_bound"; 4]);
+    // Each failure names the entry, its value and the time: in the trials
+    // table, the manifest and on stderr.
+    r.stderr(
+        predicate::str::contains("failed: cell 0 replicate 0: control.formula gives K^c_").and(
+            predicate::str::contains("above control.rate_bound = 0.01, at t = "),
+        ),
+    );
+    let details = string_column(&tight, "stop_detail");
+    assert_eq!(details.len(), 4);
+    for d in &details {
+        let d = d.as_deref().expect("a failed trial has its detail");
+        let (k, rest) = d
+            .strip_prefix("control.formula gives K^c_")
+            .and_then(|d| d.split_once(", above control.rate_bound = 0.01, at t = "))
+            .unwrap_or_else(|| panic!("{d}"));
+        let (entry, value) = k.split_once(" = ").unwrap_or_else(|| panic!("{d}"));
+        assert!(["10", "12", "20", "21"].contains(&entry), "{d}");
+        let value: f64 = value.parse().unwrap_or_else(|_| panic!("{d}"));
+        assert!(value.abs() > 0.01 && value.abs() <= 2.3, "{d}");
+        let t: f64 = rest
+            .split(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap_or_else(|_| panic!("{d}"));
+        assert!((0.0..=100.0).contains(&t), "{d}");
+    }
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tight.join("manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        manifest["failures"].as_array().map(|a| a.len()),
+        Some(4),
+        "{manifest}"
+    );
+    // Finished trials have none; the non-finite ones say why.
+    assert!(string_column(&plain, "stop_detail")
+        .iter()
+        .all(|d| d.is_none()));
+    for d in string_column(&unbounded, "stop_detail") {
+        let d = d.expect("a non-finite trial has its detail");
+        assert!(d.contains("no finite bound over a window"), "{d}");
+    }
     // The bound is checked: positive and finite.
     sweep(
         spec("ssa1c"),
@@ -1025,6 +1080,17 @@ fn a_rate_bound_stands_in_where_intervals_give_none() {
     .assert()
     .code(2)
     .stderr(predicate::str::contains("control.rate_bound"));
+}
+
+/// A text column of a folder's trials table.
+fn string_column(dir: &std::path::Path, name: &str) -> Vec<Option<String>> {
+    let df = ensemble::output::read_parquet(&dir.join("trials.parquet")).unwrap();
+    let c = df.column(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+    c.str()
+        .unwrap()
+        .iter()
+        .map(|v| v.map(str::to_owned))
+        .collect()
 }
 
 /// The `stop_reason` column of a folder's trials table, as text.

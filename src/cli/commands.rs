@@ -144,6 +144,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                     report.trials_run as f64 / report.wall_s.max(1e-9),
                     opts.out.display()
                 );
+                failure_lines(&opts.out, report.failed);
             } else {
                 eprintln!(
                     "{}: shard {}/{}: {} trials run, {} already done, {} failed; when every shard is done: ensemble merge {}",
@@ -413,6 +414,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                     dir.display(),
                     report.failed
                 );
+                failure_lines(&dir, report.failed);
             }
             finish(&report)
         }
@@ -565,6 +567,31 @@ pub(super) fn load_model(a: &ModelArgs) -> anyhow::Result<Model> {
         .into(),
         (_, e) => e.into(),
     })
+}
+
+/// The first failed trials' messages of a finished run (its manifest's
+/// `failures`, where the engine could say what stopped them) on stderr.
+pub(super) fn failure_lines(out: &std::path::Path, failed: u64) {
+    if failed == 0 {
+        return;
+    }
+    let Ok(text) = std::fs::read_to_string(out.join("manifest.json")) else {
+        return;
+    };
+    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return;
+    };
+    let Some(lines) = v.get("failures").and_then(|f| f.as_array()) else {
+        return;
+    };
+    let mut shown = 0;
+    for l in lines.iter().filter_map(|l| l.as_str()).take(3) {
+        eprintln!("  failed: {l}");
+        shown += 1;
+    }
+    if shown > 0 && failed > shown {
+        eprintln!("  (the trials table's stop_detail column has every failed trial's message)");
+    }
 }
 
 pub(super) fn finish(report: &runner::RunReport) -> anyhow::Result<i32> {

@@ -272,6 +272,9 @@ pub struct Outcome {
     /// Engine-specific counters, named by the engine (e.g.
     /// [`micro::Micro::counter_names`]); empty for the SSA engines.
     pub counters: Vec<u64>,
+    /// What stopped a failed trial, where the engine can say more than its
+    /// [`StopReason`] (a formula law: the entry, its value and the time).
+    pub detail: Option<String>,
 }
 
 impl Recorder {

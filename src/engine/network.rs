@@ -303,6 +303,7 @@ impl Network {
             final_state: n,
             t_first_event: t_first,
             counters: Vec::new(),
+            detail: None,
         }
     }
 }

@@ -129,6 +129,28 @@ impl StreamWriter {
     }
 }
 
+impl PartBlock {
+    /// The failed trials' `stop_detail` messages, with their cell and
+    /// replicate, in row order (empty without the column).
+    ///
+    /// # Errors
+    /// A mistyped column.
+    pub fn stop_details(&self, path: &Path) -> Result<Vec<(u64, u64, String)>> {
+        let df = &self.frame;
+        let Ok(col) = df.column(trials::STOP_DETAIL) else {
+            return Ok(Vec::new());
+        };
+        let col = col.str().map_err(|e| Error::table(path, e))?;
+        let cells = u64_col(df, trials::CELL_ID)?;
+        let reps = u64_col(df, trials::REPLICATE)?;
+        Ok(col
+            .iter()
+            .zip(cells.iter().zip(&reps))
+            .filter_map(|(m, (&c, &r))| m.map(|m| (c, r, m.to_owned())))
+            .collect())
+    }
+}
+
 /// Failed trials in one trials part.
 ///
 /// # Errors

@@ -36,6 +36,9 @@ pub mod trials {
     pub const EXTINCT: &str = "extinct";
     /// Why the trial stopped (categorical).
     pub const STOP_REASON: &str = "stop_reason";
+    /// What stopped a failed trial, in words (sweeps with a formula law
+    /// only; null for the trials that finished).
+    pub const STOP_DETAIL: &str = "stop_detail";
     /// Prefix of the final counts, `final_<species>`.
     pub const FINAL_PREFIX: &str = "final_";
     /// Prefix of the per-task RMSE, `rmse_task_<i>`.

@@ -191,6 +191,14 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         rows.iter().map(|r| r.outcome.stop.as_str()).collect(),
         &STOP_NAMES,
     )?);
+    if sw.stop_details() {
+        cols.push(Column::new(
+            trials::STOP_DETAIL.into(),
+            rows.iter()
+                .map(|r| r.outcome.detail.as_deref())
+                .collect::<Vec<Option<&str>>>(),
+        ));
+    }
     cols.push(Column::new(
         trials::WALL_S.into(),
         rows.iter().map(|r| r.wall_s).collect::<Vec<f64>>(),

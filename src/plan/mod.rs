@@ -250,7 +250,12 @@ impl CellPlan {
         };
         if let Some(a0) = rate {
             let expected = a0 * self.tau_end;
-            if !expected.is_finite() {
+            if a0 == f64::NEG_INFINITY {
+                w.push(
+                    "the formula law's K^c at the starting state is above control.rate_bound: trials will end as rate_bound (failed)"
+                        .to_string(),
+                );
+            } else if !expected.is_finite() {
                 w.push(format!(
                     "the starting event rate is {a0:e} per unit time: trials will end as non_finite"
                 ));

@@ -13,6 +13,9 @@ use crate::sweep::Sweep;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// At most this many failed trials' messages go into the manifest.
+pub(super) const MAX_FAILURES: usize = 10;
+
 /// The final tables built block by block, in block order: each block's parts
 /// are appended to trials.parquet (and timeseries.parquet) and folded into
 /// the per-cell accumulators of summary.parquet. The same bytes whether the
@@ -27,6 +30,8 @@ pub(super) struct Finalizer {
     pub(super) k1: usize,
     pub(super) acc: Vec<CellAcc>,
     pub(super) failed: u64,
+    /// The first failed trials' `stop_detail` messages.
+    pub(super) failures: Vec<String>,
 }
 
 impl Finalizer {
@@ -60,6 +65,7 @@ impl Finalizer {
             k1,
             acc,
             failed: 0,
+            failures: Vec::new(),
         })
     }
 
@@ -82,6 +88,13 @@ impl Finalizer {
                 sw.task_model,
             );
             self.failed += v.failed[r] as u64;
+        }
+        if self.failures.len() < MAX_FAILURES {
+            for (c, r, m) in block.stop_details(&self.trials_path)? {
+                if self.failures.len() < MAX_FAILURES {
+                    self.failures.push(format!("cell {c} replicate {r}: {m}"));
+                }
+            }
         }
         self.tw.write_block(&block)?;
         if sw.task_model {
@@ -156,6 +169,9 @@ impl Finalizer {
             },
         });
         if let Some(obj) = manifest.as_object_mut() {
+            if sw.stop_details() {
+                obj.insert("failures".into(), serde_json::json!(self.failures));
+            }
             obj.extend(sw.provenance().manifest_fields());
         }
         output::write_atomic(

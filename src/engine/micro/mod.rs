@@ -514,6 +514,7 @@ impl Micro {
             final_state: sc.counts.clone(),
             t_first_event: st.t_first,
             counters: sc.counters.values().to_vec(),
+            detail: None,
         }
     }
 

@@ -491,6 +491,10 @@ impl TaskSsa {
         let t_stop = if stop.failed() { st.t } else { tau_end };
         st.close_dwell(t_stop);
         let span = t_stop.max(f64::MIN_POSITIVE);
+        let detail = match stop {
+            StopReason::RateBound | StopReason::NonFinite => self.formula_detail(&st.n, st.t, stop),
+            _ => None,
+        };
         Outcome {
             events: st.events,
             blocked_events: st.blocked,
@@ -502,7 +506,67 @@ impl TaskSsa {
             final_state: st.n,
             t_first_event: st.t_first,
             counters: Vec::new(),
+            detail,
         }
+    }
+
+    /// Under a formula law, what stopped a trial at simulation time `tau`
+    /// with counts `n`: the first entry whose K^c is not finite or above
+    /// `control.rate_bound`, its value and the reference time; for a
+    /// non-finite stop where no entry is at fault, the unbounded window
+    /// after it. `None` for the other laws.
+    fn formula_detail(&self, n: &[i64], tau: f64, stop: StopReason) -> Option<String> {
+        let ctl = &self.feedback.as_ref()?.control;
+        let law = ctl.formula.as_deref()?;
+        let t = self.s * tau;
+        let mut ystar = vec![0.0; self.m];
+        ctl.reference.eval_hint(t, &mut ystar, &mut 0);
+        let nf = self.n_total as f64;
+        let entry = |i: usize, j: usize| {
+            if self.m <= 10 {
+                format!("{i}{j}")
+            } else {
+                format!("{i},{j}")
+            }
+        };
+        let at_fault = self.chans.iter().find_map(|ch| {
+            let Rate::CtrlExpr { i, j, g } = *ch else {
+                return None;
+            };
+            if n[i] * n[j] == 0 {
+                return None;
+            }
+            let k = law.k(
+                t,
+                (i, j),
+                g,
+                crate::model::law::State::Counts(n),
+                nf,
+                &ystar,
+            );
+            let at = format!("at t = {t} (counts {n:?}, Y* = {ystar:?})");
+            if !k.is_finite() {
+                Some(format!(
+                    "control.formula gives K^c_{} = {k} {at}",
+                    entry(i, j)
+                ))
+            } else {
+                let rb = ctl.rate_bound.filter(|&rb| k.abs() > rb)?;
+                Some(format!(
+                    "control.formula gives K^c_{} = {k}, above control.rate_bound = {rb}, {at}",
+                    entry(i, j)
+                ))
+            }
+        });
+        // Otherwise a non-finite Extrande bound: the formula's interval range
+        // over a window after the last event had no bound.
+        at_fault.or_else(|| {
+            (stop == StopReason::NonFinite).then(|| {
+                format!(
+                    "control.formula has no finite bound over a window of Y* after t = {t} (counts {n:?}): its interval range is unbounded there; control.rate_bound can stand in"
+                )
+            })
+        })
     }
 
     /// Apply "a `lose` robot becomes `win`" under the extinction floor.

@@ -400,6 +400,7 @@ fn outcome_of(log: &TankLog, t_end: f64, grid_counts: &[i64]) -> Outcome {
         final_state,
         t_first_event: t_first,
         counters: Vec::new(),
+        detail: None,
     }
 }
 
