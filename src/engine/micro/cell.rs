@@ -311,6 +311,7 @@ impl Micro {
             inv_cw_x: 1.0 / cw_x,
             inv_cw_y: 1.0 / cw_y,
             margin: v * dt,
+            neighbour_list: true,
             notes,
         };
         let notes = micro.build_notes();

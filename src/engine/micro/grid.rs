@@ -43,6 +43,29 @@ impl Micro {
         )
     }
 
+    /// The cells `(x_lo, x_hi)` of row `yy` that can hold a robot within
+    /// squared distance `r2` of `(x, y)` (`None`: no robot of the row can
+    /// be): the chord of the disc at the row's nearest height. A robot is
+    /// binned by its position at the start of the step and has moved at most
+    /// `margin` since, so the row's band and the chord are widened by it (and
+    /// by a slack far above rounding); the distance test itself stays exact.
+    #[inline(always)]
+    pub(super) fn chord(&self, x: f64, y: f64, yy: usize, r2: f64) -> Option<(usize, usize)> {
+        let slack = 1e-9 * (self.lx + self.ly);
+        let widen = self.margin + slack;
+        let cw_y = self.ly / self.ny as f64;
+        let band_lo = yy as f64 * cw_y - widen;
+        let band_hi = (yy + 1) as f64 * cw_y + widen;
+        let dy = (band_lo - y).max(y - band_hi).max(0.0);
+        let w2 = r2 * (1.0 + 1e-9) - dy * dy;
+        if w2 < 0.0 {
+            return None;
+        }
+        let w = w2.sqrt() + widen;
+        let cell = |v: f64| ((v.max(0.0) * self.inv_cw_x) as usize).min(self.nx - 1);
+        Some((cell(x - w), cell(x + w)))
+    }
+
     /// Every robot of the task block at `to_base` in the stencil of reach
     /// `reach` around robot `a`, in layout order: `f(b, squared distance)`,
     /// until `f` fails.

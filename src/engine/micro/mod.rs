@@ -137,6 +137,7 @@ mod cell;
 mod counters;
 mod grid;
 mod motion;
+mod neighbours;
 mod observer;
 mod radii;
 mod resolve;
@@ -241,6 +242,10 @@ pub struct Micro {
     /// `v dt`: the layout of a step is that of its start, so searches widen
     /// their stencils by the largest displacement of one step.
     margin: f64,
+    /// Local estimation counts its neighbourhoods over a Verlet list where
+    /// it fits (see `neighbours`); `false` counts directly (the tests'
+    /// reference).
+    neighbour_list: bool,
     notes: Vec<String>,
 }
 
@@ -420,7 +425,7 @@ impl Micro {
         debug_assert!(C::KIND == self.calibration && I::KIND == self.interaction);
         let watch = budget.start();
         self.prepare(sc);
-        if O::ACTIVE {
+        if self.tracks_ids::<O>() {
             let n = self.n_total;
             sc.ids.clear();
             sc.ids.extend(0..n as u32);
@@ -516,6 +521,13 @@ impl Micro {
             counters: sc.counters.values().to_vec(),
             detail: None,
         }
+    }
+
+    /// Whether the robots' identities move with the layout: for an active
+    /// observer, and for local estimation's list of pairs.
+    #[inline(always)]
+    fn tracks_ids<O: MicroObserver>(&self) -> bool {
+        O::ACTIVE || self.estimation == Estimation::Local
     }
 
     /// Whether some task pair with a channel has both counts >= 1.

@@ -44,6 +44,7 @@ impl Micro {
         let nb = self.n_bins();
         let (lx, ly, dt) = (self.lx, self.ly, self.dt);
         let store_prev = self.store_prev();
+        let track = self.tracks_ids::<O>();
         let MicroScratch {
             pos,
             vel,
@@ -116,7 +117,7 @@ impl Micro {
             p2[d] = [x, y];
             v2[d] = [vx as f32, vy as f32];
             t2[d] = t;
-            if O::ACTIVE {
+            if track {
                 ids2[d] = ids[a];
             }
             hist[self.bin_of([x, y], t) as usize] += 1;
@@ -124,7 +125,7 @@ impl Micro {
         std::mem::swap(pos, pos2);
         std::mem::swap(vel, vel2);
         std::mem::swap(task, task2);
-        if O::ACTIVE {
+        if track {
             std::mem::swap(ids, ids2);
         }
         // The switch stamps are per layout index and only compared within a

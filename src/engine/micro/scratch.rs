@@ -18,7 +18,8 @@ pub struct MicroScratch {
     pub(super) prev: Vec<[f64; 2]>,
     pub(super) task: Vec<u8>,
     /// Robot identities (the index of each robot at the start of the trial),
-    /// permuted with the layout; kept only for an active [`super::MicroObserver`].
+    /// permuted with the layout; kept for an active [`super::MicroObserver`]
+    /// and for local estimation's Verlet list.
     pub(super) ids: Vec<u32>,
     // Double buffers of the counting sort.
     pub(super) pos2: Vec<[f64; 2]>,
@@ -50,6 +51,17 @@ pub struct MicroScratch {
     pub(super) chan_wmax: Vec<f64>,
     /// Local estimation: per task pair, `SLOT_ACTIVE` and `SLOT_SAT`.
     pub(super) slot_flag: Vec<u8>,
+    /// Local estimation: the listed pairs (robot identities) within the
+    /// list's radius, and the steps since the list was made (see
+    /// `neighbours`).
+    pub(super) verlet: Vec<[u32; 2]>,
+    pub(super) verlet_age: u64,
+    /// Local estimation: this step's position and task of each identity,
+    /// the counts by identity, and the pairs within the cap radius per
+    /// (task, task).
+    pub(super) verlet_by_id: Vec<([f64; 2], usize)>,
+    pub(super) verlet_cnt: Vec<u32>,
+    pub(super) verlet_cap: Vec<u64>,
     pub(super) at_one: Vec<f64>,
     pub(super) counters: MicroCounters,
 }
@@ -119,6 +131,15 @@ impl Micro {
             sc.chan_wmax.resize(self.chans.len(), 0.0);
             sc.slot_flag.clear();
             sc.slot_flag.resize(self.slots.len(), 0);
+            sc.verlet.clear();
+            sc.verlet_by_id.clear();
+            sc.verlet_by_id.resize(n, ([0.0; 2], 0));
+            sc.verlet_cnt.clear();
+            sc.verlet_cnt.resize(n * m, 0);
+            sc.verlet_cap.clear();
+            sc.verlet_cap.resize(m * m, 0);
+            // The first step lists its pairs.
+            sc.verlet_age = u64::MAX;
         }
         sc.fire.clear();
         sc.fire.reserve(n);

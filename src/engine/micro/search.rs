@@ -98,6 +98,7 @@ impl Micro {
         let nc = nx * ny;
         let rs2 = self.r_sense * self.r_sense;
         let cap2 = self.r_cap * self.r_cap;
+        let ncand = self.neighbourhoods(sc);
         let MicroScratch {
             pos,
             vel,
@@ -120,53 +121,8 @@ impl Micro {
         let start = &start[..self.n_bins() + 1];
         let est_cnt = &mut est_cnt[..n * m];
         let est_size = &mut est_size[..n];
-        // 1. Neighbourhoods: each pair within R once, from its robot of
-        // lower layout index (the stencil of reach R + v dt around either
-        // robot holds the other), task block by task block; then the robot
-        // itself unless excluded.
-        est_cnt.iter_mut().for_each(|c| *c = 0);
-        est_size.iter_mut().for_each(|c| *c = 0);
-        let reach = self.r_sense + self.margin;
-        let mut ncand = 0u64;
-        for a in 0..n {
-            let [xa, ya] = pos[a];
-            let ta = task[a] as usize;
-            let (x_lo, x_hi, y_lo, y_hi) = self.stencil(pos[a], reach);
-            for t in 0..m {
-                let paired = t != ta && self.slot_of[ta * m + t] != NO_SLOT;
-                let mut cnt = 0u32;
-                for yy in y_lo..=y_hi {
-                    let row = t * nc + yy * nx;
-                    let b0 = (start[row + x_lo] as usize).max(a + 1);
-                    let b1 = start[row + x_hi + 1] as usize;
-                    if b0 >= b1 {
-                        continue;
-                    }
-                    for (k, &[xb, yb]) in pos[b0..b1].iter().enumerate() {
-                        let dx = xb - xa;
-                        let dy = yb - ya;
-                        let d2 = dx * dx + dy * dy;
-                        if d2 <= rs2 {
-                            let b = b0 + k;
-                            cnt += 1;
-                            est_cnt[b * m + ta] += 1;
-                            est_size[b] += 1;
-                            if paired && d2 < cap2 {
-                                ncand += 1;
-                            }
-                        }
-                    }
-                }
-                est_cnt[a * m + t] += cnt;
-                est_size[a] += cnt;
-            }
-        }
-        if !self.exclude_self {
-            for a in 0..n {
-                est_cnt[a * m + task[a] as usize] += 1;
-                est_size[a] += 1;
-            }
-        }
+        // 1. Neighbourhoods (the counts within R of every robot; see
+        // `neighbours`).
         counters.candidates += ncand;
         let est_of = |r: usize, ch: &Chan| -> Est {
             let size = est_size[r] as f64;
