@@ -193,6 +193,24 @@ impl Recorder {
     /// Record `state` at every grid time strictly before `t` not yet recorded.
     #[inline]
     pub fn before(&mut self, t: f64, state: &[i64]) {
+        if !(self.next_time() < t) {
+            return;
+        }
+        // Up to 8 species, each row is one fixed-size copy (a copy of a
+        // run-time length is a call per row).
+        macro_rules! rows {
+            ($($m:literal)*) => {
+                match self.species {
+                    $($m => {
+                        let s: &[i64; $m] = state[..$m].try_into().expect("row width");
+                        self.before_fixed::<$m>(t, s);
+                        return;
+                    })*
+                    _ => {}
+                }
+            };
+        }
+        rows!(1 2 3 4 5 6 7 8);
         while self.next < self.grid.len() && self.grid[self.next] < t {
             let k = self.next;
             self.counts[k * self.species..(k + 1) * self.species]
@@ -210,15 +228,13 @@ impl Recorder {
         let grid = &self.grid[..];
         let start = self.next.min(grid.len());
         let mut k = start;
+        let (rows, _) = self.counts.as_chunks_mut::<M>();
         // Rows and grid times zipped: no bounds check per row.
-        for (row, &g) in self.counts[start * M..grid.len() * M]
-            .chunks_exact_mut(M)
-            .zip(&grid[start..])
-        {
+        for (row, &g) in rows[start..grid.len()].iter_mut().zip(&grid[start..]) {
             if !(g < t) {
                 break;
             }
-            row.copy_from_slice(state);
+            *row = *state;
             k += 1;
         }
         self.next = k;
@@ -230,8 +246,9 @@ impl Recorder {
     pub fn fill_fixed<const M: usize>(&mut self, state: &[i64; M]) {
         assert_eq!(M, self.species, "row width");
         let start = self.next.min(self.grid.len());
-        for row in self.counts[start * M..self.grid.len() * M].chunks_exact_mut(M) {
-            row.copy_from_slice(state);
+        let (rows, _) = self.counts.as_chunks_mut::<M>();
+        for row in &mut rows[start..self.grid.len()] {
+            *row = *state;
         }
         self.next = self.grid.len();
     }

@@ -14,6 +14,8 @@
 //! trial whose count would pass [`MAX_COUNT`] ends as `count_overflow` (failed);
 //! one whose total propensity is infinite ends as `non_finite` (failed).
 
+mod dense;
+
 use super::{Budget, Floor, Outcome, Recorder, StopReason};
 use crate::error::{Error, Result};
 use crate::rng::{exp_rate, unit01, TrialRng};
@@ -83,6 +85,8 @@ pub struct Network {
     pub initial: Vec<i64>,
     floor: Floor,
     reactions: Vec<Reaction>,
+    /// The small networks' kernel (see `dense`), `None` for larger ones.
+    dense: Option<Box<dense::Dense>>,
 }
 
 impl Network {
@@ -193,12 +197,15 @@ impl Network {
                 rate: rs.rate,
             });
         }
-        Ok(Network {
+        let mut net = Network {
             species: spec.species.clone(),
             initial,
             floor: spec.floor.unwrap_or(Floor::Off),
             reactions,
-        })
+            dense: None,
+        };
+        net.dense = dense::Dense::new(&net).map(Box::new);
+        Ok(net)
     }
 
     /// Number of species.
@@ -234,8 +241,35 @@ impl Network {
             .sum()
     }
 
-    /// Simulate one trial to simulation time `t_end` (direct method).
+    /// Simulate one trial to simulation time `t_end` (direct method): small
+    /// networks on the fixed-size kernel of `dense`, the others on the
+    /// general loop; both give the same trial bit for bit.
     pub fn simulate(
+        &self,
+        t_end: f64,
+        budget: Budget,
+        rng: &mut TrialRng,
+        rec: &mut Recorder,
+        props: &mut Vec<f64>,
+    ) -> Outcome {
+        if let Some(d) = &self.dense {
+            let init = &self.initial;
+            macro_rules! by_species {
+                ($($s:literal)*) => {
+                    match self.species.len() {
+                        $($s => return d.simulate::<$s>(init, t_end, budget, rng, rec),)*
+                        _ => {}
+                    }
+                };
+            }
+            by_species!(1 2 3 4 5 6 7 8);
+        }
+        self.simulate_general(t_end, budget, rng, rec, props)
+    }
+
+    /// [`Network::simulate`] on the general loop, whatever the network's
+    /// size (the reference of the small networks' kernel).
+    pub fn simulate_general(
         &self,
         t_end: f64,
         budget: Budget,
@@ -384,5 +418,145 @@ mod tests {
         assert_eq!(n, vec![MAX_COUNT, 3], "a refused change leaves every count");
         let mut m = vec![i64::MAX - 1];
         assert!(!apply(&[(0, 4_294_967_295)], &mut m));
+    }
+
+    use super::dense::Dense;
+
+    /// A network from TOML text of a `[network]` table.
+    fn net(text: &str) -> Network {
+        let spec: NetworkSpec = toml::from_str(text).unwrap();
+        Network::from_spec(&spec).unwrap()
+    }
+
+    /// The small networks' kernel gives the general loop's trials bit for
+    /// bit (outcome, recorded counts, the generator's state afterwards):
+    /// pairwise chains, a dimerisation (C(n, 2)), a trimer (C(n, 3)), a
+    /// source and a constant species, under all three floors, with a count
+    /// that hits the limit, on many seeds.
+    #[test]
+    fn the_small_networks_kernel_is_the_general_loop() {
+        let chain = r#"
+            species = ["Y0", "Y1", "Y2"]
+            initial = { Y0 = 2, Y1 = 50, Y2 = 50 }
+            [[reaction]]
+            reactants = { Y0 = 1, Y1 = 1 }
+            products = { Y1 = 2 }
+            rate = 0.004
+            [[reaction]]
+            reactants = { Y1 = 1, Y2 = 1 }
+            products = { Y2 = 2 }
+            rate = 0.0004
+            [[reaction]]
+            reactants = { Y0 = 1, Y2 = 1 }
+            products = { Y0 = 2 }
+            rate = 0.003
+            [[reaction]]
+            reactants = { Y1 = 1, Y2 = 1 }
+            products = { Y2 = 2 }
+            rate = 0.0008
+        "#;
+        let mixed = r#"
+            species = ["A", "B", "C", "S"]
+            initial = { A = 30, B = 5, C = 0, S = 7 }
+            constant = ["S"]
+            [[reaction]]
+            reactants = { A = 2 }
+            products = { B = 1 }
+            rate = 0.01
+            [[reaction]]
+            reactants = { B = 3 }
+            products = { C = 1, A = 2 }
+            rate = 0.002
+            [[reaction]]
+            products = { A = 1 }
+            rate = 0.5
+            [[reaction]]
+            reactants = { S = 1, C = 1 }
+            products = { S = 1, B = 1 }
+            rate = 0.05
+            [[reaction]]
+            reactants = { A = 1 }
+            rate = 0.02
+        "#;
+        let overflow = r#"
+            species = ["X"]
+            initial = { X = 9007199254740990 }
+            [[reaction]]
+            reactants = { X = 1 }
+            products = { X = 2 }
+            rate = 1.0
+        "#;
+        let grid = std::sync::Arc::new((0..=200).map(|k| k as f64 * 0.25).collect::<Vec<_>>());
+        let budget = Budget {
+            max_events: 5_000,
+            wall_s: None,
+        };
+        let mut compared = 0;
+        for (name, text) in [("chain", chain), ("mixed", mixed), ("overflow", overflow)] {
+            for floor in ["off", "reject", "mask"] {
+                let mut n = net(&format!("floor = \"{floor}\"\n{text}"));
+                assert!(n.dense.is_some(), "{name} is small");
+                let general = Network {
+                    dense: None,
+                    ..n.clone()
+                };
+                n.floor = general.floor;
+                let ns = n.n_species();
+                let (mut ra, mut rb) = (
+                    Recorder::new(grid.clone(), ns),
+                    Recorder::new(grid.clone(), ns),
+                );
+                let mut props = Vec::new();
+                for seed in 0..40u64 {
+                    let (mut ga, mut gb) =
+                        (crate::rng::trial_rng(seed), crate::rng::trial_rng(seed));
+                    let a = n.simulate(50.0, budget, &mut ga, &mut ra, &mut props);
+                    let b = general.simulate(50.0, budget, &mut gb, &mut rb, &mut props);
+                    assert_eq!(a, b, "{name}, floor {floor}, seed {seed}");
+                    assert_eq!(ra.counts, rb.counts, "{name}, floor {floor}, seed {seed}");
+                    assert_eq!(ra.recorded(), rb.recorded());
+                    assert_eq!(unit01(&mut ga), unit01(&mut gb), "the same draws");
+                    compared += 1;
+                }
+            }
+        }
+        assert_eq!(compared, 3 * 3 * 40);
+        // Every propensity, bit for bit, at random counts and rates with
+        // every bit of the mantissa in use.
+        let mut rng = crate::rng::trial_rng(77);
+        for text in [chain, mixed] {
+            for floor in ["off", "mask"] {
+                let mut n = net(&format!("floor = \"{floor}\"\n{text}"));
+                for r in &mut n.reactions {
+                    r.rate *= 1.0 + unit01(&mut rng) * 0.37;
+                }
+                let d = Dense::new(&n).expect("small");
+                for _ in 0..2000 {
+                    let mut c = [0i64; 4];
+                    for v in c.iter_mut().take(n.n_species()) {
+                        *v = (unit01(&mut rng) * 5000.0) as i64;
+                    }
+                    for (r, re) in n.reactions.iter().enumerate() {
+                        let mut want = n.propensity(re, &c);
+                        if n.floor == Floor::Mask && Network::would_empty(re, &c) {
+                            want = 0.0;
+                        }
+                        let got = d.propensity(r, &c);
+                        assert_eq!(got.to_bits(), want.to_bits(), "reaction {r} at {c:?}");
+                    }
+                }
+            }
+        }
+        // The outcomes cover what they should: absorption, the event budget
+        // and the count limit.
+        let mut props = Vec::new();
+        let o = net(&format!("floor = \"off\"\n{overflow}")).simulate(
+            50.0,
+            budget,
+            &mut crate::rng::trial_rng(1),
+            &mut Recorder::new(grid.clone(), 1),
+            &mut props,
+        );
+        assert_eq!(o.stop, StopReason::CountOverflow);
     }
 }
