@@ -53,6 +53,11 @@
 //!   (`advance_until` to each of the 1001 grid points), as a sweep needs the
 //!   trajectory on the output grid and our engine records it in every trial.
 //!   A third line gives both ratios for ours one trial at a time.
+//! * `ratio ensemble-network/rebop example1 N=102` is the same chain written
+//!   as a general `[network]` spec (one trial at a time, with its 1001
+//!   output times recorded) against rebop's `Ex1` run to the end; `ratio
+//!   controlled/open-loop` is ssa1c.toml's Extrande cell against itself with
+//!   `control.enabled = false`, per fired event.
 // rebop's define_system! generates constructors with one argument per rate.
 #![allow(clippy::too_many_arguments)]
 #![allow(non_snake_case)]
@@ -617,6 +622,70 @@ fn ratios(pairs: &[Pair], rounds: usize, scale: f64) {
     }
 }
 
+/// Example 1's chain as a general `[network]` spec (the engine a user's own
+/// network runs on): rebop's `Ex1` reaction for reaction, the paper's counts
+/// and per-pair rates, to simulation time `tau_end` with 1001 output times.
+fn ex1_network(tau_end: f64) -> String {
+    let rate = |k: &str| EX1_RATES.iter().find(|(kk, _)| *kk == k).unwrap().1;
+    let [y0, y1, y2] = EX1_COUNTS;
+    let mut text = format!(
+        "name = \"ex1_network\"\nengine = \"ssa\"\nt_end = {tau_end:?}\ndt_out = {:?}\n\n[network]\nspecies = [\"Y0\", \"Y1\", \"Y2\"]\ninitial = {{ Y0 = {y0}, Y1 = {y1}, Y2 = {y2} }}\n",
+        tau_end / 1000.0
+    );
+    for (a, b, winner, k) in [
+        ("Y0", "Y1", "Y1", "10"),
+        ("Y1", "Y2", "Y2", "12"),
+        ("Y0", "Y2", "Y0", "20"),
+        ("Y1", "Y2", "Y2", "21"),
+    ] {
+        text.push_str(&format!(
+            "\n[[network.reaction]]\nreactants = {{ {a} = 1, {b} = 1 }}\nproducts = {{ {winner} = 2 }}\nrate = {:?}\n",
+            rate(k)
+        ));
+    }
+    text
+}
+
+/// W1: Example 1's chain as a general `[network]` against rebop's `Ex1`,
+/// ns per event, interleaved, best of `rounds`; ours records the 1001
+/// output times a sweep records, rebop only runs to the end.
+fn network_ratio(pairs: &[Pair], rounds: usize, scale: f64) {
+    let p = pairs
+        .iter()
+        .find(|p| p.label == "example1 N=102")
+        .expect("the paper's Example 1");
+    let tau_end = p.off.tau_end;
+    let net = plan(
+        "bench: example 1 as [network]",
+        &ex1_network(tau_end),
+        Vec::new(),
+    );
+    let n = ((20000.0 * scale).round() as usize).max(1);
+    let seeds = seeds(n, "w1 example1 network");
+    let mut scratch = Scratch::default();
+    let ours = run_ours(&net, &seeds, &mut scratch);
+    let (theirs, _, _) = p.rebop.count(&seeds, tau_end);
+    let (mut t_ours, mut t_theirs) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..rounds {
+        let t0 = Instant::now();
+        black_box(run_ours(&net, black_box(&seeds), &mut scratch));
+        t_ours = t_ours.min(t0.elapsed().as_secs_f64());
+        let t0 = Instant::now();
+        black_box(p.rebop.run(black_box(&seeds), tau_end));
+        t_theirs = t_theirs.min(t0.elapsed().as_secs_f64());
+    }
+    let (ns_ours, ns_theirs) = (
+        t_ours * 1e9 / ours.events as f64,
+        t_theirs * 1e9 / theirs as f64,
+    );
+    println!(
+        "ratio ensemble-network/rebop example1 N=102: {:.2} ({ns_ours:.1} against {ns_theirs:.1} ns per event; {:.1} and {:.1} events/trial, {n} trials)",
+        ns_theirs / ns_ours,
+        ours.events as f64 / n as f64,
+        theirs as f64 / n as f64,
+    );
+}
+
 /// W4: the controlled pairwise SSA (Extrande) of `sweeps/ssa1c.toml`
 /// against the same cell with `control.enabled = false`,
 /// in ns per fired event, interleaved, best of `rounds`.
@@ -672,9 +741,11 @@ fn main() {
             .unwrap_or(1.0);
         if quick {
             ratios(&pairs, 1, scale / 20.0);
+            network_ratio(&pairs, 1, scale / 20.0);
             controlled_ratios(1, scale / 20.0);
         } else {
             ratios(&pairs, 5, scale);
+            network_ratio(&pairs, 5, scale);
             controlled_ratios(5, scale);
         }
         println!("total bench time {:.1} s", start.elapsed().as_secs_f64());

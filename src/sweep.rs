@@ -152,7 +152,10 @@ impl Sweep {
             typed.base_dir = std::path::Path::new(&origin)
                 .parent()
                 .map(|p| p.to_path_buf());
-            let plan = CellPlan::new(&typed).map_err(|e| spec_err(&cell_origin, e))?;
+            let mut plan = CellPlan::new(&typed).map_err(|e| spec_err(&cell_origin, e))?;
+            if !request.timeseries {
+                plan.skip_trajectory();
+            }
             cells.push(Cell {
                 id: id as u32,
                 point,

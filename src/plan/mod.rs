@@ -64,6 +64,9 @@ pub struct CellPlan {
     pub s: f64,
     /// Output times, simulation clock.
     pub tau_grid: Arc<Vec<f64>>,
+    /// The times a trial records its state at: `tau_grid`, or none where
+    /// nothing reads the trajectory ([`CellPlan::skip_trajectory`]).
+    rec_grid: Arc<Vec<f64>>,
     /// Output times, reference clock.
     pub t_grid: Vec<f64>,
     /// Simulation end time.
@@ -161,6 +164,7 @@ impl CellPlan {
                     n_total: 0,
                     s: 1.0,
                     tau_grid: Arc::new(t_grid.clone()),
+                    rec_grid: Arc::new(t_grid.clone()),
                     t_grid,
                     tau_end: t_end,
                     reference: None,
@@ -190,9 +194,9 @@ impl CellPlan {
     /// The scratch's recorder, made for this cell's grid if it is not.
     fn recorder_in<'a>(&self, slot: &'a mut Option<Recorder>) -> &'a mut Recorder {
         let rec =
-            slot.get_or_insert_with(|| Recorder::new(self.tau_grid.clone(), self.species.len()));
-        if !Arc::ptr_eq(&rec_grid(rec), &self.tau_grid) {
-            *rec = Recorder::new(self.tau_grid.clone(), self.species.len());
+            slot.get_or_insert_with(|| Recorder::new(self.rec_grid.clone(), self.species.len()));
+        if !Arc::ptr_eq(&rec_grid(rec), &self.rec_grid) {
+            *rec = Recorder::new(self.rec_grid.clone(), self.species.len());
         }
         rec
     }
@@ -270,13 +274,13 @@ impl CellPlan {
                 ));
             }
         }
-        let bytes = (self.tau_grid.len() as u64)
+        let bytes = (self.rec_grid.len() as u64)
             .saturating_mul(self.species.len() as u64)
             .saturating_mul(8);
         if bytes > WARN_TRAJECTORY_BYTES {
             w.push(format!(
                 "{} output times x {} species: {} MB of trajectory per trial and worker thread; raise dt_out",
-                self.tau_grid.len(),
+                self.rec_grid.len(),
                 self.species.len(),
                 bytes >> 20
             ));
@@ -303,10 +307,10 @@ impl CellPlan {
     ) {
         match &self.engine {
             EnginePlan::Task(t) => {
-                let fresh = |r: &Recorder| Arc::ptr_eq(&rec_grid(r), &self.tau_grid);
+                let fresh = |r: &Recorder| Arc::ptr_eq(&rec_grid(r), &self.rec_grid);
                 if scratch.lanes.len() != TaskSsa::LANES || !scratch.lanes.iter().all(fresh) {
                     scratch.lanes = (0..TaskSsa::LANES)
-                        .map(|_| Recorder::new(self.tau_grid.clone(), self.species.len()))
+                        .map(|_| Recorder::new(self.rec_grid.clone(), self.species.len()))
                         .collect();
                 }
                 t.simulate_batch(
@@ -324,6 +328,18 @@ impl CellPlan {
                     done(id, o, recorder(scratch));
                 }
             }
+        }
+    }
+}
+
+impl CellPlan {
+    /// A general network's cell whose sweep writes no timeseries: nothing
+    /// reads its trials' trajectories (they have no tracking metrics), so
+    /// they record none. The trials, their draws and every table are the
+    /// same.
+    pub fn skip_trajectory(&mut self) {
+        if matches!(self.engine, EnginePlan::Network(_)) {
+            self.rec_grid = Arc::new(Vec::new());
         }
     }
 }

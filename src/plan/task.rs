@@ -525,6 +525,7 @@ pub(super) fn task_plan(
         model: Some(model),
         n_total,
         s,
+        rec_grid: Arc::new(tau_grid.clone()),
         tau_grid: Arc::new(tau_grid),
         t_grid,
         tau_end,
