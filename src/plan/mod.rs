@@ -290,7 +290,11 @@ impl CellPlan {
 
     /// Whether [`CellPlan::run_batch`] interleaves this cell's trials.
     pub fn interleaves(&self) -> bool {
-        matches!(&self.engine, EnginePlan::Task(t) if t.interleaves(self.budget))
+        match &self.engine {
+            EnginePlan::Task(t) => t.interleaves(self.budget),
+            EnginePlan::Network(n) => n.interleaves(self.budget),
+            EnginePlan::Micro(_) => false,
+        }
     }
 
     /// Run a batch of trials of this cell on one thread. Each job is a
@@ -322,7 +326,23 @@ impl CellPlan {
                     &mut |id, o, _, rec| done(id, o, rec),
                 );
             }
-            _ => {
+            EnginePlan::Network(n) => {
+                let fresh = |r: &Recorder| Arc::ptr_eq(&rec_grid(r), &self.rec_grid);
+                if scratch.lanes.len() != Network::LANES || !scratch.lanes.iter().all(fresh) {
+                    scratch.lanes = (0..Network::LANES)
+                        .map(|_| Recorder::new(self.rec_grid.clone(), self.species.len()))
+                        .collect();
+                }
+                n.simulate_batch(
+                    self.tau_end,
+                    self.budget,
+                    jobs,
+                    &mut scratch.lanes,
+                    &mut scratch.props,
+                    &mut |id, o, _, rec| done(id, o, rec),
+                );
+            }
+            EnginePlan::Micro(_) => {
                 for (id, mut rng) in jobs {
                     let o = self.run(&mut rng, scratch);
                     done(id, o, recorder(scratch));

@@ -124,8 +124,11 @@
 //!   other, not the largest radius times N. Local estimation uses the same
 //!   layout and the same pair search (so the pairs meet in the same order
 //!   and draw the same random numbers as under global estimation), after a
-//!   pass that counts each robot's neighbourhood over a stencil of reach
-//!   `R + v dt`.
+//!   pass that counts each robot's neighbourhood: over a Verlet list of the
+//!   pairs within `R + skin`, made every K steps by identity (the skin is
+//!   the most two robots can close in K steps), or directly over a stencil
+//!   of reach `R + v dt` where the list would be too long; both give the
+//!   same counts (`neighbours`).
 //! * `d_prev` with specular walls and no rotational noise comes from time
 //!   reversal (`reflect(x - v dt)` undoes a step exactly up to rounding), so
 //!   the start-of-step positions are stored only for `paper_rot90` or

@@ -1,17 +1,20 @@
 //! The direct method for small networks (at most [`MAX_SPECIES`] species and
-//! [`MAX_REACTIONS`] reactions): the counts in a fixed-size array, each
-//! reaction's propensity as three factors (absent ones 1, which multiplies
-//! exactly), only the propensities whose counts changed recomputed, the
-//! channel found by counting the cumulative sums at or below the target (no
-//! branch per channel) and the net changes applied as whole rows.
+//! [`MAX_REACTIONS`] reactions): the counts in a fixed-size array, the
+//! reactions padded to a multiple of 4 (rate 0, which adds exactly 0), each
+//! propensity as its product of factors (plain products for the usual
+//! shapes), all of them recomputed after a firing in a loop of fixed length,
+//! the channel found by counting the cumulative sums at or below the target
+//! (no branch per channel) and the net changes applied as whole rows; a
+//! batch of trials runs in interleaved lanes.
 //!
 //! It is the general loop's arithmetic, operation for operation: the same
 //! products in the same order, the same serial cumulative sums and the same
 //! draws, so its trials are those of [`Network::simulate_general`] bit for
-//! bit (a test runs both on several networks, floors and seeds).
+//! bit (a test runs both on several networks, floors and seeds, alone and
+//! interleaved).
 
 use super::{combinations, Network, MAX_COUNT};
-use crate::engine::{Budget, Floor, Outcome, Recorder, StopReason};
+use crate::engine::{Budget, Floor, Outcome, Recorder, StopReason, Watch};
 use crate::rng::{exp_rate, unit01, TrialRng};
 
 /// Most species of a network the kernel takes.
@@ -46,9 +49,6 @@ pub(super) struct Dense {
     delta: [[i64; MAX_SPECIES]; MAX_REACTIONS],
     /// Per reaction, the species it takes robots from (a bit each).
     loses: [u16; MAX_REACTIONS],
-    /// Per reaction, the reactions whose propensity its firing can change
-    /// (a bit each).
-    redo: [u16; MAX_REACTIONS],
     floor: Floor,
 }
 
@@ -66,12 +66,8 @@ impl Dense {
             shape: [Shape::General; MAX_REACTIONS],
             delta: [[0; MAX_SPECIES]; MAX_REACTIONS],
             loses: [0; MAX_REACTIONS],
-            redo: [0; MAX_REACTIONS],
             floor: net.floor,
         };
-        // Which reactions read each species: their reactants, and under the
-        // mask floor the species they would empty.
-        let mut reads = [0u16; MAX_SPECIES];
         for (r, re) in net.reactions.iter().enumerate() {
             d.rate[r] = re.rate;
             if re.reactants.len() > 3 {
@@ -79,7 +75,6 @@ impl Dense {
             }
             for (slot, &(q, k)) in re.reactants.iter().enumerate() {
                 d.fac[r][slot] = (q as u8, k as u8);
-                reads[q] |= 1 << r;
             }
             // C(n, 1) = n: a product of stoichiometries 1 is a plain product.
             d.shape[r] = match re.reactants.as_slice() {
@@ -92,18 +87,12 @@ impl Dense {
                 d.delta[r][q] = dq;
                 if dq < 0 {
                     d.loses[r] |= 1 << q;
-                    if net.floor == Floor::Mask {
-                        reads[q] |= 1 << r;
-                    }
                 }
             }
         }
-        for (redo, row) in d.redo.iter_mut().zip(&d.delta).take(nr) {
-            for (&dq, &rq) in row.iter().zip(&reads).take(ns) {
-                if dq != 0 {
-                    *redo |= rq;
-                }
-            }
+        // The padding up to a multiple of 4 reactions: rate 0, no reactant.
+        for shape in &mut d.shape[nr..] {
+            *shape = Shape::Zero;
         }
         Some(d)
     }
@@ -145,8 +134,104 @@ impl Dense {
         any
     }
 
-    /// One trial to simulation time `t_end`, for a network of `S` species.
-    pub(super) fn simulate<const S: usize>(
+    /// A trial of `S` species at time 0 on generator `rng`, recording into
+    /// `rec` (reset here).
+    #[inline(always)]
+    fn lane<const S: usize, const R: usize>(
+        &self,
+        initial: &[i64],
+        rng: TrialRng,
+        rec: &mut Recorder,
+        budget: Budget,
+    ) -> Lane<S, R> {
+        rec.reset();
+        let mut n = [0i64; S];
+        n.copy_from_slice(initial);
+        let mut a = [0.0f64; R];
+        for (r, ar) in a.iter_mut().enumerate() {
+            *ar = self.propensity(r, &n);
+        }
+        Lane {
+            rng,
+            n,
+            a,
+            t: 0.0,
+            events: 0,
+            blocked: 0,
+            selections: 0,
+            t_first: None,
+            next_rec: rec.next_time(),
+            watch: budget.start(),
+        }
+    }
+
+    /// One step of the direct method on lane `l`: `Some` once the trial
+    /// has stopped. Every trial, alone or interleaved, runs these steps.
+    #[inline(always)]
+    fn step<const S: usize, const R: usize>(
+        &self,
+        l: &mut Lane<S, R>,
+        rec: &mut Recorder,
+        t_end: f64,
+    ) -> Option<StopReason> {
+        let nr = self.nr;
+        let mut cum = [0.0f64; R];
+        let mut a0 = 0.0;
+        // The padding adds 0 (exactly) and its sums equal the total.
+        for (c, &ar) in cum.iter_mut().zip(&l.a) {
+            a0 += ar;
+            *c = a0;
+        }
+        if !(a0 > 0.0) || a0 == f64::INFINITY {
+            if !(a0 <= 0.0) {
+                return Some(StopReason::NonFinite);
+            }
+            rec.fill_fixed(&l.n);
+            return Some(StopReason::Absorbing);
+        }
+        let tn = l.t + exp_rate(&mut l.rng, a0);
+        if tn > t_end {
+            rec.fill_fixed(&l.n);
+            return Some(StopReason::TEnd);
+        }
+        if tn > l.next_rec {
+            l.next_rec = rec.before_fixed(tn, &l.n);
+        }
+        l.t = tn;
+        l.t_first.get_or_insert(tn);
+        let target = unit01(&mut l.rng) * a0;
+        // The first sum above the target: partition_point's answer, as the
+        // sums do not decrease.
+        let q = cum.iter().filter(|&&c| c <= target).count().min(nr - 1);
+        if self.floor == Floor::Reject && self.would_empty(q, &l.n) {
+            l.blocked += 1;
+        } else {
+            let row = &self.delta[q];
+            let mut over = false;
+            let mut next = l.n;
+            for ((v, &ns), &ds) in next.iter_mut().zip(&l.n).zip(row) {
+                *v = ns + ds;
+                over |= *v > MAX_COUNT;
+            }
+            if over {
+                return Some(StopReason::CountOverflow);
+            }
+            l.n = next;
+            l.events += 1;
+            // Every propensity, in a loop of fixed length (the processor
+            // predicts it, where a loop over the ones the firing changed
+            // ends at a different count after each channel).
+            for (r, ar) in l.a.iter_mut().enumerate() {
+                *ar = self.propensity(r, &l.n);
+            }
+        }
+        l.selections += 1;
+        l.watch.check(l.selections)
+    }
+
+    /// One trial to simulation time `t_end`, for a network of `S` species
+    /// and at most `R` reactions (a multiple of 4; the rest padding).
+    pub(super) fn simulate<const S: usize, const R: usize>(
         &self,
         initial: &[i64],
         t_end: f64,
@@ -154,90 +239,95 @@ impl Dense {
         rng: &mut TrialRng,
         rec: &mut Recorder,
     ) -> Outcome {
-        rec.reset();
-        let nr = self.nr;
-        let mut n = [0i64; S];
-        n.copy_from_slice(initial);
-        let mut a = [0.0f64; MAX_REACTIONS];
-        for (r, ar) in a.iter_mut().enumerate().take(nr) {
-            *ar = self.propensity(r, &n);
-        }
-        let mut cum = [0.0f64; MAX_REACTIONS];
-        let mut t = 0.0;
-        let (mut events, mut blocked, mut selections) = (0u64, 0u64, 0u64);
-        let watch = budget.start();
-        let mut t_first = None;
-        let mut next_rec = rec.next_time();
+        let mut l = self.lane::<S, R>(initial, rng.clone(), rec, budget);
         let stop = loop {
-            let mut a0 = 0.0;
-            for (c, &ar) in cum[..nr].iter_mut().zip(&a[..nr]) {
-                a0 += ar;
-                *c = a0;
-            }
-            if !(a0 > 0.0) || a0 == f64::INFINITY {
-                if !(a0 <= 0.0) {
-                    break StopReason::NonFinite;
-                }
-                rec.fill_fixed(&n);
-                break StopReason::Absorbing;
-            }
-            let tn = t + exp_rate(rng, a0);
-            if tn > t_end {
-                rec.fill_fixed(&n);
-                break StopReason::TEnd;
-            }
-            if tn > next_rec {
-                next_rec = rec.before_fixed(tn, &n);
-            }
-            t = tn;
-            t_first.get_or_insert(t);
-            let target = unit01(rng) * a0;
-            // The first sum above the target: partition_point's answer, as
-            // the sums do not decrease.
-            let q = cum[..nr]
-                .iter()
-                .filter(|&&c| c <= target)
-                .count()
-                .min(nr - 1);
-            if self.floor == Floor::Reject && self.would_empty(q, &n) {
-                blocked += 1;
-            } else {
-                let row = &self.delta[q];
-                let mut over = false;
-                let mut next = n;
-                for ((v, &ns), &ds) in next.iter_mut().zip(&n).zip(row) {
-                    *v = ns + ds;
-                    over |= *v > MAX_COUNT;
-                }
-                if over {
-                    break StopReason::CountOverflow;
-                }
-                n = next;
-                events += 1;
-                let mut redo = self.redo[q];
-                while redo != 0 {
-                    let r = redo.trailing_zeros() as usize;
-                    redo &= redo - 1;
-                    a[r] = self.propensity(r, &n);
-                }
-            }
-            selections += 1;
-            if let Some(r) = watch.check(selections) {
-                break r;
+            if let Some(stop) = self.step(&mut l, rec, t_end) {
+                break stop;
             }
         };
-        Outcome {
-            events,
-            blocked_events: blocked,
-            thinned: 0,
-            stop,
-            t_extinct: None,
-            extinct_task: None,
-            time_at_one: Vec::new(),
-            final_state: n.to_vec(),
-            t_first_event: t_first,
-            counters: Vec::new(),
-            detail: None,
+        let (o, after) = l.finish(stop);
+        *rng = after;
+        o
+    }
+
+    /// Trials of `S` species in `L` interleaved lanes, each in its own
+    /// recorder of `recs` (at least `L`): a finished lane hands its outcome,
+    /// generator and recorder to `done` and takes the next job. Each lane
+    /// runs [`Dense::simulate`]'s steps on its own state, so its trial is the
+    /// one run alone, bit for bit; the lanes' dependency chains overlap in
+    /// the processor.
+    #[inline(never)]
+    pub(super) fn simulate_lanes<const S: usize, const R: usize, const L: usize>(
+        &self,
+        initial: &[i64],
+        t_end: f64,
+        budget: Budget,
+        jobs: &mut dyn Iterator<Item = (usize, TrialRng)>,
+        recs: &mut [Recorder],
+        done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
+    ) {
+        let recs = &mut recs[..L];
+        let mut lanes: [Option<(usize, Lane<S, R>)>; L] = std::array::from_fn(|_| None);
+        let mut active = 0usize;
+        for (slot, rec) in lanes.iter_mut().zip(recs.iter_mut()) {
+            *slot = jobs
+                .next()
+                .map(|(id, rng)| (id, self.lane::<S, R>(initial, rng, rec, budget)));
+            active += slot.is_some() as usize;
         }
+        while active > 0 {
+            for (slot, rec) in lanes.iter_mut().zip(recs.iter_mut()) {
+                let Some((id, l)) = slot else { continue };
+                let Some(stop) = self.step(l, rec, t_end) else {
+                    continue;
+                };
+                let id = *id;
+                let (_, l) = slot.take().expect("a running lane");
+                let (o, rng) = l.finish(stop);
+                done(id, o, rng, rec);
+                *slot = jobs
+                    .next()
+                    .map(|(id, rng)| (id, self.lane::<S, R>(initial, rng, rec, budget)));
+                active -= slot.is_none() as usize;
+            }
+        }
+    }
+}
+
+/// One trial in flight on the kernel.
+#[derive(Clone)]
+struct Lane<const S: usize, const R: usize> {
+    rng: TrialRng,
+    n: [i64; S],
+    /// The propensities at `n` (the padding's 0).
+    a: [f64; R],
+    t: f64,
+    events: u64,
+    blocked: u64,
+    selections: u64,
+    t_first: Option<f64>,
+    next_rec: f64,
+    watch: Watch,
+}
+
+impl<const S: usize, const R: usize> Lane<S, R> {
+    /// The outcome of the stopped trial, and its generator.
+    fn finish(self, stop: StopReason) -> (Outcome, TrialRng) {
+        (
+            Outcome {
+                events: self.events,
+                blocked_events: self.blocked,
+                thinned: 0,
+                stop,
+                t_extinct: None,
+                extinct_task: None,
+                time_at_one: Vec::new(),
+                final_state: self.n.to_vec(),
+                t_first_event: self.t_first,
+                counters: Vec::new(),
+                detail: None,
+            },
+            self.rng,
+        )
     }
 }

@@ -14,6 +14,30 @@
 //! trial whose count would pass [`MAX_COUNT`] ends as `count_overflow` (failed);
 //! one whose total propensity is infinite ends as `non_finite` (failed).
 
+/// Calls `$arm!(S, R)` for a network of `$ns` species and `$nr` reactions
+/// on the small networks' kernel: S the species, R the reactions rounded up
+/// to a multiple of 4 (at most 8 and 16).
+macro_rules! dense_kernel {
+    ($ns:expr, $nr:expr, $arm:ident) => {
+        dense_kernel!(@s $ns, $nr.div_ceil(4) * 4, $arm, [1 2 3 4 5 6 7 8])
+    };
+    (@s $ns:expr, $r4:expr, $arm:ident, [$($s:literal)*]) => {
+        match $ns {
+            $($s => dense_kernel!(@r $s, $r4, $arm),)*
+            _ => {}
+        }
+    };
+    (@r $s:literal, $r4:expr, $arm:ident) => {
+        match $r4 {
+            4 => $arm!($s, 4),
+            8 => $arm!($s, 8),
+            12 => $arm!($s, 12),
+            16 => $arm!($s, 16),
+            _ => {}
+        }
+    };
+}
+
 mod dense;
 
 use super::{Budget, Floor, Outcome, Recorder, StopReason};
@@ -254,17 +278,61 @@ impl Network {
     ) -> Outcome {
         if let Some(d) = &self.dense {
             let init = &self.initial;
-            macro_rules! by_species {
-                ($($s:literal)*) => {
-                    match self.species.len() {
-                        $($s => return d.simulate::<$s>(init, t_end, budget, rng, rec),)*
-                        _ => {}
-                    }
+            macro_rules! arm {
+                ($s:literal, $r:literal) => {
+                    return d.simulate::<$s, $r>(init, t_end, budget, rng, rec)
                 };
             }
-            by_species!(1 2 3 4 5 6 7 8);
+            dense_kernel!(self.species.len(), self.reactions.len(), arm);
         }
         self.simulate_general(t_end, budget, rng, rec, props)
+    }
+
+    /// Trials [`Network::simulate_batch`] runs at once on one thread.
+    pub const LANES: usize = 4;
+
+    /// Whether [`Network::simulate_batch`] interleaves trials: a network
+    /// on the small networks' kernel, without a wall budget (each trial's
+    /// wall clock is then its own).
+    pub fn interleaves(&self, budget: Budget) -> bool {
+        self.dense.is_some() && budget.wall_s.is_none()
+    }
+
+    /// Simulate a batch of trials on one thread: each job is a caller's id
+    /// and the trial's generator; `done` receives the id, the outcome, the
+    /// generator afterwards and the trajectory, exactly as
+    /// [`Network::simulate`] would have left them, in the order the trials
+    /// finish. Networks that [`Network::interleaves`] run
+    /// [`Network::LANES`] trials at once in `recs` (at least that many);
+    /// the others one after the other in `recs[0]`.
+    pub fn simulate_batch(
+        &self,
+        t_end: f64,
+        budget: Budget,
+        jobs: &mut dyn Iterator<Item = (usize, TrialRng)>,
+        recs: &mut [Recorder],
+        props: &mut Vec<f64>,
+        done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
+    ) {
+        if let (Some(d), true) = (
+            &self.dense,
+            self.interleaves(budget) && recs.len() >= Self::LANES,
+        ) {
+            let init = &self.initial;
+            macro_rules! arm {
+                ($s:literal, $r:literal) => {
+                    return d.simulate_lanes::<$s, $r, { Self::LANES }>(
+                        init, t_end, budget, jobs, recs, done,
+                    )
+                };
+            }
+            dense_kernel!(self.species.len(), self.reactions.len(), arm);
+        }
+        let rec = &mut recs[0];
+        for (id, mut rng) in jobs {
+            let o = self.simulate(t_end, budget, &mut rng, rec, props);
+            done(id, o, rng, rec);
+        }
     }
 
     /// [`Network::simulate`] on the general loop, whatever the network's
@@ -521,6 +589,51 @@ mod tests {
             }
         }
         assert_eq!(compared, 3 * 3 * 40);
+        // Interleaved, each trial is the one run alone: outcome, recorded
+        // counts and generator afterwards, whatever order the lanes finish in.
+        for (name, text) in [("chain", chain), ("mixed", mixed), ("overflow", overflow)] {
+            for floor in ["off", "reject", "mask"] {
+                let n = net(&format!("floor = \"{floor}\"\n{text}"));
+                assert!(n.interleaves(budget));
+                let ns = n.n_species();
+                let mut alone = Vec::new();
+                let mut rec = Recorder::new(grid.clone(), ns);
+                let mut props = Vec::new();
+                for seed in 0..23u64 {
+                    let mut g = crate::rng::trial_rng(1000 + seed);
+                    let o = n.simulate(50.0, budget, &mut g, &mut rec, &mut props);
+                    alone.push((
+                        o,
+                        rec.counts[..rec.recorded() * ns].to_vec(),
+                        unit01(&mut g),
+                    ));
+                }
+                let mut recs: Vec<Recorder> = (0..Network::LANES)
+                    .map(|_| Recorder::new(grid.clone(), ns))
+                    .collect();
+                let mut jobs = (0..23u64).map(|s| (s as usize, crate::rng::trial_rng(1000 + s)));
+                let mut seen = [false; 23];
+                n.simulate_batch(
+                    50.0,
+                    budget,
+                    &mut jobs,
+                    &mut recs,
+                    &mut props,
+                    &mut |id, o, mut g, r| {
+                        let (want, counts, next) = &alone[id];
+                        assert_eq!(&o, want, "{name}, floor {floor}, trial {id}");
+                        assert_eq!(
+                            &r.counts[..r.recorded() * ns],
+                            &counts[..],
+                            "{name}, trial {id}"
+                        );
+                        assert_eq!(unit01(&mut g), *next, "{name}, trial {id}: the same draws");
+                        seen[id] = true;
+                    },
+                );
+                assert!(seen.iter().all(|&s| s), "{name}: every job ran");
+            }
+        }
         // Every propensity, bit for bit, at random counts and rates with
         // every bit of the mantissa in use.
         let mut rng = crate::rng::trial_rng(77);
