@@ -26,7 +26,9 @@
 //!   growth from N = 1,000 to 100,000. Local estimation at N = 100,000 is in
 //!   the table only (criterion's ten samples would take a minute).
 //!   Targets (one core): <= 40 ns per agent-step at N = 1,000 with global
-//!   estimation, and at most 1.5x growth from N = 1,000 to 100,000.
+//!   estimation, and at most 1.5x growth from N = 1,000 to 100,000. The
+//!   `ratio local_R5/global` lines give local estimation's cost against
+//!   global estimation's at the same N and start.
 
 use criterion::{Criterion, Throughput};
 use ensemble::engine::micro::{Estimation, Micro, MicroScratch, MicroSpec};
@@ -216,6 +218,24 @@ fn table(cases: &[Case], rounds: usize) {
         let v = best * 1e9 / (cs.n as f64 * steps);
         println!("  {:<24} {v:8.1}", cs.name);
         ns.push(v);
+    }
+    // Local estimation's cost against global estimation's, same N and start.
+    for cs in cases.iter().filter(|c| c.local) {
+        let at = |local: bool| {
+            cases
+                .iter()
+                .zip(&ns)
+                .find(|(c, _)| c.n == cs.n && c.start == cs.start && c.local == local)
+                .map(|(_, &v)| v)
+        };
+        if let (Some(l), Some(g)) = (at(true), at(false)) {
+            println!(
+                "  ratio local_R5/global {} N={}: {:.2}x ({l:.1} against {g:.1} ns)",
+                cs.start.name(),
+                cs.n,
+                l / g
+            );
+        }
     }
     for start in [Start::Mic1, Start::Track] {
         for local in [false, true] {

@@ -246,8 +246,9 @@ impl Micro {
                     if !(dn2 < rb2 && dn2 <= rs2) {
                         return Ok(());
                     }
-                    let mut pe = PairEval::default();
-                    if per_robot {
+                    // The pair's evaluation, made only past the quick test
+                    // (`finish_pair` writes all of it).
+                    let pe = if per_robot {
                         // Channel (ta, tb) comes from a's weights under
                         // `regulated` and from b's under `other`; (tb, ta)
                         // the other way round.
@@ -285,7 +286,9 @@ impl Micro {
                                 return Ok(());
                             }
                         }
+                        let mut pe = PairEval::default();
                         C::finish_pair(self, subs, sl.nch, &mut pe);
+                        pe
                     } else {
                         let est = |ch: &Chan| {
                             let (e1, e2) = (est_of(a, ch), est_of(b, ch));
@@ -301,8 +304,10 @@ impl Micro {
                         else {
                             return Err(StopReason::NonFinite);
                         };
+                        let mut pe = PairEval::default();
                         C::finish_pair(self, subs, sl.nch, &mut pe);
-                    }
+                        pe
+                    };
                     if pe.sat {
                         slot_flag[id] |= SLOT_SAT;
                     }
