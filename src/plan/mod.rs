@@ -311,33 +311,23 @@ impl CellPlan {
     ) {
         match &self.engine {
             EnginePlan::Task(t) => {
-                let fresh = |r: &Recorder| Arc::ptr_eq(&rec_grid(r), &self.rec_grid);
-                if scratch.lanes.len() != TaskSsa::LANES || !scratch.lanes.iter().all(fresh) {
-                    scratch.lanes = (0..TaskSsa::LANES)
-                        .map(|_| Recorder::new(self.rec_grid.clone(), self.species.len()))
-                        .collect();
-                }
+                let lanes = self.lane_recorders(&mut scratch.lanes, TaskSsa::LANES);
                 t.simulate_batch(
                     self.tau_end,
                     self.budget,
                     jobs,
-                    &mut scratch.lanes,
+                    lanes,
                     &mut scratch.task,
                     &mut |id, o, _, rec| done(id, o, rec),
                 );
             }
             EnginePlan::Network(n) => {
-                let fresh = |r: &Recorder| Arc::ptr_eq(&rec_grid(r), &self.rec_grid);
-                if scratch.lanes.len() != Network::LANES || !scratch.lanes.iter().all(fresh) {
-                    scratch.lanes = (0..Network::LANES)
-                        .map(|_| Recorder::new(self.rec_grid.clone(), self.species.len()))
-                        .collect();
-                }
+                let lanes = self.lane_recorders(&mut scratch.lanes, Network::LANES);
                 n.simulate_batch(
                     self.tau_end,
                     self.budget,
                     jobs,
-                    &mut scratch.lanes,
+                    lanes,
                     &mut scratch.props,
                     &mut |id, o, _, rec| done(id, o, rec),
                 );
@@ -366,6 +356,20 @@ impl CellPlan {
 
 fn rec_grid(rec: &Recorder) -> Arc<Vec<f64>> {
     rec.grid_arc()
+}
+
+impl CellPlan {
+    /// `count` recorders on this cell's grid in `lanes` (made anew when
+    /// they are not).
+    fn lane_recorders<'a>(&self, lanes: &'a mut Vec<Recorder>, count: usize) -> &'a mut [Recorder] {
+        let fresh = |r: &Recorder| Arc::ptr_eq(&rec_grid(r), &self.rec_grid);
+        if lanes.len() != count || !lanes.iter().all(fresh) {
+            *lanes = (0..count)
+                .map(|_| Recorder::new(self.rec_grid.clone(), self.species.len()))
+                .collect();
+        }
+        lanes
+    }
 }
 
 /// The recorder of a scratch (after [`CellPlan::run`]).

@@ -588,6 +588,25 @@ struct RunState {
     counts_changed: bool,
 }
 
+/// Example 1's payoff open loop at s = 0.01 on `spec`'s robots, starting
+/// from `counts` (the tests' cell).
+#[cfg(test)]
+pub(super) fn example1_open(spec: &MicroSpec, counts: Vec<i64>) -> Micro {
+    let k = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
+    Micro::new(
+        spec,
+        3,
+        &k,
+        counts,
+        0.01,
+        Floor::Reject,
+        vec![0.0; 9],
+        vec![false; 9],
+        None,
+    )
+    .expect("a valid cell")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -604,19 +623,7 @@ mod tests {
             sensing_radius: Some(5.0),
             ..MicroSpec::default()
         };
-        let k = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
-        let micro = Micro::new(
-            &spec,
-            3,
-            &k,
-            vec![2, 25, 25],
-            0.01,
-            Floor::Reject,
-            vec![0.0; 9],
-            vec![false; 9],
-            None,
-        )
-        .unwrap();
+        let micro = example1_open(&spec, vec![2, 25, 25]);
         let grid = Arc::new(vec![0.0, 0.01]);
         let mut rec = Recorder::new(grid, 3);
         let mut sc = MicroScratch::default();

@@ -227,7 +227,6 @@ mod tests {
     use super::super::observer::NoObserver;
     use super::super::spec::{Estimation, MicroSpec, Walls};
     use super::*;
-    use crate::engine::Floor;
     use crate::rng::{trial_rng, unit01};
 
     /// The Verlet list's counts are the direct count's, integer for
@@ -238,7 +237,6 @@ mod tests {
     /// so slow that it lasts the longest.
     #[test]
     fn the_list_counts_what_the_direct_count_counts() {
-        let k = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
         let cases: [(f64, f64, Walls, f64, bool, f64); 6] = [
             // (R, dt, walls, rotational noise, exclude_self, speed)
             (5.0, 0.01, Walls::Specular, 0.0, false, 1.0),
@@ -261,18 +259,7 @@ mod tests {
                 speed: Some(speed),
                 ..MicroSpec::default()
             };
-            let listed = Micro::new(
-                &spec,
-                3,
-                &k,
-                vec![40, 60, 50],
-                0.01,
-                Floor::Reject,
-                vec![0.0; 9],
-                vec![false; 9],
-                None,
-            )
-            .unwrap();
+            let listed = super::super::example1_open(&spec, vec![40, 60, 50]);
             let every = listed.verlet_plan().expect("a list fits").0;
             let direct = Micro {
                 neighbour_list: false,
