@@ -1063,6 +1063,22 @@ fn a_rate_bound_stands_in_where_intervals_give_none() {
         Some(4),
         "{manifest}"
     );
+    // An infinite K^c is above any bound: rate_bound, and said so.
+    let (inf, r) = run(
+        "infinite",
+        "G * (Ystar_i - Y_i) + 1 / (Y_0 - Y_0)",
+        2,
+        &["--set", "control.rate_bound=40.0"],
+    );
+    r.failure();
+    assert_eq!(stop_reasons(&inf), vec!["rate_bound"; 2]);
+    for d in string_column(&inf, "stop_detail") {
+        let d = d.expect("a failed trial has its detail");
+        assert!(
+            d.contains(" = inf, above control.rate_bound = 40, at t = "),
+            "{d}"
+        );
+    }
     // Finished trials have none; the non-finite ones say why.
     assert!(string_column(&plain, "stop_detail")
         .iter()

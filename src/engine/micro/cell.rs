@@ -310,7 +310,9 @@ impl Micro {
             ny,
             inv_cw_x: 1.0 / cw_x,
             inv_cw_y: 1.0 / cw_y,
-            margin: v * dt,
+            // A step's largest displacement, with room for the f32
+            // velocities' rounding (a speed up to v (1 + 6e-8)).
+            margin: v * dt * (1.0 + 1e-6),
             neighbour_list: true,
             notes,
         };

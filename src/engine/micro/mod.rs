@@ -242,8 +242,9 @@ pub struct Micro {
     ny: usize,
     inv_cw_x: f64,
     inv_cw_y: f64,
-    /// `v dt`: the layout of a step is that of its start, so searches widen
-    /// their stencils by the largest displacement of one step.
+    /// `v dt (1 + 1e-6)`: the layout of a step is that of its start, so
+    /// searches widen their stencils by the largest displacement of one step
+    /// (the factor covers the single-precision velocities).
     margin: f64,
     /// Local estimation counts its neighbourhoods over a Verlet list where
     /// it fits (see `neighbours`); `false` counts directly (the tests'

@@ -40,7 +40,7 @@ impl Micro {
             return None;
         }
         // The largest displacement of one step, f32 velocities included.
-        let step = self.margin * (1.0 + 1e-6);
+        let step = self.margin;
         let slack = 1e-9 * (self.lx + self.ly);
         let every = if step > 0.0 {
             ((SKIN_OF_R * self.r_sense / (2.0 * step)).floor() as u64).clamp(1, MAX_EVERY)

@@ -545,17 +545,18 @@ impl TaskSsa {
                 &ystar,
             );
             let at = format!("at t = {t} (counts {n:?}, Y* = {ystar:?})");
-            if !k.is_finite() {
-                Some(format!(
-                    "control.formula gives K^c_{} = {k} {at}",
-                    entry(i, j)
-                ))
-            } else {
-                let rb = ctl.rate_bound.filter(|&rb| k.abs() > rb)?;
-                Some(format!(
+            // In the engine's order: the bound first (an infinite K^c is
+            // above it), then finiteness.
+            match ctl.rate_bound.filter(|&rb| k.abs() > rb) {
+                Some(rb) => Some(format!(
                     "control.formula gives K^c_{} = {k}, above control.rate_bound = {rb}, {at}",
                     entry(i, j)
-                ))
+                )),
+                None if !k.is_finite() => Some(format!(
+                    "control.formula gives K^c_{} = {k} {at}",
+                    entry(i, j)
+                )),
+                None => None,
             }
         });
         // Otherwise a non-finite Extrande bound: the formula's interval range
