@@ -54,8 +54,9 @@
 //!   trajectory on the output grid and our engine records it in every trial.
 //!   A third line gives both ratios for ours one trial at a time.
 //! * `ratio ensemble-network/rebop example1 N=102` is the same chain written
-//!   as a general `[network]` spec (one trial at a time, with its 1001
-//!   output times recorded) against rebop's `Ex1` run to the end; `ratio
+//!   as a general `[network]` spec (run as a sweep runs it: interleaved, no
+//!   trajectory recorded without --timeseries) against rebop's `Ex1` run to
+//!   the end; `ratio
 //!   controlled/open-loop` is ssa1c.toml's Extrande cell against itself with
 //!   `control.enabled = false`, per fired event.
 // rebop's define_system! generates constructors with one argument per rate.
@@ -647,8 +648,10 @@ fn ex1_network(tau_end: f64) -> String {
 }
 
 /// W1: Example 1's chain as a general `[network]` against rebop's `Ex1`,
-/// ns per event, interleaved, best of `rounds`; ours records the 1001
-/// output times a sweep records, rebop only runs to the end.
+/// ns per event, interleaved, best of `rounds`. Ours runs the batch as a
+/// sweep does (`CellPlan::run_batch`: interleaved lanes, and no trajectory
+/// recorded, since a sweep without --timeseries reads none); rebop runs to
+/// the end.
 fn network_ratio(pairs: &[Pair], rounds: usize, scale: f64) {
     let p = pairs
         .iter()
@@ -663,12 +666,12 @@ fn network_ratio(pairs: &[Pair], rounds: usize, scale: f64) {
     let n = ((20000.0 * scale).round() as usize).max(1);
     let seeds = seeds(n, "w1 example1 network");
     let mut scratch = Scratch::default();
-    let ours = run_ours(&net, &seeds, &mut scratch);
+    let ours = run_ours_batch(&net, &seeds, &mut scratch);
     let (theirs, _, _) = p.rebop.count(&seeds, tau_end);
     let (mut t_ours, mut t_theirs) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..rounds {
         let t0 = Instant::now();
-        black_box(run_ours(&net, black_box(&seeds), &mut scratch));
+        black_box(run_ours_batch(&net, black_box(&seeds), &mut scratch));
         t_ours = t_ours.min(t0.elapsed().as_secs_f64());
         let t0 = Instant::now();
         black_box(p.rebop.run(black_box(&seeds), tau_end));

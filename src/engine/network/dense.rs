@@ -50,6 +50,9 @@ pub(super) struct Dense {
     /// Per reaction, the species it takes robots from (a bit each).
     loses: [u16; MAX_REACTIONS],
     floor: Floor,
+    /// Every reaction is `rate n_p n_q` and no floor masks one: the
+    /// propensities are one product each, without a case per reaction.
+    all_pairs: bool,
 }
 
 impl Dense {
@@ -67,6 +70,7 @@ impl Dense {
             delta: [[0; MAX_SPECIES]; MAX_REACTIONS],
             loses: [0; MAX_REACTIONS],
             floor: net.floor,
+            all_pairs: false,
         };
         for (r, re) in net.reactions.iter().enumerate() {
             d.rate[r] = re.rate;
@@ -94,6 +98,8 @@ impl Dense {
         for shape in &mut d.shape[nr..] {
             *shape = Shape::Zero;
         }
+        // The padding is a product too: rate 0 times n_0 n_0 is 0.
+        d.all_pairs = net.floor != Floor::Mask && d.shape[..nr].iter().all(|&s| s == Shape::Pair);
         Some(d)
     }
 
@@ -221,8 +227,15 @@ impl Dense {
             // Every propensity, in a loop of fixed length (the processor
             // predicts it, where a loop over the ones the firing changed
             // ends at a different count after each channel).
-            for (r, ar) in l.a.iter_mut().enumerate() {
-                *ar = self.propensity(r, &l.n);
+            if self.all_pairs {
+                for (r, ar) in l.a.iter_mut().enumerate() {
+                    let [(p, _), (q, _), _] = self.fac[r];
+                    *ar = (self.rate[r] * l.n[p as usize] as f64 * l.n[q as usize] as f64).max(0.0);
+                }
+            } else {
+                for (r, ar) in l.a.iter_mut().enumerate() {
+                    *ar = self.propensity(r, &l.n);
+                }
             }
         }
         l.selections += 1;
