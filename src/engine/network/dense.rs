@@ -110,7 +110,7 @@ impl Dense {
         let rate = self.rate[r];
         let [(p, kp), (q, kq), (w, kw)] = self.fac[r];
         let a = match self.shape[r] {
-            Shape::Pair => rate * n[p as usize] as f64 * n[q as usize] as f64,
+            Shape::Pair => self.pair(r, n),
             Shape::One => rate * n[p as usize] as f64,
             Shape::Zero => rate,
             Shape::General => {
@@ -128,6 +128,13 @@ impl Dense {
             a = 0.0;
         }
         a
+    }
+
+    /// `rate n_p n_q` of reaction `r`, a plain pair (the padding too).
+    #[inline(always)]
+    fn pair<const S: usize>(&self, r: usize, n: &[i64; S]) -> f64 {
+        let [(p, _), (q, _), _] = self.fac[r];
+        self.rate[r] * n[p as usize] as f64 * n[q as usize] as f64
     }
 
     /// Whether firing `r` would empty a species it takes from.
@@ -229,8 +236,7 @@ impl Dense {
             // ends at a different count after each channel).
             if self.all_pairs {
                 for (r, ar) in l.a.iter_mut().enumerate() {
-                    let [(p, _), (q, _), _] = self.fac[r];
-                    *ar = (self.rate[r] * l.n[p as usize] as f64 * l.n[q as usize] as f64).max(0.0);
+                    *ar = self.pair(r, &l.n).max(0.0);
                 }
             } else {
                 for (r, ar) in l.a.iter_mut().enumerate() {
