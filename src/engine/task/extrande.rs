@@ -21,6 +21,9 @@ pub(super) struct ExtrandeTable {
     exact: bool,
     pub(super) lo: Vec<f64>,
     pub(super) hi: Vec<f64>,
+    /// The reference's cursor at each piece's start: a query in the piece
+    /// starts its search there (the same value, found sooner).
+    cursor: Vec<usize>,
     /// `N lo` and `N hi`: the bounds in robots.
     nlo: Vec<f64>,
     nhi: Vec<f64>,
@@ -105,6 +108,7 @@ impl ExtrandeTable {
             exact: p.exact,
             lo: Vec::with_capacity(p.lo.len()),
             hi: Vec::with_capacity(p.hi.len()),
+            cursor: Vec::new(),
             nlo: Vec::new(),
             nhi: Vec::new(),
         };
@@ -146,6 +150,12 @@ impl ExtrandeTable {
             tab.lo.iter_mut().for_each(|v| *v *= 1.0 - 1e-12);
             tab.hi.iter_mut().for_each(|v| *v *= 1.0 + 1e-12);
         }
+        // A candidate of piece k is at or after its start, and the
+        // reference is evaluated at s tau (rounding is monotone).
+        tab.cursor = std::iter::once(0.0)
+            .chain(tab.ends[..tab.ends.len() - 1].iter().copied())
+            .map(|t| ctl.reference.cursor(s * t))
+            .collect();
         tab.nlo = tab.lo.iter().map(|v| nf * v).collect();
         tab.nhi = tab.hi.iter().map(|v| nf * v).collect();
         Some(Arc::new(tab))
@@ -371,6 +381,7 @@ impl TaskSsa {
                 let up = match settled {
                     Some((up, least)) if r < least => Some(up),
                     _ => {
+                        *hint = (*hint).max(tab.cursor[k]);
                         let d = nf * ctl.reference.eval_one(s * tn, i, hint) - ni;
                         let a = (gn * d.abs()).min(cap) * nj;
                         debug_assert!(
@@ -452,6 +463,7 @@ impl TaskSsa {
             e = exp1(rng);
             rec.before(tn, &st.n);
             st.t = tn;
+            *hint = (*hint).max(tab.cursor[k]);
             ctl.reference.eval_hint(s * tn, &mut ystar, hint);
             let a0 = self.eval(&st.n, &ystar, None, (s * tn, s * tn), sc);
             if !a0.is_finite() {

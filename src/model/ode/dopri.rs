@@ -134,6 +134,14 @@ impl DenseSolution {
         self.horner(i, theta, k)
     }
 
+    /// Move the cursor `hint` to the step holding `t`, as a query at `t`
+    /// would.
+    pub(super) fn cursor(&self, t: f64, hint: &mut usize) {
+        if !self.starts.is_empty() {
+            self.locate(t, hint);
+        }
+    }
+
     /// The step holding `t` (clamped to the solution's interval) and the
     /// position in it, from the cursor `hint`: the hint's step, else a
     /// galloping search forward from it (queries that move on by many steps

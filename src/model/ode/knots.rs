@@ -81,6 +81,12 @@ impl Knots {
     /// The segment holding `t`: the last knot at or before `t` (0 before the
     /// first), from the cursor `hint`, searching forward by galloping.
     #[inline]
+    /// Move the cursor `hint` to the segment holding `t`, as a query at `t`
+    /// would.
+    pub(super) fn cursor(&self, t: f64, hint: &mut usize) {
+        self.locate(t, hint);
+    }
+
     fn locate(&self, t: f64, hint: &mut usize) -> usize {
         let s = &self.t;
         let n = s.len();

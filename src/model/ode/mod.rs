@@ -119,6 +119,18 @@ impl Trajectory {
         }
     }
 
+    /// The cursor a query at `t` leaves behind: a hint for any later query
+    /// (at `t` or after) that skips the search up to `t`. A query's value
+    /// does not depend on its hint, only its cost.
+    pub fn cursor(&self, t: f64) -> usize {
+        let mut hint = 0;
+        match &self.repr {
+            Repr::Ode { sol, .. } => sol.cursor(t, &mut hint),
+            Repr::Knots(k) => k.cursor(t, &mut hint),
+        }
+        hint
+    }
+
     /// `Y_i(t)` alone, exactly as [`Trajectory::eval_hint`] computes it.
     #[inline]
     pub fn eval_one(&self, t: f64, i: usize, hint: &mut usize) -> f64 {
