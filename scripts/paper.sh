@@ -88,6 +88,8 @@ plot choices-gain.png "$RUNS/paper_choices" --kind heatmap --x control.gains.10 
     --where ssa.network=pairwise --where control.method=extrande
 plot choices-network.png "$RUNS/paper_choices" --kind heatmap --x ssa.network --y init.N --metric rmse_late \
     --where control.method=extrande --where control.gains.10=3.06
+plot choices-effort.png "$RUNS/paper_choices" --kind heatmap --x control.gains.10 --y init.N --metric switch_rate \
+    --where ssa.network=pairwise --where control.method=extrande
 
 step "Extinction without the floor: controlled Example 1, N x method"
 sweep extinction sweeps/paper_choices.toml --replicates 100 --set ssa.floor=off \

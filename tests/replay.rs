@@ -169,6 +169,13 @@ fn metrics_match_an_independent_computation_from_the_csv_files() {
             changes, expected,
             "{log}: task changes up to t_end = {last_t}"
         );
+        // Ten robots: the effort is the changes per robot per second.
+        let rate = f64_col(&tr, "switch_rate").unwrap()[0];
+        assert_eq!(
+            rate,
+            expected as f64 / (10.0 * last_t),
+            "{log}: switch_rate is the task changes per robot per second"
+        );
     }
 }
 

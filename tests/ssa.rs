@@ -390,3 +390,68 @@ fn controlled_triadic_tracks_the_controlled_replicator() {
     );
     assert!(rmse < 0.01, "RMSE {rmse:.2e}");
 }
+
+/// `switch_rate` is a trial's task switches per robot per unit of reference
+/// time, `events / (N t_end)`, and its mean is the mean field's switching:
+/// an open-loop pairwise network at N = 10,200 moves
+/// `sum over edges |K_ij| Y_i Y_j` robots per robot and unit of time, here
+/// averaged along the K - K^T mean field from the initial fractions (the
+/// finite-N corrections are O(1/N), about 1e-4 of the rate, well below the
+/// SE).
+#[test]
+fn switch_rate_is_the_mean_fields_switching() {
+    use ensemble::output::{f64_col, read_parquet, u64_col};
+    let text = "name = \"switching\"\nengine = \"ssa\"\nreplicates = 24\nseed = 5\nt_end = 5.0\ndt_out = 0.5\n[model]\npreset = \"example1\"\n[init]\nN = 10200\n";
+    let dir = tempfile::tempdir().unwrap();
+    let spec = common::write(dir.path(), "switching.toml", text);
+    let out = dir.path().join("out");
+    common::sweep(&spec, &out, &["--quiet"]).assert().success();
+    let trials = read_parquet(&out.join("trials.parquet")).unwrap();
+    let events = u64_col(&trials, "events").unwrap();
+    let rate = f64_col(&trials, "switch_rate").unwrap();
+    let (n, t_end) = (10200.0, 5.0);
+    for (e, r) in events.iter().zip(&rate) {
+        assert_eq!(
+            *r,
+            *e as f64 / (n * t_end),
+            "switch_rate is events / (N t_end)"
+        );
+    }
+    let runs = rate.len() as f64;
+    let mean = rate.iter().sum::<f64>() / runs;
+    let var = rate.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (runs - 1.0);
+    let se = (var / runs).sqrt();
+
+    let sw = sweep(text, &[]);
+    let model = sw.cells[0].plan.model.as_ref().unwrap();
+    let y0: Vec<f64> = ensemble::plan::initial_counts(&sw.spec, model)
+        .unwrap()
+        .iter()
+        .map(|&c| c as f64 / n)
+        .collect();
+    let steps = 2000;
+    let t: Vec<f64> = (0..=steps)
+        .map(|q| q as f64 * t_end / steps as f64)
+        .collect();
+    let m = model.m;
+    let y = sample(&model.pairwise_mean_field().k, m, &y0, &t);
+    let switching = |q: usize| -> f64 {
+        model
+            .edges()
+            .iter()
+            .map(|&(i, j)| model.kij(i, j).abs() * y[q * m + i] * y[q * m + j])
+            .sum()
+    };
+    // Trapezoid rule over the fine grid, divided by t_end.
+    let h = t_end / steps as f64;
+    let integral: f64 = (0..steps)
+        .map(|q| 0.5 * h * (switching(q) + switching(q + 1)))
+        .sum();
+    let expected = integral / t_end;
+    let z = (mean - expected).abs() / se;
+    eprintln!("switch_rate: mean {mean:.6}, mean field {expected:.6}, SE {se:.2e}, z {z:.2}");
+    assert!(
+        z <= 4.5,
+        "mean switch_rate {mean:.6} against the mean field's {expected:.6}: {z:.2} SE (SE {se:.2e}, {runs} trials)"
+    );
+}

@@ -47,6 +47,9 @@ pub mod trials {
     pub const T_EXTINCT: &str = "t_extinct";
     /// Events that changed the state.
     pub const EVENTS: &str = "events";
+    /// Task switches per robot per unit of reference time (task models,
+    /// trials that reached t_end).
+    pub const SWITCH_RATE: &str = "switch_rate";
     /// Candidates discarded by thinning (Extrande).
     pub const THINNED_EVENTS: &str = "thinned_events";
     /// The trial's wall-clock seconds (a timing column: `check --exact`

@@ -89,15 +89,12 @@ pub(crate) fn summary_metrics(sw: &Sweep) -> Vec<String> {
         v.extend((0..sw.species.len()).map(trials::rmse_task));
         v.push(trials::T_EXTINCT.into());
     }
-    v.extend(
-        [
-            trials::BLOCKED_EVENTS,
-            trials::EVENTS,
-            trials::THINNED_EVENTS,
-            trials::WALL_S,
-        ]
-        .map(String::from),
-    );
+    v.push(trials::BLOCKED_EVENTS.into());
+    v.push(trials::EVENTS.into());
+    if sw.task_model {
+        v.push(trials::SWITCH_RATE.into());
+    }
+    v.extend([trials::THINNED_EVENTS, trials::WALL_S].map(String::from));
     v.extend(
         sw.cells[0]
             .plan

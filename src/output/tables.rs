@@ -4,11 +4,12 @@
 //! categories of the `engine` and `stop_reason` columns. The run loop produces records; this module and the
 //! summary ([`super::summary`]) turn them into polars frames.
 
-use crate::engine::StopReason;
+use crate::engine::{Outcome, StopReason};
 use crate::error::{Error, Result};
 use crate::metrics::Tracking;
 use crate::output::enum_column;
 use crate::output::schema::{mean_part, timeseries, trials};
+use crate::plan::CellPlan;
 use crate::spec::grid::canonical_value;
 use crate::sweep::{MeanPart, Sweep, TrialRow};
 use polars::prelude::*;
@@ -104,6 +105,16 @@ const STOP_NAMES: [&str; StopReason::ALL.len()] = {
 /// Engine names for the `engine` column.
 pub const ENGINE_NAMES: [&str; 3] = ["ssa", "micro", "tank"];
 
+/// Task switches per robot per unit of reference time: every event of a
+/// task model moves one robot to another task, so `events / (N t_end)`.
+/// `None` for a trial that stopped early (its events cover less than
+/// `t_end`, and a failure is not scored).
+pub fn switch_rate(plan: &CellPlan, outcome: &Outcome) -> Option<f64> {
+    let t_end = *plan.t_grid.last()?;
+    (!outcome.stop.failed() && plan.n_total > 0 && t_end > 0.0)
+        .then(|| outcome.events as f64 / (plan.n_total as f64 * t_end))
+}
+
 /// The trials table of some rows (its schema is fixed by the sweep).
 ///
 /// # Errors
@@ -174,6 +185,14 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         trials::EVENTS.into(),
         rows.iter().map(|r| r.outcome.events).collect::<Vec<u64>>(),
     ));
+    if sw.task_model {
+        cols.push(Column::new(
+            trials::SWITCH_RATE.into(),
+            rows.iter()
+                .map(|r| switch_rate(&sw.cells[r.cell_id as usize].plan, &r.outcome))
+                .collect::<Vec<Option<f64>>>(),
+        ));
+    }
     cols.push(Column::new(
         trials::THINNED_EVENTS.into(),
         rows.iter().map(|r| r.outcome.thinned).collect::<Vec<u64>>(),
