@@ -25,3 +25,4 @@ pub mod spec;
 pub mod stats;
 pub mod sweep;
 pub mod tank;
+pub mod tune;

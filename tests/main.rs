@@ -17,3 +17,4 @@ mod reference;
 mod replay;
 mod ssa;
 mod tank_read;
+mod tune;

@@ -2,7 +2,7 @@
 //! steps they share (resolving a run, the work warnings, `--record`).
 
 use super::report::{print_analysis, print_check, print_json, print_simulate_summary, write_ode};
-use super::{Cli, Command, MeanField, ModelArgs, RunArgs, STDOUT};
+use super::{Cli, Command, MeanField, ModelArgs, RunArgs, TuneArgs, STDOUT};
 use ensemble::error::{exit, Error};
 use ensemble::model::analysis::analyze;
 use ensemble::model::ode::{solve_replicator, Tolerances};
@@ -251,6 +251,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                 exit::OK
             })
         }
+        Command::Tune(a) => tune(a),
         Command::Baseline {
             spec,
             name,
@@ -680,4 +681,80 @@ pub(super) fn warn_work(sw: &Sweep) {
             );
         }
     }
+}
+
+/// `ensemble tune`.
+fn tune(a: TuneArgs) -> anyhow::Result<i32> {
+    use ensemble::tune::{self, Param, TuneRequest};
+    let origin = a.spec.display().to_string();
+    let text = ensemble::input::read_text(&a.spec)?;
+    let params = a
+        .params
+        .iter()
+        .map(|p| Param::parse(p, a.log_scale))
+        .collect::<Result<Vec<_>, _>>()?;
+    let out = match a.out {
+        Some(o) => o,
+        None => {
+            let sw = Sweep::resolve(Request {
+                origin: origin.clone(),
+                spec_text: text.clone(),
+                sets: a.sets.clone(),
+                replicates: a.replicates,
+                seed: a.seed,
+                timeseries: false,
+            })?;
+            PathBuf::from("results").join(format!("tune-{}", sw.name))
+        }
+    };
+    let req = TuneRequest {
+        origin,
+        spec_text: text,
+        sets: a.sets,
+        params,
+        log_scale: a.log_scale,
+        objective: a.objective,
+        effort_weight: a.effort_weight,
+        budget: a.budget,
+        replicates: a.replicates,
+        seed: a.seed,
+        threads: a.threads,
+        out: out.clone(),
+        resume: a.resume,
+        quiet: a.quiet,
+    };
+    let r = tune::run(&req)?;
+    let best = &r.evaluations[r.best];
+    let show = |v: &[f64]| -> String {
+        req.params
+            .iter()
+            .zip(v)
+            .map(|(p, x)| format!("{}={x:.6}", p.key))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let c = &r.confirmation;
+    eprintln!(
+        "tune: {} candidates ({} from the folder's table), {}; best {} score {:.6} (SE {:.2e}); start {}",
+        r.evaluations.len(),
+        r.reused,
+        r.stopped,
+        show(&best.values),
+        best.score.0,
+        best.score.1,
+        show(&r.start),
+    );
+    eprintln!(
+        "tune: on {} fresh seeds: best {:.6} (SE {:.2e}), start {:.6} (SE {:.2e}); best - start {:.6}, 95% interval [{:.6}, {:.6}]; tables in {}",
+        c.replicates,
+        c.best.0,
+        c.best.1,
+        c.start.0,
+        c.start.1,
+        c.difference.0,
+        c.difference.2,
+        c.difference.3,
+        out.display()
+    );
+    Ok(exit::OK)
 }

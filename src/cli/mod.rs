@@ -128,6 +128,11 @@ enum Command {
         #[arg(long)]
         exact: bool,
     },
+    /// Search gains (or any numeric keys) for the best tracking, with the
+    /// effort of switching in view: Nelder-Mead over a box, every candidate
+    /// on the same replicate seeds, then the best and the starting point on
+    /// fresh seeds. Writes evaluations.parquet, best.toml and manifest.json.
+    Tune(TuneArgs),
     /// Run a spec and store its tables as a baseline under results/baselines/NAME/.
     Baseline {
         /// The spec file (TOML).
@@ -270,6 +275,49 @@ struct ModelArgs {
     /// A custom payoff matrix as nested lists, e.g. '[[0,1],[1,0]]'.
     #[arg(long, allow_hyphen_values = true)]
     payoff: Option<String>,
+}
+
+/// The arguments of `ensemble tune`.
+#[derive(Debug, Args)]
+struct TuneArgs {
+    /// The spec file (TOML), with one cell.
+    spec: PathBuf,
+    /// A key to tune and its range: --param control.gains.10=0:10 (repeat for each key).
+    #[arg(long = "param", value_name = "KEY=LO:HI", required = true)]
+    params: Vec<String>,
+    /// Search the logarithms of the parameters (every range must be positive).
+    #[arg(long)]
+    log_scale: bool,
+    /// The per-trial metric to minimise: rmse, rmse_late, mae, max_abs_err or switch_rate.
+    #[arg(long, default_value = "rmse_late")]
+    objective: String,
+    /// Minimise objective + W x switch_rate (switches per robot per unit time).
+    #[arg(long, default_value_t = 0.0, value_name = "W")]
+    effort_weight: f64,
+    /// Candidates to evaluate at most.
+    #[arg(long, default_value_t = 60)]
+    budget: u64,
+    /// Replicates per candidate (overrides the spec).
+    #[arg(long)]
+    replicates: Option<u64>,
+    /// Master seed (overrides the spec).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Output folder (default results/tune-<name>/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Override a key before tuning: --set init.N=204 (TOML value).
+    #[arg(long = "set", value_name = "KEY=VALUE", allow_hyphen_values = true)]
+    sets: Vec<String>,
+    /// Continue an interrupted tune in the same folder (the same evaluations).
+    #[arg(long)]
+    resume: bool,
+    /// No progress lines.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Debug, Args)]

@@ -1,0 +1,297 @@
+//! `ensemble tune` against an exhaustive grid, and its contracts: the same
+//! request gives the same evaluations (whatever the threads, and after a
+//! kill -9 and --resume), and bad requests exit 2 naming what is wrong.
+
+use crate::common;
+
+use common::{bin, write};
+use ensemble::output::{f64_col, read_parquet};
+use std::path::Path;
+
+/// Example 1 under feedback at N = 204, 40 replicates to t = 20: two of the
+/// four gains are tuned (ODE units), starting from a corner of the box where
+/// the gains are too small to track.
+const PROBLEM: &str = r#"name = "tune_problem"
+engine = "ssa"
+replicates = 40
+seed = 7
+t_end = 20.0
+dt_out = 0.5
+late_from = 5.0
+[model]
+preset = "example1"
+[init]
+counts = [4, 100, 100]
+[ssa]
+network = "pairwise"
+[control]
+gains = { "10" = 0.5, "12" = 0.306, "20" = 0.5, "21" = 0.612 }
+gain_units = "ode"
+method = "extrande"
+"#;
+
+/// The objective: late RMSE plus 0.7 x switch rate, which has its optimum
+/// inside the box (more gain tracks better and switches more).
+const WEIGHT: f64 = 0.7;
+const PARAMS: [&str; 2] = ["control.gains.10=0.5:20.5", "control.gains.20=0.5:20.5"];
+
+fn tune_args<'a>(spec: &'a Path, out: &'a Path, extra: &[&'a str]) -> Vec<String> {
+    let mut a: Vec<String> = vec!["tune".into(), spec.display().to_string()];
+    for p in PARAMS {
+        a.push("--param".into());
+        a.push(p.into());
+    }
+    a.extend(
+        ["--effort-weight", "0.7", "--quiet", "--out"]
+            .iter()
+            .map(|s| s.to_string()),
+    );
+    a.push(out.display().to_string());
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a
+}
+
+/// Mean and SE.
+fn mean_se(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0);
+    (m, (var / n).sqrt())
+}
+
+/// The score of every trial of a sweep's trials table.
+fn scores(dir: &Path) -> Vec<f64> {
+    let t = read_parquet(&dir.join("trials.parquet")).unwrap();
+    let (rl, sr) = (
+        f64_col(&t, "rmse_late").unwrap(),
+        f64_col(&t, "switch_rate").unwrap(),
+    );
+    rl.iter().zip(&sr).map(|(a, b)| a + WEIGHT * b).collect()
+}
+
+/// Per cell of a grid sweep's trials table: the gains, and the mean and SE
+/// of the score.
+fn cell_scores(dir: &Path) -> Vec<(f64, f64, f64, f64)> {
+    let t = read_parquet(&dir.join("trials.parquet")).unwrap();
+    let (g10, g20) = (
+        f64_col(&t, "control.gains.10").unwrap(),
+        f64_col(&t, "control.gains.20").unwrap(),
+    );
+    let s = scores(dir);
+    let mut cells: Vec<((f64, f64), Vec<f64>)> = Vec::new();
+    for q in 0..g10.len() {
+        match cells.iter_mut().find(|c| c.0 == (g10[q], g20[q])) {
+            Some(c) => c.1.push(s[q]),
+            None => cells.push(((g10[q], g20[q]), vec![s[q]])),
+        }
+    }
+    cells
+        .into_iter()
+        .map(|((a, b), v)| {
+            let (m, se) = mean_se(&v);
+            (a, b, m, se)
+        })
+        .collect()
+}
+
+fn manifest(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap()
+}
+
+/// The exhaustive 21 x 21 grid of the two gains against three tunes of at
+/// most 110 evaluations (a quarter of the grid). The grid's best cell is
+/// scored again on fresh seeds (its grid mean is the least of 441 noisy
+/// means, biased low); each tune's best, confirmed on its own fresh seeds,
+/// must lie within that cell's 95% interval or below it.
+#[test]
+fn tune_reaches_the_grid_optimum_with_a_quarter_of_the_cells() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = write(dir.path(), "problem.toml", PROBLEM);
+    let axis: Vec<String> = (0..21).map(|q| format!("{:.1}", 0.5 + q as f64)).collect();
+    let grid = format!(
+        "grid={{\"control.gains.10\"=[{0}],\"control.gains.20\"=[{0}]}}",
+        axis.join(",")
+    );
+    let g = dir.path().join("grid");
+    common::sweep(&spec, &g, &["--quiet", "--set", &grid])
+        .assert()
+        .success();
+    let cells = cell_scores(&g);
+    assert_eq!(cells.len(), 441);
+    let best = cells
+        .iter()
+        .min_by(|a, b| a.2.total_cmp(&b.2))
+        .copied()
+        .unwrap();
+    // The grid's optimum, scored on fresh seeds.
+    let fresh = dir.path().join("fresh");
+    common::sweep(
+        &spec,
+        &fresh,
+        &[
+            "--quiet",
+            "--seed",
+            "99",
+            "--set",
+            &format!("control.gains.10={:?}", best.0),
+            "--set",
+            &format!("control.gains.20={:?}", best.1),
+        ],
+    )
+    .assert()
+    .success();
+    let (m, se) = mean_se(&scores(&fresh));
+    let upper = m + ensemble::stats::t_quantile(0.975, 39.0) * se;
+    for seed in ["1", "2", "3"] {
+        let out = dir.path().join(format!("tune{seed}"));
+        let o = bin()
+            .args(tune_args(&spec, &out, &["--budget", "110", "--seed", seed]))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let man = manifest(&out);
+        let evals = man["evaluations"].as_u64().unwrap();
+        assert!(evals <= 110, "seed {seed}: {evals} evaluations");
+        assert_eq!(
+            read_parquet(&out.join("evaluations.parquet"))
+                .unwrap()
+                .height() as u64,
+            evals
+        );
+        let confirmed = man["confirmation"]["best_score_mean"].as_f64().unwrap();
+        let cse = man["confirmation"]["best_score_se"].as_f64().unwrap();
+        assert!(
+            confirmed <= upper,
+            "seed {seed}: tune's best {:?} scores {confirmed:.5} (SE {cse:.1e}) on fresh seeds, above the grid optimum ({}, {}): {m:.5} +- {se:.1e} on fresh seeds (grid mean {:.5}), upper end {upper:.5}; {evals} evaluations",
+            man["best"]["params"],
+            best.0,
+            best.1,
+            best.2
+        );
+        eprintln!(
+            "seed {seed}: {evals} evaluations, best {} confirmed {confirmed:.5} (SE {cse:.1e}); grid optimum ({}, {}) {m:.5} +- {se:.1e} on fresh seeds, upper {upper:.5} (grid mean {:.5})",
+            man["best"]["params"], best.0, best.1, best.2
+        );
+        // The confirmation's paired difference: the best beats the corner.
+        let hi = man["confirmation"]["difference_ci95"][1].as_f64().unwrap();
+        assert!(hi < 0.0, "seed {seed}: best - start interval ends at {hi}");
+    }
+}
+
+/// Same request, same evaluations: with 1 or 2 threads, and after the run is
+/// killed (SIGKILL) and resumed.
+#[test]
+fn tune_is_reproducible_across_threads_and_a_kill() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = write(dir.path(), "problem.toml", PROBLEM);
+    let run = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let o = bin().args(tune_args(&spec, &out, extra)).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        out
+    };
+    let bytes = |d: &Path, f: &str| std::fs::read(d.join(f)).unwrap();
+    let a = run("a", &["--budget", "24", "--threads", "1"]);
+    let b = run("b", &["--budget", "24", "--threads", "2"]);
+    for f in ["evaluations.parquet", "trials.parquet", "best.toml"] {
+        assert!(bytes(&a, f) == bytes(&b, f), "{f}: 1 and 2 threads differ");
+    }
+    // Killed once some evaluations are written, then resumed.
+    let c = dir.path().join("c");
+    // 400 replicates per candidate: long enough to be killed halfway.
+    let slow = ["--budget", "24", "--threads", "1", "--replicates", "400"];
+    let a = run("a400", &slow);
+    let mut child = std::process::Command::new(assert_cmd::cargo::cargo_bin("ensemble"))
+        .args(tune_args(&spec, &c, &slow))
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        let rows = read_parquet(&c.join("evaluations.parquet")).map_or(0, |d| d.height());
+        if rows >= 3 || t0.elapsed().as_secs() > 60 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let rows = read_parquet(&c.join("evaluations.parquet"))
+        .unwrap()
+        .height();
+    assert!(
+        manifest(&c)["complete"] == serde_json::json!(false) && (3..24).contains(&rows),
+        "the kill came after the run ended ({rows} evaluations written)"
+    );
+    // Without --resume the folder is refused.
+    let o = bin().args(tune_args(&spec, &c, &slow)).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"));
+    let c = run(
+        "c",
+        &[
+            "--budget",
+            "24",
+            "--replicates",
+            "400",
+            "--threads",
+            "2",
+            "--resume",
+        ],
+    );
+    for f in ["evaluations.parquet", "trials.parquet", "best.toml"] {
+        assert!(bytes(&a, f) == bytes(&c, f), "{f}: the resumed run differs");
+    }
+    // A resumed request must be the same request.
+    let o = bin()
+        .args(tune_args(
+            &spec,
+            &c,
+            &["--budget", "25", "--replicates", "400", "--resume"],
+        ))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("different request"));
+}
+
+#[test]
+fn bad_tune_requests_exit_2_naming_the_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = write(dir.path(), "problem.toml", PROBLEM);
+    let s = spec.display().to_string();
+    let cases: [(&[&str], &str); 7] = [
+        (&["--param", "control.gainz.10=0:1"], "gainz"),
+        (&["--param", "control.gains.10=1:1"], "empty range"),
+        (&["--param", "control.gains.10=2:1"], "empty range"),
+        (&["--param", "control.method=0:1"], "control.method"),
+        (
+            &["--param", "control.gains.10=0:1", "--budget", "0"],
+            "--budget",
+        ),
+        (&["--param", "control.gains.10=0:x"], "not a finite number"),
+        (
+            &["--param", "control.gains.10=0:1", "--objective", "rmse_lat"],
+            "rmse_late",
+        ),
+    ];
+    for (args, needle) in cases {
+        let out = dir.path().join("out");
+        let o = bin()
+            .arg("tune")
+            .arg(&s)
+            .args(args)
+            .arg("--out")
+            .arg(&out)
+            .arg("--quiet")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: `{needle}` not in: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(
+            !out.join("evaluations.parquet").exists(),
+            "{args:?} wrote a table"
+        );
+    }
+}
