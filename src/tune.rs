@@ -71,6 +71,8 @@ pub mod files {
     pub const BEST: &str = "best.toml";
     /// The request, the result and the confirmation.
     pub const MANIFEST: &str = "manifest.json";
+    /// A Pareto run's front: one row per effort weight.
+    pub const FRONT: &str = "front.parquet";
     /// The folder's lock.
     pub const LOCK: &str = ".tune.lock";
 }
@@ -203,6 +205,9 @@ pub struct TuneReport {
     pub stopped: String,
     /// Fresh seeds for the best and the start.
     pub confirmation: Confirmation,
+    /// The best on the confirmation's fresh seeds: objective, effort and
+    /// score with their SEs.
+    pub confirmed: Evaluation,
 }
 
 /// Per-trial values of one candidate: objective, effort, failed.
@@ -931,7 +936,84 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         reused,
         stopped,
         confirmation,
+        confirmed: eb,
     })
+}
+
+/// One point of a Pareto front: a tune at one effort weight.
+#[derive(Debug, Clone)]
+pub struct FrontPoint {
+    /// The effort weight.
+    pub weight: f64,
+    /// Its subfolder's tune.
+    pub report: TuneReport,
+}
+
+/// `--pareto K`: `K` tunes at effort weights `W k / (K - 1)`, `k = 0..K`,
+/// each in `OUT/w<k>/`, and `OUT/front.parquet` with each best's objective
+/// and effort on the confirmation's fresh seeds. `W` is `--effort-weight`
+/// when given, else twice the weight at which the two terms are equal at the
+/// starting point (its objective over its effort, from the first tune).
+///
+/// # Errors
+/// As [`run`]; `K < 2`.
+pub fn pareto(req: &TuneRequest, k: usize) -> Result<Vec<FrontPoint>> {
+    if k < 2 {
+        return Err(Error::invalid(
+            "--pareto",
+            format!("needs at least 2 weights, got {k}"),
+        ));
+    }
+    let sub = |q: usize, w: f64| TuneRequest {
+        effort_weight: w,
+        out: req.out.join(format!("w{q}")),
+        ..req.clone()
+    };
+    let mut front = Vec::with_capacity(k);
+    let first = run(&sub(0, 0.0))?;
+    let top = if req.effort_weight > 0.0 {
+        req.effort_weight
+    } else {
+        let s = &first.evaluations[0];
+        let w = 2.0 * s.objective.0 / s.effort.0;
+        if !(w.is_finite() && w > 0.0) {
+            return Err(Error::invalid(
+                "--pareto",
+                format!(
+                    "the starting point's objective ({}) and effort ({}) give no weight; give the largest with --effort-weight",
+                    s.objective.0, s.effort.0
+                ),
+            ));
+        }
+        w
+    };
+    front.push(FrontPoint {
+        weight: 0.0,
+        report: first,
+    });
+    for q in 1..k {
+        let w = top * (q as f64 / (k - 1) as f64);
+        front.push(FrontPoint {
+            weight: w,
+            report: run(&sub(q, w))?,
+        });
+    }
+    let col = |name: &str, f: &dyn Fn(&FrontPoint) -> f64| -> Column {
+        Column::new(name.into(), front.iter().map(f).collect::<Vec<f64>>())
+    };
+    let mut cols = vec![col("weight", &|p| p.weight)];
+    for (q, p) in req.params.iter().enumerate() {
+        cols.push(col(&p.key, &|f| {
+            f.report.evaluations[f.report.best].values[q]
+        }));
+    }
+    cols.push(col("objective_mean", &|f| f.report.confirmed.objective.0));
+    cols.push(col("objective_se", &|f| f.report.confirmed.objective.1));
+    cols.push(col("effort_mean", &|f| f.report.confirmed.effort.0));
+    cols.push(col("effort_se", &|f| f.report.confirmed.effort.1));
+    let mut df = DataFrame::new_infer_height(cols).map_err(|e| Error::table(files::FRONT, e))?;
+    write_parquet(&req.out.join(files::FRONT), &mut df, None)?;
+    Ok(front)
 }
 
 fn json_num(v: f64) -> serde_json::Value {

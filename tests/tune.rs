@@ -295,3 +295,54 @@ fn bad_tune_requests_exit_2_naming_the_problem() {
         );
     }
 }
+
+/// `--pareto 4` with weights 0 to 0.7: as the weight grows, the bests
+/// switch less and track worse, within the SEs of their fresh-seed scores;
+/// `plot --kind tune` draws the front.
+#[test]
+fn a_pareto_front_trades_tracking_for_effort() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = write(dir.path(), "problem.toml", PROBLEM);
+    let out = dir.path().join("front");
+    let o = bin()
+        .args(tune_args(&spec, &out, &["--pareto", "4", "--budget", "40"]))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let f = read_parquet(&out.join("front.parquet")).unwrap();
+    let w = f64_col(&f, "weight").unwrap();
+    let (om, os) = (
+        f64_col(&f, "objective_mean").unwrap(),
+        f64_col(&f, "objective_se").unwrap(),
+    );
+    let (em, es) = (
+        f64_col(&f, "effort_mean").unwrap(),
+        f64_col(&f, "effort_se").unwrap(),
+    );
+    for (q, &x) in w.iter().enumerate() {
+        assert!((x - 0.7 * q as f64 / 3.0).abs() < 1e-15, "weights {w:?}");
+    }
+    assert_eq!(w[3], 0.7, "the last weight is --effort-weight");
+    for q in 1..w.len() {
+        let (se_e, se_o) = (es[q].hypot(es[q - 1]), os[q].hypot(os[q - 1]));
+        assert!(
+            em[q] <= em[q - 1] + 3.0 * se_e,
+            "weight {} switches more than weight {}: {:.5} against {:.5} (SE of the difference {se_e:.1e})",
+            w[q], w[q - 1], em[q], em[q - 1]
+        );
+        assert!(
+            om[q] >= om[q - 1] - 3.0 * se_o,
+            "weight {} tracks better than weight {}: {:.5} against {:.5} (SE of the difference {se_o:.1e})",
+            w[q], w[q - 1], om[q], om[q - 1]
+        );
+    }
+    // The ends differ by far more than the noise.
+    assert!(
+        em[0] - em[3] > 5.0 * es[0].hypot(es[3]),
+        "effort {em:?} (SE {es:?})"
+    );
+    let fig = ensemble::plot::tune::tune(&out).unwrap();
+    assert_eq!(fig.series_named("front").unwrap().points.len(), 4);
+    let path = ensemble::plot::tune::tune(&out.join("w1")).unwrap();
+    assert!(path.series_named("best").is_some() && path.series_named("start").is_some());
+}

@@ -723,6 +723,34 @@ fn tune(a: TuneArgs) -> anyhow::Result<i32> {
         resume: a.resume,
         quiet: a.quiet,
     };
+    if let Some(k) = a.pareto {
+        let front = tune::pareto(&req, k)?;
+        for f in &front {
+            let c = &f.report.confirmed;
+            eprintln!(
+                "tune: weight {:.4}: best {} ({} candidates); on fresh seeds {} {:.6} (SE {:.2e}), switch_rate {:.6} (SE {:.2e})",
+                f.weight,
+                req.params
+                    .iter()
+                    .zip(&f.report.evaluations[f.report.best].values)
+                    .map(|(p, x)| format!("{}={x:.6}", p.key))
+                    .collect::<Vec<_>>()
+                    .join(" "),
+                f.report.evaluations.len(),
+                req.objective,
+                c.objective.0,
+                c.objective.1,
+                c.effort.0,
+                c.effort.1
+            );
+        }
+        eprintln!(
+            "tune: front of {} weights in {}",
+            front.len(),
+            out.join(tune::files::FRONT).display()
+        );
+        return Ok(exit::OK);
+    }
     let r = tune::run(&req)?;
     let best = &r.evaluations[r.best];
     let show = |v: &[f64]| -> String {

@@ -294,7 +294,12 @@ struct TuneArgs {
     /// Minimise objective + W x switch_rate (switches per robot per unit time).
     #[arg(long, default_value_t = 0.0, value_name = "W")]
     effort_weight: f64,
-    /// Candidates to evaluate at most.
+    /// Trace the trade-off instead: K tunes at effort weights from 0 to W
+    /// (--effort-weight, or twice the weight that balances the two terms at
+    /// the start), in OUT/w<k>/, and their bests in OUT/front.parquet.
+    #[arg(long, value_name = "K")]
+    pareto: Option<usize>,
+    /// Candidates to evaluate at most (per weight with --pareto).
     #[arg(long, default_value_t = 60)]
     budget: u64,
     /// Replicates per candidate (overrides the spec).

@@ -11,7 +11,8 @@
 //! * `heatmap`: the mean of a metric over two grid axes (trials.parquet, or
 //!   summary.parquet for per-cell metrics such as `rmse_of_mean`);
 //! * `extinction`: P(extinction) with Wilson 95% intervals against an axis;
-//! * `tank`: a tank replay's counts against a simulated ensemble's band.
+//! * `tank`: a tank replay's counts against a simulated ensemble's band;
+//! * `tune`: a tune's search path, or its Pareto front.
 
 pub mod build;
 pub mod figure;
@@ -20,6 +21,7 @@ pub mod glyphs;
 pub mod grid;
 pub mod render;
 pub mod tables;
+pub mod tune;
 
 pub use build::{band, tank, trajectories, BandMethod};
 pub use figure::{Axis, ColourBar, Figure, Mark, Point, Series};
@@ -43,6 +45,8 @@ pub enum Kind {
     Extinction,
     /// A tank replay against a simulated ensemble (--ensemble).
     Tank,
+    /// A tune's search path (DIR of `ensemble tune`), or its Pareto front.
+    Tune,
 }
 
 impl Kind {
@@ -54,6 +58,7 @@ impl Kind {
             Kind::Heatmap => "heatmap",
             Kind::Extinction => "extinction",
             Kind::Tank => "tank",
+            Kind::Tune => "tune",
         }
     }
 }
@@ -147,6 +152,7 @@ pub fn figure(args: &PlotArgs) -> Result<Figure> {
             &args.filters,
         )?,
         Kind::Extinction => extinction(&args.dir, args.x.as_deref(), &args.filters)?,
+        Kind::Tune => tune::tune(&args.dir)?,
         Kind::Tank => {
             let ens = args.ensemble.as_ref().ok_or_else(|| {
                 Error::invalid(
