@@ -112,6 +112,17 @@ plot tide.png "$RUNS/tide" --kind band --cell 1
 sweep laws sweeps/laws.toml
 plot laws.png "$RUNS/laws" --kind heatmap --x control.law --y init.N --where control.gains.10=12.24
 
+step "Gain design: a Pareto front of tracking against effort, and one search"
+rm -rf "${RUNS:?}/tune_front" "${RUNS:?}/tune_ssa1c"
+t0=$(date +%s)
+"$BIN" tune sweeps/tune_ssa1c.toml --param control.gains.10=0.003:0.3 --param control.gains.20=0.003:0.3 \
+    --log-scale --objective rmse_late --pareto 5 --budget 60 --threads "$THREADS" --quiet --out "$RUNS/tune_front"
+"$BIN" tune sweeps/tune_ssa1c.toml --param control.gains.10=0.003:0.3 --param control.gains.20=0.003:0.3 \
+    --log-scale --objective rmse_late --effort-weight 1 --budget 60 --threads "$THREADS" --quiet --out "$RUNS/tune_ssa1c"
+echo "   tune: $(( $(date +%s) - t0 )) s" >&2
+plot tune-front.png "$RUNS/tune_front" --kind tune
+plot tune-search.png "$RUNS/tune_ssa1c" --kind tune
+
 step "Tank replay against a simulated ensemble of the same parameters"
 rm -rf "${RUNS:?}/tank"
 "$BIN" replay tests/data/tank/ex1_centralized_s101.mcap --out "$RUNS/tank"
