@@ -125,3 +125,47 @@ mod tests {
         );
     }
 }
+
+/// Progress of `ensemble tune`: in a terminal, a bar over the budget of
+/// evaluations with the incumbent as its message; elsewhere, one line per
+/// evaluation (the candidate and the incumbent); nothing with `--quiet`.
+pub struct TuneProgress {
+    bar: Option<ProgressBar>,
+    quiet: bool,
+}
+
+impl TuneProgress {
+    /// Progress over `budget` evaluations.
+    pub fn new(budget: u64, quiet: bool) -> TuneProgress {
+        let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
+            let bar = ProgressBar::new(budget);
+            bar.set_style(
+                ProgressStyle::with_template("{bar:30} {pos}/{len} evaluations  best {msg}")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            bar.set_draw_target(ProgressDrawTarget::stderr());
+            bar
+        });
+        TuneProgress { bar, quiet }
+    }
+
+    /// `done` evaluations so far; `line` describes the last, `incumbent`
+    /// the best so far.
+    pub fn update(&self, done: u64, line: &str, incumbent: &str) {
+        match &self.bar {
+            Some(b) => {
+                b.set_position(done);
+                b.set_message(incumbent.to_string());
+            }
+            None if !self.quiet => eprintln!("{line}"),
+            None => {}
+        }
+    }
+
+    /// Remove the bar.
+    pub fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}

@@ -40,6 +40,7 @@ use crate::output::schema::trials;
 use crate::output::tables::switch_rate;
 use crate::output::{f64_col, read_parquet, u64_col, write_atomic, write_parquet};
 use crate::plan::{recorder, CellPlan, Scratch};
+use crate::progress::TuneProgress;
 use crate::rng::{trial_rng, trial_seed};
 use crate::spec;
 use crate::stats::{t95_half_width, Moments};
@@ -222,6 +223,7 @@ struct Tuner<'a> {
     master: u64,
     replicates: u64,
     log: RefCell<Log>,
+    progress: TuneProgress,
 }
 
 #[derive(Default)]
@@ -373,18 +375,21 @@ impl Tuner<'_> {
             log.seen.insert(key, q);
         }
         self.write_evaluations()?;
-        if !self.req.quiet {
+        {
             let log = self.log.borrow();
-            let best = best_of(&log.evals);
-            eprintln!(
-                "tune: {}/{} {} score {:.6} (SE {:.2e}); best {:.6} at {}",
-                log.evals.len(),
-                self.req.budget,
-                self.describe(&ev.values),
-                ev.score.0,
-                ev.score.1,
-                log.evals[best].score.0,
-                self.describe(&log.evals[best].values),
+            let best = &log.evals[best_of(&log.evals)];
+            let incumbent = format!("{:.6} at {}", best.score.0, self.describe(&best.values));
+            self.progress.update(
+                log.evals.len() as u64,
+                &format!(
+                    "tune: {}/{} {} score {:.6} (SE {:.2e}); best {incumbent}",
+                    log.evals.len(),
+                    self.req.budget,
+                    self.describe(&ev.values),
+                    ev.score.0,
+                    ev.score.1,
+                ),
+                &incumbent,
             );
         }
         Ok(ev)
@@ -750,6 +755,7 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         master,
         replicates,
         log: RefCell::new(Log::default()),
+        progress: TuneProgress::new(req.budget, req.quiet),
     };
     // Every key is checked at the start (unknown keys, values that are not
     // numbers, a grid) before anything is written.
@@ -848,6 +854,7 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
             }
         }
     };
+    tuner.progress.finish();
     let (evals, reused) = {
         let log = tuner.log.borrow();
         (log.evals.clone(), log.reused)
