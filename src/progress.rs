@@ -113,19 +113,6 @@ impl Progress {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_plain_line_reads_well() {
-        assert_eq!(
-            line(4500, 90000, Duration::from_secs_f64(4500.0 / 1234.0)),
-            "progress: 4500/90000 trials (5.0%), 1234 trials/s, ETA 69 s"
-        );
-    }
-}
-
 /// Progress of `ensemble tune`: in a terminal, a bar over the budget of
 /// evaluations with the incumbent as its message; elsewhere, one line per
 /// evaluation (the candidate and the incumbent); nothing with `--quiet`.
@@ -167,5 +154,18 @@ impl TuneProgress {
         if let Some(b) = &self.bar {
             b.finish_and_clear();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plain_line_reads_well() {
+        assert_eq!(
+            line(4500, 90000, Duration::from_secs_f64(4500.0 / 1234.0)),
+            "progress: 4500/90000 trials (5.0%), 1234 trials/s, ETA 69 s"
+        );
     }
 }
