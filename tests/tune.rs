@@ -346,3 +346,38 @@ fn a_pareto_front_trades_tracking_for_effort() {
     let path = ensemble::plot::tune::tune(&out.join("w1")).unwrap();
     assert!(path.series_named("best").is_some() && path.series_named("start").is_some());
 }
+
+/// The micro engine tunes as the SSA does: a one-cell micro spec (the smoke
+/// sweep's grid set to one value), a short search, its tables.
+#[test]
+fn tune_runs_the_micro_engine() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("micro");
+    let o = bin()
+        .args([
+            "tune",
+            &common::spec("smoke_micro"),
+            "--param",
+            "control.gains.10=0.5:10",
+            "--set",
+            "grid={}",
+            "--set",
+            "t_end=5.0",
+            "--replicates",
+            "4",
+            "--budget",
+            "3",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let ev = read_parquet(&out.join("evaluations.parquet")).unwrap();
+    assert_eq!(ev.height(), 3);
+    let score = f64_col(&ev, "score_mean").unwrap();
+    assert!(score.iter().all(|s| s.is_finite() && *s > 0.0), "{score:?}");
+    let best = std::fs::read_to_string(out.join("best.toml")).unwrap();
+    assert!(best.contains("engine = \"micro\""), "{best}");
+}
