@@ -814,6 +814,17 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
     // each axis (inwards at the far side).
     let x0 = tuner.unit(&start);
     let first = tuner.evaluate(&x0)?;
+    if first.failed == 0 && !first.score.0.is_finite() {
+        // Not a bad region but an objective these trials do not define
+        // (`rmse_late` with `late_from` past every output time, say).
+        return Err(Error::invalid(
+            "--objective",
+            format!(
+                "`{}` is not finite for the trials of the starting point (mean {}, effort {}), although none failed: choose another objective or fix the spec",
+                req.objective, first.objective.0, first.effort.0
+            ),
+        ));
+    }
     let mut simplex = vec![x0.clone()];
     for q in 0..x0.len() {
         let mut x = x0.clone();
