@@ -757,9 +757,23 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         log: RefCell::new(Log::default()),
         progress: TuneProgress::new(req.budget, req.quiet),
     };
-    // Every key is checked at the start (unknown keys, values that are not
-    // numbers, a grid) before anything is written.
+    // Every key is checked before anything is written: unknown keys, values
+    // that are not numbers, a grid, and both ends of every range (a range
+    // the spec rejects at one end would fail halfway through the search).
     tuner.plan(&start)?;
+    for end in [0.0, 1.0] {
+        let corner = tuner.values(&vec![end; req.params.len()]);
+        tuner.plan(&corner).map_err(|e| {
+            Error::invalid(
+                "--param",
+                format!(
+                    "the spec rejects the {} end of the ranges ({}): {e}",
+                    if end == 0.0 { "lower" } else { "upper" },
+                    tuner.describe(&corner)
+                ),
+            )
+        })?;
+    }
 
     let _lock = crate::lock::acquire(&req.out, files::LOCK, crate::lock::Mode::Exclusive)?;
     let man_path = req.out.join(files::MANIFEST);

@@ -259,7 +259,8 @@ fn bad_tune_requests_exit_2_naming_the_problem() {
     let dir = tempfile::tempdir().unwrap();
     let spec = write(dir.path(), "problem.toml", PROBLEM);
     let s = spec.display().to_string();
-    let cases: [(&[&str], &str); 7] = [
+    let cases: [(&[&str], &str); 8] = [
+        (&["--param", "control.gains.10=-1:1"], "lower end"),
         (&["--param", "control.gainz.10=0:1"], "gainz"),
         (&["--param", "control.gains.10=1:1"], "empty range"),
         (&["--param", "control.gains.10=2:1"], "empty range"),
