@@ -35,6 +35,11 @@ smoke:
 paper:
     bash scripts/paper.sh
 
+# Gain design on the Fig. 3a cell (sweeps/tune_ssa1c.toml) into
+# results/tune-tune_ssa1c/: `just tune --effort-weight 1`, or `just tune --pareto 5`.
+tune *ARGS:
+    cargo run --release -- tune sweeps/tune_ssa1c.toml --param control.gains.10=0.003:0.3 --param control.gains.20=0.003:0.3 --log-scale {{ARGS}}
+
 # Replay a tank log (MCAP) into results/replay-<stem>/: `just replay LOG.mcap`.
 replay LOG *ARGS:
     cargo run --release -- replay {{LOG}} --events {{ARGS}}
