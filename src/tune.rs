@@ -45,13 +45,15 @@ use crate::rng::{trial_rng, trial_seed};
 use crate::spec;
 use crate::stats::{t95_half_width, Moments};
 use crate::sweep::{Request, Sweep};
-use argmin::core::{CostFunction, Executor};
+use argmin::core::observers::{Observe, ObserverMode};
+use argmin::core::{CostFunction, Executor, KV};
 use argmin::solver::neldermead::NelderMead;
 use polars::prelude::*;
 use rayon::prelude::*;
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 /// The metrics a tune can minimise (columns of trials.parquet).
 pub const OBJECTIVES: [&str; 5] = [
@@ -176,6 +178,8 @@ pub struct Evaluation {
     pub failed: u64,
     /// Per replicate: objective, effort and whether the trial failed.
     pub trials: Vec<TrialValues>,
+    /// The simplex's iteration that asked for it (0: the starting simplex).
+    pub iteration: u64,
 }
 
 /// The difference between the best and the starting point on fresh seeds.
@@ -224,6 +228,29 @@ struct Tuner<'a> {
     replicates: u64,
     log: RefCell<Log>,
     progress: TuneProgress,
+    /// The simplex's iteration, counted by [`Iterations`].
+    iteration: Rc<Cell<u64>>,
+}
+
+/// Counts the simplex's iterations for [`Evaluation::iteration`]: 0 while
+/// the starting simplex is evaluated, then k during iteration k.
+struct Iterations(Rc<Cell<u64>>);
+
+impl<I> Observe<I> for Iterations {
+    fn observe_init(
+        &mut self,
+        _: &str,
+        _: &I,
+        _: &KV,
+    ) -> std::result::Result<(), argmin::core::Error> {
+        self.0.set(1);
+        Ok(())
+    }
+
+    fn observe_iter(&mut self, _: &I, _: &KV) -> std::result::Result<(), argmin::core::Error> {
+        self.0.set(self.0.get() + 1);
+        Ok(())
+    }
 }
 
 #[derive(Default)]
@@ -338,6 +365,7 @@ impl Tuner<'_> {
             score,
             failed,
             trials: t.to_vec(),
+            iteration: self.iteration.get(),
         }
     }
 
@@ -504,10 +532,16 @@ fn evaluations_frame(params: &[Param], evals: &[Evaluation]) -> Result<DataFrame
     let col = |name: &str, f: &dyn Fn(&Evaluation) -> f64| -> Column {
         Column::new(name.into(), evals.iter().map(f).collect::<Vec<f64>>())
     };
-    let mut cols = vec![Column::new(
-        "evaluation".into(),
-        (0..evals.len() as u64).collect::<Vec<u64>>(),
-    )];
+    let mut cols = vec![
+        Column::new(
+            "evaluation".into(),
+            (0..evals.len() as u64).collect::<Vec<u64>>(),
+        ),
+        Column::new(
+            "iteration".into(),
+            evals.iter().map(|e| e.iteration).collect::<Vec<u64>>(),
+        ),
+    ];
     for (q, p) in params.iter().enumerate() {
         cols.push(col(&p.key, &|e| e.values[q]));
     }
@@ -592,6 +626,7 @@ fn read_evaluations(dir: &Path, params: &[Param]) -> Result<Vec<Evaluation>> {
         g("score_se")?,
     );
     let failed = u64_col(&df, "failed")?;
+    let iteration = u64_col(&df, "iteration")?;
     Ok(per
         .into_iter()
         .enumerate()
@@ -602,6 +637,7 @@ fn read_evaluations(dir: &Path, params: &[Param]) -> Result<Vec<Evaluation>> {
             score: (sm[r], ss[r]),
             failed: failed[r],
             trials,
+            iteration: iteration[r],
         })
         .collect())
 }
@@ -756,6 +792,7 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         replicates,
         log: RefCell::new(Log::default()),
         progress: TuneProgress::new(req.budget, req.quiet),
+        iteration: Rc::new(Cell::new(0)),
     };
     // Every key is checked before anything is written: unknown keys, values
     // that are not numbers, a grid, and both ends of every range (a range
@@ -864,6 +901,7 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
     let budget = req.budget;
     let outcome = Executor::new(Cost(&tuner), solver)
         .configure(|s| s.max_iters(budget.saturating_mul(4)))
+        .add_observer(Iterations(tuner.iteration.clone()), ObserverMode::Always)
         .timer(false)
         .run();
     let stopped = match outcome {

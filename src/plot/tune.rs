@@ -15,8 +15,9 @@ use crate::tune::files;
 use std::path::Path;
 
 /// The columns of evaluations.parquet that are not parameters.
-const STATS: [&str; 8] = [
+const STATS: [&str; 9] = [
     "evaluation",
+    "iteration",
     "objective_mean",
     "objective_se",
     "effort_mean",
