@@ -601,16 +601,12 @@ fn read_evaluations(dir: &Path, params: &[Param]) -> Result<Vec<Evaluation>> {
         .collect();
     let mut per: Vec<Vec<TrialValues>> = vec![Vec::new(); df.height()];
     for q in 0..tev.len() {
-        let slot = per.get_mut(tev[q] as usize).ok_or_else(|| {
-            Error::table(
-                &tp,
-                format!(
-                    "row {q} names evaluation {}, beyond the table of evaluations",
-                    tev[q]
-                ),
-            )
-        })?;
-        slot.push((tobj[q], teff[q], tfail[q]));
+        // Rows of an evaluation beyond the table are those of a run killed
+        // between writing the two files (trials first): it is simulated
+        // again.
+        if let Some(slot) = per.get_mut(tev[q] as usize) {
+            slot.push((tobj[q], teff[q], tfail[q]));
+        }
     }
     let vals: Vec<Vec<f64>> = params
         .iter()
@@ -1101,6 +1097,32 @@ fn pretty(v: &serde_json::Value) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A run killed between writing trials.parquet and evaluations.parquet
+    /// leaves one evaluation's trials beyond the table: they are ignored
+    /// (the evaluation runs again), and every evaluation in the table reads
+    /// back as written.
+    #[test]
+    fn tables_read_back_and_a_half_written_evaluation_is_dropped() {
+        let dir = tempfile::tempdir().unwrap();
+        let params = vec![Param::parse("control.gains.10=0:1", false).unwrap()];
+        let ev = |x: f64, iteration: u64| Evaluation {
+            values: vec![x],
+            objective: (x, 0.1),
+            effort: (0.5, 0.01),
+            score: (x + 0.5, 0.1),
+            failed: 0,
+            trials: vec![(x, 0.5, false), (x + 0.1, 0.4, false)],
+            iteration,
+        };
+        let all = vec![ev(0.25, 0), ev(0.5, 0), ev(0.75, 1)];
+        let mut tr = trials_frame(&all).unwrap();
+        write_parquet(&dir.path().join(files::TRIALS), &mut tr, None).unwrap();
+        let mut df = evaluations_frame(&params, &all[..2]).unwrap();
+        write_parquet(&dir.path().join(files::EVALUATIONS), &mut df, None).unwrap();
+        let back = read_evaluations(dir.path(), &params).unwrap();
+        assert_eq!(back, all[..2].to_vec());
+    }
 
     #[test]
     fn params_parse_and_refuse_bad_ranges() {
