@@ -55,7 +55,8 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-/// The metrics a tune can minimise (columns of trials.parquet).
+/// The metrics a tune can minimise (columns of trials.parquet), in the
+/// order of [`Objective`].
 pub const OBJECTIVES: [&str; 5] = [
     trials::RMSE,
     "rmse_late",
@@ -63,6 +64,76 @@ pub const OBJECTIVES: [&str; 5] = [
     "max_abs_err",
     trials::SWITCH_RATE,
 ];
+
+/// A per-trial metric to minimise, one of [`OBJECTIVES`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Objective {
+    Rmse,
+    RmseLate,
+    Mae,
+    MaxAbsErr,
+    SwitchRate,
+}
+
+impl Objective {
+    /// The objective named `name`.
+    ///
+    /// # Errors
+    /// A name not in [`OBJECTIVES`] (exit 2, with a suggestion).
+    fn parse(name: &str) -> Result<Objective> {
+        const ALL: [Objective; 5] = [
+            Objective::Rmse,
+            Objective::RmseLate,
+            Objective::Mae,
+            Objective::MaxAbsErr,
+            Objective::SwitchRate,
+        ];
+        OBJECTIVES
+            .iter()
+            .position(|&o| o == name)
+            .map(|q| ALL[q])
+            .ok_or_else(|| {
+                Error::invalid(
+                    "--objective",
+                    format!(
+                        "`{name}` is not one of {}{}",
+                        OBJECTIVES.join(", "),
+                        did_you_mean(name, OBJECTIVES)
+                    ),
+                )
+            })
+    }
+
+    /// Its value for a trial with these tracking errors (none: the trial
+    /// did not finish) and switch rate.
+    fn value(self, tr: Option<&metrics::Tracking>, effort: f64) -> f64 {
+        let nan = f64::NAN;
+        match self {
+            Objective::SwitchRate => effort,
+            Objective::Rmse => tr.map_or(nan, |t| t.rmse),
+            Objective::RmseLate => tr.map_or(nan, |t| t.rmse_late),
+            Objective::Mae => tr.map_or(nan, |t| t.mae),
+            Objective::MaxAbsErr => tr.map_or(nan, |t| t.max_abs_err),
+        }
+    }
+}
+
+/// The columns of evaluations.parquet before the parameters' (one per
+/// tuned key, named by it) and after them.
+pub mod columns {
+    /// Before the parameters.
+    pub const LEADING: [&str; 2] = ["evaluation", "iteration"];
+    /// After them.
+    pub const STATS: [&str; 7] = [
+        "objective_mean",
+        "objective_se",
+        "effort_mean",
+        "effort_se",
+        "score_mean",
+        "score_se",
+        "failed",
+    ];
+}
 
 /// The file names of a tune's folder.
 pub mod files {
@@ -226,6 +297,7 @@ struct Tuner<'a> {
     pool: rayon::ThreadPool,
     master: u64,
     replicates: u64,
+    objective: Objective,
     log: RefCell<Log>,
     progress: TuneProgress,
     /// The simplex's iteration, counted by [`Iterations`].
@@ -319,7 +391,7 @@ impl Tuner<'_> {
 
     /// Run replicates `0..n` of the plan on seed stream `stream`.
     fn trials(&self, plan: &CellPlan, stream: &str, n: u64) -> Vec<TrialValues> {
-        let obj = self.req.objective.as_str();
+        let obj = self.objective;
         let master = self.master;
         self.pool.install(|| {
             (0..n)
@@ -329,15 +401,7 @@ impl Tuner<'_> {
                     let mut out = plan.run(&mut rng, sc);
                     let tr = metrics::score(plan, &mut out, recorder(sc));
                     let effort = switch_rate(plan, &out).unwrap_or(f64::NAN);
-                    let value = match (obj, &tr) {
-                        ("switch_rate", _) => effort,
-                        ("rmse", Some(t)) => t.rmse,
-                        ("rmse_late", Some(t)) => t.rmse_late,
-                        ("mae", Some(t)) => t.mae,
-                        ("max_abs_err", Some(t)) => t.max_abs_err,
-                        _ => f64::NAN,
-                    };
-                    (value, effort, out.stop.failed())
+                    (obj.value(tr.as_ref(), effort), effort, out.stop.failed())
                 })
                 .collect()
         })
@@ -466,14 +530,7 @@ impl Tuner<'_> {
     }
 
     fn describe(&self, values: &[f64]) -> String {
-        let parts: Vec<String> = self
-            .req
-            .params
-            .iter()
-            .zip(values)
-            .map(|(p, v)| format!("{}={v:.6}", p.key))
-            .collect();
-        format!("[{}]", parts.join(", "))
+        format!("[{}]", describe(&self.req.params, values, ", "))
     }
 
     fn write_evaluations(&self) -> Result<()> {
@@ -532,27 +589,29 @@ fn evaluations_frame(params: &[Param], evals: &[Evaluation]) -> Result<DataFrame
     let col = |name: &str, f: &dyn Fn(&Evaluation) -> f64| -> Column {
         Column::new(name.into(), evals.iter().map(f).collect::<Vec<f64>>())
     };
+    let [evaluation, iteration] = columns::LEADING;
+    let [om, os, em, es, sm, ss, failed] = columns::STATS;
     let mut cols = vec![
         Column::new(
-            "evaluation".into(),
+            evaluation.into(),
             (0..evals.len() as u64).collect::<Vec<u64>>(),
         ),
         Column::new(
-            "iteration".into(),
+            iteration.into(),
             evals.iter().map(|e| e.iteration).collect::<Vec<u64>>(),
         ),
     ];
     for (q, p) in params.iter().enumerate() {
         cols.push(col(&p.key, &|e| e.values[q]));
     }
-    cols.push(col("objective_mean", &|e| e.objective.0));
-    cols.push(col("objective_se", &|e| e.objective.1));
-    cols.push(col("effort_mean", &|e| e.effort.0));
-    cols.push(col("effort_se", &|e| e.effort.1));
-    cols.push(col("score_mean", &|e| e.score.0));
-    cols.push(col("score_se", &|e| e.score.1));
+    cols.push(col(om, &|e| e.objective.0));
+    cols.push(col(os, &|e| e.objective.1));
+    cols.push(col(em, &|e| e.effort.0));
+    cols.push(col(es, &|e| e.effort.1));
+    cols.push(col(sm, &|e| e.score.0));
+    cols.push(col(ss, &|e| e.score.1));
     cols.push(Column::new(
-        "failed".into(),
+        failed.into(),
         evals.iter().map(|e| e.failed).collect::<Vec<u64>>(),
     ));
     DataFrame::new_infer_height(cols).map_err(|e| Error::table(files::EVALUATIONS, e))
@@ -683,32 +742,38 @@ fn fingerprint(req: &TuneRequest, master: u64, replicates: u64) -> serde_json::V
     })
 }
 
+/// The spec's table with `sets` applied, as [`Sweep::resolve`] applies
+/// them.
+fn table_with(req: &TuneRequest, sets: &[String]) -> Result<toml::Table> {
+    let mut table = spec::parse_table(&req.spec_text, &req.origin)?;
+    for s in sets {
+        let (k, v) = spec::parse_set(s)?;
+        spec::set_dotted(&mut table, &k, v)?;
+    }
+    Ok(table)
+}
+
+/// `key=value` for each parameter, joined by `sep`.
+pub fn describe(params: &[Param], values: &[f64], sep: &str) -> String {
+    params
+        .iter()
+        .zip(values)
+        .map(|(p, v)| format!("{}={v:.6}", p.key))
+        .collect::<Vec<_>>()
+        .join(sep)
+}
+
 /// The starting point: the spec's value of each key where it has one in
 /// the range, else the middle of the range (of its logarithm with
 /// `--log-scale`).
 fn start_values(req: &TuneRequest) -> Result<Vec<f64>> {
-    let mut table = spec::parse_table(&req.spec_text, &req.origin)?;
-    for s in &req.sets {
-        let (k, v) = spec::parse_set(s)?;
-        spec::set_dotted(&mut table, &k, v)?;
-    }
+    let table = table_with(req, &req.sets)?;
     Ok(req
         .params
         .iter()
         .map(|p| {
-            let mut cur = Some(&table);
-            let parts: Vec<&str> = p.key.split('.').collect();
-            let mut found = None;
-            for (q, part) in parts.iter().enumerate() {
-                let Some(t) = cur else { break };
-                match t.get(*part) {
-                    Some(toml::Value::Table(sub)) if q + 1 < parts.len() => cur = Some(sub),
-                    Some(v) if q + 1 == parts.len() => {
-                        found = v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
-                    }
-                    _ => break,
-                }
-            }
+            let found = spec::get_dotted(&table, &p.key)
+                .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)));
             match found {
                 Some(v) if v >= p.lo && v <= p.hi => v,
                 _ if req.log_scale => (0.5 * (p.lo.ln() + p.hi.ln())).exp(),
@@ -735,17 +800,7 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
             return Err(Error::invalid(format!("--param {}", p.key), "given twice"));
         }
     }
-    if !OBJECTIVES.contains(&req.objective.as_str()) {
-        return Err(Error::invalid(
-            "--objective",
-            format!(
-                "`{}` is not one of {}{}",
-                req.objective,
-                OBJECTIVES.join(", "),
-                did_you_mean(&req.objective, OBJECTIVES)
-            ),
-        ));
-    }
+    let objective = Objective::parse(&req.objective)?;
     if !(req.effort_weight.is_finite() && req.effort_weight >= 0.0) {
         return Err(Error::invalid(
             "--effort-weight",
@@ -786,6 +841,7 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         pool,
         master,
         replicates,
+        objective,
         log: RefCell::new(Log::default()),
         progress: TuneProgress::new(req.budget, req.quiet),
         iteration: Rc::new(Cell::new(0)),
@@ -941,11 +997,7 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
     };
 
     // best.toml: the spec, the sets and the best parameters in one table.
-    let mut table = spec::parse_table(&req.spec_text, &req.origin)?;
-    for s in tuner.sets(&evals[best].values) {
-        let (k, v) = spec::parse_set(&s)?;
-        spec::set_dotted(&mut table, &k, v)?;
-    }
+    let table = table_with(req, &tuner.sets(&evals[best].values))?;
     let body = toml::to_string(&table).map_err(|e| Error::invalid("best.toml", e.to_string()))?;
     let text = format!(
         "# Written by `ensemble tune` from {}: the best of {} candidates, {} = {:.6} (SE {:.2e}).\n{body}",

@@ -730,12 +730,7 @@ fn tune(a: TuneArgs) -> anyhow::Result<i32> {
             eprintln!(
                 "tune: weight {:.4}: best {} ({} candidates); on fresh seeds {} {:.6} (SE {:.2e}), switch_rate {:.6} (SE {:.2e})",
                 f.weight,
-                req.params
-                    .iter()
-                    .zip(&f.report.evaluations[f.report.best].values)
-                    .map(|(p, x)| format!("{}={x:.6}", p.key))
-                    .collect::<Vec<_>>()
-                    .join(" "),
+                tune::describe(&req.params, &f.report.evaluations[f.report.best].values, " "),
                 f.report.evaluations.len(),
                 req.objective,
                 c.objective.0,
@@ -753,14 +748,7 @@ fn tune(a: TuneArgs) -> anyhow::Result<i32> {
     }
     let r = tune::run(&req)?;
     let best = &r.evaluations[r.best];
-    let show = |v: &[f64]| -> String {
-        req.params
-            .iter()
-            .zip(v)
-            .map(|(p, x)| format!("{}={x:.6}", p.key))
-            .collect::<Vec<_>>()
-            .join(" ")
-    };
+    let show = |v: &[f64]| tune::describe(&req.params, v, " ");
     let c = &r.confirmation;
     eprintln!(
         "tune: {} candidates ({} from the folder's table), {}; best {} score {:.6} (SE {:.2e}); start {}",

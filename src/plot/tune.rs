@@ -11,21 +11,8 @@ use super::grid::axis_label;
 use crate::error::{Error, Result};
 use crate::output::{f64_col, read_parquet};
 use crate::stats::t_quantile;
-use crate::tune::files;
+use crate::tune::{columns, files};
 use std::path::Path;
-
-/// The columns of evaluations.parquet that are not parameters.
-const STATS: [&str; 9] = [
-    "evaluation",
-    "iteration",
-    "objective_mean",
-    "objective_se",
-    "effort_mean",
-    "effort_se",
-    "score_mean",
-    "score_se",
-    "failed",
-];
 
 fn span(v: &[f64]) -> (f64, f64) {
     let lo = v
@@ -68,7 +55,9 @@ pub fn tune(dir: &Path) -> Result<Figure> {
         .get_column_names()
         .iter()
         .map(|c| c.to_string())
-        .filter(|c| !STATS.contains(&c.as_str()))
+        .filter(|c| {
+            !columns::LEADING.contains(&c.as_str()) && !columns::STATS.contains(&c.as_str())
+        })
         .collect();
     let score = f64_col(&df, "score_mean")?;
     let se = f64_col(&df, "score_se")?;

@@ -400,6 +400,20 @@ pub fn parse_value(raw: &str) -> toml::Value {
     }
 }
 
+/// The value at a dotted key of a table, if every part of the path is
+/// there.
+pub fn get_dotted<'t>(table: &'t toml::Table, key: &str) -> Option<&'t toml::Value> {
+    let (head, last) = match key.rsplit_once('.') {
+        Some((head, last)) => (Some(head), last),
+        None => (None, key),
+    };
+    let mut cur = table;
+    for part in head.into_iter().flat_map(|h| h.split('.')) {
+        cur = cur.get(part)?.as_table()?;
+    }
+    cur.get(last)
+}
+
 /// Set a dotted key in a table, creating intermediate tables.
 ///
 /// # Errors
