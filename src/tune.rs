@@ -56,7 +56,7 @@ use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
 /// The metrics a tune can minimise (columns of trials.parquet), in the
-/// order of [`Objective`].
+/// the order of the objectives tune knows.
 pub const OBJECTIVES: [&str; 5] = [
     trials::RMSE,
     "rmse_late",
