@@ -55,8 +55,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-/// The metrics a tune can minimise (columns of trials.parquet), in the
-/// the order of the objectives tune knows.
+/// The metrics a tune can minimise (columns of trials.parquet).
 pub const OBJECTIVES: [&str; 5] = [
     trials::RMSE,
     "rmse_late",
