@@ -106,6 +106,25 @@ sweep calibration sweeps/calibration.toml
 plot calibration.png "$RUNS/calibration" --kind heatmap --x micro.calibration --y micro.interaction
 plot calibration-fired.png "$RUNS/calibration" --kind heatmap --x micro.calibration --y micro.interaction --metric micro_fired
 
+step "Micro against macro: the pairwise SSA beside each micro cell, against the well-mixedness diagnostic"
+# Without --timeseries: the figure needs only the summary.
+for ex in 2 1; do
+    name=agreement
+    args=()
+    if [ "$ex" = 1 ]; then
+        # Example 1 open loop at fractions [0.2, 0.2, 0.6], 20 units of
+        # reference time (80 units of simulation time at s = 0.25).
+        name=agreement_ex1
+        args=(--set name=agreement_ex1 --set 'model={preset="example1"}' \
+              --set 'init.fractions=[0.2,0.2,0.6]' --set t_end=20.0 --set dt_out=1.0)
+    fi
+    rm -rf "${RUNS:?}/$name"
+    t0=$(date +%s)
+    "$BIN" sweep sweeps/agreement.toml --quiet --threads "$THREADS" --out "$RUNS/$name" "${args[@]}"
+    echo "   $name: $(( $(date +%s) - t0 )) s" >&2
+    plot "$name.png" "$RUNS/$name" --kind agreement
+done
+
 step "References from data and feedback laws: a tide schedule, paper vs saturated law"
 sweep tide sweeps/tide.toml
 plot tide.png "$RUNS/tide" --kind band --cell 1

@@ -10,6 +10,7 @@ pub mod check;
 pub mod engine;
 pub mod error;
 pub mod input;
+pub mod interactions;
 pub mod ks;
 pub mod lock;
 pub mod metrics;

@@ -153,6 +153,32 @@ impl Sweep {
                 .parent()
                 .map(|p| p.to_path_buf());
             let mut plan = CellPlan::new(&typed).map_err(|e| spec_err(&cell_origin, e))?;
+            if let crate::plan::EnginePlan::Micro(mi) = &mut plan.engine {
+                if let Some(cfg) = mi.self_consistent() {
+                    // Seeded apart from the cell's trials.
+                    let ck = format!("{key}#self_consistent");
+                    let report = mi.calibrate(cfg, plan.tau_end, plan.budget, |k| {
+                        crate::rng::trial_seed(seed, &ck, k)
+                    });
+                    plan.notes.push(report.note());
+                }
+            }
+            let peer_trials = typed.micro.as_ref().and_then(|m| m.ssa_peer).unwrap_or(0);
+            if peer_trials > 0 {
+                let pt =
+                    crate::plan::peer::peer_table(&t).map_err(|e| spec_err(&cell_origin, e))?;
+                let mut ptyped = spec::typed(&pt, &cell_origin)?;
+                ptyped.base_dir = typed.base_dir.clone();
+                let pplan = CellPlan::new(&ptyped).map_err(|e| spec_err(&cell_origin, e))?;
+                let ck = format!("{key}#ssa_peer");
+                let peer = crate::plan::peer::Peer::run(&pplan, peer_trials, |r| {
+                    crate::rng::trial_seed(seed, &ck, r)
+                });
+                plan.notes.push(format!(
+                    "micro: pairwise SSA peer of {peer_trials} trials at the per-pair rates s |K| / N (summary: ssa_peer_*)"
+                ));
+                plan.peer = Some(peer);
+            }
             if !request.timeseries {
                 plan.skip_trajectory();
             }
@@ -197,6 +223,11 @@ impl Sweep {
     /// Total number of trials.
     pub fn n_trials(&self) -> u64 {
         self.cells.len() as u64 * self.replicates
+    }
+
+    /// Whether the sweep's trials write interactions.parquet (micro).
+    pub fn has_interactions(&self) -> bool {
+        self.engine() == "micro"
     }
 
     /// Engine name for tables.
@@ -303,6 +334,8 @@ pub struct TrialRow {
     pub wall_s: f64,
     /// Recorded counts, `recorded * species` (with --timeseries).
     pub counts: Option<Vec<i64>>,
+    /// Realised rates per ordered task pair (micro trials; empty otherwise).
+    pub interactions: Vec<crate::engine::micro::ChannelRates>,
 }
 
 /// Sums over trials of one cell's recorded counts, for the ensemble mean
@@ -318,6 +351,8 @@ pub struct MeanPart {
     pub m: usize,
     /// Summed counts, `sums[k * m + i]`.
     pub sums: Vec<i64>,
+    /// Summed squared counts (saturating at `i64::MAX`).
+    pub sq: Vec<i64>,
     /// Trials that recorded output time k.
     pub n: Vec<u64>,
 }
@@ -331,6 +366,7 @@ impl MeanPart {
             cell: sw.cells[cell].id,
             m,
             sums: vec![0; k1 * m],
+            sq: vec![0; k1 * m],
             n: vec![0; k1],
         }
     }
@@ -339,8 +375,14 @@ impl MeanPart {
     /// far below what could overflow a block's sum.
     pub fn record(&mut self, rec: &Recorder) {
         let rows = rec.recorded();
-        for (s, &c) in self.sums.iter_mut().zip(&rec.counts[..rows * self.m]) {
+        for ((s, q), &c) in self
+            .sums
+            .iter_mut()
+            .zip(self.sq.iter_mut())
+            .zip(&rec.counts[..rows * self.m])
+        {
             *s += c;
+            *q = q.saturating_add(c.saturating_mul(c));
         }
         for n in &mut self.n[..rows] {
             *n += 1;
@@ -351,6 +393,9 @@ impl MeanPart {
     pub fn add(&mut self, other: &MeanPart) {
         for (s, o) in self.sums.iter_mut().zip(&other.sums) {
             *s += o;
+        }
+        for (s, o) in self.sq.iter_mut().zip(&other.sq) {
+            *s = s.saturating_add(*o);
         }
         for (n, o) in self.n.iter_mut().zip(&other.n) {
             *n += o;

@@ -5,6 +5,7 @@
 
 mod common;
 
+mod agreement;
 mod check;
 mod cli;
 mod dsmts;

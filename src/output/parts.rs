@@ -38,6 +38,8 @@ pub struct MeanView {
     pub n: Vec<u64>,
     /// Summed counts, one vector per task.
     pub sums: Vec<Vec<i64>>,
+    /// Summed squared counts, one vector per task.
+    pub sq: Vec<Vec<i64>>,
 }
 
 impl PartBlock {
@@ -115,7 +117,17 @@ impl PartBlock {
             sums: (0..m)
                 .map(|i| i64_col(df, &mean_part::sum(i)))
                 .collect::<Result<_>>()?,
+            sq: (0..m)
+                .map(|i| i64_col(df, &mean_part::sq(i)))
+                .collect::<Result<_>>()?,
         })
+    }
+}
+
+impl PartBlock {
+    /// The stacked frame.
+    pub fn frame(&self) -> &DataFrame {
+        &self.frame
     }
 }
 

@@ -104,6 +104,11 @@ pub mod mean_part {
     pub fn sum(i: usize) -> String {
         format!("{SUM_PREFIX}{i}")
     }
+
+    /// The summed squared counts of task `i` (saturating at `i64::MAX`).
+    pub fn sq(i: usize) -> String {
+        format!("sq_task_{i}")
+    }
 }
 
 /// The columns of the summary table (one row per cell). The axis columns sit
@@ -122,6 +127,28 @@ pub mod summary {
     pub const STATS: [&str; 5] = ["_mean", "_sd", "_se", "_ci95_lo", "_ci95_hi"];
     /// The fraction of trials in which a task went extinct.
     pub const P_EXTINCT: &str = "p_extinct";
+    /// Micro: the largest partner density times `pi r^2` over the task
+    /// pairs a channel moves (the well-mixedness diagnostic).
+    pub const MIXING_DENSITY: &str = "mixing_density_max";
+    /// Micro: the smallest realised / target ratio over those task pairs.
+    pub const RATIO_MIN: &str = "realised_over_target_min";
+    /// Micro: the largest realised / target ratio.
+    pub const RATIO_MAX: &str = "realised_over_target_max";
+    /// Micro: the arena's crossing time over the horizon.
+    pub const CROSSING: &str = "crossing_over_horizon";
+    /// Micro: whether the cell is inside the regime where micro follows the
+    /// SSA.
+    pub const WELL_MIXED: &str = "well_mixed";
+    /// Micro with `ssa_peer`: the largest |mean count difference| / SE
+    /// against the pairwise SSA, its largest |difference| of the mean
+    /// fractions, the reference time of the largest |z|, and the SSA's
+    /// trials.
+    pub const PEER: [&str; 4] = [
+        "ssa_peer_max_abs_z",
+        "ssa_peer_max_abs_diff",
+        "ssa_peer_t_max",
+        "ssa_peer_n",
+    ];
     /// The Wilson 95% interval of [`P_EXTINCT`].
     pub const P_EXTINCT_CI: [&str; 2] = ["p_extinct_ci95_lo", "p_extinct_ci95_hi"];
     /// The RMSE quantiles, with their probabilities.
@@ -196,6 +223,44 @@ pub mod interactions {
     ];
 }
 
+/// The columns of a micro sweep's interactions table (one row per trial and
+/// ordered task pair that a channel moves), in order: replay's columns
+/// (without `log`), then the well-mixed model's target.
+pub mod micro_interactions {
+    /// Switches the pairwise SSA expects over the trial's states.
+    pub const TARGET_SWITCHES: &str = "target_switches";
+    /// `target_switches / exposure_pair_s`.
+    pub const TARGET_RATE: &str = "target_rate_per_pair";
+    /// `switches / target_switches`.
+    pub const RATIO: &str = "realised_over_target";
+    /// Its Poisson standard error, `sqrt(switches) / target_switches`.
+    pub const RATIO_SE: &str = "realised_over_target_se";
+    /// Mean partner density times `pi r^2`.
+    pub const DENSITY: &str = "partner_density_pi_r2";
+    /// Every column, in order.
+    pub const ALL: [&str; 19] = [
+        super::trials::CELL_ID,
+        super::trials::REPLICATE,
+        "radius_m",
+        "from_task",
+        "to_task",
+        "switches",
+        "exposure_pair_s",
+        "rate_per_pair_per_s",
+        "rate_per_pair_se",
+        "rate_ode_per_s",
+        "encounters",
+        "contact_pair_s",
+        "switches_in_contact",
+        "rate_in_contact_per_s",
+        TARGET_SWITCHES,
+        TARGET_RATE,
+        RATIO,
+        RATIO_SE,
+        DENSITY,
+    ];
+}
+
 /// The file names of the tables in a results folder.
 pub mod files {
     /// One row per trial.
@@ -204,7 +269,7 @@ pub mod files {
     pub const SUMMARY: &str = "summary.parquet";
     /// One row per trial, output time and task (with `--timeseries`).
     pub const TIMESERIES: &str = "timeseries.parquet";
-    /// A replay's rates per task pair.
+    /// Realised rates per task pair (a replay's logs, a micro sweep's trials).
     pub const INTERACTIONS: &str = "interactions.parquet";
     /// A replay's task messages (one log).
     pub const EVENTS: &str = "events.parquet";

@@ -17,6 +17,8 @@ pub(crate) struct CellAcc {
     rmse: Vec<f64>,
     /// Sums of counts per (output time, task), None once a sum overflowed.
     mean_sum: Option<Vec<i64>>,
+    /// Sums of squared counts, None once one saturated.
+    mean_sq: Option<Vec<i64>>,
     mean_n: Vec<u64>,
     m: usize,
 }
@@ -32,6 +34,7 @@ impl CellAcc {
             metrics: vec![Moments::default(); n_metrics],
             rmse: Vec::new(),
             mean_sum: task_model.then(|| vec![0; k1 * m]),
+            mean_sq: task_model.then(|| vec![0; k1 * m]),
             mean_n: if task_model { vec![0; k1] } else { Vec::new() },
             m,
         }
@@ -60,7 +63,27 @@ impl CellAcc {
 
     /// One row of a mean part: `n` trials' summed counts at output time `k`
     /// (a sum that would overflow drops the ensemble mean of the cell).
-    pub(crate) fn add_mean(&mut self, k: usize, n: u64, sums: impl Iterator<Item = i64>) {
+    pub(crate) fn add_mean(
+        &mut self,
+        k: usize,
+        n: u64,
+        sums: impl Iterator<Item = i64>,
+        sq: impl Iterator<Item = i64>,
+    ) {
+        if let Some(acc) = self.mean_sq.as_mut() {
+            let m = self.m;
+            let mut fits = true;
+            for (i, v) in sq.enumerate() {
+                let s = &mut acc[k * m + i];
+                match s.checked_add(v) {
+                    Some(t) if v < i64::MAX && t < i64::MAX => *s = t,
+                    _ => fits = false,
+                }
+            }
+            if !fits {
+                self.mean_sq = None;
+            }
+        }
         self.mean_n[k] += n;
         if let Some(acc) = self.mean_sum.as_mut() {
             let m = self.m;
@@ -213,4 +236,40 @@ pub(crate) fn summary_frame(
         cols.push(Column::new(summary::RMSE_OF_MEAN.into(), rom));
     }
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("summary", e))
+}
+
+/// The summary's `ssa_peer_*` columns ([`summary::PEER`]), one value per
+/// cell (null for a cell without a peer, or whose sums overflowed).
+pub(crate) fn peer_columns(sw: &Sweep, acc: &[CellAcc]) -> Vec<Column> {
+    let gaps: Vec<Option<(crate::plan::peer::PeerGap, u64)>> = sw
+        .cells
+        .iter()
+        .zip(acc)
+        .map(|(c, a)| {
+            let peer = c.plan.peer.as_ref()?;
+            let g = peer.gap(
+                &a.mean_n,
+                a.mean_sum.as_ref()?,
+                a.mean_sq.as_ref()?,
+                c.plan.n_total,
+                &c.plan.t_grid,
+            )?;
+            Some((g, peer.replicates))
+        })
+        .collect();
+    let f = |h: &dyn Fn(&crate::plan::peer::PeerGap) -> f64| -> Vec<Option<f64>> {
+        gaps.iter().map(|g| g.as_ref().map(|(g, _)| h(g))).collect()
+    };
+    let [z, d, t, n] = summary::PEER;
+    vec![
+        Column::new(z.into(), f(&|g| g.max_abs_z)),
+        Column::new(d.into(), f(&|g| g.max_abs_diff)),
+        Column::new(t.into(), f(&|g| g.t_max)),
+        Column::new(
+            n.into(),
+            gaps.iter()
+                .map(|g| g.as_ref().map(|(_, n)| *n))
+                .collect::<Vec<Option<u64>>>(),
+        ),
+    ]
 }

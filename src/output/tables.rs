@@ -4,11 +4,12 @@
 //! categories of the `engine` and `stop_reason` columns. The run loop produces records; this module and the
 //! summary ([`super::summary`]) turn them into polars frames.
 
+use crate::engine::micro::ChannelRates;
 use crate::engine::{Outcome, StopReason};
 use crate::error::{Error, Result};
 use crate::metrics::Tracking;
 use crate::output::enum_column;
-use crate::output::schema::{mean_part, timeseries, trials};
+use crate::output::schema::{mean_part, micro_interactions, timeseries, trials};
 use crate::plan::CellPlan;
 use crate::spec::grid::canonical_value;
 use crate::sweep::{MeanPart, Sweep, TrialRow};
@@ -307,13 +308,15 @@ pub fn mean_frame(sw: &Sweep, means: &[MeanPart]) -> Result<DataFrame> {
     let m = sw.species.len();
     let (mut cell, mut k, mut n) = (Vec::new(), Vec::new(), Vec::new());
     let mut sums: Vec<Vec<i64>> = vec![Vec::new(); m];
+    let mut sq: Vec<Vec<i64>> = vec![Vec::new(); m];
     for p in means {
         for (q, &nk) in p.n.iter().enumerate() {
             cell.push(p.cell);
             k.push(q as u32);
             n.push(nk);
-            for (i, col) in sums.iter_mut().enumerate() {
-                col.push(p.sums[q * m + i]);
+            for i in 0..m {
+                sums[i].push(p.sums[q * m + i]);
+                sq[i].push(p.sq[q * m + i]);
             }
         }
     }
@@ -324,6 +327,9 @@ pub fn mean_frame(sw: &Sweep, means: &[MeanPart]) -> Result<DataFrame> {
     ];
     for (i, col) in sums.into_iter().enumerate() {
         cols.push(Column::new(mean_part::sum(i).into(), col));
+    }
+    for (i, col) in sq.into_iter().enumerate() {
+        cols.push(Column::new(mean_part::sq(i).into(), col));
     }
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("mean part", e))
 }
@@ -345,4 +351,50 @@ pub fn ode_frame(m: usize, dt: f64, n: usize, rows: &[f64]) -> Result<DataFrame>
         ));
     }
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("ode", e))
+}
+
+/// A micro sweep's interactions table of some rows: one row per trial and
+/// ordered task pair a channel moves (schema [`micro_interactions`]).
+///
+/// # Errors
+/// Polars failures.
+pub fn interactions_frame(rows: &[TrialRow]) -> Result<DataFrame> {
+    let x: Vec<(u32, u32, &ChannelRates)> = rows
+        .iter()
+        .flat_map(|r| {
+            r.interactions
+                .iter()
+                .map(move |c| (r.cell_id, r.replicate, c))
+        })
+        .collect();
+    let f = |g: &dyn Fn(&ChannelRates) -> f64| x.iter().map(|r| g(r.2)).collect::<Vec<f64>>();
+    let u = |g: &dyn Fn(&ChannelRates) -> u64| x.iter().map(|r| g(r.2)).collect::<Vec<u64>>();
+    let t = |g: &dyn Fn(&ChannelRates) -> u32| x.iter().map(|r| g(r.2)).collect::<Vec<u32>>();
+    let n = micro_interactions::ALL;
+    let ratio = |c: &ChannelRates| c.row.switches as f64 / c.target_switches;
+    let cols = vec![
+        Column::new(n[0].into(), x.iter().map(|r| r.0).collect::<Vec<u32>>()),
+        Column::new(n[1].into(), x.iter().map(|r| r.1).collect::<Vec<u32>>()),
+        Column::new(n[2].into(), f(&|c| c.row.radius_m)),
+        Column::new(n[3].into(), t(&|c| c.row.from_task)),
+        Column::new(n[4].into(), t(&|c| c.row.to_task)),
+        Column::new(n[5].into(), u(&|c| c.row.switches)),
+        Column::new(n[6].into(), f(&|c| c.row.exposure_pair_s)),
+        Column::new(n[7].into(), f(&|c| c.row.rate_per_pair_per_s)),
+        Column::new(n[8].into(), f(&|c| c.row.rate_per_pair_se)),
+        Column::new(n[9].into(), f(&|c| c.row.rate_ode_per_s)),
+        Column::new(n[10].into(), u(&|c| c.row.encounters)),
+        Column::new(n[11].into(), f(&|c| c.row.contact_pair_s)),
+        Column::new(n[12].into(), u(&|c| c.row.switches_in_contact)),
+        Column::new(n[13].into(), f(&|c| c.row.rate_in_contact_per_s)),
+        Column::new(n[14].into(), f(&|c| c.target_switches)),
+        Column::new(n[15].into(), f(&|c| c.target_rate())),
+        Column::new(n[16].into(), f(&ratio)),
+        Column::new(
+            n[17].into(),
+            f(&|c| (c.row.switches as f64).sqrt() / c.target_switches),
+        ),
+        Column::new(n[18].into(), f(&|c| c.partner_density_pi_r2)),
+    ];
+    DataFrame::new_infer_height(cols).map_err(|e| Error::table("interactions", e))
 }

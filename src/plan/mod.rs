@@ -2,6 +2,7 @@
 //! output grid on both clocks, the reference samples for the metrics, budgets.
 //! Prepared once per cell and shared (read-only) by the cell's trials.
 
+pub mod peer;
 pub mod reference;
 mod task;
 
@@ -83,6 +84,8 @@ pub struct CellPlan {
     pub notes: Vec<String>,
     /// Names of the engine's counters (`Outcome::counters`), for table columns.
     pub counters: Vec<String>,
+    /// A micro cell's pairwise SSA peer (`[micro] ssa_peer`), once run.
+    pub peer: Option<peer::Peer>,
 }
 
 impl CellPlan {
@@ -158,6 +161,7 @@ impl CellPlan {
                 let network = Network::from_spec(net)?;
                 Ok(CellPlan {
                     counters: Vec::new(),
+                    peer: None,
                     species: network.species.clone(),
                     engine: EnginePlan::Network(network),
                     model: None,

@@ -520,6 +520,7 @@ pub(super) fn task_plan(
     }
     Ok(CellPlan {
         counters,
+        peer: None,
         species: model.tasks.clone(),
         engine,
         model: Some(model),

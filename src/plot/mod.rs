@@ -14,6 +14,7 @@
 //! * `tank`: a tank replay's counts against a simulated ensemble's band;
 //! * `tune`: a tune's search path, or its Pareto front.
 
+pub mod agreement;
 pub mod build;
 pub mod figure;
 pub mod font;
@@ -47,6 +48,9 @@ pub enum Kind {
     Tank,
     /// A tune's search path (DIR of `ensemble tune`), or its Pareto front.
     Tune,
+    /// A micro sweep's max |z| against its pairwise SSA peer, against the
+    /// well-mixedness diagnostic, per cell.
+    Agreement,
 }
 
 impl Kind {
@@ -59,6 +63,7 @@ impl Kind {
             Kind::Extinction => "extinction",
             Kind::Tank => "tank",
             Kind::Tune => "tune",
+            Kind::Agreement => "agreement",
         }
     }
 }
@@ -153,6 +158,7 @@ pub fn figure(args: &PlotArgs) -> Result<Figure> {
         )?,
         Kind::Extinction => extinction(&args.dir, args.x.as_deref(), &args.filters)?,
         Kind::Tune => tune::tune(&args.dir)?,
+        Kind::Agreement => agreement::agreement(&args.dir)?,
         Kind::Tank => {
             let ens = args.ensemble.as_ref().ok_or_else(|| {
                 Error::invalid(

@@ -4,10 +4,11 @@
 use super::{part_name, parts_present, RunFile, PARTS};
 use crate::error::{Error, Result};
 use crate::output;
+use crate::output::mixing::{self, MixingAcc};
 use crate::output::parts::PartBlock;
 use crate::output::schema::{files, mean_part, trials};
-use crate::output::summary::{summary_frame, summary_metrics, CellAcc};
-use crate::output::tables::{timeseries_frame, trials_frame};
+use crate::output::summary::{peer_columns, summary_frame, summary_metrics, CellAcc};
+use crate::output::tables::{interactions_frame, timeseries_frame, trials_frame};
 use crate::output::StreamWriter;
 use crate::sweep::Sweep;
 use std::path::{Path, PathBuf};
@@ -15,6 +16,8 @@ use std::time::Instant;
 
 /// At most this many failed trials' messages go into the manifest.
 pub(super) const MAX_FAILURES: usize = 10;
+/// At most this many cells' well-mixedness warnings go to stderr.
+const MAX_WARNINGS: usize = 5;
 
 /// The final tables built block by block, in block order: each block's parts
 /// are appended to trials.parquet (and timeseries.parquet) and folded into
@@ -32,6 +35,8 @@ pub(super) struct Finalizer {
     pub(super) failed: u64,
     /// The first failed trials' `stop_detail` messages.
     pub(super) failures: Vec<String>,
+    /// A micro sweep's interactions table and its diagnostic.
+    pub(super) iw: Option<(StreamWriter, MixingAcc)>,
 }
 
 impl Finalizer {
@@ -44,6 +49,14 @@ impl Finalizer {
                 &out.join(files::TIMESERIES),
                 Some(meta.clone()),
             )?)
+        } else {
+            None
+        };
+        let iw = if sw.has_interactions() {
+            Some((
+                StreamWriter::create(&out.join(files::INTERACTIONS), Some(meta.clone()))?,
+                MixingAcc::new(sw),
+            ))
         } else {
             None
         };
@@ -66,6 +79,7 @@ impl Finalizer {
             acc,
             failed: 0,
             failures: Vec::new(),
+            iw,
         })
     }
 
@@ -105,8 +119,14 @@ impl Finalizer {
                     mean.k[r] as usize,
                     mean.n[r],
                     mean.sums.iter().map(|s| s[r]),
+                    mean.sq.iter().map(|s| s[r]),
                 );
             }
+        }
+        if let Some((w, mix)) = self.iw.as_mut() {
+            let ib = PartBlock::load(&files("interactions"), [trials::CELL_ID, trials::REPLICATE])?;
+            mix.add_block(&ib)?;
+            w.write_block(&ib)?;
         }
         if let Some(w) = self.tsw.as_mut() {
             let ts = PartBlock::load(&files("timeseries"), [trials::CELL_ID, trials::REPLICATE])?;
@@ -142,6 +162,37 @@ impl Finalizer {
             w.finish(Some(&timeseries_frame(sw, &[])?))?;
         }
         let mut summary = summary_frame(sw, &names, &mut acc, m, k1)?;
+        let mut notes: Vec<String> = sw
+            .cells
+            .iter()
+            .flat_map(|c| {
+                c.plan
+                    .notes
+                    .iter()
+                    .map(move |n| format!("cell {}: {n}", c.id))
+            })
+            .collect();
+        let mut warnings = Vec::new();
+        if let Some((w, mix)) = self.iw.take() {
+            w.finish(Some(&interactions_frame(&[])?))?;
+            let cells = mix.finish(sw);
+            summary
+                .hstack_mut(&mixing::columns(&cells))
+                .map_err(|e| Error::table(files::SUMMARY, e))?;
+            if sw.cells.iter().any(|c| c.plan.peer.is_some()) {
+                summary
+                    .hstack_mut(&peer_columns(sw, &acc))
+                    .map_err(|e| Error::table(files::SUMMARY, e))?;
+            }
+            for (c, x) in sw.cells.iter().zip(&cells) {
+                if let Some(x) = x {
+                    notes.push(format!("cell {}: {}", c.id, x.note()));
+                    if !x.well_mixed {
+                        warnings.push(format!("cell {}: {}", c.id, x.note()));
+                    }
+                }
+            }
+        }
         output::write_parquet(&out.join(files::SUMMARY), &mut summary, Some(&meta))?;
         // Manifest last: its presence marks a finished run.
         let now = std::time::SystemTime::now()
@@ -161,9 +212,10 @@ impl Finalizer {
             "threads": if threads == 0 { rayon::current_num_threads() } else { threads },
             "finished_unix_s": now,
             "finalize_wall_s": start.elapsed().as_secs_f64(),
-            "notes": sw.cells.iter().flat_map(|c| c.plan.notes.iter().map(move |n| format!("cell {}: {n}", c.id))).collect::<Vec<_>>(),
+            "notes": notes,
             "tables": {
                 "trials": files::TRIALS,
+                "interactions": if sw.has_interactions() { Some(files::INTERACTIONS) } else { None },
                 "summary": files::SUMMARY,
                 "timeseries": if sw.request.timeseries { Some(files::TIMESERIES) } else { None },
             },
@@ -181,6 +233,15 @@ impl Finalizer {
                 .as_bytes(),
         )?;
         std::fs::remove_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
+        for w in warnings.iter().take(MAX_WARNINGS) {
+            eprintln!("warning: {w}");
+        }
+        if warnings.len() > MAX_WARNINGS {
+            eprintln!(
+                "warning: {} more cells outside the well-mixed regime (manifest.json, notes)",
+                warnings.len() - MAX_WARNINGS
+            );
+        }
         Ok(failed)
     }
 }

@@ -13,7 +13,7 @@ mod trials;
 
 use crate::error::{Error, Result};
 use crate::output;
-use crate::output::tables::{mean_frame, timeseries_frame, trials_frame};
+use crate::output::tables::{interactions_frame, mean_frame, timeseries_frame, trials_frame};
 use crate::plan::Scratch;
 use crate::progress::Progress;
 use crate::sweep::{MeanPart, Request, Sweep, TrialRow};
@@ -234,6 +234,15 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
                     None,
                 )?;
             }
+            if sw.has_interactions() {
+                let mut df = interactions_frame(&rows)?;
+                output::write_parquet(
+                    &parts.join(part_name(b, (si, sn), "interactions")),
+                    &mut df,
+                    None,
+                )?;
+            }
+            // The trials part last: its presence marks the block finished.
             let mut df = trials_frame(sw, &rows)?;
             output::write_parquet(&parts.join(part_name(b, (si, sn), "trials")), &mut df, None)?;
         }
@@ -368,9 +377,10 @@ pub fn merge(dir: &Path, threads: usize) -> Result<RunReport> {
 }
 
 /// The files a finished sweep adds to its folder.
-const FINAL_FILES: [&str; 4] = [
+const FINAL_FILES: [&str; 5] = [
     crate::output::schema::files::TRIALS,
     crate::output::schema::files::TIMESERIES,
+    crate::output::schema::files::INTERACTIONS,
     crate::output::schema::files::SUMMARY,
     "manifest.json",
 ];
@@ -401,6 +411,7 @@ fn parts_present(sw: &Sweep, parts: &Path, b: u64, sn: u64) -> Result<()> {
             .into_iter()
             .chain(sw.request.timeseries.then_some("timeseries"))
             .chain(sw.task_model.then_some("mean"))
+            .chain(sw.has_interactions().then_some("interactions"))
         {
             let p = parts.join(part_name(b, (si, sn), what));
             if !p.exists() {

@@ -1,9 +1,10 @@
 //! Running the trials of a block: chunks of one cell, each trial's seed,
 //! engine run and row, and the ensemble-mean parts of task models.
 
+use crate::engine::micro::RateObserver;
 use crate::engine::{Outcome, Recorder};
 use crate::metrics;
-use crate::plan::{recorder, Scratch};
+use crate::plan::{recorder, EnginePlan, Scratch};
 use crate::rng::{trial_rng, trial_seed};
 use crate::sweep::{MeanPart, Sweep, TrialRow};
 use std::time::Instant;
@@ -98,11 +99,22 @@ pub(super) fn run_trial(
 ) -> TrialRow {
     let mut rng = trial_rng(trial_seed_of(sw, t));
     let t0 = Instant::now();
-    let outcome = sw.cells[(t / sw.replicates) as usize]
-        .plan
-        .run(&mut rng, sc);
+    let plan = &sw.cells[(t / sw.replicates) as usize].plan;
+    // A micro trial is watched for its realised rates (the same trial).
+    let (outcome, interactions) = match &plan.engine {
+        EnginePlan::Micro(mi) => {
+            let mut obs = RateObserver::new(mi);
+            let o = plan
+                .run_observed(plan.budget, &mut rng, sc, &mut obs)
+                .expect("a micro plan runs observed");
+            (o, obs.rows())
+        }
+        _ => (plan.run(&mut rng, sc), Vec::new()),
+    };
     let wall_s = t0.elapsed().as_secs_f64();
-    trial_row(sw, t, outcome, recorder(sc), wall_s, mean)
+    let mut row = trial_row(sw, t, outcome, recorder(sc), wall_s, mean);
+    row.interactions = interactions;
+    row
 }
 
 /// The row of trial `t` from its outcome and trajectory.
@@ -134,6 +146,7 @@ pub(super) fn trial_row(
         tracking,
         wall_s,
         counts,
+        interactions: Vec::new(),
     }
 }
 

@@ -2,6 +2,7 @@
 //! the calibration curve and radius cap, the cell grid, and the notes.
 
 use super::calibration::{self, RateCurve};
+use super::consistency::{SelfConsistent, MAX_WINDOWS};
 use super::radii::Est;
 use super::spec::{positive, Calibration, Estimation, Interaction, MicroSpec, PaperSpeed};
 use super::{Chan, ChanKind, Micro, Slot, NO_SLOT};
@@ -77,6 +78,48 @@ impl Micro {
             ));
         }
         let nf = n_total as f64;
+        // The self-consistent calibration is the consistent one with a
+        // correction measured afterwards (`consistency`).
+        // The settings are checked whatever the calibration, and used only
+        // by "self_consistent": one spec can sweep `micro.calibration`.
+        let d = SelfConsistent::default();
+        let t = spec.self_consistent.unwrap_or_default();
+        let cfg = SelfConsistent {
+            trials: t.trials.unwrap_or(d.trials),
+            iterations: t.iterations.unwrap_or(d.iterations),
+            tolerance: t.tolerance.unwrap_or(d.tolerance),
+            windows: t.windows.unwrap_or(d.windows),
+        };
+        if cfg.trials == 0 || cfg.iterations == 0 || cfg.windows == 0 {
+            return Err(Error::invalid(
+                "micro.self_consistent",
+                "trials, iterations and windows must be at least 1",
+            ));
+        }
+        if cfg.windows > MAX_WINDOWS {
+            return Err(Error::invalid(
+                "micro.self_consistent.windows",
+                format!("at most {MAX_WINDOWS}, got {}", cfg.windows),
+            ));
+        }
+        if !(cfg.tolerance.is_finite() && cfg.tolerance > 0.0) {
+            return Err(Error::invalid(
+                "micro.self_consistent.tolerance",
+                format!("must be positive and finite, got {}", cfg.tolerance),
+            ));
+        }
+        let (cal, self_consistent) = match spec.calibration {
+            Calibration::SelfConsistent => {
+                if spec.estimation != Estimation::Global {
+                    return Err(Error::invalid(
+                        "micro.calibration",
+                        "\"self_consistent\" needs micro.estimation = \"global\" (under local estimation each robot's target differs from the well-mixed one)",
+                    ));
+                }
+                (Calibration::Consistent, Some(cfg))
+            }
+            c => (c, None),
+        };
         let lx = positive(spec.lx, 18.0, "micro.lx")?;
         let ly = positive(spec.ly, 18.0, "micro.ly")?;
         let v = positive(spec.speed, 1.0, "micro.speed")?;
@@ -124,15 +167,15 @@ impl Micro {
             }
             Some(c) => {
                 let c = positive(Some(c), 0.0, "micro.radius_cap")?;
-                let limit = match spec.calibration {
-                    Calibration::Consistent => geo_cap,
+                let limit = match cal {
+                    Calibration::Consistent | Calibration::SelfConsistent => geo_cap,
                     Calibration::Paper => lx.min(ly),
                 };
                 if c > limit * (1.0 + 1e-12) {
                     return Err(Error::invalid(
                         "micro.radius_cap",
-                        match spec.calibration {
-                            Calibration::Consistent => format!(
+                        match cal {
+                            Calibration::Consistent | Calibration::SelfConsistent => format!(
                                 "{c} is above min(r_peak, min(Lx, Ly) / 2) = {limit:.6}, beyond which the encounter rate no longer increases with r"
                             ),
                             Calibration::Paper => {
@@ -166,7 +209,7 @@ impl Micro {
         };
         let mut notes = Vec::new();
         // A doi curve may stop increasing before the cap: cut there.
-        let r_cap = if spec.calibration == Calibration::Consistent {
+        let r_cap = if cal == Calibration::Consistent {
             let rc = curve.r_cap();
             if rc < r_cap * (1.0 - 1e-9) {
                 notes.push(format!(
@@ -234,8 +277,7 @@ impl Micro {
         let mut slot_of = vec![NO_SLOT; m * m];
         for (c, ch) in chans.iter().enumerate() {
             let (p, q) = (ch.i.min(ch.j), ch.i.max(ch.j));
-            let dynamic =
-                matches!(ch.kind, ChanKind::Ctrl { .. }) || spec.calibration == Calibration::Paper;
+            let dynamic = matches!(ch.kind, ChanKind::Ctrl { .. }) || cal == Calibration::Paper;
             match slot_of[p * m + q] {
                 NO_SLOT => {
                     let id = slots.len() as u32;
@@ -292,7 +334,9 @@ impl Micro {
             noise_sd: (2.0 * d_theta * dt).sqrt(),
             interaction: spec.interaction,
             p_doi: -(-lambda_d * dt).exp_m1(),
-            calibration: spec.calibration,
+            calibration: cal,
+            self_consistent,
+            correction: None,
             v_paper,
             estimation: spec.estimation,
             r_sense,
@@ -344,7 +388,7 @@ impl Micro {
             ));
         }
         match self.calibration {
-            Calibration::Consistent => {
+            Calibration::Consistent | Calibration::SelfConsistent => {
                 for sl in &self.slots {
                     if sl.dynamic {
                         continue;

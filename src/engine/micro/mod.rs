@@ -137,12 +137,14 @@
 
 pub mod calibration;
 mod cell;
+pub mod consistency;
 mod counters;
 mod grid;
 mod motion;
 mod neighbours;
 mod observer;
 mod radii;
+mod realised;
 mod resolve;
 mod rules;
 mod scratch;
@@ -159,6 +161,7 @@ use std::sync::Arc;
 pub use counters::MicroCounters;
 pub use observer::{MicroFrame, MicroObserver, NoObserver, Switch};
 use radii::RadiusRule;
+pub use realised::{ChannelRates, RateObserver};
 use rules::Interact;
 pub use scratch::MicroScratch;
 pub use spec::{Calibration, Estimation, Estimator, Interaction, MicroSpec, PaperSpeed, Walls};
@@ -220,6 +223,11 @@ pub struct Micro {
     /// `1 - exp(-lambda_D dt)`.
     p_doi: f64,
     calibration: Calibration,
+    /// `calibration = "self_consistent"`: the iteration's settings (the
+    /// engine's rule is then `Consistent`).
+    self_consistent: Option<consistency::SelfConsistent>,
+    /// The self-consistent correction, once measured.
+    correction: Option<Arc<consistency::Correction>>,
     /// `v_ij` of the paper calibration.
     v_paper: f64,
     estimation: Estimation,
@@ -294,6 +302,15 @@ impl Micro {
     /// The arena `[Lx, Ly]`.
     pub fn arena(&self) -> [f64; 2] {
         [self.lx, self.ly]
+    }
+    /// The self-consistent calibration's settings, if the cell asks for it
+    /// (run it with [`Micro::calibrate`]).
+    pub fn self_consistent(&self) -> Option<consistency::SelfConsistent> {
+        self.self_consistent
+    }
+    /// The robots' speed v.
+    pub fn speed(&self) -> f64 {
+        self.v
     }
     /// The time-scale factor s (reference time `t = s tau`).
     pub fn time_scale(&self) -> f64 {
@@ -409,6 +426,9 @@ impl Micro {
             Consistent, Crossing => radii::Consistent, rules::Crossing;
             Consistent, Proximity => radii::Consistent, rules::Proximity;
             Consistent, Doi => radii::Consistent, rules::Doi;
+            SelfConsistent, Crossing => radii::Consistent, rules::Crossing;
+            SelfConsistent, Proximity => radii::Consistent, rules::Proximity;
+            SelfConsistent, Doi => radii::Consistent, rules::Doi;
             Paper, Crossing => radii::Paper, rules::Crossing;
             Paper, Proximity => radii::Paper, rules::Proximity;
             Paper, Doi => radii::Paper, rules::Doi
@@ -462,6 +482,7 @@ impl Micro {
             t_first: None,
             hint: 0,
             counts_changed: true,
+            window: 0,
         };
         let mut stop = StopReason::TEnd;
         let mut done = 0u64;
@@ -561,7 +582,12 @@ impl Micro {
         let sat_before = sc.counters.saturated;
         match self.estimation {
             Estimation::Global => {
-                self.eval_global::<C>(sc, st.counts_changed)?;
+                // A new window of the self-consistent correction changes
+                // the radii as a change of counts does.
+                let window = self.correction_window(tau);
+                let fresh = st.counts_changed || window != st.window;
+                st.window = window;
+                self.eval_global::<C>(sc, fresh, window)?;
                 self.search_global::<C, I>(rng, sc);
             }
             Estimation::Local => {
@@ -587,6 +613,8 @@ struct RunState {
     t_first: Option<f64>,
     hint: usize,
     counts_changed: bool,
+    /// The self-consistent correction's time window of the last step.
+    window: usize,
 }
 
 /// Example 1's payoff open loop at s = 0.01 on `spec`'s robots, starting

@@ -1,6 +1,7 @@
 //! Watching a trial step by step: the observer trait, the frames it sees
 //! and the switches of a step.
 
+use super::radii::PairEval;
 use super::scratch::MicroScratch;
 
 /// Watches a trial of [`Micro::simulate_observed`](super::Micro::simulate_observed): the initial state, then
@@ -55,6 +56,12 @@ pub struct MicroFrame<'a> {
     pub ids: &'a [u32],
     /// Task counts.
     pub counts: &'a [i64],
+    /// The reference `Y*(s tau)` the step used (zeros without a reference,
+    /// and at step 0).
+    pub ystar: &'a [f64],
+    /// Each task pair's channels as the step evaluated them (the pair's
+    /// radius; under local estimation its bound).
+    pub(super) evals: &'a [PairEval],
     switched: &'a [u32],
     stamp: &'a [u64],
     stamp_task: &'a [u8],
@@ -87,6 +94,8 @@ impl<'a> MicroFrame<'a> {
             tasks: &sc.task[..n],
             ids: &sc.ids[..n],
             counts: &sc.counts,
+            ystar: &sc.ystar,
+            evals: &sc.evals,
             switched: &sc.switched,
             stamp: &sc.stamp,
             stamp_task: &sc.stamp_task,

@@ -259,7 +259,9 @@ impl Micro {
         ystar: &[f64],
     ) -> (f64, usize, usize, bool) {
         match self.calibration {
-            Calibration::Consistent => Consistent::eval_chan(self, c, e, ystar),
+            Calibration::Consistent | Calibration::SelfConsistent => {
+                Consistent::eval_chan(self, c, e, ystar)
+            }
             Calibration::Paper => Paper::eval_chan(self, c, e, ystar),
         }
     }
@@ -321,6 +323,7 @@ impl Micro {
         &self,
         sc: &mut MicroScratch,
         counts_changed: bool,
+        window: usize,
     ) -> std::result::Result<(), StopReason> {
         let nf = self.n_total as f64;
         let MicroScratch {
@@ -350,6 +353,15 @@ impl Micro {
             };
             if !self.eval_pair::<C>(sl, est, ystar, &mut evals[id], counters) {
                 return Err(StopReason::NonFinite);
+            }
+            if self.correction.is_some() {
+                let was = evals[id].sat;
+                self.correct(id, window, &mut evals[id]);
+                match (was, evals[id].sat) {
+                    (true, false) => counters.saturated -= 1,
+                    (false, true) => counters.saturated += 1,
+                    _ => {}
+                }
             }
         }
         Ok(())

@@ -39,6 +39,25 @@ pub enum Calibration {
     /// The paper's formulas (AMB-14), one radius per channel; reproduction
     /// only (dimensionally inconsistent).
     Paper,
+    /// The consistent inversion with a correction factor measured in
+    /// calibration runs of the full simulation (`consistency`).
+    SelfConsistent,
+}
+
+/// `[micro] self_consistent`: the settings of the self-consistent
+/// calibration's iteration (defaults in `consistency::SelfConsistent`).
+#[derive(Debug, Clone, Copy, Deserialize, Default, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SelfConsistentSpec {
+    /// Calibration trials per iteration (default 100).
+    pub trials: Option<u64>,
+    /// Most iterations (default 8).
+    pub iterations: Option<u32>,
+    /// Accepted |realised / target - 1| (default 0.01, or 2 SE if larger).
+    pub tolerance: Option<f64>,
+    /// Windows of the simulation time over which the factors are tabulated
+    /// (default 8).
+    pub windows: Option<u32>,
 }
 
 /// The speed `v_ij` of the paper's calibration (AMB-14).
@@ -99,6 +118,11 @@ pub struct MicroSpec {
     pub doi_rate: Option<f64>,
     /// Calibration.
     pub calibration: Calibration,
+    /// Settings of `calibration = "self_consistent"`.
+    pub self_consistent: Option<SelfConsistentSpec>,
+    /// Trials of the pairwise SSA run beside the cell for the summary's
+    /// `ssa_peer_*` columns (read by the sweep layer; 0 or absent: none).
+    pub ssa_peer: Option<u64>,
     /// `v_ij` of the paper calibration.
     pub paper_speed: PaperSpeed,
     /// Population estimation.

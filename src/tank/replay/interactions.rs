@@ -2,7 +2,8 @@
 //! grid, and per radius and task pair the exposure, switches and encounters
 //! from which the realised per-pair rates follow.
 
-use super::{initial_tasks, log_time_of, InteractionRow};
+use super::{initial_tasks, log_time_of};
+use crate::interactions::{ContactTally, InteractionRow, RateTally};
 use crate::tank::log::TankLog;
 
 /// Positions of every agent on the clock `0, h, 2h, ..` up to `t_end`,
@@ -57,17 +58,7 @@ pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Ve
     let n = log.n();
     let end = log_time_of(log, t_end);
     // Mass-action part: switches and exposure per ordered (from, to).
-    let mut switches = vec![0u64; m * m];
-    let mut exposure = vec![0.0; m * m];
-    let add_exposure = |c: &[i64], dt: f64, exposure: &mut [f64]| {
-        for i in 0..m {
-            for j in 0..m {
-                if i != j {
-                    exposure[i * m + j] += (c[i] * c[j]) as f64 * dt;
-                }
-            }
-        }
-    };
+    let mut rates = RateTally::new(m);
     let mut c = log.experiment.initial_counts.clone();
     let mut t_prev = 0.0;
     for ch in &log.changes {
@@ -75,21 +66,19 @@ pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Ve
             break;
         }
         let t = log.t_s(ch.log_time_ns);
-        add_exposure(&c, t - t_prev, &mut exposure);
+        rates.expose(&c, t - t_prev);
         t_prev = t;
-        switches[ch.from * m + ch.to] += 1;
+        rates.switched(ch.from, ch.to);
         c[ch.from] -= 1;
         c[ch.to] += 1;
     }
-    add_exposure(&c, (t_end - t_prev).max(0.0), &mut exposure);
+    rates.expose(&c, (t_end - t_prev).max(0.0));
 
     // Encounters on the contact clock.
     let (steps, pos) = resample(log, t_end, h);
     let mut task_now = initial_tasks(log);
     let nr = radii.len();
-    let mut encounters = vec![0u64; nr * m * m];
-    let mut contact = vec![0.0; nr * m * m];
-    let mut in_contact = vec![0u64; nr * m * m];
+    let mut contacts = vec![ContactTally::new(m); nr];
     let mut was_within = vec![false; nr * n * n];
     let mut next = 0usize;
     let mut switched: Vec<(usize, usize, usize)> = Vec::new();
@@ -124,18 +113,14 @@ pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Ve
                 let v = d2[a * n + b];
                 (!v.is_nan()).then_some(v <= r2)
             };
+            let tally = &mut contacts[ri];
             for a in 0..n {
                 for b in (a + 1)..n {
                     let Some(within) = near(a, b) else { continue };
                     let w = &mut was_within[(ri * n + a) * n + b];
                     let (ta, tb) = (task_now[a], task_now[b]);
                     if within && ta != tb && ta < m && tb < m {
-                        contact[(ri * m + ta) * m + tb] += h;
-                        contact[(ri * m + tb) * m + ta] += h;
-                        if !*w {
-                            encounters[(ri * m + ta) * m + tb] += 1;
-                            encounters[(ri * m + tb) * m + ta] += 1;
-                        }
+                        tally.within(ta, tb, !*w, h);
                     }
                     *w = within;
                 }
@@ -143,7 +128,7 @@ pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Ve
             for &(a, from, to) in &switched {
                 let met = (0..n).any(|b| b != a && task_now[b] == to && near(a, b) == Some(true));
                 if met {
-                    in_contact[(ri * m + from) * m + to] += 1;
+                    tally.switched_in_contact(from, to);
                 }
             }
         }
@@ -153,36 +138,16 @@ pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Ve
     for (ri, &r) in radii.iter().enumerate() {
         for i in 0..m {
             for j in 0..m {
-                if i == j {
-                    continue;
+                if i != j {
+                    rows.push(crate::interactions::row(
+                        &rates,
+                        &contacts[ri],
+                        i,
+                        j,
+                        r,
+                        big_n,
+                    ));
                 }
-                let s = switches[i * m + j];
-                let ex = exposure[i * m + j];
-                let (rate, se) = if ex > 0.0 {
-                    (s as f64 / ex, (s as f64).sqrt() / ex)
-                } else {
-                    (f64::NAN, f64::NAN)
-                };
-                let q = (ri * m + i) * m + j;
-                let cs = contact[q];
-                rows.push(InteractionRow {
-                    radius_m: r,
-                    from_task: i as u32,
-                    to_task: j as u32,
-                    switches: s,
-                    exposure_pair_s: ex,
-                    rate_per_pair_per_s: rate,
-                    rate_per_pair_se: se,
-                    rate_ode_per_s: rate * big_n,
-                    encounters: encounters[q],
-                    contact_pair_s: cs,
-                    switches_in_contact: in_contact[q],
-                    rate_in_contact_per_s: if cs > 0.0 {
-                        in_contact[q] as f64 / cs
-                    } else {
-                        f64::NAN
-                    },
-                });
             }
         }
     }

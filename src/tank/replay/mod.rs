@@ -32,6 +32,7 @@ use std::path::{Path, PathBuf};
 
 mod interactions;
 
+pub use crate::interactions::InteractionRow;
 pub use crate::output::replay::events_table;
 use crate::output::replay::write_tables;
 pub use interactions::interaction_stats;
@@ -70,35 +71,6 @@ pub struct Replayed {
     pub row: TrialRow,
     /// Interaction statistics.
     pub interactions: Vec<InteractionRow>,
-}
-
-/// One row of interactions.parquet: an ordered pair of tasks at one radius.
-#[derive(Debug, Clone, PartialEq)]
-pub struct InteractionRow {
-    /// Interaction radius (m).
-    pub radius_m: f64,
-    /// Task of the robot that switches.
-    pub from_task: u32,
-    /// Task it switches to (the task of the robot it met).
-    pub to_task: u32,
-    /// Switches from -> to in [0, t_end].
-    pub switches: u64,
-    /// ∫ n_from n_to dt over [0, t_end] (pair-seconds).
-    pub exposure_pair_s: f64,
-    /// switches / exposure: per ordered pair of robots (1/s).
-    pub rate_per_pair_per_s: f64,
-    /// Its Poisson standard error.
-    pub rate_per_pair_se: f64,
-    /// N * rate_per_pair: the rate in ODE units (1/s on the reference clock).
-    pub rate_ode_per_s: f64,
-    /// Encounters between a from-robot and a to-robot within the radius.
-    pub encounters: u64,
-    /// Time such pairs spent within the radius (pair-seconds).
-    pub contact_pair_s: f64,
-    /// Switches from -> to while a to-robot was within the radius.
-    pub switches_in_contact: u64,
-    /// switches_in_contact / contact_pair_s (1/s).
-    pub rate_in_contact_per_s: f64,
 }
 
 fn err(path: &Path, msg: impl std::fmt::Display) -> Error {
@@ -307,6 +279,7 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
         tracking,
         wall_s: start.elapsed().as_secs_f64(),
         counts: Some(counts),
+        interactions: Vec::new(),
     };
     Ok(Replayed {
         log,

@@ -1,0 +1,261 @@
+//! Realised rates of a micro trial against the well-mixed model's: the
+//! observer behind a micro sweep's interactions.parquet and the
+//! well-mixedness diagnostic (MODEL.md §7.3, "Accuracy").
+//!
+//! Per ordered pair of tasks (from, to) that a channel can move, step by
+//! step: the exposure `n_from n_to dt` and the switches (the tallies of
+//! [`crate::interactions`], as for a replayed log); the **target**, the
+//! switches the pairwise SSA expects in the same state, `kappa n_from n_to
+//! dt` with `kappa` the per-pair rate of §7.3 at the counts the step started
+//! from and the step's `Y*(s tau)` (zero while the extinction floor forbids
+//! the move); the encounters, contact time and switches in contact at the
+//! task pair's radius in use; and the partner count `n_to` over time, for
+//! the partner density `rho pi r^2`.
+//!
+//! Choices (documented here): the target uses the true counts under any
+//! estimation, so under local estimation realised / target also holds the
+//! estimation's effect; it is uncapped, so a saturated channel falls short
+//! of it. An encounter is a pair inside the radius of the step that was at
+//! or beyond it at the step's start (the `crossing` rule's first contact);
+//! under local estimation the radius is the task pair's bound for the step.
+
+use super::observer::{MicroFrame, MicroObserver};
+use super::radii::{Consistent, Est, RadiusRule};
+use super::{ChanKind, Micro, NO_SLOT};
+use crate::engine::Floor;
+use crate::interactions::{row, ContactTally, InteractionRow, RateTally};
+use std::f64::consts::PI;
+
+/// One (from, to) of a micro trial: the row replay writes, and what the
+/// well-mixed model expected.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelRates {
+    /// The realised statistics (time on the simulation clock).
+    pub row: InteractionRow,
+    /// Switches the pairwise SSA expects over the same states.
+    pub target_switches: f64,
+    /// Mean partner count `n_to` over the trial, per unit area, times
+    /// `pi r^2` at the row's radius.
+    pub partner_density_pi_r2: f64,
+}
+
+impl ChannelRates {
+    /// `target_switches / exposure`: the target per-pair rate averaged over
+    /// the exposure.
+    pub fn target_rate(&self) -> f64 {
+        self.target_switches / self.row.exposure_pair_s
+    }
+}
+
+/// Observer of one trial's realised rates ([`Micro::simulate_observed`]).
+#[derive(Debug)]
+pub struct RateObserver<'a> {
+    micro: &'a Micro,
+    /// The ordered pairs `from * M + to` some channel moves.
+    moves: Vec<usize>,
+    rates: RateTally,
+    contacts: ContactTally,
+    /// `∑ r n_from n_to dt` and `∑ n_to dt` per (from, to).
+    r_exposure: Vec<f64>,
+    partner: Vec<f64>,
+    kappa: Vec<f64>,
+    counts: Vec<i64>,
+    /// By identity: position and task at the start of the step.
+    prev_pos: Vec<[f64; 2]>,
+    prev_task: Vec<u8>,
+    now_pos: Vec<[f64; 2]>,
+    order: Vec<u32>,
+    time: f64,
+}
+
+impl Micro {
+    /// The ordered pairs (from, to) that some channel can move, as
+    /// `from * M + to`, sorted.
+    pub fn moves(&self) -> Vec<usize> {
+        let m = self.m;
+        let mut q = Vec::new();
+        for c in &self.chans {
+            match c.kind {
+                ChanKind::Fixed { winner, loser, .. } => q.push(loser * m + winner),
+                ChanKind::Ctrl { .. } => {
+                    q.push(c.j * m + c.i);
+                    q.push(c.i * m + c.j);
+                }
+            }
+        }
+        q.sort_unstable();
+        q.dedup();
+        q
+    }
+
+    /// The pairwise SSA's per-pair rates at `counts` and `Y* = ystar`
+    /// (simulation clock), summed per (from, to) into `out` (`M * M`);
+    /// zero where a task is empty or the floor forbids the move.
+    pub fn macro_rates(&self, counts: &[i64], ystar: &[f64], out: &mut [f64]) {
+        let m = self.m;
+        let nf = self.n_total as f64;
+        out.iter_mut().for_each(|x| *x = 0.0);
+        for c in &self.chans {
+            if counts[c.i] < 1 || counts[c.j] < 1 {
+                continue;
+            }
+            let e = Est {
+                yi: counts[c.i] as f64 / nf,
+                ci: counts[c.i] as f64,
+                cj: counts[c.j] as f64,
+                size: nf,
+            };
+            let (w, winner, loser, _) = Consistent::eval_chan(self, c, e, ystar);
+            if self.floor != Floor::Off && counts[loser] <= 1 {
+                continue;
+            }
+            out[loser * m + winner] += w;
+        }
+    }
+}
+
+impl<'a> RateObserver<'a> {
+    /// A fresh observer of one trial of `micro`.
+    pub fn new(micro: &'a Micro) -> RateObserver<'a> {
+        let (m, n) = (micro.m, micro.n_total);
+        RateObserver {
+            micro,
+            moves: micro.moves(),
+            rates: RateTally::new(m),
+            contacts: ContactTally::new(m),
+            r_exposure: vec![0.0; m * m],
+            partner: vec![0.0; m * m],
+            kappa: vec![0.0; m * m],
+            counts: micro.initial.clone(),
+            prev_pos: vec![[0.0; 2]; n],
+            prev_task: vec![0; n],
+            now_pos: vec![[0.0; 2]; n],
+            order: (0..n as u32).collect(),
+            time: 0.0,
+        }
+    }
+
+    /// The trial's rows, one per (from, to) some channel moves, in
+    /// row-major order.
+    pub fn rows(&self) -> Vec<ChannelRates> {
+        let mi = self.micro;
+        let m = mi.m;
+        let ode = mi.n_total as f64 / mi.s;
+        self.moves
+            .iter()
+            .map(|&q| {
+                let (from, to) = (q / m, q % m);
+                let ex = self.rates.exposure(from, to);
+                let r = if ex > 0.0 {
+                    self.r_exposure[q] / ex
+                } else {
+                    f64::NAN
+                };
+                let density = if self.time > 0.0 {
+                    self.partner[q] / (self.time * mi.area)
+                } else {
+                    f64::NAN
+                };
+                ChannelRates {
+                    row: row(&self.rates, &self.contacts, from, to, r, ode),
+                    target_switches: self.rates.expected(from, to),
+                    partner_density_pi_r2: density * PI * r * r,
+                }
+            })
+            .collect()
+    }
+
+    fn radius2(&self, frame: &MicroFrame<'_>, a: usize, b: usize) -> f64 {
+        let m = self.micro.m;
+        match self.micro.slot_of[a * m + b] {
+            NO_SLOT => 0.0,
+            id => frame.evals[id as usize].r2max,
+        }
+    }
+}
+
+fn d2(p: [f64; 2], q: [f64; 2]) -> f64 {
+    (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)
+}
+
+impl MicroObserver for RateObserver<'_> {
+    fn start(&mut self, frame: &MicroFrame<'_>) {
+        for (l, &id) in frame.ids.iter().enumerate() {
+            self.prev_pos[id as usize] = frame.positions[l];
+            self.prev_task[id as usize] = frame.tasks[l];
+        }
+        self.counts.clear();
+        self.counts.extend_from_slice(frame.counts);
+    }
+
+    fn step(&mut self, frame: &MicroFrame<'_>) {
+        let mi = self.micro;
+        let (m, dt) = (mi.m, mi.dt);
+        // What the well-mixed model expects of this step's starting state.
+        mi.macro_rates(&self.counts, frame.ystar, &mut self.kappa);
+        for &q in &self.moves {
+            let (from, to) = (q / m, q % m);
+            let pairs = (self.counts[from] * self.counts[to]) as f64 * dt;
+            self.rates.expect(from, to, self.kappa[q] * pairs);
+            let r2 = self.radius2(frame, from, to);
+            self.r_exposure[q] += r2.sqrt() * pairs;
+            self.partner[q] += self.counts[to] as f64 * dt;
+        }
+        self.rates.expose(&self.counts, dt);
+        self.time += dt;
+        for (l, &id) in frame.ids.iter().enumerate() {
+            self.now_pos[id as usize] = frame.positions[l];
+        }
+        // Pairs inside their radius, by a sweep over x.
+        let rmax = frame
+            .evals
+            .iter()
+            .map(|e| e.r2max)
+            .fold(0.0f64, f64::max)
+            .sqrt();
+        if rmax > 0.0 {
+            let pos = &self.now_pos;
+            self.order
+                .sort_unstable_by(|&a, &b| pos[a as usize][0].total_cmp(&pos[b as usize][0]));
+            for (k, &a) in self.order.iter().enumerate() {
+                let a = a as usize;
+                let pa = self.now_pos[a];
+                for &b in &self.order[k + 1..] {
+                    let b = b as usize;
+                    let pb = self.now_pos[b];
+                    if pb[0] - pa[0] >= rmax {
+                        break;
+                    }
+                    let (ta, tb) = (self.prev_task[a] as usize, self.prev_task[b] as usize);
+                    if ta == tb {
+                        continue;
+                    }
+                    let r2 = self.radius2(frame, ta, tb);
+                    if !(d2(pa, pb) < r2) {
+                        continue;
+                    }
+                    let entered = d2(self.prev_pos[a], self.prev_pos[b]) >= r2;
+                    self.contacts.within(ta, tb, entered, dt);
+                }
+            }
+        }
+        for sw in frame.switches() {
+            let (a, from, to) = (sw.robot as usize, sw.from as usize, sw.to as usize);
+            self.rates.switched(from, to);
+            let r2 = self.radius2(frame, from, to);
+            let pa = self.now_pos[a];
+            let met = (0..self.prev_task.len()).any(|b| {
+                b != a && self.prev_task[b] as usize == to && d2(pa, self.now_pos[b]) < r2
+            });
+            if met {
+                self.contacts.switched_in_contact(from, to);
+            }
+        }
+        for (l, &id) in frame.ids.iter().enumerate() {
+            self.prev_task[id as usize] = frame.tasks[l];
+        }
+        std::mem::swap(&mut self.prev_pos, &mut self.now_pos);
+        self.counts.clear();
+        self.counts.extend_from_slice(frame.counts);
+    }
+}
