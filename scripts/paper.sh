@@ -9,8 +9,9 @@
 #
 # Every sweep is rerun from scratch (its runs/ folder is replaced), with the
 # replicates of its spec. On two cores the sweeps and plots took 19 s after
-# the build (micro_sensing, 14 s, is the longest); each sweep's time and the
-# total are printed.
+# the build before the agreement sweeps came (micro_sensing, 14 s, the
+# longest); the two agreement sweeps add about 3 minutes. Each sweep's time
+# and the total are printed.
 # paper_choices runs without --timeseries: its figures need only the trials.
 set -euo pipefail
 
@@ -112,11 +113,11 @@ for ex in 2 1; do
     name=agreement
     args=()
     if [ "$ex" = 1 ]; then
-        # Example 1 open loop at fractions [0.2, 0.2, 0.6], 20 units of
-        # reference time (80 units of simulation time at s = 0.25).
+        # Example 1 open loop at fractions [0.2, 0.2, 0.6], 10 units of
+        # reference time (40 units of simulation time at s = 0.25).
         name=agreement_ex1
         args=(--set name=agreement_ex1 --set 'model={preset="example1"}' \
-              --set 'init.fractions=[0.2,0.2,0.6]' --set t_end=20.0 --set dt_out=1.0)
+              --set 'init.fractions=[0.2,0.2,0.6]' --set t_end=10.0 --set dt_out=0.5)
     fi
     rm -rf "${RUNS:?}/$name"
     t0=$(date +%s)

@@ -24,8 +24,11 @@ use crate::plan::EnginePlan;
 use crate::sweep::Sweep;
 use polars::prelude::*;
 
-/// Partner density times `pi r^2` above which a cell is flagged.
-pub const DENSITY_LIMIT: f64 = 0.1;
+/// Partner density times `pi r^2` above which a cell is flagged: measured
+/// with sweeps/agreement.toml (consistent calibration, Example 2 open loop,
+/// 200 micro against 4,000 SSA trials), the mean fractions differ by at
+/// most 0.012 at 0.006-0.012 and by 0.028-0.074 at 0.038-0.35.
+pub const DENSITY_LIMIT: f64 = 0.03;
 /// Realised / target ratio below which (by more than 4 SE) a cell is flagged.
 pub const RATIO_LIMIT: f64 = 0.97;
 /// Target switches below which a task pair's ratio is left out of the

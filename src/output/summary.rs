@@ -61,8 +61,10 @@ impl CellAcc {
         }
     }
 
-    /// One row of a mean part: `n` trials' summed counts at output time `k`
-    /// (a sum that would overflow drops the ensemble mean of the cell).
+    /// One row of a mean part: `n` trials' summed counts and squared
+    /// counts at output time `k` (a sum that would overflow drops the
+    /// cell's ensemble mean, or its squares; a part's square sum saturates
+    /// at `i64::MAX`, which counts as an overflow).
     pub(crate) fn add_mean(
         &mut self,
         k: usize,
@@ -70,36 +72,21 @@ impl CellAcc {
         sums: impl Iterator<Item = i64>,
         sq: impl Iterator<Item = i64>,
     ) {
-        if let Some(acc) = self.mean_sq.as_mut() {
-            let m = self.m;
-            let mut fits = true;
-            for (i, v) in sq.enumerate() {
-                let s = &mut acc[k * m + i];
-                match s.checked_add(v) {
-                    Some(t) if v < i64::MAX && t < i64::MAX => *s = t,
-                    _ => fits = false,
-                }
-            }
-            if !fits {
-                self.mean_sq = None;
-            }
-        }
         self.mean_n[k] += n;
-        if let Some(acc) = self.mean_sum.as_mut() {
-            let m = self.m;
-            let mut fits = true;
-            for (i, v) in sums.enumerate() {
-                let s = &mut acc[k * m + i];
-                match s.checked_add(v) {
-                    Some(t) => *s = t,
-                    None => {
-                        fits = false;
-                        break;
-                    }
-                }
-            }
-            if !fits {
-                self.mean_sum = None;
+        fold_row(&mut self.mean_sum, k * self.m, sums);
+        fold_row(&mut self.mean_sq, k * self.m, sq);
+    }
+}
+
+/// Add `values` to `acc[at..]`; on an overflow the sums are dropped.
+fn fold_row(acc: &mut Option<Vec<i64>>, at: usize, values: impl Iterator<Item = i64>) {
+    let Some(v) = acc.as_mut() else { return };
+    for (s, x) in v[at..].iter_mut().zip(values) {
+        match s.checked_add(x) {
+            Some(t) if x < i64::MAX && t < i64::MAX => *s = t,
+            _ => {
+                *acc = None;
+                return;
             }
         }
     }

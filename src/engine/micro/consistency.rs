@@ -13,21 +13,25 @@
 //! the simulation time, in `windows` equal windows of the horizon: the
 //! robots start uniformly placed, so pairs are independent at first and the
 //! shortfall builds up as recruits gather around their recruiters (for
-//! Example 1 at s = 0.25 the realised rate of the main channel falls from
-//! 0.95 of the target in the first tenth of the horizon to 0.75 by the
-//! middle).
+//! Example 1 at s = 0.25, counts [11, 10, 31], the realised rate of the
+//! main channel falls from 0.95 of the target over the first 4 units of
+//! simulation time to 0.75 by 16).
 //!
 //! The table comes from a fixed-point iteration on calibration trials of the
 //! cell (seeded apart from its trials): start from `c = 1`; run `trials`
 //! trials; per task pair, window and bin, pool the realised switches and the
-//! target switches ([`super::realised`]: what the pairwise SSA expects of the
+//! target switches ([`RateObserver`](super::RateObserver)'s: what the pairwise SSA expects of the
 //! same states) and take their ratio. Stop when every task pair's pooled
 //! ratio is within `max(tolerance, 2 SE)` of 1 and each of its windows'
 //! within `max(tolerance, 4 SE)` (many windows are tested at once); else
 //! divide the factor of each bin whose ratio is outside `max(tolerance,
 //! 2 SE)` of 1 by that ratio (bins with at least [`MIN_TARGET`] target
-//! switches; the ratio held to [1/2, 2]) and repeat, at most `iterations`
-//! times. A bin without data takes the factor of the nearest bins of its
+//! switches; the ratio held to [1/2, 2]; from the second iteration on by its
+//! square root, since a window's ratio also answers to the factors of the
+//! windows before it) and repeat, at most `iterations` times. Without
+//! convergence the trials use the factors of the iteration whose
+//! measurement came closest (the largest miss in units of what is
+//! accepted), never an untried update. A bin without data takes the factor of the nearest bins of its
 //! window (linear in the bin index between two, flat beyond); a window
 //! without data, that of the nearest window with data. At small radii the
 //! first iteration already passes and `c = 1`: the trials are those of the
@@ -66,10 +70,10 @@ pub struct SelfConsistent {
 impl Default for SelfConsistent {
     fn default() -> Self {
         SelfConsistent {
-            trials: 100,
+            trials: 200,
             iterations: 8,
             tolerance: 0.01,
-            windows: 8,
+            windows: 2,
         }
     }
 }
@@ -175,8 +179,11 @@ pub struct CalibrationReport {
     pub trials: u64,
     /// Each iteration's ratios, measured with the factors in force then.
     pub iterations: Vec<Vec<PairRatio>>,
-    /// Whether the last measurement passed.
+    /// Whether a measurement passed (the last one).
     pub converged: bool,
+    /// The iteration whose factors the trials use: the one that passed, or
+    /// else the one whose measurement came closest.
+    pub chosen: usize,
     /// The factors of the trials, per task pair: (p, q, [(window, kappa at
     /// the bin centre, factor)]).
     pub factors: Vec<(usize, usize, Vec<Factor>)>,
@@ -187,7 +194,11 @@ pub struct CalibrationReport {
 impl CalibrationReport {
     /// One line for the manifest's notes.
     pub fn note(&self) -> String {
-        let last = self.iterations.last().map(Vec::as_slice).unwrap_or(&[]);
+        let last = self
+            .iterations
+            .get(self.chosen)
+            .map(Vec::as_slice)
+            .unwrap_or(&[]);
         let ratios: Vec<String> = last
             .iter()
             .filter(|r| r.target > 0.0)
@@ -206,11 +217,12 @@ impl CalibrationReport {
             })
             .collect();
         format!(
-            "micro: self-consistent calibration {} after {} iteration(s) of {} trials, windows of {:.4} units of simulation time; realised/target of the last: {}; factors: {}",
+            "micro: self-consistent calibration {} after {} iteration(s) of {} trials, windows of {:.4} units of simulation time; the trials use the factors of iteration {}, which measured realised/target {}; factors: {}",
             if self.converged { "converged" } else { "did not converge" },
             self.iterations.len(),
             self.trials,
             self.window_width,
+            self.chosen + 1,
             if ratios.is_empty() { "none".into() } else { ratios.join(", ") },
             if factors.is_empty() { "none (1)".into() } else { factors.join("; ") },
         )
@@ -265,10 +277,12 @@ impl Micro {
             trials: cfg.trials,
             iterations: Vec::new(),
             converged: false,
+            chosen: 0,
             factors: Vec::new(),
             window_width: corr.width,
         };
-        let off = |r: f64, se: f64, k: f64| (r - 1.0).abs() > cfg.tolerance.max(k * se);
+        let miss = |r: f64, se: f64, k: f64| (r - 1.0).abs() / cfg.tolerance.max(k * se);
+        let mut best: Option<(f64, Correction, usize)> = None;
         for it in 0..cfg.iterations.max(1) {
             self.correction = (!corr.is_identity()).then(|| Arc::new(corr.clone()));
             let mut obs = BinObserver::new(self, &corr);
@@ -299,28 +313,46 @@ impl Micro {
                     }
                 })
                 .collect();
-            let pass = pairs.iter().all(|r| {
-                r.target < MIN_TARGET
-                    || (!off(r.ratio(), r.se(), 2.0)
-                        && r.windows.iter().all(|&(s, t)| {
-                            t < MIN_TARGET || !off(s as f64 / t, (s as f64).sqrt() / t, 4.0)
-                        }))
-            });
+            // The worst miss in units of what is accepted: 1 or less passes.
+            let score = pairs
+                .iter()
+                .filter(|r| r.target >= MIN_TARGET)
+                .flat_map(|r| {
+                    let windows = r
+                        .windows
+                        .iter()
+                        .filter(|w| w.1 >= MIN_TARGET)
+                        .map(|&(s, t)| miss(s as f64 / t, (s as f64).sqrt() / t, 4.0));
+                    std::iter::once(miss(r.ratio(), r.se(), 2.0)).chain(windows)
+                })
+                .fold(0.0, f64::max);
             report.iterations.push(pairs);
-            if pass {
+            if best.as_ref().is_none_or(|b| score < b.0) {
+                best = Some((score, corr.clone(), it as usize));
+            }
+            if score <= 1.0 {
                 report.converged = true;
                 break;
             }
+            // Later steps are halved (in the logarithm): a window's ratio
+            // also answers to the factors of the windows before it.
             for (id, bins) in obs.bins.iter().enumerate() {
                 for (&(w, b), &(s, t)) in bins {
                     let (ratio, se) = (s as f64 / t, (s as f64).sqrt() / t);
-                    if t < MIN_TARGET || !off(ratio, se, 2.0) {
+                    if t < MIN_TARGET || miss(ratio, se, 2.0) <= 1.0 {
                         continue;
                     }
                     let cur = corr.factor(id, w, 2f64.powf(b as f64 / 4.0));
-                    corr.slots[id][w].insert(b, cur / ratio.clamp(0.5, 2.0));
+                    let step = if it == 0 { 1.0 } else { 0.5 };
+                    corr.slots[id][w].insert(b, cur / ratio.clamp(0.5, 2.0).powf(step));
                 }
             }
+        }
+        // The trials run with measured factors: those that passed, or else
+        // those of the iteration that came closest.
+        if let Some((_, c, it)) = best {
+            corr = c;
+            report.chosen = it;
         }
         self.correction = (!corr.is_identity()).then(|| Arc::new(corr.clone()));
         report.factors = self

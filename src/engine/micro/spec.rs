@@ -49,14 +49,14 @@ pub enum Calibration {
 #[derive(Debug, Clone, Copy, Deserialize, Default, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct SelfConsistentSpec {
-    /// Calibration trials per iteration (default 100).
+    /// Calibration trials per iteration (default 200).
     pub trials: Option<u64>,
     /// Most iterations (default 8).
     pub iterations: Option<u32>,
     /// Accepted |realised / target - 1| (default 0.01, or 2 SE if larger).
     pub tolerance: Option<f64>,
     /// Windows of the simulation time over which the factors are tabulated
-    /// (default 8).
+    /// (default 2).
     pub windows: Option<u32>,
 }
 
