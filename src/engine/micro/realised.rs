@@ -65,6 +65,11 @@ pub struct RateObserver<'a> {
     prev_task: Vec<u8>,
     now_pos: Vec<[f64; 2]>,
     order: Vec<u32>,
+    /// This step's robots in `order`: (position, previous position,
+    /// previous task).
+    sorted: Vec<([f64; 2], [f64; 2], u8)>,
+    /// This step's squared radius per ordered task pair `a * M + b`.
+    r2: Vec<f64>,
     time: f64,
 }
 
@@ -131,6 +136,8 @@ impl<'a> RateObserver<'a> {
             prev_task: vec![0; n],
             now_pos: vec![[0.0; 2]; n],
             order: (0..n as u32).collect(),
+            sorted: Vec::with_capacity(n),
+            r2: vec![0.0; micro.m * micro.m],
             time: 0.0,
         }
     }
@@ -207,35 +214,45 @@ impl MicroObserver for RateObserver<'_> {
             self.now_pos[id as usize] = frame.positions[l];
         }
         // Pairs inside their radius, by a sweep over x.
-        let rmax = frame
-            .evals
-            .iter()
-            .map(|e| e.r2max)
-            .fold(0.0f64, f64::max)
-            .sqrt();
+        for a in 0..m {
+            for b in 0..m {
+                self.r2[a * m + b] = self.radius2(frame, a, b);
+            }
+        }
+        let rmax = self.r2.iter().copied().fold(0.0f64, f64::max).sqrt();
         if rmax > 0.0 {
+            // The last step's order is nearly sorted (a robot moves v dt):
+            // an insertion sort is about linear here. The counts do not
+            // depend on the order.
             let pos = &self.now_pos;
-            self.order
-                .sort_unstable_by(|&a, &b| pos[a as usize][0].total_cmp(&pos[b as usize][0]));
-            for (k, &a) in self.order.iter().enumerate() {
-                let a = a as usize;
-                let pa = self.now_pos[a];
-                for &b in &self.order[k + 1..] {
-                    let b = b as usize;
-                    let pb = self.now_pos[b];
+            let x = |r: u32| pos[r as usize][0];
+            for k in 1..self.order.len() {
+                let r = self.order[k];
+                let mut j = k;
+                while j > 0 && x(self.order[j - 1]) > x(r) {
+                    self.order[j] = self.order[j - 1];
+                    j -= 1;
+                }
+                self.order[j] = r;
+            }
+            self.sorted.clear();
+            self.sorted.extend(self.order.iter().map(|&r| {
+                let r = r as usize;
+                (self.now_pos[r], self.prev_pos[r], self.prev_task[r])
+            }));
+            let r2 = &self.r2;
+            for (k, &(pa, qa, ta)) in self.sorted.iter().enumerate() {
+                let row = &r2[ta as usize * m..(ta as usize + 1) * m];
+                for &(pb, qb, tb) in &self.sorted[k + 1..] {
                     if pb[0] - pa[0] >= rmax {
                         break;
                     }
-                    let (ta, tb) = (self.prev_task[a] as usize, self.prev_task[b] as usize);
-                    if ta == tb {
+                    let r2 = row[tb as usize];
+                    if ta == tb || !(d2(pa, pb) < r2) {
                         continue;
                     }
-                    let r2 = self.radius2(frame, ta, tb);
-                    if !(d2(pa, pb) < r2) {
-                        continue;
-                    }
-                    let entered = d2(self.prev_pos[a], self.prev_pos[b]) >= r2;
-                    self.contacts.within(ta, tb, entered, dt);
+                    let entered = d2(qa, qb) >= r2;
+                    self.contacts.within(ta as usize, tb as usize, entered, dt);
                 }
             }
         }
