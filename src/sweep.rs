@@ -225,9 +225,13 @@ impl Sweep {
         self.cells.len() as u64 * self.replicates
     }
 
-    /// Whether the sweep's trials write interactions.parquet (micro).
+    /// Whether the sweep's trials write interactions.parquet: a micro
+    /// sweep with a cell whose `[micro] interactions` is on.
     pub fn has_interactions(&self) -> bool {
-        self.engine() == "micro"
+        self.cells.iter().any(|c| match &c.plan.engine {
+            crate::plan::EnginePlan::Micro(mi) => mi.observes(),
+            _ => false,
+        })
     }
 
     /// Engine name for tables.

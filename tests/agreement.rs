@@ -396,3 +396,78 @@ ssa_peer = 2000
         fig.notes
     );
 }
+
+/// `[micro] interactions = false`: the same trials, without the observer's
+/// table; a sweep with no watched cell writes no interactions.parquet and
+/// no diagnostic columns, and one with a watched cell has null diagnostics
+/// for the other.
+#[test]
+fn interactions_off_keeps_the_trials() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let base = r#"
+name = "off"
+engine = "micro"
+replicates = 20
+seed = 3
+t_end = 1.0
+dt_out = 0.1
+[model]
+preset = "example2"
+params = { mu = 0.05 }
+[init]
+counts = [5, 10, 20, 15]
+[micro]
+floor = "off"
+time_scale = 0.25
+"#;
+    let on = common::write(dir.path(), "on.toml", base);
+    let off = common::write(
+        dir.path(),
+        "off.toml",
+        &base.replace(
+            "time_scale = 0.25",
+            "time_scale = 0.25\ninteractions = false",
+        ),
+    );
+    let mixed = common::write(
+        dir.path(),
+        "mixed.toml",
+        &format!("{base}[grid]\n\"micro.interactions\" = [true, false]\n"),
+    );
+    let run = |spec: &std::path::Path, name: &str| {
+        let out = dir.path().join(name);
+        let st = common::sweep(spec, &out, &["--quiet"])
+            .output()
+            .expect("runs");
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        out
+    };
+    let (a, b, c) = (run(&on, "a"), run(&off, "b"), run(&mixed, "c"));
+    assert!(a.join("interactions.parquet").exists());
+    assert!(!b.join("interactions.parquet").exists());
+    let ta = read_parquet(&a.join("trials.parquet")).unwrap();
+    let tb = read_parquet(&b.join("trials.parquet")).unwrap();
+    for col in ["events", "rmse"] {
+        assert!(
+            ta.column(col).unwrap().equals(tb.column(col).unwrap()),
+            "{col} differs with the observer off"
+        );
+    }
+    let sb = read_parquet(&b.join("summary.parquet")).unwrap();
+    assert!(
+        sb.column("well_mixed").is_err(),
+        "no diagnostic without a watched cell"
+    );
+    let sc = read_parquet(&c.join("summary.parquet")).unwrap();
+    let mixed = sc.column("well_mixed").unwrap().bool().unwrap().clone();
+    assert!(
+        mixed.get(0).is_some() && mixed.get(1).is_none(),
+        "{mixed:?}"
+    );
+    let it = read_parquet(&c.join("interactions.parquet")).unwrap();
+    assert!(u64_col(&it, "cell_id").unwrap().iter().all(|&c| c == 0));
+}

@@ -130,7 +130,8 @@ impl MixingAcc {
         Ok(())
     }
 
-    /// The diagnostic of every cell (`None` for a cell without a micro plan).
+    /// The diagnostic of every cell (`None` for a cell without a micro plan,
+    /// or whose trials were not watched).
     pub(crate) fn finish(&self, sw: &Sweep) -> Vec<Option<CellMixing>> {
         sw.cells
             .iter()
@@ -139,6 +140,9 @@ impl MixingAcc {
                 let EnginePlan::Micro(micro) = &c.plan.engine else {
                     return None;
                 };
+                if !micro.observes() {
+                    return None;
+                }
                 Some(cell_mixing(micro, c.plan.tau_end, moves))
             })
             .collect()

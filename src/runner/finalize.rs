@@ -179,11 +179,6 @@ impl Finalizer {
             summary
                 .hstack_mut(&mixing::columns(&cells))
                 .map_err(|e| Error::table(files::SUMMARY, e))?;
-            if sw.cells.iter().any(|c| c.plan.peer.is_some()) {
-                summary
-                    .hstack_mut(&peer_columns(sw, &acc))
-                    .map_err(|e| Error::table(files::SUMMARY, e))?;
-            }
             for (c, x) in sw.cells.iter().zip(&cells) {
                 if let Some(x) = x {
                     notes.push(format!("cell {}: {}", c.id, x.note()));
@@ -192,6 +187,11 @@ impl Finalizer {
                     }
                 }
             }
+        }
+        if sw.cells.iter().any(|c| c.plan.peer.is_some()) {
+            summary
+                .hstack_mut(&peer_columns(sw, &acc))
+                .map_err(|e| Error::table(files::SUMMARY, e))?;
         }
         output::write_parquet(&out.join(files::SUMMARY), &mut summary, Some(&meta))?;
         // Manifest last: its presence marks a finished run.

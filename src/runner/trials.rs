@@ -102,7 +102,7 @@ pub(super) fn run_trial(
     let plan = &sw.cells[(t / sw.replicates) as usize].plan;
     // A micro trial is watched for its realised rates (the same trial).
     let (outcome, interactions) = match &plan.engine {
-        EnginePlan::Micro(mi) => {
+        EnginePlan::Micro(mi) if mi.observes() => {
             let mut obs = RateObserver::new(mi);
             let o = plan
                 .run_observed(plan.budget, &mut rng, sc, &mut obs)

@@ -337,6 +337,7 @@ impl Micro {
             calibration: cal,
             self_consistent,
             correction: None,
+            observe: spec.interactions.unwrap_or(true),
             v_paper,
             estimation: spec.estimation,
             r_sense,

@@ -228,6 +228,9 @@ pub struct Micro {
     self_consistent: Option<consistency::SelfConsistent>,
     /// The self-consistent correction, once measured.
     correction: Option<Arc<consistency::Correction>>,
+    /// Whether sweeps watch the trials for their realised rates
+    /// (`[micro] interactions`).
+    observe: bool,
     /// `v_ij` of the paper calibration.
     v_paper: f64,
     estimation: Estimation,
@@ -307,6 +310,11 @@ impl Micro {
     /// (run it with [`Micro::calibrate`]).
     pub fn self_consistent(&self) -> Option<consistency::SelfConsistent> {
         self.self_consistent
+    }
+    /// Whether sweeps watch this cell's trials for their realised rates
+    /// (`[micro] interactions`, default true).
+    pub fn observes(&self) -> bool {
+        self.observe
     }
     /// The robots' speed v.
     pub fn speed(&self) -> f64 {

@@ -120,6 +120,10 @@ pub struct MicroSpec {
     pub calibration: Calibration,
     /// Settings of `calibration = "self_consistent"`.
     pub self_consistent: Option<SelfConsistentSpec>,
+    /// Whether the trials are watched for their realised rates
+    /// (interactions.parquet and the well-mixedness diagnostic; default
+    /// true).
+    pub interactions: Option<bool>,
     /// Trials of the pairwise SSA run beside the cell for the summary's
     /// `ssa_peer_*` columns (read by the sweep layer; 0 or absent: none).
     pub ssa_peer: Option<u64>,
