@@ -20,6 +20,16 @@ use ensemble::output::{f64_col, read_parquet, u64_col};
 use ensemble::rng::trial_rng;
 use std::sync::Arc;
 
+/// The issue's Example 2 cell (open loop, floor off), as spec tables.
+const EX2: &str = r#"[model]
+preset = "example2"
+params = { mu = 0.05 }
+[init]
+counts = [5, 10, 20, 15]
+[micro]
+floor = "off"
+"#;
+
 const K1: [f64; 9] = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
 
 fn budget() -> Budget {
@@ -258,23 +268,18 @@ fn sweep_writes_interactions_and_the_diagnostic() {
     let spec = common::write(
         dir.path(),
         "agree.toml",
-        r#"
+        &format!(
+            r#"
 name = "agree"
 engine = "micro"
 replicates = 100
 seed = 5
 t_end = 1.0
 dt_out = 0.05
-[model]
-preset = "example2"
-params = { mu = 0.05 }
-[init]
-counts = [5, 10, 20, 15]
-[micro]
-floor = "off"
-[grid]
+{EX2}[grid]
 "micro.time_scale" = [0.1, 0.5]
-"#,
+"#
+        ),
     );
     let out = dir.path().join("out");
     let st = common::sweep(&spec, &out, &["--quiet"])
@@ -337,24 +342,19 @@ fn ssa_peer_measures_the_gap_and_plots() {
     let spec = common::write(
         dir.path(),
         "peer.toml",
-        r#"
+        &format!(
+            r#"
 name = "peer"
 engine = "micro"
 replicates = 200
 seed = 8
 t_end = 5.0
 dt_out = 0.25
-[model]
-preset = "example2"
-params = { mu = 0.05 }
-[init]
-counts = [5, 10, 20, 15]
-[micro]
-floor = "off"
-ssa_peer = 2000
+{EX2}ssa_peer = 2000
 [grid]
 "micro.time_scale" = [0.1, 0.5]
-"#,
+"#
+        ),
     );
     let out = dir.path().join("out");
     let st = common::sweep(&spec, &out, &["--quiet"])
@@ -404,23 +404,18 @@ ssa_peer = 2000
 #[test]
 fn interactions_off_keeps_the_trials() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let base = r#"
+    let base = format!(
+        r#"
 name = "off"
 engine = "micro"
 replicates = 20
 seed = 3
 t_end = 1.0
 dt_out = 0.1
-[model]
-preset = "example2"
-params = { mu = 0.05 }
-[init]
-counts = [5, 10, 20, 15]
-[micro]
-floor = "off"
-time_scale = 0.25
-"#;
-    let on = common::write(dir.path(), "on.toml", base);
+{EX2}time_scale = 0.25
+"#
+    );
+    let on = common::write(dir.path(), "on.toml", &base);
     let off = common::write(
         dir.path(),
         "off.toml",
