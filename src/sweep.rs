@@ -157,7 +157,13 @@ impl Sweep {
                 if let Some(cfg) = mi.self_consistent() {
                     // Seeded apart from the cell's trials.
                     let ck = format!("{key}#self_consistent");
-                    let report = mi.calibrate(cfg, plan.tau_end, plan.budget, |k| {
+                    // Without the wall-clock limit: the correction must not
+                    // depend on the machine's speed.
+                    let budget = crate::engine::Budget {
+                        wall_s: None,
+                        ..plan.budget
+                    };
+                    let report = mi.calibrate(cfg, plan.tau_end, budget, |k| {
                         crate::rng::trial_seed(seed, &ck, k)
                     });
                     plan.notes.push(report.note());
@@ -169,7 +175,9 @@ impl Sweep {
                     crate::plan::peer::peer_table(&t).map_err(|e| spec_err(&cell_origin, e))?;
                 let mut ptyped = spec::typed(&pt, &cell_origin)?;
                 ptyped.base_dir = typed.base_dir.clone();
-                let pplan = CellPlan::new(&ptyped).map_err(|e| spec_err(&cell_origin, e))?;
+                let mut pplan = CellPlan::new(&ptyped).map_err(|e| spec_err(&cell_origin, e))?;
+                // As the calibration: no wall-clock limit.
+                pplan.budget.wall_s = None;
                 let ck = format!("{key}#ssa_peer");
                 let peer = crate::plan::peer::Peer::run(&pplan, peer_trials, |r| {
                     crate::rng::trial_seed(seed, &ck, r)

@@ -229,8 +229,12 @@ impl CellMixing {
 
 /// The summary's diagnostic columns, one value per cell.
 pub(crate) fn columns(cells: &[Option<CellMixing>]) -> Vec<Column> {
+    // NaN (no task pair qualified) is written as null.
     let f = |g: &dyn Fn(&CellMixing) -> f64| -> Vec<Option<f64>> {
-        cells.iter().map(|c| c.as_ref().map(g)).collect()
+        cells
+            .iter()
+            .map(|c| c.as_ref().map(g).filter(|v| !v.is_nan()))
+            .collect()
     };
     let density = |c: &CellMixing| c.moves.iter().map(|m| m.density).fold(f64::NAN, f64::max);
     vec![

@@ -128,7 +128,11 @@ impl Peer {
             for i in 0..m {
                 let q = k * m + i;
                 let (ma, mb) = (sum[q] as f64 / na, self.sum[q] / nb);
-                let va = ((sq[q] as f64 - na * ma * ma) / (na - 1.0)).max(0.0);
+                // The micro side's sums are exact integers: its variance
+                // numerator n sq - sum^2 too (zero exactly when constant).
+                let nk = n[k] as i128;
+                let num = nk * sq[q] as i128 - (sum[q] as i128) * (sum[q] as i128);
+                let va = (num.max(0) as f64 / (na * (na - 1.0))).max(0.0);
                 let vb = ((self.sq[q] - nb * mb * mb) / (nb - 1.0)).max(0.0);
                 let d = (ma - mb).abs();
                 g.max_abs_diff = g.max_abs_diff.max(d / nf);

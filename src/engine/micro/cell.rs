@@ -2,7 +2,10 @@
 //! the calibration curve and radius cap, the cell grid, and the notes.
 
 use super::calibration::{self, RateCurve};
-use super::consistency::{SelfConsistent, MAX_WINDOWS};
+use super::consistency::{SelfConsistent, MAX_TRIALS, MAX_WINDOWS};
+
+/// The most trials of a cell's pairwise SSA peer (`[micro] ssa_peer`).
+pub const MAX_PEER: u64 = 10_000_000;
 use super::radii::Est;
 use super::spec::{positive, Calibration, Estimation, Interaction, MicroSpec, PaperSpeed};
 use super::{Chan, ChanKind, Micro, Slot, NO_SLOT};
@@ -94,6 +97,21 @@ impl Micro {
             return Err(Error::invalid(
                 "micro.self_consistent",
                 "trials, iterations and windows must be at least 1",
+            ));
+        }
+        if cfg.trials > MAX_TRIALS {
+            return Err(Error::invalid(
+                "micro.self_consistent.trials",
+                format!("at most {MAX_TRIALS}, got {}", cfg.trials),
+            ));
+        }
+        if spec.ssa_peer.is_some_and(|r| r > MAX_PEER) {
+            return Err(Error::invalid(
+                "micro.ssa_peer",
+                format!(
+                    "at most {MAX_PEER} trials, got {}",
+                    spec.ssa_peer.unwrap_or(0)
+                ),
             ));
         }
         if cfg.windows > MAX_WINDOWS {

@@ -33,7 +33,9 @@
 //! measurement came closest (the largest miss in units of what is
 //! accepted), never an untried update. A bin without data takes the factor of the nearest bins of its
 //! window (linear in the bin index between two, flat beyond); a window
-//! without data, that of the nearest window with data. At small radii the
+//! without data, that of the nearest window with data. Steps in which a
+//! task pair's corrected target is beyond the cap's rate are left out of
+//! its sums (no radius reaches it). At small radii the
 //! first iteration already passes and `c = 1`: the trials are those of the
 //! consistent calibration, bit for bit.
 //!
@@ -53,6 +55,8 @@ use std::sync::Arc;
 pub const MIN_TARGET: f64 = 50.0;
 /// The most time windows of the correction.
 pub const MAX_WINDOWS: u32 = 1000;
+/// The most calibration trials per iteration.
+pub const MAX_TRIALS: u64 = 1_000_000;
 
 /// The iteration's settings (`[micro] self_consistent`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -296,8 +300,11 @@ impl Micro {
                 .iter()
                 .enumerate()
                 .map(|(id, sl)| {
+                    // Over the bins an update can reach: a sparser one
+                    // keeps its factor, so it is not scored either.
                     let mut windows = vec![(0u64, 0.0); nw];
-                    for (&(w, _), &(bs, bt)) in &obs.bins[id] {
+                    for (&(w, _), &(bs, bt)) in obs.bins[id].iter().filter(|b| b.1 .1 >= MIN_TARGET)
+                    {
                         windows[w].0 += bs;
                         windows[w].1 += bt;
                     }
@@ -427,7 +434,8 @@ impl MicroObserver for BinObserver<'_> {
                     target += w * (c[sl.p] * c[sl.q]) as f64 * dt;
                 }
             }
-            if wtot > 0.0 {
+            // A saturated pair is left out: no radius reaches its rate.
+            if wtot > 0.0 && wtot * self.corr.factor(id, window, wtot) < mi.curve.kappa_cap() {
                 let key = (window, bin_of(wtot));
                 self.now[id] = Some(key);
                 self.bins[id].entry(key).or_insert((0, 0.0)).1 += target;
