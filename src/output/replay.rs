@@ -152,26 +152,12 @@ pub(crate) fn interactions_table(logs: &[Replayed]) -> Result<DataFrame> {
             rows.push(x);
         }
     }
-    let f = |g: fn(&InteractionRow) -> f64| rows.iter().map(|r| g(r)).collect::<Vec<f64>>();
-    let u = |g: fn(&InteractionRow) -> u64| rows.iter().map(|r| g(r)).collect::<Vec<u64>>();
-    let t = |g: fn(&InteractionRow) -> u32| rows.iter().map(|r| g(r)).collect::<Vec<u32>>();
     let n = schema::interactions::ALL;
-    let cols = vec![
+    let mut cols = vec![
         Column::new(n[0].into(), cell),
         Column::new(n[1].into(), name),
-        Column::new(n[2].into(), f(|r| r.radius_m)),
-        Column::new(n[3].into(), t(|r| r.from_task)),
-        Column::new(n[4].into(), t(|r| r.to_task)),
-        Column::new(n[5].into(), u(|r| r.switches)),
-        Column::new(n[6].into(), f(|r| r.exposure_pair_s)),
-        Column::new(n[7].into(), f(|r| r.rate_per_pair_per_s)),
-        Column::new(n[8].into(), f(|r| r.rate_per_pair_se)),
-        Column::new(n[9].into(), f(|r| r.rate_ode_per_s)),
-        Column::new(n[10].into(), u(|r| r.encounters)),
-        Column::new(n[11].into(), f(|r| r.contact_pair_s)),
-        Column::new(n[12].into(), u(|r| r.switches_in_contact)),
-        Column::new(n[13].into(), f(|r| r.rate_in_contact_per_s)),
     ];
+    cols.extend(sweep_tables::interaction_row_columns(&rows));
     DataFrame::new_infer_height(cols).map_err(|e| table_err("interactions", e))
 }
 

@@ -204,10 +204,9 @@ pub mod events {
 /// The columns of a replay's interactions table (one row per log, radius
 /// and ordered task pair), in order.
 pub mod interactions {
-    /// Every column, in order.
-    pub const ALL: [&str; 14] = [
-        super::trials::CELL_ID,
-        super::replay::LOG,
+    /// The columns of one [`InteractionRow`](crate::interactions::InteractionRow),
+    /// shared with the micro sweep's table.
+    pub const ROW: [&str; 12] = [
         "radius_m",
         "from_task",
         "to_task",
@@ -221,12 +220,31 @@ pub mod interactions {
         "switches_in_contact",
         "rate_in_contact_per_s",
     ];
+    /// Every column, in order.
+    pub const ALL: [&str; 14] = [
+        super::trials::CELL_ID,
+        super::replay::LOG,
+        ROW[0],
+        ROW[1],
+        ROW[2],
+        ROW[3],
+        ROW[4],
+        ROW[5],
+        ROW[6],
+        ROW[7],
+        ROW[8],
+        ROW[9],
+        ROW[10],
+        ROW[11],
+    ];
 }
 
 /// The columns of a micro sweep's interactions table (one row per trial and
 /// ordered task pair that a channel moves), in order: replay's columns
 /// (without `log`), then the well-mixed model's target.
 pub mod micro_interactions {
+    use super::interactions::ROW;
+
     /// Switches the pairwise SSA expects over the trial's states.
     pub const TARGET_SWITCHES: &str = "target_switches";
     /// `target_switches / exposure_pair_s`.
@@ -241,18 +259,18 @@ pub mod micro_interactions {
     pub const ALL: [&str; 19] = [
         super::trials::CELL_ID,
         super::trials::REPLICATE,
-        "radius_m",
-        "from_task",
-        "to_task",
-        "switches",
-        "exposure_pair_s",
-        "rate_per_pair_per_s",
-        "rate_per_pair_se",
-        "rate_ode_per_s",
-        "encounters",
-        "contact_pair_s",
-        "switches_in_contact",
-        "rate_in_contact_per_s",
+        ROW[0],
+        ROW[1],
+        ROW[2],
+        ROW[3],
+        ROW[4],
+        ROW[5],
+        ROW[6],
+        ROW[7],
+        ROW[8],
+        ROW[9],
+        ROW[10],
+        ROW[11],
         TARGET_SWITCHES,
         TARGET_RATE,
         RATIO,

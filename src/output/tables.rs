@@ -7,9 +7,10 @@
 use crate::engine::micro::ChannelRates;
 use crate::engine::{Outcome, StopReason};
 use crate::error::{Error, Result};
+use crate::interactions::InteractionRow;
 use crate::metrics::Tracking;
 use crate::output::enum_column;
-use crate::output::schema::{mean_part, micro_interactions, timeseries, trials};
+use crate::output::schema::{interactions, mean_part, micro_interactions, timeseries, trials};
 use crate::plan::CellPlan;
 use crate::spec::grid::canonical_value;
 use crate::sweep::{MeanPart, Sweep, TrialRow};
@@ -368,25 +369,15 @@ pub fn interactions_frame(rows: &[TrialRow]) -> Result<DataFrame> {
         })
         .collect();
     let f = |g: &dyn Fn(&ChannelRates) -> f64| x.iter().map(|r| g(r.2)).collect::<Vec<f64>>();
-    let u = |g: &dyn Fn(&ChannelRates) -> u64| x.iter().map(|r| g(r.2)).collect::<Vec<u64>>();
-    let t = |g: &dyn Fn(&ChannelRates) -> u32| x.iter().map(|r| g(r.2)).collect::<Vec<u32>>();
     let n = micro_interactions::ALL;
     let ratio = |c: &ChannelRates| c.row.switches as f64 / c.target_switches;
-    let cols = vec![
+    let mut cols = vec![
         Column::new(n[0].into(), x.iter().map(|r| r.0).collect::<Vec<u32>>()),
         Column::new(n[1].into(), x.iter().map(|r| r.1).collect::<Vec<u32>>()),
-        Column::new(n[2].into(), f(&|c| c.row.radius_m)),
-        Column::new(n[3].into(), t(&|c| c.row.from_task)),
-        Column::new(n[4].into(), t(&|c| c.row.to_task)),
-        Column::new(n[5].into(), u(&|c| c.row.switches)),
-        Column::new(n[6].into(), f(&|c| c.row.exposure_pair_s)),
-        Column::new(n[7].into(), f(&|c| c.row.rate_per_pair_per_s)),
-        Column::new(n[8].into(), f(&|c| c.row.rate_per_pair_se)),
-        Column::new(n[9].into(), f(&|c| c.row.rate_ode_per_s)),
-        Column::new(n[10].into(), u(&|c| c.row.encounters)),
-        Column::new(n[11].into(), f(&|c| c.row.contact_pair_s)),
-        Column::new(n[12].into(), u(&|c| c.row.switches_in_contact)),
-        Column::new(n[13].into(), f(&|c| c.row.rate_in_contact_per_s)),
+    ];
+    let rows: Vec<&InteractionRow> = x.iter().map(|r| &r.2.row).collect();
+    cols.extend(interaction_row_columns(&rows));
+    cols.extend([
         Column::new(n[14].into(), f(&|c| c.target_switches)),
         Column::new(n[15].into(), f(&|c| c.target_rate())),
         Column::new(n[16].into(), f(&ratio)),
@@ -395,6 +386,29 @@ pub fn interactions_frame(rows: &[TrialRow]) -> Result<DataFrame> {
             f(&|c| (c.row.switches as f64).sqrt() / c.target_switches),
         ),
         Column::new(n[18].into(), f(&|c| c.partner_density_pi_r2)),
-    ];
+    ]);
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("interactions", e))
+}
+
+/// The columns of interaction rows ([`schema::interactions::ROW`](crate::output::schema::interactions::ROW)), for
+/// the replay's table and the micro sweep's.
+pub(crate) fn interaction_row_columns(rows: &[&InteractionRow]) -> Vec<Column> {
+    let f = |g: fn(&InteractionRow) -> f64| rows.iter().map(|r| g(r)).collect::<Vec<f64>>();
+    let u = |g: fn(&InteractionRow) -> u64| rows.iter().map(|r| g(r)).collect::<Vec<u64>>();
+    let t = |g: fn(&InteractionRow) -> u32| rows.iter().map(|r| g(r)).collect::<Vec<u32>>();
+    let n = interactions::ROW;
+    vec![
+        Column::new(n[0].into(), f(|r| r.radius_m)),
+        Column::new(n[1].into(), t(|r| r.from_task)),
+        Column::new(n[2].into(), t(|r| r.to_task)),
+        Column::new(n[3].into(), u(|r| r.switches)),
+        Column::new(n[4].into(), f(|r| r.exposure_pair_s)),
+        Column::new(n[5].into(), f(|r| r.rate_per_pair_per_s)),
+        Column::new(n[6].into(), f(|r| r.rate_per_pair_se)),
+        Column::new(n[7].into(), f(|r| r.rate_ode_per_s)),
+        Column::new(n[8].into(), u(|r| r.encounters)),
+        Column::new(n[9].into(), f(|r| r.contact_pair_s)),
+        Column::new(n[10].into(), u(|r| r.switches_in_contact)),
+        Column::new(n[11].into(), f(|r| r.rate_in_contact_per_s)),
+    ]
 }

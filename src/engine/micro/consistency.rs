@@ -44,9 +44,9 @@
 //! estimator's bias); the correction cannot raise a rate above the cap's.
 
 use super::observer::{MicroFrame, MicroObserver};
-use super::radii::{Consistent, Est, PairEval, RadiusRule};
+use super::radii::PairEval;
 use super::{Micro, MicroScratch, NO_SLOT};
-use crate::engine::{Budget, Floor, Recorder};
+use crate::engine::{Budget, Recorder};
 use crate::rng::trial_rng;
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -411,7 +411,7 @@ impl MicroObserver for BinObserver<'_> {
 
     fn step(&mut self, frame: &MicroFrame<'_>) {
         let mi = self.micro;
-        let (m, dt, nf) = (mi.m, mi.dt, mi.n_total as f64);
+        let (m, dt) = (mi.m, mi.dt);
         let window = self.corr.window(frame.tau - 0.5 * dt);
         let c = &self.counts;
         for (id, sl) in mi.slots.iter().enumerate() {
@@ -421,16 +421,9 @@ impl MicroObserver for BinObserver<'_> {
             }
             let (mut wtot, mut target) = (0.0, 0.0);
             for &ci in &sl.ch[..sl.nch] {
-                let ch = &mi.chans[ci];
-                let e = Est {
-                    yi: c[ch.i] as f64 / nf,
-                    ci: c[ch.i] as f64,
-                    cj: c[ch.j] as f64,
-                    size: nf,
-                };
-                let (w, _, loser, _) = Consistent::eval_chan(mi, ch, e, frame.ystar);
+                let (w, _, _, allowed) = mi.chan_target(&mi.chans[ci], c, frame.ystar);
                 wtot += w;
-                if !(mi.floor != Floor::Off && c[loser] <= 1) {
+                if allowed {
                     target += w * (c[sl.p] * c[sl.q]) as f64 * dt;
                 }
             }

@@ -21,7 +21,7 @@
 
 use super::observer::{MicroFrame, MicroObserver};
 use super::radii::{Consistent, Est, RadiusRule};
-use super::{ChanKind, Micro, NO_SLOT};
+use super::{Chan, ChanKind, Micro, NO_SLOT};
 use crate::engine::Floor;
 use crate::interactions::{row, ContactTally, InteractionRow, RateTally};
 use std::f64::consts::PI;
@@ -98,24 +98,37 @@ impl Micro {
     /// zero where a task is empty or the floor forbids the move.
     pub fn macro_rates(&self, counts: &[i64], ystar: &[f64], out: &mut [f64]) {
         let m = self.m;
-        let nf = self.n_total as f64;
         out.iter_mut().for_each(|x| *x = 0.0);
         for c in &self.chans {
             if counts[c.i] < 1 || counts[c.j] < 1 {
                 continue;
             }
-            let e = Est {
-                yi: counts[c.i] as f64 / nf,
-                ci: counts[c.i] as f64,
-                cj: counts[c.j] as f64,
-                size: nf,
-            };
-            let (w, winner, loser, _) = Consistent::eval_chan(self, c, e, ystar);
-            if self.floor != Floor::Off && counts[loser] <= 1 {
-                continue;
+            let (w, winner, loser, allowed) = self.chan_target(c, counts, ystar);
+            if allowed {
+                out[loser * m + winner] += w;
             }
-            out[loser * m + winner] += w;
         }
+    }
+
+    /// Channel `c`'s per-pair rate at `counts` (both its tasks non-empty)
+    /// and `Y* = ystar` with global fractions, its winner and loser, and
+    /// whether the floor allows the move.
+    pub(super) fn chan_target(
+        &self,
+        c: &Chan,
+        counts: &[i64],
+        ystar: &[f64],
+    ) -> (f64, usize, usize, bool) {
+        let nf = self.n_total as f64;
+        let e = Est {
+            yi: counts[c.i] as f64 / nf,
+            ci: counts[c.i] as f64,
+            cj: counts[c.j] as f64,
+            size: nf,
+        };
+        let (w, winner, loser, _) = Consistent::eval_chan(self, c, e, ystar);
+        let allowed = !(self.floor != Floor::Off && counts[loser] <= 1);
+        (w, winner, loser, allowed)
     }
 }
 
