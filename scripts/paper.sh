@@ -154,4 +154,9 @@ sweep tank_ensemble sweeps/ssa1c.toml --replicates 200 --set name=tank_ensemble 
     --set control.gains.20=1.5 --set control.gains.21=0.4
 plot tank.png "$RUNS/tank" --kind tank --ensemble "$RUNS/tank_ensemble"
 
+step "The same run as a lab's rosbag2 bag, replayed through a topic mapping"
+rm -rf "${RUNS:?}/tank_lab"
+"$BIN" replay tests/data/rosbag2/ex1_lab --mapping tests/data/rosbag2/ex1_lab.toml --out "$RUNS/tank_lab"
+plot tank-lab.png "$RUNS/tank_lab" --kind tank --ensemble "$RUNS/tank_ensemble"
+
 echo "paper.sh: done in $(( $(date +%s) - START )) s; figures in $OUT/" >&2

@@ -10,6 +10,7 @@ mod check;
 mod cli;
 mod dsmts;
 mod hardening;
+mod mapping;
 mod micro;
 mod model;
 mod plot;

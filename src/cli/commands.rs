@@ -162,7 +162,27 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             radii,
             partial,
             quiet,
+            mapping,
+            inspect,
         } => {
+            if inspect {
+                for (i, p) in logs.iter().enumerate() {
+                    let bag = ensemble::tank::bag::open_bag(p)?;
+                    let found = ensemble::tank::inspect::inspect(&bag, partial)?;
+                    if i > 0 {
+                        outln!();
+                    }
+                    for line in found.report().lines() {
+                        outln!("# {line}");
+                    }
+                    outln!("{}", found.suggest().trim_end());
+                }
+                return Ok(exit::OK);
+            }
+            let mapping = match mapping {
+                Some(m) => Some(ensemble::tank::mapping::read_mapping(&m)?),
+                None => None,
+            };
             let out = out.unwrap_or_else(|| {
                 let stem = logs[0]
                     .file_stem()
@@ -178,6 +198,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                 radii,
                 allow_partial: partial,
                 contact_dt: 0.05,
+                mapping,
             };
             let report = ensemble::tank::replay::replay(&logs, &opts)?;
             let any_partial = report.logs.iter().any(|r| r.log.partial.is_some());

@@ -199,14 +199,24 @@ enum Command {
     },
     /// Plot a sweep's tables (trajectories, bands, heatmaps, extinction, tank replays) to PNG or SVG.
     Plot(ensemble::plot::PlotArgs),
-    /// Replay logged tank runs (MCAP, tank log format v1) through the sweep's
-    /// metrics and tables: trials.parquet (engine "tank", one row per log),
-    /// timeseries.parquet, interactions.parquet and, with --events, the task
-    /// changes in the ground-truth layout.
+    /// Replay logged tank runs (MCAP, tank log format v1) or, with
+    /// --mapping, any ROS 2 bag through the sweep's metrics and tables:
+    /// trials.parquet (engine "tank", one row per log), timeseries.parquet,
+    /// interactions.parquet and, with --events, the task changes in the
+    /// ground-truth layout.
     Replay {
-        /// The logs.
+        /// The logs: tank log format v1 .mcap files or, with --mapping or
+        /// --inspect, ROS 2 bags (an .mcap file or a rosbag2 directory).
         #[arg(required = true)]
         logs: Vec<PathBuf>,
+        /// Read the bags through this topic mapping (sweeps/mappings/README.md).
+        #[arg(long, value_name = "MAP.toml")]
+        mapping: Option<PathBuf>,
+        /// List each bag's topics, types, message counts, rates and time
+        /// ranges as comments, followed by a starting mapping file to edit;
+        /// replays nothing.
+        #[arg(long, conflicts_with = "mapping")]
+        inspect: bool,
         /// Output folder (default results/replay-<first log's stem>/).
         #[arg(long)]
         out: Option<PathBuf>,

@@ -40,7 +40,11 @@ impl PoseStamped<'_> {
 }
 
 /// Checks the encapsulation header and returns a reader of the body.
-fn body<'a>(payload: &'a [u8], ty: &'static str, min_body: usize) -> Result<Body<'a>, String> {
+pub(crate) fn body<'a>(
+    payload: &'a [u8],
+    ty: &'static str,
+    min_body: usize,
+) -> Result<Body<'a>, String> {
     let Some((head, body)) = payload.split_first_chunk::<4>() else {
         return Err(format!(
             "payload too short for {ty}: {} bytes, not even the 4-byte CDR header",
@@ -75,7 +79,7 @@ fn body<'a>(payload: &'a [u8], ty: &'static str, min_body: usize) -> Result<Body
 }
 
 /// A little-endian CDR body reader with alignment relative to the body start.
-struct Body<'a> {
+pub(crate) struct Body<'a> {
     buf: &'a [u8],
     pos: usize,
     ty: &'static str,
@@ -119,24 +123,55 @@ impl<'a> Body<'a> {
         )
     }
 
+    /// Bytes of the body not yet read.
+    pub(crate) fn left(&self) -> usize {
+        self.buf.len().saturating_sub(self.pos)
+    }
+
+    /// Skips `n` bytes after aligning to `align`.
+    pub(crate) fn skip(&mut self, align: usize, n: usize, field: &str) -> Result<(), String> {
+        self.align(align);
+        match self.pos.checked_add(n) {
+            Some(end) if end <= self.buf.len() => {
+                self.pos = end;
+                Ok(())
+            }
+            _ => Err(self.too_short(field, n)),
+        }
+    }
+
+    /// A little-endian integer of `size` bytes (1, 2, 4 or 8), widened.
+    pub(crate) fn int(&mut self, size: usize, signed: bool, field: &str) -> Result<i128, String> {
+        Ok(match (size, signed) {
+            (1, true) => i128::from(i8::from_le_bytes(self.take(field)?)),
+            (1, false) => i128::from(u8::from_le_bytes(self.take(field)?)),
+            (2, true) => i128::from(i16::from_le_bytes(self.take(field)?)),
+            (2, false) => i128::from(u16::from_le_bytes(self.take(field)?)),
+            (4, true) => i128::from(i32::from_le_bytes(self.take(field)?)),
+            (4, false) => i128::from(u32::from_le_bytes(self.take(field)?)),
+            (8, true) => i128::from(i64::from_le_bytes(self.take(field)?)),
+            _ => i128::from(u64::from_le_bytes(self.take(field)?)),
+        })
+    }
+
     #[inline]
-    fn i32(&mut self, field: &str) -> Result<i32, String> {
+    pub(crate) fn i32(&mut self, field: &str) -> Result<i32, String> {
         Ok(i32::from_le_bytes(self.take(field)?))
     }
 
     #[inline]
-    fn u32(&mut self, field: &str) -> Result<u32, String> {
+    pub(crate) fn u32(&mut self, field: &str) -> Result<u32, String> {
         Ok(u32::from_le_bytes(self.take(field)?))
     }
 
     #[inline]
-    fn f64(&mut self, field: &str) -> Result<f64, String> {
+    pub(crate) fn f64(&mut self, field: &str) -> Result<f64, String> {
         Ok(f64::from_le_bytes(self.take(field)?))
     }
 
     /// A CDR string: uint32 length counting the terminating NUL, then the
     /// bytes. Returns the bytes without the NUL.
-    fn string(&mut self, field: &str) -> Result<&'a [u8], String> {
+    pub(crate) fn string(&mut self, field: &str) -> Result<&'a [u8], String> {
         let n = self.u32(field)?;
         let left = self.buf.len().saturating_sub(self.pos);
         let len = usize::try_from(n)

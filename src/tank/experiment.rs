@@ -19,6 +19,9 @@ pub enum ReferenceModel {
     },
     /// M = 4; the cyclic model with parameter mu.
     Example2 { mu: f64 },
+    /// A custom payoff matrix K, row-major, M x M (topic mappings only:
+    /// tank log format v1 knows the two presets).
+    Payoff { k: Vec<f64>, m: usize },
 }
 
 impl ReferenceModel {
@@ -27,6 +30,7 @@ impl ReferenceModel {
         match self {
             ReferenceModel::Example1 { .. } => 3,
             ReferenceModel::Example2 { .. } => 4,
+            ReferenceModel::Payoff { m, .. } => *m,
         }
     }
 
@@ -38,6 +42,7 @@ impl ReferenceModel {
                 crate::model::example1_k(k10, k12, k20, k21)
             }
             ReferenceModel::Example2 { mu } => crate::model::example2_k(mu),
+            ReferenceModel::Payoff { ref k, .. } => k.clone(),
         }
     }
 }
@@ -68,6 +73,24 @@ pub struct Experiment {
     pub initial_counts: Vec<i64>,
     /// The whole document, unknown keys included.
     pub json: Value,
+}
+
+/// Which reader a document comes from: the `/tank/experiment` message of
+/// tank log format v1, or the `[experiment]` table of a topic mapping
+/// (which may give a `payoff` matrix and names agents after the lab's
+/// topics: any text without `/`, whitespace or control characters).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Dialect {
+    TankV1,
+    Mapping,
+}
+
+/// A mapping's agent name: what a `{agent}` placeholder can capture.
+pub(crate) fn valid_mapped_agent_id(id: &str) -> bool {
+    !id.is_empty()
+        && !id
+            .chars()
+            .any(|c| c == '/' || c.is_whitespace() || c.is_control())
 }
 
 pub(crate) fn valid_agent_id(id: &str) -> bool {
@@ -123,6 +146,14 @@ fn document_error(e: serde_path_to_error::Error<serde_json::Error>) -> String {
 /// Parses and validates the experiment document.
 pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
     let json: Value = serde_json::from_str(text).map_err(|e| format!("invalid JSON: {e}"))?;
+    parse_document(json, Dialect::TankV1)
+}
+
+/// Validates an experiment document given as JSON.
+pub(crate) fn parse_document(
+    json: Value,
+    dialect: Dialect,
+) -> std::result::Result<Experiment, String> {
     let Some(obj) = json.as_object() else {
         return Err("the document must be a JSON object".to_string());
     };
@@ -178,10 +209,40 @@ pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
                 mu: number(mu, "reference.mu")?,
             }
         }
+        "payoff" if dialect == Dialect::Mapping => {
+            let rows = reference
+                .get("payoff")
+                .ok_or("reference: missing required key `payoff`")?
+                .as_array()
+                .ok_or("`reference.payoff` must be M arrays of M numbers")?;
+            let m = rows.len();
+            let mut k = Vec::with_capacity(m * m);
+            for (i, row) in rows.iter().enumerate() {
+                let row = row.as_array().filter(|r| r.len() == m).ok_or_else(|| {
+                    format!("`reference.payoff[{i}]` must be an array of M = {m} numbers")
+                })?;
+                for (j, v) in row.iter().enumerate() {
+                    let x = number(v, &format!("reference.payoff[{i}][{j}]"))?;
+                    if !x.is_finite() {
+                        return Err(format!("`reference.payoff[{i}][{j}]` must be finite"));
+                    }
+                    k.push(x);
+                }
+            }
+            if m < 2 {
+                return Err("`reference.payoff` must have at least 2 tasks".into());
+            }
+            ReferenceModel::Payoff { k, m }
+        }
         other => {
-            return Err(format!(
-                "unknown `model` \"{other}\" (expected \"example1\" or \"example2\")"
-            ))
+            return Err(match dialect {
+                Dialect::TankV1 => {
+                    format!("unknown `model` \"{other}\" (expected \"example1\" or \"example2\")")
+                }
+                Dialect::Mapping => format!(
+                "unknown `model` \"{other}\" (expected \"example1\", \"example2\" or \"payoff\")"
+            ),
+            })
         }
     };
     let doc: Document = serde_path_to_error::deserialize(&json).map_err(document_error)?;
@@ -242,8 +303,16 @@ pub fn parse_experiment(text: &str) -> std::result::Result<Experiment, String> {
     }
     let mut agents = Vec::with_capacity(doc.agents.len());
     for (id, kind) in &doc.agents {
-        if !valid_agent_id(id) {
-            return Err(format!("agent id \"{id}\" does not match [a-z][a-z0-9_]*"));
+        match dialect {
+            Dialect::TankV1 if !valid_agent_id(id) => {
+                return Err(format!("agent id \"{id}\" does not match [a-z][a-z0-9_]*"))
+            }
+            Dialect::Mapping if !valid_mapped_agent_id(id) => {
+                return Err(format!(
+                    "agent id \"{id}\" is empty or holds `/`, whitespace or a control character"
+                ))
+            }
+            _ => {}
         }
         let physical = match kind.as_str() {
             "physical" => true,

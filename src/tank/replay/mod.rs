@@ -55,6 +55,9 @@ pub struct ReplayOptions {
     pub allow_partial: bool,
     /// Sampling step of the encounter statistics (s); 0 means 0.05 s.
     pub contact_dt: f64,
+    /// Read the logs as ROS 2 bags through this topic mapping instead of
+    /// as tank log format v1.
+    pub mapping: Option<crate::tank::mapping::Mapping>,
 }
 
 /// One replayed log.
@@ -112,6 +115,7 @@ fn spec_text_for(log: &TankLog, dt_out: Option<f64>) -> Result<(String, bool)> {
             vec![("k10", k10), ("k12", k12), ("k20", k20), ("k21", k21)],
         ),
         ReferenceModel::Example2 { mu } => ("example2", vec![("mu", mu)]),
+        ReferenceModel::Payoff { .. } => ("", Vec::new()),
     };
     let name = log
         .path
@@ -121,16 +125,27 @@ fn spec_text_for(log: &TankLog, dt_out: Option<f64>) -> Result<(String, bool)> {
         .unwrap_or_else(|| "tank".into());
     use toml::{Table, Value};
     let mut model = Table::new();
-    model.insert("preset".into(), preset.into());
-    model.insert(
-        "params".into(),
-        Value::Table(
-            params
-                .into_iter()
-                .map(|(k, v)| (k.to_string(), v.into()))
-                .collect(),
-        ),
-    );
+    if let ReferenceModel::Payoff { k, m } = &e.model {
+        model.insert(
+            "payoff".into(),
+            Value::Array(
+                k.chunks(*m)
+                    .map(|row| Value::Array(row.iter().map(|&v| v.into()).collect()))
+                    .collect(),
+            ),
+        );
+    } else {
+        model.insert("preset".into(), preset.into());
+        model.insert(
+            "params".into(),
+            Value::Table(
+                params
+                    .into_iter()
+                    .map(|(k, v)| (k.to_string(), v.into()))
+                    .collect(),
+            ),
+        );
+    }
     model.insert(
         "y0".into(),
         Value::Array(e.y0.iter().map(|&v| v.into()).collect()),
@@ -178,12 +193,24 @@ fn initial_tasks(log: &TankLog) -> Vec<usize> {
 /// A bad log (exit code 3) or a bad override (exit code 2).
 pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
     let start = std::time::Instant::now();
-    let log = read_tank_log(
-        path,
-        &ReadOptions {
-            allow_partial: opts.allow_partial,
-        },
-    )?;
+    let log = match &opts.mapping {
+        Some(map) => {
+            let bag = crate::tank::bag::open_bag(path)?;
+            crate::tank::mapped::read_mapped(&bag, map, opts.allow_partial)?
+        }
+        None if path.is_dir() => {
+            return Err(Error::log(
+                path,
+                "a directory is a rosbag2 bag: give its topic mapping with --mapping (see `ensemble replay --inspect`); without one each log is a tank log format v1 .mcap file",
+            ))
+        }
+        None => read_tank_log(
+            path,
+            &ReadOptions {
+                allow_partial: opts.allow_partial,
+            },
+        )?,
+    };
     let (spec_text, recorded) = spec_text_for(&log, opts.dt_out)?;
     let mut sets = Vec::new();
     if recorded {
