@@ -136,7 +136,7 @@ pub struct PoseSource {
     pub child_frame: Option<Name>,
     pub frame_id: Option<String>,
     pub stamp: Stamp,
-    /// The arena's corner in the pose frame: arena x = x - origin[0].
+    /// The arena's corner in the pose frame: arena x = x - `origin[0]`.
     pub origin: [f64; 2],
 }
 
