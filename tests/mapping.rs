@@ -841,3 +841,69 @@ fn mutated_lab_bags_never_panic() {
     }
     assert!(good > 100 && bad > 100, "ok {good}, errors {bad}");
 }
+
+#[test]
+fn a_mapping_without_poses_keeps_the_task_tables_and_counts_no_encounters() {
+    // The lab mapping less its two [[pose]] entries.
+    let text = std::fs::read_to_string(lab_mapping()).unwrap();
+    let start = text.find("[[pose]]").unwrap();
+    let end = text.find("[[task]]").unwrap();
+    let tasks_only = format!("{}{}", &text[..start], &text[end..]);
+    assert!(!tasks_only.contains("pose"));
+    let tmp = tempfile::tempdir().unwrap();
+    let map = tmp.path().join("tasks.toml");
+    std::fs::write(&map, tasks_only).unwrap();
+    let (a, b) = (tmp.path().join("full"), tmp.path().join("tasks"));
+    for (out, m) in [(&a, lab_mapping()), (&b, map)] {
+        replay(
+            &[lab_dir().as_os_str(), "--mapping".as_ref(), m.as_os_str()],
+            out,
+        );
+    }
+    // The run ends at the last mapped message: without poses (10 Hz to
+    // 120 s) that is the last task message (1 Hz), so the grid ends a
+    // second earlier and is otherwise the same.
+    same_tables(&a, &b, &["events.parquet"]);
+    let full_ts = strip(read_parquet(&a.join("timeseries.parquet")).unwrap());
+    let bare_ts = strip(read_parquet(&b.join("timeseries.parquet")).unwrap());
+    let last = bare_ts.column("t").unwrap().f64().unwrap().max().unwrap();
+    assert_eq!(last, 119.0);
+    let head = full_ts.head(Some(bare_ts.height()));
+    // Y*(t) is integrated to the run's end: the last steps of the shorter
+    // integration round differently.
+    let ystar = |df: &DataFrame| df.column("ystar").unwrap().f64().unwrap().clone();
+    let gap = ystar(&head)
+        .into_no_null_iter()
+        .zip(ystar(&bare_ts).into_no_null_iter())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(gap < 1e-10, "ystar differs by {gap}");
+    let (head, bare_ts) = (head.drop("ystar").unwrap(), bare_ts.drop("ystar").unwrap());
+    assert!(
+        head.equals_missing(&bare_ts),
+        "timeseries:\n{head}\n{bare_ts}"
+    );
+    let full = read_parquet(&a.join("interactions.parquet")).unwrap();
+    let bare = read_parquet(&b.join("interactions.parquet")).unwrap();
+    assert_eq!(full.height(), bare.height());
+    // The switch counts need no poses (no change falls in the last second);
+    // the encounter columns are zero without poses.
+    assert!(full
+        .column("switches")
+        .unwrap()
+        .equals_missing(bare.column("switches").unwrap()));
+    let total = |df: &DataFrame, c: &str| -> f64 {
+        df.column(c)
+            .unwrap()
+            .cast(&DataType::Float64)
+            .unwrap()
+            .f64()
+            .unwrap()
+            .sum()
+            .unwrap_or(0.0)
+    };
+    for c in ["encounters", "contact_pair_s", "switches_in_contact"] {
+        assert!(total(&full, c) > 0.0, "the full replay has no {c}");
+        assert_eq!(total(&bare, c), 0.0, "{c} without poses");
+    }
+}
