@@ -907,3 +907,80 @@ fn a_mapping_without_poses_keeps_the_task_tables_and_counts_no_encounters() {
         assert_eq!(total(&bare, c), 0.0, "{c} without poses");
     }
 }
+
+/// The entries of a mapping for the bag `scripts/rosbags_rewrite.py` writes;
+/// its `[experiment]` is the lab mapping's.
+const REWRITTEN: &str = r#"
+[[pose]]
+topic = "/tf"
+type = "geometry_msgs/msg/TransformStamped"
+child_frame = "{agent}"
+frame_id = "world"
+
+[[pose]]
+topic = "/sim/{agent}/pose"
+type = "geometry_msgs/msg/PoseWithCovarianceStamped"
+frame_id = "world"
+
+[[task]]
+topic = "/{agent}/state"
+type = "lab_msgs/msg/RobotState"
+field = "status.task"
+
+[[task]]
+topic = "/{agent}/task"
+type = "std_msgs/msg/UInt8"
+
+"#;
+
+/// An independent rosbag2 implementation (Python `rosbags`) reads the lab
+/// bag, deserializes it with its own CDR code and writes it back as another
+/// rosbag2 MCAP bag, in other message types (a custom message with its own
+/// definition among them): replayed through the matching mapping it gives
+/// the lab bag's tables exactly. `.ci/run` installs rosbags and runs it with
+/// `cargo test --test main -- --ignored mapping::`.
+#[test]
+#[ignore = "needs python3 with rosbags: cargo test --test main -- --ignored mapping::"]
+fn a_bag_written_by_rosbags_replays_to_the_same_tables() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bag = tmp.path().join("rewritten");
+    let status = std::process::Command::new("python3")
+        .arg(Path::new(ROOT).join("scripts/rosbags_rewrite.py"))
+        .arg(lab_dir())
+        .arg(&bag)
+        .status()
+        .expect("python3 runs");
+    assert!(status.success(), "scripts/rosbags_rewrite.py failed");
+    let lab = std::fs::read_to_string(lab_mapping()).unwrap();
+    let experiment = &lab[lab.find("[experiment]").unwrap()..];
+    let map = tmp.path().join("rewritten.toml");
+    std::fs::write(&map, format!("{REWRITTEN}{experiment}")).unwrap();
+    let (a, b) = (tmp.path().join("lab"), tmp.path().join("rosbags"));
+    replay(
+        &[
+            lab_dir().as_os_str(),
+            "--mapping".as_ref(),
+            lab_mapping().as_os_str(),
+        ],
+        &a,
+    );
+    replay(
+        &[bag.as_os_str(), "--mapping".as_ref(), map.as_os_str()],
+        &b,
+    );
+    same_tables(
+        &a,
+        &b,
+        &[
+            "events.parquet",
+            "timeseries.parquet",
+            "trials.parquet",
+            "interactions.parquet",
+        ],
+    );
+    let report = inspect(&bag);
+    assert!(
+        report.contains("lab_msgs/msg/RobotState") && report.contains("/sim/{agent}/pose"),
+        "{report}"
+    );
+}
