@@ -978,9 +978,14 @@ fn a_bag_written_by_rosbags_replays_to_the_same_tables() {
             "interactions.parquet",
         ],
     );
+    // --inspect reads the peer's message definitions: the custom type's
+    // readable fields, and a commented entry with the task field picked.
     let report = inspect(&bag);
-    assert!(
-        report.contains("lab_msgs/msg/RobotState") && report.contains("/sim/{agent}/pose"),
-        "{report}"
-    );
+    for want in [
+        "/masv1/state fields a [[task]] `field` can read: robot (string), status.task (uint8), status.ok (bool)",
+        "# topic = \"/{agent}/state\"\n# type = \"lab_msgs/msg/RobotState\"\n# field = \"status.task\"",
+        "topic = \"/sim/{agent}/pose\"\ntype = \"geometry_msgs/msg/PoseWithCovarianceStamped\"",
+    ] {
+        assert!(report.contains(want), "no {want:?} in:\n{report}");
+    }
 }

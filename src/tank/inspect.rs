@@ -7,7 +7,10 @@
 //! `[[pose]]` entries, `std_msgs` integers and strings `[[task]]` entries
 //! (strings with a names table in alphabetical order, which the user
 //! checks), and a `std_msgs/msg/String` topic whose first message is a tank
-//! log format v1 document becomes `experiment.document`. Without one, the
+//! log format v1 document becomes `experiment.document`. A custom type
+//! (outside the standard ROS 2 interface packages) with a `ros2msg`
+//! definition gets its readable fields listed and a commented `[[task]]`
+//! entry, its `field` a name with `task` in it where there is one. Without one, the
 //! experiment's keys are written with the placeholder
 //! [`super::mapping::PLACEHOLDER`], which the mapping reader refuses until
 //! each is filled in.
@@ -19,10 +22,31 @@ use super::bag::{scan_bag, Bag};
 use super::log::FORMAT;
 use super::mapping::PLACEHOLDER;
 use super::messages::{decode_int, decode_poses, PoseType, INT_TYPES, STRING_TYPE, TF_MESSAGE};
+use super::msgdef::FieldReader;
 use crate::error::Result;
 
 /// Distinct values kept per task-like topic (more: not a task topic).
 const MAX_VALUES: usize = 64;
+/// Packages of the standard ROS 2 interfaces, whose types the suggestion
+/// does not offer as custom task messages.
+const STANDARD_PACKAGES: [&str; 14] = [
+    "actionlib_msgs",
+    "builtin_interfaces",
+    "diagnostic_msgs",
+    "foxglove_msgs",
+    "geometry_msgs",
+    "nav_msgs",
+    "rcl_interfaces",
+    "rosgraph_msgs",
+    "sensor_msgs",
+    "shape_msgs",
+    "std_msgs",
+    "stereo_msgs",
+    "tf2_msgs",
+    "visualization_msgs",
+];
+/// Readable fields listed per custom message type.
+const MAX_FIELDS: usize = 16;
 
 #[derive(Debug, Clone, Default)]
 struct Topic {
@@ -38,6 +62,10 @@ struct Topic {
     values: Option<BTreeMap<String, u64>>,
     /// The first message is a tank log format v1 document.
     document: bool,
+    /// For a type of none of the built-in kinds with a `ros2msg` schema:
+    /// the fields a `[[task]]` entry's `field` can read, or why the
+    /// definition does not parse.
+    task_fields: Option<std::result::Result<Vec<(String, String)>, String>>,
     decode_errors: u64,
 }
 
@@ -101,7 +129,18 @@ pub fn inspect(bag: &Bag, allow_partial: bool) -> Result<Inspection> {
             Some(Err(_)) => t.decode_errors += 1,
             None => {
                 t.values = None;
-                if let Some(ty) = PoseType::of_schema(schema).filter(|p| p.has_child_frame()) {
+                let pose = PoseType::of_schema(schema);
+                if first_message && pose.is_none() && schema != TF_MESSAGE {
+                    t.task_fields =
+                        ch.schema
+                            .as_ref()
+                            .filter(|d| d.encoding == "ros2msg")
+                            .map(|d| {
+                                let text = String::from_utf8_lossy(&d.data);
+                                FieldReader::task_fields(schema, &text, MAX_FIELDS)
+                            });
+                }
+                if let Some(ty) = pose.filter(|p| p.has_child_frame()) {
                     let mut out = Vec::new();
                     match decode_poses(ty, schema == TF_MESSAGE, m.data, &mut out) {
                         Ok(()) => {
@@ -304,6 +343,24 @@ impl Inspection {
             if t.document {
                 let _ = writeln!(s, "{name}: a {FORMAT} experiment document");
             }
+            match &t.task_fields {
+                Some(Ok(f)) if !f.is_empty() => {
+                    let list: Vec<String> = f.iter().map(|(p, ty)| format!("{p} ({ty})")).collect();
+                    let _ = writeln!(
+                        s,
+                        "{name} fields a [[task]] `field` can read: {}",
+                        list.join(", ")
+                    );
+                }
+                Some(Err(e)) => {
+                    let _ = writeln!(
+                        s,
+                        "{name}: the definition of {} does not parse: {e}",
+                        t.schema
+                    );
+                }
+                _ => {}
+            }
             if t.decode_errors > 0 {
                 let _ = writeln!(
                     s,
@@ -431,6 +488,52 @@ impl Inspection {
                     }
                 }
                 task_agents.extend(g.members.into_iter().map(|m| m.0));
+            }
+        }
+        // Custom types from outside the standard packages: commented entries
+        // to complete by hand.
+        let custom = |t: &Topic| {
+            t.encoding == "cdr"
+                && !STANDARD_PACKAGES.contains(&t.schema.split('/').next().unwrap_or(""))
+                && matches!(&t.task_fields, Some(Ok(f)) if !f.is_empty())
+        };
+        let mut types: Vec<&str> = self
+            .topics
+            .values()
+            .filter(|t| custom(t))
+            .map(|t| t.schema.as_str())
+            .collect();
+        types.sort_unstable();
+        types.dedup();
+        for ty in types {
+            let names: Vec<String> = self
+                .topics
+                .iter()
+                .filter(|(_, t)| custom(t) && t.schema == ty)
+                .map(|(n, _)| n.clone())
+                .collect();
+            for g in group(&names) {
+                let Some(Some(Ok(fields))) =
+                    self.topics.get(&g.members[0].1).map(|t| &t.task_fields)
+                else {
+                    continue;
+                };
+                let pick = fields
+                    .iter()
+                    .find(|(p, _)| p.rsplit('.').next().is_some_and(|l| l.contains("task")))
+                    .unwrap_or(&fields[0]);
+                let list: Vec<&str> = fields.iter().map(|(p, _)| p.as_str()).collect();
+                let _ = writeln!(
+                    s,
+                    "\n# If this custom type holds the task, uncomment the entry and pick its field\n# (readable: {}).\n# [[task]]\n# topic = {}\n# type = {}",
+                    list.join(", "),
+                    q(&g.pattern),
+                    q(ty)
+                );
+                if !g.pattern.contains("{agent}") {
+                    let _ = writeln!(s, "# agent = {}", q(&g.members[0].0));
+                }
+                let _ = writeln!(s, "# field = {}", q(&pick.0));
             }
         }
         let _ = writeln!(s, "\n[experiment]");

@@ -170,6 +170,32 @@ fn builtin(defs: &mut HashMap<String, Vec<Field>>) {
     });
 }
 
+/// The definitions in a `ros2msg` text: `type_name`'s fields and those of
+/// each `MSG:` section, plus the built-in `Time` and `Header`.
+fn parse_defs(type_name: &str, text: &str) -> Result<HashMap<String, Vec<Field>>, String> {
+    let mut defs: HashMap<String, Vec<Field>> = HashMap::new();
+    let mut current = type_name.to_string();
+    let mut fields = Vec::new();
+    for line in text.lines() {
+        let t = line.trim();
+        if t.len() >= 3 && t.chars().all(|c| c == '=') {
+            defs.insert(std::mem::take(&mut current), std::mem::take(&mut fields));
+            continue;
+        }
+        if let Some(name) = t.strip_prefix("MSG:") {
+            current = full_name(name.trim(), package(type_name));
+            continue;
+        }
+        if let Some(f) = parse_field(line, package(&current))? {
+            fields.push(f);
+        }
+    }
+    defs.insert(current, fields);
+    defs.remove("");
+    builtin(&mut defs);
+    Ok(defs)
+}
+
 /// The deepest nesting accepted (definitions are checked for cycles too).
 const MAX_DEPTH: usize = 32;
 
@@ -177,34 +203,66 @@ impl FieldReader {
     /// Compiles the reader of `path` (dot-separated) in `type_name`, whose
     /// `ros2msg` definition text is `text`.
     pub fn new(type_name: &str, text: &str, path: &str) -> Result<FieldReader, String> {
-        let mut defs: HashMap<String, Vec<Field>> = HashMap::new();
-        let mut current = type_name.to_string();
-        let mut fields = Vec::new();
-        for line in text.lines() {
-            let t = line.trim();
-            if t.len() >= 3 && t.chars().all(|c| c == '=') {
-                defs.insert(std::mem::take(&mut current), std::mem::take(&mut fields));
-                continue;
-            }
-            if let Some(name) = t.strip_prefix("MSG:") {
-                current = full_name(name.trim(), package(type_name));
-                continue;
-            }
-            if let Some(f) = parse_field(line, package(&current))? {
-                fields.push(f);
-            }
-        }
-        defs.insert(current, fields);
-        defs.remove("");
-        builtin(&mut defs);
         let reader = FieldReader {
             type_name: type_name.to_string(),
-            defs,
+            defs: parse_defs(type_name, text)?,
             path: path.split('.').map(str::to_string).collect(),
         };
         reader.check_defs(type_name, &mut Vec::new())?;
         reader.check_path()?;
         Ok(reader)
+    }
+
+    /// The fields of `type_name` a reader can take as a task (integers,
+    /// bools and strings, not in arrays; those of a `Header` or a `Time`
+    /// left out), as (path, type) in definition order, at most `limit`.
+    pub fn task_fields(
+        type_name: &str,
+        text: &str,
+        limit: usize,
+    ) -> Result<Vec<(String, String)>, String> {
+        let reader = FieldReader {
+            type_name: type_name.to_string(),
+            defs: parse_defs(type_name, text)?,
+            path: Vec::new(),
+        };
+        reader.check_defs(type_name, &mut Vec::new())?;
+        let mut out = Vec::new();
+        reader.collect(type_name, "", limit, &mut out)?;
+        Ok(out)
+    }
+
+    fn collect(
+        &self,
+        ty: &str,
+        prefix: &str,
+        limit: usize,
+        out: &mut Vec<(String, String)>,
+    ) -> Result<(), String> {
+        for f in self.fields(ty)? {
+            if out.len() >= limit {
+                break;
+            }
+            if f.shape != Shape::One {
+                continue;
+            }
+            let path = format!("{prefix}{}", f.name);
+            match &f.base {
+                Base::Prim(Prim::Bool) => out.push((path, "bool".into())),
+                Base::Prim(Prim::Int(size, signed)) => out.push((
+                    path,
+                    format!("{}int{}", if *signed { "" } else { "u" }, size * 8),
+                )),
+                Base::String => out.push((path, "string".into())),
+                Base::Msg(m)
+                    if m != "std_msgs/msg/Header" && m != "builtin_interfaces/msg/Time" =>
+                {
+                    self.collect(m, &format!("{path}."), limit, out)?;
+                }
+                _ => {}
+            }
+        }
+        Ok(())
     }
 
     fn fields(&self, ty: &str) -> Result<&[Field], String> {
@@ -419,6 +477,28 @@ string name
             let r = FieldReader::new("lab_msgs/msg/RobotState", DEF, "status.name").unwrap();
             assert!(r.read(&p[..cut]).is_err(), "cut {cut}");
         }
+    }
+
+    #[test]
+    fn task_fields_lists_the_readable_values() {
+        let f = FieldReader::task_fields("lab_msgs/msg/RobotState", DEF, 16).unwrap();
+        let want = [
+            ("status.busy", "bool"),
+            ("status.task", "int16"),
+            ("status.name", "string"),
+        ];
+        let got: Vec<(&str, &str)> = f.iter().map(|(p, t)| (p.as_str(), t.as_str())).collect();
+        assert_eq!(got, want);
+        // Each listed path compiles to a reader.
+        for (p, _) in &f {
+            FieldReader::new("lab_msgs/msg/RobotState", DEF, p).unwrap();
+        }
+        assert_eq!(
+            FieldReader::task_fields("lab_msgs/msg/RobotState", DEF, 2)
+                .unwrap()
+                .len(),
+            2
+        );
     }
 
     #[test]
