@@ -372,6 +372,19 @@ impl Inspection {
         s
     }
 
+    /// The topics `keep` accepts, by type (in name order), each type's
+    /// names grouped into patterns.
+    fn groups_by_type(&self, keep: impl Fn(&Topic) -> bool) -> BTreeMap<String, Vec<Group>> {
+        let mut by_type: BTreeMap<String, Vec<String>> = BTreeMap::new();
+        for (n, t) in self.topics.iter().filter(|(_, t)| keep(t)) {
+            by_type.entry(t.schema.clone()).or_default().push(n.clone());
+        }
+        by_type
+            .into_iter()
+            .map(|(ty, names)| (ty, group(&names)))
+            .collect()
+    }
+
     /// A starting mapping file for the bag.
     pub fn suggest(&self) -> String {
         let mut s = String::new();
@@ -447,22 +460,9 @@ impl Inspection {
                 && t.values.as_ref().is_some_and(|v| !v.is_empty())
                 && (t.schema == STRING_TYPE || INT_TYPES.iter().any(|i| i.0 == t.schema))
         };
-        let mut types: Vec<&str> = self
-            .topics
-            .values()
-            .filter(|t| task_like(t))
-            .map(|t| t.schema.as_str())
-            .collect();
-        types.sort_unstable();
-        types.dedup();
-        for ty in types {
-            let names: Vec<String> = self
-                .topics
-                .iter()
-                .filter(|(_, t)| task_like(t) && t.schema == ty)
-                .map(|(n, _)| n.clone())
-                .collect();
-            for g in group(&names) {
+        for (ty, groups) in self.groups_by_type(task_like) {
+            let ty = ty.as_str();
+            for g in groups {
                 let _ = writeln!(s, "\n[[task]]\ntopic = {}\ntype = {}", q(&g.pattern), q(ty));
                 if !g.pattern.contains("{agent}") {
                     let _ = writeln!(s, "agent = {}", q(&g.members[0].0));
@@ -497,22 +497,9 @@ impl Inspection {
                 && !STANDARD_PACKAGES.contains(&t.schema.split('/').next().unwrap_or(""))
                 && matches!(&t.task_fields, Some(Ok(f)) if !f.is_empty())
         };
-        let mut types: Vec<&str> = self
-            .topics
-            .values()
-            .filter(|t| custom(t))
-            .map(|t| t.schema.as_str())
-            .collect();
-        types.sort_unstable();
-        types.dedup();
-        for ty in types {
-            let names: Vec<String> = self
-                .topics
-                .iter()
-                .filter(|(_, t)| custom(t) && t.schema == ty)
-                .map(|(n, _)| n.clone())
-                .collect();
-            for g in group(&names) {
+        for (ty, groups) in self.groups_by_type(custom) {
+            let ty = ty.as_str();
+            for g in groups {
                 let Some(Some(Ok(fields))) =
                     self.topics.get(&g.members[0].1).map(|t| &t.task_fields)
                 else {
