@@ -989,3 +989,117 @@ fn a_bag_written_by_rosbags_replays_to_the_same_tables() {
         assert!(report.contains(want), "no {want:?} in:\n{report}");
     }
 }
+
+#[test]
+fn pose2d_origin_and_a_t0_topic() {
+    // Two agents with Pose2D poses (log-time stamps) and Int32 tasks, and a
+    // start topic: t0 is its message, positions are shifted by `origin`,
+    // and the task changes before t0 only set the state at t0.
+    let s = 1_000_000_000u64;
+    let t_start = 1_700_000_005 * s;
+    let base = t_start - 5 * s;
+    let mut msgs: Vec<Out> = Vec::new();
+    let mut push = |topic: &str, schema: &'static str, t: u64, data: Vec<u8>| {
+        msgs.push(Out {
+            topic: topic.into(),
+            schema,
+            log_time: t,
+            publish_time: t,
+            data,
+        })
+    };
+    let mut start = Cdr::new();
+    start.string("go");
+    push("/start", "std_msgs/msg/String", t_start, start.0);
+    let raw = |agent: usize, k: u64| -> (f64, f64, f64) {
+        (
+            1.5 + 0.1 * k as f64 + agent as f64,
+            2.25 - 0.05 * k as f64,
+            0.3 * agent as f64 - 1.0,
+        )
+    };
+    for (ai, a) in ["a", "b"].into_iter().enumerate() {
+        for k in 0..=20u64 {
+            let (x, y, th) = raw(ai, k);
+            let mut c = Cdr::new();
+            c.f64(x);
+            c.f64(y);
+            c.f64(th);
+            push(
+                &format!("/r/{a}/pose2d"),
+                "geometry_msgs/msg/Pose2D",
+                base + s + k * s / 2,
+                c.0,
+            );
+        }
+    }
+    // (agent, seconds after base, task): a is 1 at t0 (set at 3 s), b is 1.
+    let tasks = [
+        ("a", 1, 0),
+        ("a", 3, 1),
+        ("a", 7, 0),
+        ("b", 2, 1),
+        ("b", 6, 1),
+        ("b", 8, 0),
+    ];
+    for (a, t, v) in tasks {
+        let mut c = Cdr::new();
+        c.i32(v);
+        push(
+            &format!("/r/{a}/task"),
+            "std_msgs/msg/Int32",
+            base + t * s,
+            c.0,
+        );
+    }
+    msgs.sort_by_key(|m| m.log_time);
+    let refs: Vec<&Out> = msgs.iter().collect();
+    let bag = mem_bag(vec![("two.mcap".into(), write_file(&refs, false))]);
+    let text = r#"
+[[pose]]
+topic = "/r/{agent}/pose2d"
+type = "geometry_msgs/msg/Pose2D"
+origin = [1.0, 2.0]
+
+[[task]]
+topic = "/r/{agent}/task"
+type = "std_msgs/msg/Int32"
+
+[experiment]
+model = "payoff"
+reference = { payoff = [[0, 1], [1, 0]], y0 = [0.5, 0.5] }
+alpha = { "01" = 1.0 }
+controller = "centralized"
+sensing_radius = 0.3
+area = [3.0, 2.0]
+t0 = { topic = "/start" }
+"#;
+    let map = ensemble::tank::mapping::parse_mapping(Path::new("two.toml"), text).unwrap();
+    let log = ensemble::tank::mapped::read_mapped(&bag, &map, false).unwrap();
+    assert_eq!(log.t0_ns, t_start);
+    assert_eq!(log.experiment.initial_counts, vec![0, 2]);
+    let ids: Vec<&str> = log
+        .experiment
+        .agents
+        .iter()
+        .map(|a| a.id.as_str())
+        .collect();
+    assert_eq!(ids, ["a", "b"]);
+    let changes: Vec<(u64, usize, usize, usize)> = log
+        .changes
+        .iter()
+        .map(|c| (c.log_time_ns, c.agent, c.from, c.to))
+        .collect();
+    assert_eq!(changes, [(base + 7 * s, 0, 1, 0), (base + 8 * s, 1, 1, 0)]);
+    assert_eq!(log.last_log_time_ns, base + 11 * s);
+    for (ai, poses) in log.poses.iter().enumerate() {
+        assert_eq!(poses.len(), 21);
+        for (k, p) in poses.iter().enumerate() {
+            let (x, y, th) = raw(ai, k as u64);
+            let lt = base + s + k as u64 * s / 2;
+            assert_eq!(p.log_time_ns, lt);
+            assert_eq!(p.stamp_ns, lt as i64, "Pose2D is stamped with its log time");
+            assert_eq!((p.x, p.y, p.yaw), (x - 1.0, y - 2.0, th));
+        }
+    }
+}
