@@ -1103,3 +1103,44 @@ t0 = { topic = "/start" }
         }
     }
 }
+
+#[test]
+fn ros1_bags_and_channels_are_refused_by_name() {
+    // A ROS 1 bag (Header profile "ros1"), and a ROS 2 bag with one mapped
+    // channel in ROS 1 serialization: both are refused, saying so.
+    let file = |profile: &str, encoding: &str| -> Vec<u8> {
+        let mut w = mcap::WriteOptions::new()
+            .profile(profile)
+            .create(Cursor::new(Vec::new()))
+            .unwrap();
+        let sid = w
+            .add_schema("std_msgs/msg/Int32", "ros2msg", b"int32 data\n")
+            .unwrap();
+        let cid = w
+            .add_channel(sid, "/r/a/task", encoding, &BTreeMap::new())
+            .unwrap();
+        let h = mcap::records::MessageHeader {
+            channel_id: cid,
+            sequence: 0,
+            log_time: 1,
+            publish_time: 1,
+        };
+        w.write_to_known_channel(&h, &[0, 1, 0, 0, 1, 0, 0, 0])
+            .unwrap();
+        w.finish().unwrap();
+        w.into_inner().into_inner()
+    };
+    let text = "[[task]]\ntopic = \"/r/{agent}/task\"\ntype = \"std_msgs/msg/Int32\"\n\n[experiment]\nmodel = \"payoff\"\nreference = { payoff = [[0, 1], [1, 0]], y0 = [0.5, 0.5] }\nalpha = { \"01\" = 1.0 }\ncontroller = \"centralized\"\nsensing_radius = 0.3\narea = [3.0, 2.0]\n";
+    let map = ensemble::tank::mapping::parse_mapping(Path::new("m.toml"), text).unwrap();
+    for (profile, encoding, want) in [
+        ("ros1", "ros1", "Header profile is \"ros1\""),
+        ("ros2", "ros1", "ROS 1 serialization"),
+    ] {
+        let bag = mem_bag(vec![("one.mcap".into(), file(profile, encoding))]);
+        let err = ensemble::tank::mapped::read_mapped(&bag, &map, false)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(want), "{profile}/{encoding}: {err}");
+        assert!(err.contains("rosbags-convert"), "{err}");
+    }
+}
