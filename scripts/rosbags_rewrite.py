@@ -14,15 +14,16 @@ definitions) in which the same data travels in other message types:
   /tf and the camera frames           re-serialized as they are
 
 Task names become indices in alphabetical order (forage 0, monitor 1,
-patrol 2). Log times are kept.
+patrol 2). Log times are kept. With `--zstd-file` the bag is written with
+rosbag2's whole-file compression (each .mcap file zstd-compressed).
 
     pip install rosbags
-    python3 scripts/rosbags_rewrite.py SOURCE_BAG OUT_BAG
+    python3 scripts/rosbags_rewrite.py SOURCE_BAG OUT_BAG [--zstd-file]
 """
 
 import sys
 
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 NAMES = {"forage": 0, "monitor": 1, "patrol": 2}
@@ -42,7 +43,7 @@ lab_msgs/Status status
 """
 
 
-def main(src, out):
+def main(src, out, zstd_file):
     store = get_typestore(Stores.ROS2_HUMBLE)
     types = {}
     types.update(get_types_from_msg(STATUS, "lab_msgs/msg/Status"))
@@ -58,7 +59,10 @@ def main(src, out):
     import numpy as np
 
     written = 0
-    with Reader(src) as reader, Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+    writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
+    if zstd_file:
+        writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
+    with Reader(src) as reader, writer:
         conns = {}
 
         def conn(topic, msgtype):
@@ -97,6 +101,9 @@ def main(src, out):
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 3:
+    args = sys.argv[1:]
+    zstd = "--zstd-file" in args
+    args = [a for a in args if a != "--zstd-file"]
+    if len(args) != 2:
         sys.exit(__doc__)
-    main(sys.argv[1], sys.argv[2])
+    main(args[0], args[1], zstd)

@@ -936,26 +936,18 @@ type = "std_msgs/msg/UInt8"
 /// An independent rosbag2 implementation (Python `rosbags`) reads the lab
 /// bag, deserializes it with its own CDR code and writes it back as another
 /// rosbag2 MCAP bag, in other message types (a custom message with its own
-/// definition among them): replayed through the matching mapping it gives
-/// the lab bag's tables exactly. `.ci/run` installs rosbags and runs it with
+/// definition among them), plain and whole-file zstd compressed: replayed
+/// through the matching mapping each gives the lab bag's tables exactly. `.ci/run` installs rosbags and runs it with
 /// `cargo test --test main -- --ignored mapping::`.
 #[test]
 #[ignore = "needs python3 with rosbags: cargo test --test main -- --ignored mapping::"]
 fn a_bag_written_by_rosbags_replays_to_the_same_tables() {
     let tmp = tempfile::tempdir().unwrap();
-    let bag = tmp.path().join("rewritten");
-    let status = std::process::Command::new("python3")
-        .arg(Path::new(ROOT).join("scripts/rosbags_rewrite.py"))
-        .arg(lab_dir())
-        .arg(&bag)
-        .status()
-        .expect("python3 runs");
-    assert!(status.success(), "scripts/rosbags_rewrite.py failed");
     let lab = std::fs::read_to_string(lab_mapping()).unwrap();
     let experiment = &lab[lab.find("[experiment]").unwrap()..];
     let map = tmp.path().join("rewritten.toml");
     std::fs::write(&map, format!("{REWRITTEN}{experiment}")).unwrap();
-    let (a, b) = (tmp.path().join("lab"), tmp.path().join("rosbags"));
+    let a = tmp.path().join("lab");
     replay(
         &[
             lab_dir().as_os_str(),
@@ -964,29 +956,45 @@ fn a_bag_written_by_rosbags_replays_to_the_same_tables() {
         ],
         &a,
     );
-    replay(
-        &[bag.as_os_str(), "--mapping".as_ref(), map.as_os_str()],
-        &b,
-    );
-    same_tables(
-        &a,
-        &b,
-        &[
-            "events.parquet",
-            "timeseries.parquet",
-            "trials.parquet",
-            "interactions.parquet",
-        ],
-    );
-    // --inspect reads the peer's message definitions: the custom type's
-    // readable fields, and a commented entry with the task field picked.
-    let report = inspect(&bag);
-    for want in [
-        "/masv1/state fields a [[task]] `field` can read: robot (string), status.task (uint8), status.ok (bool)",
-        "# topic = \"/{agent}/state\"\n# type = \"lab_msgs/msg/RobotState\"\n# field = \"status.task\"",
-        "topic = \"/sim/{agent}/pose\"\ntype = \"geometry_msgs/msg/PoseWithCovarianceStamped\"",
-    ] {
-        assert!(report.contains(want), "no {want:?} in:\n{report}");
+    // Plain, and with rosbag2's whole-file zstd compression.
+    for flags in [&[][..], &["--zstd-file"][..]] {
+        let bag = tmp.path().join(format!("rewritten{}", flags.len()));
+        let status = std::process::Command::new("python3")
+            .arg(Path::new(ROOT).join("scripts/rosbags_rewrite.py"))
+            .arg(lab_dir())
+            .arg(&bag)
+            .args(flags)
+            .status()
+            .expect("python3 runs");
+        assert!(
+            status.success(),
+            "scripts/rosbags_rewrite.py {flags:?} failed"
+        );
+        let b = tmp.path().join(format!("rosbags{}", flags.len()));
+        replay(
+            &[bag.as_os_str(), "--mapping".as_ref(), map.as_os_str()],
+            &b,
+        );
+        same_tables(
+            &a,
+            &b,
+            &[
+                "events.parquet",
+                "timeseries.parquet",
+                "trials.parquet",
+                "interactions.parquet",
+            ],
+        );
+        // --inspect reads the peer's message definitions: the custom type's
+        // readable fields, and a commented entry with the task field picked.
+        let report = inspect(&bag);
+        for want in [
+            "/masv1/state fields a [[task]] `field` can read: robot (string), status.task (uint8), status.ok (bool)",
+            "# topic = \"/{agent}/state\"\n# type = \"lab_msgs/msg/RobotState\"\n# field = \"status.task\"",
+            "topic = \"/sim/{agent}/pose\"\ntype = \"geometry_msgs/msg/PoseWithCovarianceStamped\"",
+        ] {
+            assert!(report.contains(want), "no {want:?} in:\n{report}");
+        }
     }
 }
 
