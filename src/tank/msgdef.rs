@@ -18,7 +18,7 @@
 //! types; the field must be an integer, a `bool` or a `string`, and no step
 //! of the path may be an array.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 use super::cdr::{self, Body};
 
@@ -196,6 +196,10 @@ fn parse_defs(type_name: &str, text: &str) -> Result<HashMap<String, Vec<Field>>
     Ok(defs)
 }
 
+/// Fields visited at most when listing a type's readable fields (a
+/// definition can nest many types many times).
+const MAX_VISITS: usize = 4096;
+
 /// The deepest nesting accepted (definitions are checked for cycles too).
 const MAX_DEPTH: usize = 32;
 
@@ -208,7 +212,7 @@ impl FieldReader {
             defs: parse_defs(type_name, text)?,
             path: path.split('.').map(str::to_string).collect(),
         };
-        reader.check_defs(type_name, &mut Vec::new())?;
+        reader.check_defs(type_name, &mut Vec::new(), &mut HashSet::new())?;
         reader.check_path()?;
         Ok(reader)
     }
@@ -226,9 +230,10 @@ impl FieldReader {
             defs: parse_defs(type_name, text)?,
             path: Vec::new(),
         };
-        reader.check_defs(type_name, &mut Vec::new())?;
+        reader.check_defs(type_name, &mut Vec::new(), &mut HashSet::new())?;
         let mut out = Vec::new();
-        reader.collect(type_name, "", limit, &mut out)?;
+        let mut budget = MAX_VISITS;
+        reader.collect(type_name, "", limit, &mut budget, &mut out)?;
         Ok(out)
     }
 
@@ -237,12 +242,14 @@ impl FieldReader {
         ty: &str,
         prefix: &str,
         limit: usize,
+        budget: &mut usize,
         out: &mut Vec<(String, String)>,
     ) -> Result<(), String> {
         for f in self.fields(ty)? {
-            if out.len() >= limit {
+            if out.len() >= limit || *budget == 0 {
                 break;
             }
+            *budget -= 1;
             if f.shape != Shape::One {
                 continue;
             }
@@ -257,7 +264,7 @@ impl FieldReader {
                 Base::Msg(m)
                     if m != "std_msgs/msg/Header" && m != "builtin_interfaces/msg/Time" =>
                 {
-                    self.collect(m, &format!("{path}."), limit, out)?;
+                    self.collect(m, &format!("{path}."), limit, budget, out)?;
                 }
                 _ => {}
             }
@@ -272,7 +279,17 @@ impl FieldReader {
             .ok_or_else(|| format!("the definition of {} lacks the type `{ty}`", self.type_name))
     }
 
-    fn check_defs(&self, ty: &str, stack: &mut Vec<String>) -> Result<(), String> {
+    /// Every type `ty` uses is defined and none contains itself; each type
+    /// is checked once (`done`), so shared subtypes cost nothing more.
+    fn check_defs(
+        &self,
+        ty: &str,
+        stack: &mut Vec<String>,
+        done: &mut HashSet<String>,
+    ) -> Result<(), String> {
+        if done.contains(ty) {
+            return Ok(());
+        }
         if stack.iter().any(|s| s == ty) || stack.len() > MAX_DEPTH {
             return Err(format!(
                 "the definition of {} nests `{ty}` in itself",
@@ -282,10 +299,11 @@ impl FieldReader {
         stack.push(ty.to_string());
         for f in self.fields(ty)? {
             if let Base::Msg(m) = &f.base {
-                self.check_defs(m, stack)?;
+                self.check_defs(m, stack, done)?;
             }
         }
         stack.pop();
+        done.insert(ty.to_string());
         Ok(())
     }
 
@@ -384,6 +402,14 @@ impl FieldReader {
                 b.skip(*s, total, &f.name)
             }
             Base::String => {
+                // Each string takes at least its 4-byte length.
+                if n > b.left() {
+                    return Err(format!(
+                        "array `{}` declares {n} strings but only {} bytes remain",
+                        f.name,
+                        b.left()
+                    ));
+                }
                 for _ in 0..n {
                     b.string(&f.name)?;
                 }
@@ -398,6 +424,19 @@ impl FieldReader {
                     return Err(format!("field `{}` nests too deep", f.name));
                 }
                 let inner = self.fields(m)?;
+                // A message without fields is one placeholder byte in CDR
+                // (ROS 2 gives it a `uint8` member); every other takes at
+                // least one byte too, which bounds the work by the payload.
+                if inner.is_empty() {
+                    return b.skip(1, n, &f.name);
+                }
+                if n > b.left() {
+                    return Err(format!(
+                        "array `{}` declares {n} messages but only {} bytes remain",
+                        f.name,
+                        b.left()
+                    ));
+                }
                 for _ in 0..n {
                     for g in inner {
                         self.skip(b, g, depth + 1)?;
@@ -499,6 +538,40 @@ string name
                 .len(),
             2
         );
+    }
+
+    #[test]
+    fn an_empty_message_takes_its_placeholder_byte() {
+        let def = "std_msgs/Empty flag\nstd_msgs/Empty[3] flags\nuint8 task\n\
+                   ================================================================================\n\
+                   MSG: std_msgs/Empty\n";
+        let r = FieldReader::new("lab_msgs/msg/S", def, "task").unwrap();
+        // Encapsulation header, 1 + 3 placeholder bytes, then the task.
+        assert_eq!(r.read(&[0, 1, 0, 0, 0, 0, 0, 0, 2]), Ok(Value::Int(2)));
+        // A huge array of empty messages is bounded by the payload.
+        let huge = "std_msgs/Empty[100000000000] flags\nuint8 task\n\
+                    ================================================================================\n\
+                    MSG: std_msgs/Empty\n";
+        let r = FieldReader::new("lab_msgs/msg/S", huge, "task").unwrap();
+        assert!(r.read(&[0, 1, 0, 0, 0, 0, 2]).is_err());
+    }
+
+    #[test]
+    fn deeply_shared_definitions_are_checked_once() {
+        // 30 levels of four fields of the next level's type: 4^30 paths,
+        // 31 types.
+        let mut def = String::from("L0 a\nL0 b\nL0 c\nL0 d\n");
+        for k in 0..30 {
+            let next = if k == 29 {
+                "float64 a\nfloat64 b\nfloat64 c\nfloat64 d\n".to_string()
+            } else {
+                format!("L{0} a\nL{0} b\nL{0} c\nL{0} d\n", k + 1)
+            };
+            def.push_str(&format!("=====\nMSG: p/L{k}\n{next}"));
+        }
+        // Without the memo and the visit budget these would not return.
+        assert!(FieldReader::new("p/msg/Top", &def, "a.a").is_err());
+        assert_eq!(FieldReader::task_fields("p/msg/Top", &def, 16), Ok(vec![]));
     }
 
     #[test]
