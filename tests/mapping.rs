@@ -613,7 +613,7 @@ fn the_suggested_mapping_replays_once_the_experiment_is_filled_in() {
 fn wrong_mappings_exit_2_naming_the_key() {
     let tmp = tempfile::tempdir().unwrap();
     let good = std::fs::read_to_string(lab_mapping()).unwrap();
-    let cases: [(&str, String, &[&str]); 6] = [
+    let cases: [(&str, String, &[&str]); 7] = [
         (
             "a topic that does not exist",
             good.replace("topic = \"/tf\"", "topic = \"/tf_mocap\"\nagent = \"masv1\"").replace("child_frame = \"{agent}\"", "child_frame = \"masv1\""),
@@ -642,6 +642,11 @@ fn wrong_mappings_exit_2_naming_the_key() {
                 1,
             ),
             &["`pose[2]`", "agent sim1's pose is mapped twice", "pose[1]"],
+        ),
+        (
+            "/tf without a child frame",
+            good.replace("child_frame = \"{agent}\"", "agent = \"masv1\""),
+            &["`pose[0].child_frame`", "carries the transforms of many frames"],
         ),
         (
             "a child frame pattern that matches no transform",
@@ -1151,4 +1156,95 @@ fn ros1_bags_and_channels_are_refused_by_name() {
         assert!(err.contains(want), "{profile}/{encoding}: {err}");
         assert!(err.contains("rosbags-convert"), "{err}");
     }
+}
+
+#[test]
+fn poses_in_two_frames_or_on_another_clock_are_refused() {
+    // PoseStamped poses of two robots: the same frame and stamps near the
+    // log times read; a second frame without `frame_id`, or stamps on
+    // another clock, are refused naming the key.
+    let s = 1_000_000_000u64;
+    let base = 1_700_000_000 * s;
+    let bag_of = |frames: [&str; 2], stamp_offset: i64| {
+        let mut msgs: Vec<Out> = Vec::new();
+        for (ai, a) in ["a", "b"].into_iter().enumerate() {
+            for k in 0..4u64 {
+                let t = base + k * s;
+                let mut c = Cdr::new();
+                c.header(t as i64 + stamp_offset, frames[ai]);
+                for v in [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0] {
+                    c.f64(v);
+                }
+                msgs.push(Out {
+                    topic: format!("/mocap/{a}/pose"),
+                    schema: "geometry_msgs/msg/PoseStamped",
+                    log_time: t,
+                    publish_time: t,
+                    data: c.0,
+                });
+                let mut c = Cdr::new();
+                c.i32(ai as i32);
+                msgs.push(Out {
+                    topic: format!("/{a}/task"),
+                    schema: "std_msgs/msg/Int32",
+                    log_time: t,
+                    publish_time: t,
+                    data: c.0,
+                });
+            }
+        }
+        msgs.sort_by_key(|m| m.log_time);
+        let refs: Vec<&Out> = msgs.iter().collect();
+        mem_bag(vec![("two.mcap".into(), write_file(&refs, false))])
+    };
+    let text = r#"
+[[pose]]
+topic = "/mocap/{agent}/pose"
+type = "geometry_msgs/msg/PoseStamped"
+
+[[task]]
+topic = "/{agent}/task"
+type = "std_msgs/msg/Int32"
+
+[experiment]
+model = "payoff"
+reference = { payoff = [[0, 1], [1, 0]], y0 = [0.5, 0.5] }
+alpha = { "01" = 1.0 }
+controller = "centralized"
+sensing_radius = 0.3
+area = [3.0, 2.0]
+"#;
+    let map = ensemble::tank::mapping::parse_mapping(Path::new("m.toml"), text).unwrap();
+    let read =
+        |frames, offset| ensemble::tank::mapped::read_mapped(&bag_of(frames, offset), &map, false);
+    let log = read(["world", "world"], -20_000_000).unwrap();
+    assert_eq!(log.poses[1][0].stamp_ns, base as i64 - 20_000_000);
+    let err = read(["world", "map"], 0).unwrap_err().to_string();
+    for want in [
+        "`pose[0].frame_id`",
+        "\"world\"",
+        "\"map\"",
+        "/mocap/b/pose",
+    ] {
+        assert!(err.contains(want), "`{want}` not in: {err}");
+    }
+    let err = read(["world", "world"], -(base as i64) + 5 * s as i64)
+        .unwrap_err()
+        .to_string();
+    for want in ["`pose[0].stamp`", "another clock", "stamp = \"log\""] {
+        assert!(err.contains(want), "`{want}` not in: {err}");
+    }
+    // With stamp = "log" the same bag reads.
+    let log_clock = ensemble::tank::mapping::parse_mapping(
+        Path::new("m.toml"),
+        &text.replace("PoseStamped\"\n", "PoseStamped\"\nstamp = \"log\"\n"),
+    )
+    .unwrap();
+    let log = ensemble::tank::mapped::read_mapped(
+        &bag_of(["world", "world"], -(base as i64) + 5 * s as i64),
+        &log_clock,
+        false,
+    )
+    .unwrap();
+    assert_eq!(log.poses[0][0].stamp_ns, base as i64);
 }

@@ -36,6 +36,10 @@ enum Src {
 }
 
 /// One binding of a channel to a mapping entry.
+/// The largest gap accepted between a pose's `header.stamp` and its log
+/// time (10 s): beyond it the stamps are on another clock.
+const MAX_STAMP_SKEW_NS: u128 = 10_000_000_000;
+
 struct Bound {
     src: Src,
     /// The agent named by the topic (a pattern's capture or `agent`), or
@@ -77,6 +81,9 @@ struct Collect<'m> {
     /// Child frames seen on the topics of pose entries with a child frame
     /// (at most 64 kept), and whether any matched.
     children: Vec<(BTreeSet<String>, bool)>,
+    /// Per pose entry without `frame_id`: the first pose's frame and where
+    /// it was (poses in two frames are an error).
+    frames: Vec<Option<(Vec<u8>, String)>>,
     agents: BTreeMap<String, AgentData>,
     /// Every topic with its schema name (for error messages).
     topics: BTreeMap<String, String>,
@@ -184,6 +191,18 @@ impl<'m> Collect<'m> {
                         first.place(self.bag)
                     ),
                 ));
+            }
+            if let Src::Pose(i) = b.src {
+                let p = &self.map.poses[i];
+                if b.tf && p.child_frame.is_none() {
+                    return Err(self.map.err(
+                        &format!("{}.child_frame", p.key),
+                        format!(
+                            "topic {} is a {TF_MESSAGE}, which carries the transforms of many frames: give child_frame (this agent's frame, or a {{agent}} pattern)",
+                            ch.topic
+                        ),
+                    ));
+                }
             }
             if let Src::Task(i) = b.src {
                 let t = &self.map.tasks[i];
@@ -331,8 +350,45 @@ impl<'m> Collect<'m> {
                                 ));
                             }
                         }
+                        if p.frame_id.is_none() && p.ty.has_header() {
+                            match &self.frames[i] {
+                                None => {
+                                    self.frames[i] = Some((
+                                        r.frame_id.to_vec(),
+                                        format!("topic {}, {}", ch.topic, m.place(self.bag)),
+                                    ))
+                                }
+                                Some((f, at)) if f.as_slice() != r.frame_id => {
+                                    return Err(map.err(
+                                        &format!("{}.frame_id", p.key),
+                                        format!(
+                                            "poses come in frame \"{}\" ({at}) and in frame \"{}\" (topic {}, {}): positions in two frames do not mix; set frame_id to the frame of the arena",
+                                            String::from_utf8_lossy(f),
+                                            String::from_utf8_lossy(r.frame_id),
+                                            ch.topic,
+                                            m.place(self.bag)
+                                        ),
+                                    ));
+                                }
+                                Some(_) => {}
+                            }
+                        }
                         let stamp_ns = match (p.stamp, r.stamp_ns) {
-                            (Stamp::Header, Some(s)) => s,
+                            (Stamp::Header, Some(s)) => {
+                                let skew = i128::from(s) - i128::from(m.log_time);
+                                if skew.unsigned_abs() > MAX_STAMP_SKEW_NS {
+                                    return Err(map.err(
+                                        &format!("{}.stamp", p.key),
+                                        format!(
+                                            "topic {}: {}: header.stamp is {s} ns, {:.3} s from the log time: the stamps are on another clock (simulated time, a device clock); use stamp = \"log\"",
+                                            ch.topic,
+                                            m.place(self.bag),
+                                            skew as f64 / 1e9
+                                        ),
+                                    ));
+                                }
+                                s
+                            }
                             _ => i64::try_from(m.log_time).unwrap_or(i64::MAX),
                         };
                         let sample = PoseSample {
@@ -436,6 +492,7 @@ pub fn read_mapped(bag: &Bag, map: &Mapping, allow_partial: bool) -> Result<Tank
         pose_topics: vec![BTreeSet::new(); map.poses.len()],
         task_topics: vec![BTreeSet::new(); map.tasks.len()],
         children: vec![(BTreeSet::new(), false); map.poses.len()],
+        frames: vec![None; map.poses.len()],
         agents: BTreeMap::new(),
         topics: BTreeMap::new(),
         document: None,
