@@ -683,6 +683,28 @@ fn wrong_mappings_exit_2_naming_the_key() {
         .unwrap();
     assert_eq!(out.status.code(), Some(3));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--mapping"));
+    // A fixed t0 with two bags, and --inspect of two bags (one mapping
+    // file each): usage errors, exit 2.
+    let out = bin()
+        .arg("replay")
+        .args([lab_dir(), lab_dir()])
+        .arg("--mapping")
+        .arg(lab_mapping())
+        .arg("--out")
+        .arg(tmp.path().join("o2"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr)
+        .contains("`experiment.t0`: a fixed log time fits one bag"));
+    let out = bin()
+        .arg("replay")
+        .arg("--inspect")
+        .args([lab_dir(), lab_dir()])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--inspect: takes one bag"));
 }
 
 // ---------------------------------------------------------------- in memory

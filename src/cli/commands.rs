@@ -166,23 +166,48 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             inspect,
         } => {
             if inspect {
-                for (i, p) in logs.iter().enumerate() {
-                    let bag = ensemble::tank::bag::open_bag(p)?;
-                    let found = ensemble::tank::inspect::inspect(&bag, partial)?;
-                    if i > 0 {
-                        outln!();
-                    }
-                    for line in found.report().lines() {
-                        outln!("# {line}");
-                    }
-                    outln!("{}", found.suggest().trim_end());
+                // One bag: the output is one mapping file.
+                let [p] = logs.as_slice() else {
+                    return Err(usage(
+                        "--inspect",
+                        format!(
+                            "takes one bag (it writes one mapping file), not {}",
+                            logs.len()
+                        ),
+                    ));
+                };
+                let bag = ensemble::tank::bag::open_bag(p)?;
+                let found = ensemble::tank::inspect::inspect(&bag, partial)?;
+                for line in found.report().lines() {
+                    outln!("# {line}");
                 }
+                outln!("{}", found.suggest().trim_end());
                 return Ok(exit::OK);
             }
             let mapping = match mapping {
                 Some(m) => Some(ensemble::tank::mapping::read_mapping(&m)?),
                 None => None,
             };
+            // A log time as t0 fits one bag only.
+            if let Some(m) = &mapping {
+                if logs.len() > 1 {
+                    if let ensemble::tank::mapping::ExperimentSource::Fields {
+                        t0: ensemble::tank::mapping::T0::At(_),
+                        ..
+                    } = &m.experiment
+                    {
+                        return Err(m
+                            .err(
+                                "experiment.t0",
+                                format!(
+                                    "a fixed log time fits one bag, but {} are given: replay them one by one, or use t0 = \"first\" or {{ topic = .. }}",
+                                    logs.len()
+                                ),
+                            )
+                            .into());
+                    }
+                }
+            }
             let out = out.unwrap_or_else(|| {
                 let stem = logs[0]
                     .file_stem()

@@ -426,7 +426,12 @@ impl Inspection {
             }
         }
         // Transforms: one entry per group of child frames.
-        for (topic, t) in self.topics.iter().filter(|(_, t)| t.schema == TF_MESSAGE) {
+        // Static transforms (`/tf_static`) hold fixed frames, not bodies.
+        for (topic, t) in self
+            .topics
+            .iter()
+            .filter(|(n, t)| t.schema == TF_MESSAGE && !n.ends_with("tf_static"))
+        {
             let children: Vec<String> = t.children.keys().cloned().collect();
             for g in group(&children) {
                 let fixed = !g.pattern.contains("{agent}");

@@ -358,6 +358,14 @@ pub fn parse_mapping(path: &Path, text: &str) -> Result<Mapping> {
             }
             _ => {}
         }
+        if let Some(a) = &t.agent {
+            if !super::experiment::valid_mapped_agent_id(a) {
+                return Err(e(
+                    "agent",
+                    format!("\"{a}\" is empty or holds `/`, whitespace or a control character"),
+                ));
+            }
+        }
         let ty = TaskType::parse(&t.ty);
         let field = match (&ty, t.field) {
             (TaskType::Custom(_), Some(f)) if !f.is_empty() => f,
