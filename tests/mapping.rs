@@ -717,6 +717,7 @@ fn mem_bag(files: Vec<(String, Vec<u8>)>) -> Bag {
             .map(|(n, b)| BagFile {
                 path: PathBuf::from(n),
                 bytes: Some(b),
+                zstd: false,
             })
             .collect(),
     }

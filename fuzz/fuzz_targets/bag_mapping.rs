@@ -21,6 +21,7 @@ fuzz_target!(|data: &[u8]| {
         files: vec![BagFile {
             path: PathBuf::from("fuzz.mcap"),
             bytes: Some(data.to_vec()),
+            zstd: false,
         }],
     };
     for allow_partial in [false, true] {

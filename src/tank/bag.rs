@@ -17,6 +17,9 @@ use crate::error::{Error, Result};
 pub struct BagFile {
     pub path: PathBuf,
     pub bytes: Option<Vec<u8>>,
+    /// The file is whole-file zstd (rosbag2 `compression_mode: FILE`),
+    /// decompressed when scanned, one file at a time.
+    pub zstd: bool,
 }
 
 /// A bag: its name (the file or directory given) and its files in order.
@@ -108,6 +111,7 @@ pub fn open_bag(path: &Path) -> Result<Bag> {
             files: vec![BagFile {
                 path: path.to_path_buf(),
                 bytes: None,
+                zstd: false,
             }],
         });
     };
@@ -123,20 +127,11 @@ pub fn open_bag(path: &Path) -> Result<Bag> {
     let mut out = Vec::with_capacity(files.len());
     for f in files {
         let p = dir.join(&f);
-        if compressed {
-            let raw = crate::input::read_regular(&p, crate::input::MAX_LOG_BYTES)?;
-            let bytes = decompress_file(&raw, crate::input::MAX_LOG_BYTES)
-                .map_err(|m| Error::log(&p, m))?;
-            out.push(BagFile {
-                path: p,
-                bytes: Some(bytes),
-            });
-        } else {
-            out.push(BagFile {
-                path: p,
-                bytes: None,
-            });
-        }
+        out.push(BagFile {
+            path: p,
+            bytes: None,
+            zstd: compressed,
+        });
     }
     Ok(Bag {
         path: path.to_path_buf(),
@@ -227,12 +222,20 @@ pub fn scan_bag(
     let mut seq = 0u64;
     for (fi, f) in bag.files.iter().enumerate() {
         let owned;
-        let bytes: &[u8] = match &f.bytes {
+        let raw: &[u8] = match &f.bytes {
             Some(b) => b,
             None => {
                 owned = crate::input::read_regular(&f.path, crate::input::MAX_LOG_BYTES)?;
                 &owned
             }
+        };
+        let unpacked;
+        let bytes: &[u8] = if f.zstd {
+            unpacked = decompress_file(raw, crate::input::MAX_LOG_BYTES)
+                .map_err(|m| Error::log(&f.path, m))?;
+            &unpacked
+        } else {
+            raw
         };
         let opts = ScanOptions {
             allow_truncated,
