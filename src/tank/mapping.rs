@@ -199,6 +199,16 @@ impl Mapping {
     }
 }
 
+/// An entry's `agent`, when given, must be a usable agent name.
+fn check_agent(agent: &Option<String>) -> std::result::Result<(), String> {
+    match agent {
+        Some(a) if !super::experiment::valid_mapped_agent_id(a) => Err(format!(
+            "\"{a}\" is empty or holds `/`, whitespace or a control character"
+        )),
+        _ => Ok(()),
+    }
+}
+
 fn key_err(path: &Path, key: &str, msg: impl std::fmt::Display) -> Error {
     Error::Spec {
         path: path.display().to_string(),
@@ -293,14 +303,7 @@ pub fn parse_mapping(path: &Path, text: &str) -> Result<Mapping> {
             }
             _ => {}
         }
-        if let Some(a) = &p.agent {
-            if !super::experiment::valid_mapped_agent_id(a) {
-                return Err(e(
-                    "agent",
-                    format!("\"{a}\" is empty or holds `/`, whitespace or a control character"),
-                ));
-            }
-        }
+        check_agent(&p.agent).map_err(|m| e("agent", m))?;
         let stamp = match p.stamp.as_deref() {
             None if ty.has_header() => Stamp::Header,
             None => Stamp::Log,
@@ -358,14 +361,7 @@ pub fn parse_mapping(path: &Path, text: &str) -> Result<Mapping> {
             }
             _ => {}
         }
-        if let Some(a) = &t.agent {
-            if !super::experiment::valid_mapped_agent_id(a) {
-                return Err(e(
-                    "agent",
-                    format!("\"{a}\" is empty or holds `/`, whitespace or a control character"),
-                ));
-            }
-        }
+        check_agent(&t.agent).map_err(|m| e("agent", m))?;
         let ty = TaskType::parse(&t.ty);
         let field = match (&ty, t.field) {
             (TaskType::Custom(_), Some(f)) if !f.is_empty() => f,
