@@ -1026,6 +1026,17 @@ fn a_bag_written_by_rosbags_replays_to_the_same_tables() {
     }
 }
 
+/// The `[experiment]` of the small synthetic bags: two tasks, a payoff
+/// reference.
+const TWO_TASKS: &str = r#"[experiment]
+model = "payoff"
+reference = { payoff = [[0, 1], [1, 0]], y0 = [0.5, 0.5] }
+alpha = { "01" = 1.0 }
+controller = "centralized"
+sensing_radius = 0.3
+area = [3.0, 2.0]
+"#;
+
 #[test]
 fn pose2d_origin_and_a_t0_topic() {
     // Two agents with Pose2D poses (log-time stamps) and Int32 tasks, and a
@@ -1091,7 +1102,9 @@ fn pose2d_origin_and_a_t0_topic() {
     msgs.sort_by_key(|m| m.log_time);
     let refs: Vec<&Out> = msgs.iter().collect();
     let bag = mem_bag(vec![("two.mcap".into(), write_file(&refs, false))]);
-    let text = r#"
+    let text = format!(
+        "{}{TWO_TASKS}t0 = {{ topic = \"/start\" }}\n",
+        r#"
 [[pose]]
 topic = "/r/{agent}/pose2d"
 type = "geometry_msgs/msg/Pose2D"
@@ -1101,16 +1114,9 @@ origin = [1.0, 2.0]
 topic = "/r/{agent}/task"
 type = "std_msgs/msg/Int32"
 
-[experiment]
-model = "payoff"
-reference = { payoff = [[0, 1], [1, 0]], y0 = [0.5, 0.5] }
-alpha = { "01" = 1.0 }
-controller = "centralized"
-sensing_radius = 0.3
-area = [3.0, 2.0]
-t0 = { topic = "/start" }
-"#;
-    let map = ensemble::tank::mapping::parse_mapping(Path::new("two.toml"), text).unwrap();
+"#
+    );
+    let map = ensemble::tank::mapping::parse_mapping(Path::new("two.toml"), &text).unwrap();
     let log = ensemble::tank::mapped::read_mapped(&bag, &map, false).unwrap();
     assert_eq!(log.t0_ns, t_start);
     assert_eq!(log.experiment.initial_counts, vec![0, 2]);
@@ -1166,8 +1172,10 @@ fn ros1_bags_and_channels_are_refused_by_name() {
         w.finish().unwrap();
         w.into_inner().into_inner()
     };
-    let text = "[[task]]\ntopic = \"/r/{agent}/task\"\ntype = \"std_msgs/msg/Int32\"\n\n[experiment]\nmodel = \"payoff\"\nreference = { payoff = [[0, 1], [1, 0]], y0 = [0.5, 0.5] }\nalpha = { \"01\" = 1.0 }\ncontroller = \"centralized\"\nsensing_radius = 0.3\narea = [3.0, 2.0]\n";
-    let map = ensemble::tank::mapping::parse_mapping(Path::new("m.toml"), text).unwrap();
+    let text = format!(
+        "[[task]]\ntopic = \"/r/{{agent}}/task\"\ntype = \"std_msgs/msg/Int32\"\n\n{TWO_TASKS}"
+    );
+    let map = ensemble::tank::mapping::parse_mapping(Path::new("m.toml"), &text).unwrap();
     for (profile, encoding, want) in [
         ("ros1", "ros1", "Header profile is \"ros1\""),
         ("ros2", "ros1", "ROS 1 serialization"),
@@ -1220,7 +1228,9 @@ fn poses_in_two_frames_or_on_another_clock_are_refused() {
         let refs: Vec<&Out> = msgs.iter().collect();
         mem_bag(vec![("two.mcap".into(), write_file(&refs, false))])
     };
-    let text = r#"
+    let text = format!(
+        "{}{TWO_TASKS}",
+        r#"
 [[pose]]
 topic = "/mocap/{agent}/pose"
 type = "geometry_msgs/msg/PoseStamped"
@@ -1229,15 +1239,9 @@ type = "geometry_msgs/msg/PoseStamped"
 topic = "/{agent}/task"
 type = "std_msgs/msg/Int32"
 
-[experiment]
-model = "payoff"
-reference = { payoff = [[0, 1], [1, 0]], y0 = [0.5, 0.5] }
-alpha = { "01" = 1.0 }
-controller = "centralized"
-sensing_radius = 0.3
-area = [3.0, 2.0]
-"#;
-    let map = ensemble::tank::mapping::parse_mapping(Path::new("m.toml"), text).unwrap();
+"#
+    );
+    let map = ensemble::tank::mapping::parse_mapping(Path::new("m.toml"), &text).unwrap();
     let read =
         |frames, offset| ensemble::tank::mapped::read_mapped(&bag_of(frames, offset), &map, false);
     let log = read(["world", "world"], -20_000_000).unwrap();

@@ -29,14 +29,24 @@ pub struct PoseStamped<'a> {
 impl PoseStamped<'_> {
     /// `header.stamp` in nanoseconds.
     pub fn stamp_ns(&self) -> i64 {
-        i64::from(self.stamp_sec) * 1_000_000_000 + i64::from(self.stamp_nanosec)
+        stamp_ns(self.stamp_sec, self.stamp_nanosec)
     }
 
-    /// Heading from +x towards +y, `atan2(2(w z + x y), 1 - 2(y^2 + z^2))`.
+    /// Heading from +x towards +y (see [`yaw_of`]).
     pub fn yaw(&self) -> f64 {
-        let [x, y, z, w] = self.orientation;
-        (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+        yaw_of(self.orientation)
     }
+}
+
+/// A `builtin_interfaces/msg/Time` in nanoseconds.
+pub(crate) fn stamp_ns(sec: i32, nanosec: u32) -> i64 {
+    i64::from(sec) * 1_000_000_000 + i64::from(nanosec)
+}
+
+/// Heading from +x towards +y of the unit quaternion `[x, y, z, w]`:
+/// `atan2(2(w z + x y), 1 - 2(y^2 + z^2))`.
+pub(crate) fn yaw_of([x, y, z, w]: [f64; 4]) -> f64 {
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
 }
 
 /// Checks the encapsulation header and returns a reader of the body.

@@ -633,14 +633,11 @@ pub fn parse_tank_log(name: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<T
         .filter(|(_, c)| c.is_none())
         .map(|(a, _)| a.id.as_str())
         .collect();
-    let tally_ok = if partial.is_some() && !silent.is_empty() {
-        first_tally
-            .iter()
-            .zip(&experiment.initial_counts)
-            .all(|(a, b)| a <= b)
-    } else {
-        first_tally == experiment.initial_counts
-    };
+    let tally_ok = tally_fits(
+        &first_tally,
+        &experiment.initial_counts,
+        partial.is_some() && !silent.is_empty(),
+    );
     if !tally_ok {
         let mut msg = format!(
             "the first task values of the agents tally to {first_tally:?}, but initial_counts is {:?}",
@@ -676,4 +673,15 @@ pub fn parse_tank_log(name: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<T
         partial,
         stats,
     })
+}
+
+/// Whether the agents' tasks at t0 (`tally`) agree with the document's
+/// `initial_counts`: equal, or, in a partial log where some agent was never
+/// heard from (`silent_in_partial`), no task above its count.
+pub(crate) fn tally_fits(tally: &[i64], initial_counts: &[i64], silent_in_partial: bool) -> bool {
+    if silent_in_partial {
+        tally.iter().zip(initial_counts).all(|(a, b)| a <= b)
+    } else {
+        tally == initial_counts
+    }
 }

@@ -739,15 +739,11 @@ pub fn read_mapped(bag: &Bag, map: &Mapping, allow_partial: bool) -> Result<Tank
     }
     if doc_route {
         let silent = initial_tasks.iter().any(Option::is_none);
-        let fits = if partial.is_some() && silent {
-            tally
-                .iter()
-                .zip(&experiment.initial_counts)
-                .all(|(a, b)| a <= b)
-        } else {
-            tally == experiment.initial_counts
-        };
-        if !fits {
+        if !super::log::tally_fits(
+            &tally,
+            &experiment.initial_counts,
+            partial.is_some() && silent,
+        ) {
             return Err(log_err(
                 bag,
                 format!(

@@ -91,20 +91,40 @@ fn header<'a>(b: &mut Body<'a>) -> Result<(i64, &'a [u8]), String> {
     let sec = b.i32("header.stamp.sec")?;
     let nanosec = b.u32("header.stamp.nanosec")?;
     let frame = b.string("header.frame_id")?;
-    Ok((i64::from(sec) * 1_000_000_000 + i64::from(nanosec), frame))
+    Ok((cdr::stamp_ns(sec, nanosec), frame))
 }
 
+/// The field names of a `geometry_msgs/msg/Pose`, for errors.
+const POSE_FIELDS: [&str; 7] = [
+    "pose.position.x",
+    "pose.position.y",
+    "pose.position.z",
+    "pose.orientation.x",
+    "pose.orientation.y",
+    "pose.orientation.z",
+    "pose.orientation.w",
+];
+
+/// The field names of a `geometry_msgs/msg/Transform`, for errors.
+const TRANSFORM_FIELDS: [&str; 7] = [
+    "transform.translation.x",
+    "transform.translation.y",
+    "transform.translation.z",
+    "transform.rotation.x",
+    "transform.rotation.y",
+    "transform.rotation.z",
+    "transform.rotation.w",
+];
+
 /// Position and yaw of a `geometry_msgs/msg/Pose` (or a Transform: a
-/// translation and a rotation have the same layout).
-fn pose(b: &mut Body<'_>, at: &str) -> Result<(f64, f64, f64), String> {
+/// translation and a rotation have the same layout); `fields` names them.
+fn pose(b: &mut Body<'_>, fields: &[&str; 7]) -> Result<(f64, f64, f64), String> {
     let mut v = [0.0; 7];
-    const FIELDS: [&str; 7] = ["x", "y", "z", "qx", "qy", "qz", "qw"];
-    for (slot, f) in v.iter_mut().zip(FIELDS) {
-        *slot = b.f64(&format!("{at}.{f}"))?;
+    for (slot, f) in v.iter_mut().zip(fields) {
+        *slot = b.f64(f)?;
     }
     let [x, y, _, qx, qy, qz, qw] = v;
-    let yaw = (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz));
-    Ok((x, y, yaw))
+    Ok((x, y, cdr::yaw_of([qx, qy, qz, qw])))
 }
 
 fn skip_f64s(b: &mut Body<'_>, n: usize, field: &str) -> Result<(), String> {
@@ -114,7 +134,7 @@ fn skip_f64s(b: &mut Body<'_>, n: usize, field: &str) -> Result<(), String> {
 fn transform<'a>(b: &mut Body<'a>) -> Result<PoseReading<'a>, String> {
     let (stamp, frame_id) = header(b)?;
     let child = b.string("child_frame_id")?;
-    let (x, y, yaw) = pose(b, "transform")?;
+    let (x, y, yaw) = pose(b, &TRANSFORM_FIELDS)?;
     Ok(PoseReading {
         stamp_ns: Some(stamp),
         frame_id,
@@ -178,7 +198,7 @@ pub fn decode_poses<'a>(
                 PoseType::Odometry => Some(b.string("child_frame_id")?),
                 _ => None,
             };
-            let (x, y, yaw) = pose(&mut b, "pose.position")?;
+            let (x, y, yaw) = pose(&mut b, &POSE_FIELDS)?;
             if ty != PoseType::PoseStamped {
                 skip_f64s(&mut b, 36, "pose.covariance")?;
             }
