@@ -32,7 +32,7 @@ impl PoseStamped<'_> {
         stamp_ns(self.stamp_sec, self.stamp_nanosec)
     }
 
-    /// Heading from +x towards +y (see [`yaw_of`]).
+    /// Heading from +x towards +y, `atan2(2(w z + x y), 1 - 2(y^2 + z^2))`.
     pub fn yaw(&self) -> f64 {
         yaw_of(self.orientation)
     }
