@@ -2,10 +2,10 @@
 //! steps they share (resolving a run, the work warnings, `--record`).
 
 use super::report::{print_analysis, print_check, print_json, print_simulate_summary, write_ode};
-use super::{Cli, Command, MeanField, ModelArgs, RunArgs, TuneArgs, STDOUT};
+use super::{Cli, Command, ModelArgs, RunArgs, TuneArgs, STDOUT};
 use ensemble::error::{exit, Error};
-use ensemble::model::analysis::analyze;
-use ensemble::model::ode::{solve_replicator, Tolerances};
+use ensemble::model::explore::{analyze_model, scan, Exploration, Field, ScanKey};
+use ensemble::model::ode::Tolerances;
 use ensemble::model::{validate_simplex, Model, ModelSpec};
 use ensemble::runner::RunOptions;
 use ensemble::sweep::{Request, Sweep};
@@ -15,26 +15,52 @@ use std::path::PathBuf;
 /// Run the CLI; returns the exit code.
 pub fn run(cli: Cli) -> anyhow::Result<i32> {
     match cli.command {
-        Command::Analyze { model, json } => {
+        Command::Analyze {
+            model,
+            json,
+            scan,
+            cycle_time,
+        } => {
             let m = load_model(&model)?;
-            let a = analyze(&m.k, m.m)?;
-            let mf = m.pairwise_mean_field();
-            let b = analyze(&mf.k, m.m)?;
+            if let Some(sc) = scan {
+                return analyze_scan(&m, &sc, cycle_time, json);
+            }
+            let a = analyze_model(&m, false)?;
+            let eigen = matches!(m.exploration, Some(Exploration::Eigen { .. }));
+            let b = if eigen {
+                None
+            } else {
+                Some(analyze_model(&m, true)?)
+            };
             if json {
                 let mut v = serde_json::to_value(&a)?;
                 v["model"] = serde_json::json!(m.origin);
                 v["payoff"] = serde_json::json!((0..m.m)
                     .map(|i| m.k[i * m.m..(i + 1) * m.m].to_vec())
                     .collect::<Vec<_>>());
-                v["pairwise_mean_field"] = serde_json::to_value(&b)?;
+                if let Some(b) = &b {
+                    v["pairwise_mean_field"] = serde_json::to_value(b)?;
+                }
                 print_json(&v)?;
             } else {
                 outln!("model: {}", m.origin);
-                print_analysis("replicator with K:", &a)?;
-                print_analysis(
-                    "mean field of the pairwise SSA (replicator with K - K^T):",
-                    &b,
-                )?;
+                match (&m.exploration, &b) {
+                    (None, Some(b)) => {
+                        print_analysis("replicator with K:", &a)?;
+                        print_analysis(
+                            "mean field of the pairwise SSA (replicator with K - K^T):",
+                            b,
+                        )?;
+                    }
+                    (_, Some(b)) => {
+                        print_analysis("replicator with K and exploration:", &a)?;
+                        print_analysis(
+                            "mean field of the pairwise SSA (K - K^T) with exploration:",
+                            b,
+                        )?;
+                    }
+                    (_, None) => print_analysis("Eigen replicator-mutator:", &a)?,
+                }
             }
             Ok(exit::OK)
         }
@@ -61,11 +87,8 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             if !(dt_out.is_finite() && dt_out > 0.0) {
                 return Err(usage("--dt-out", "must be positive"));
             }
-            let k = match mean_field {
-                Some(MeanField::Pairwise) => m.pairwise_mean_field().k,
-                None => m.k.clone(),
-            };
-            let traj = solve_replicator(&k, m.m, &y0, t_end, Tolerances::default())?;
+            let field = Field::of_model(&m, mean_field.is_some())?;
+            let traj = field.solve(&y0, t_end, Tolerances::default())?;
             if t_end / dt_out > 1e7 {
                 return Err(usage("--dt-out", "more than 10^7 output times"));
             }
@@ -530,17 +553,109 @@ fn spec_reference(
         .map_err(named)?
     {
         Some((tr, _)) => tr,
-        None => {
-            let k = match typed.reference.kind {
-                spec::ReferenceKind::PairwiseMeanField => m.pairwise_mean_field().k,
-                _ => m.k.clone(),
-            };
-            solve_replicator(&k, m.m, &m.y0, t_end, Tolerances::default())?
-        }
+        None => ensemble::plan::model_reference(&m, typed.reference.kind, t_end)?,
     };
     let n = (t_end / dt_out + 1e-9).floor() as usize + 1;
     let rows = traj.sample(dt_out, n);
     write_ode(m.m, dt_out, n, &rows, format, out)?;
+    Ok(exit::OK)
+}
+
+/// `ensemble analyze --scan KEY=FROM:TO:COUNT`.
+fn analyze_scan(m: &Model, arg: &str, cycle_time: f64, json: bool) -> anyhow::Result<i32> {
+    let bad = |msg: &str| usage("--scan", format!("`{arg}`: {msg}"));
+    let (key, range) = arg
+        .split_once('=')
+        .ok_or_else(|| bad("expected KEY=FROM:TO:COUNT"))?;
+    let key = ScanKey::parse(key.trim())?;
+    let parts: Vec<&str> = range.split(':').collect();
+    let [a, b, n] = parts[..] else {
+        return Err(bad("expected FROM:TO:COUNT"));
+    };
+    let num = |v: &str| -> anyhow::Result<f64> {
+        v.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| bad(&format!("`{v}` is not a finite number")))
+    };
+    let (a, b) = (num(a)?, num(b)?);
+    let n: usize = n
+        .trim()
+        .parse()
+        .ok()
+        .filter(|&n| (2..=100_000).contains(&n))
+        .ok_or_else(|| bad("COUNT must be an integer from 2 to 100000"))?;
+    if !(a < b) {
+        return Err(bad("FROM must be below TO"));
+    }
+    let values: Vec<f64> = (0..n)
+        .map(|q| {
+            if q + 1 == n {
+                b
+            } else {
+                a + (b - a) * q as f64 / (n - 1) as f64
+            }
+        })
+        .collect();
+    let fields: &[bool] = if key == ScanKey::Q {
+        &[false]
+    } else {
+        &[false, true]
+    };
+    let mut scans = Vec::new();
+    for &pairwise in fields {
+        scans.push(scan(m, key, &values, pairwise, cycle_time)?);
+    }
+    if json {
+        let v = serde_json::json!({ "model": m.origin, "scans": scans });
+        print_json(&v)?;
+        return Ok(exit::OK);
+    }
+    outln!("model: {}", m.origin);
+    for sc in &scans {
+        outln!(
+            "{} over {} ({} values; amplitude over the last {} of a {} run from y0):",
+            sc.field,
+            sc.key,
+            sc.points.len(),
+            sc.window,
+            sc.t_run
+        );
+        outln!(
+            "  {:>12}  {:<16} {:>13} {:>11}  {:<6} equilibrium",
+            "value",
+            "classification",
+            "focus re",
+            "amplitude",
+            "cycle"
+        );
+        for p in &sc.points {
+            let y: Vec<String> = p.equilibrium.iter().map(|v| format!("{v:.6}")).collect();
+            outln!(
+                "  {:>12.6e}  {:<16} {:>13.6e} {:>11.6}  {:<6} [{}]",
+                p.value,
+                p.classification,
+                p.focus_re,
+                p.amplitude,
+                if p.limit_cycle {
+                    "yes"
+                } else if p.periodic {
+                    "centre"
+                } else {
+                    "no"
+                },
+                y.join(", ")
+            );
+        }
+        if sc.hopf.is_empty() {
+            outln!("  no Hopf point in the range");
+        } else {
+            for h in &sc.hopf {
+                outln!("  Hopf point: {} = {h:.10e}", sc.key);
+            }
+        }
+    }
     Ok(exit::OK)
 }
 
@@ -592,6 +707,18 @@ pub(super) fn load_model(a: &ModelArgs) -> anyhow::Result<Model> {
             })?
         }
     };
+    if a.epsilon.is_some() || a.eigen_q.is_some() {
+        ms.exploration = Some(ensemble::model::explore::ExplorationSpec {
+            form: if a.eigen_q.is_some() {
+                ensemble::model::explore::ExplorationForm::Eigen
+            } else {
+                ensemble::model::explore::ExplorationForm::Parallel
+            },
+            epsilon: a.epsilon,
+            q: a.eigen_q,
+            ..Default::default()
+        });
+    }
     for p in &a.params {
         let (k, v) = p
             .split_once('=')

@@ -53,6 +53,16 @@ enum Command {
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
+        /// Scan a uniform exploration value, KEY=FROM:TO:COUNT with KEY
+        /// exploration.epsilon or exploration.q: the continued interior
+        /// equilibrium, its spectrum, the ODE's omega-limit amplitude at each
+        /// value, and the Hopf points between them.
+        #[arg(long, value_name = "KEY=FROM:TO:COUNT")]
+        scan: Option<String>,
+        /// With --scan: length of each ODE run whose last tenth gives the
+        /// amplitude (reference time).
+        #[arg(long, default_value_t = 5000.0, requires = "scan")]
+        cycle_time: f64,
     },
     /// Integrate the replicator (or the pairwise mean field) and print Y(t).
     Ode {
@@ -285,6 +295,13 @@ struct ModelArgs {
     /// A custom payoff matrix as nested lists, e.g. '[[0,1],[1,0]]'.
     #[arg(long, allow_hyphen_values = true)]
     payoff: Option<String>,
+    /// Uniform exploration rate ε (model.exploration.epsilon, MODEL.md §11).
+    #[arg(long, value_name = "EPS", conflicts_with = "eigen_q")]
+    epsilon: Option<f64>,
+    /// The Eigen replicator-mutator with uniform mutation probability Q
+    /// (model.exploration.form = "eigen", q = Q).
+    #[arg(long, value_name = "Q")]
+    eigen_q: Option<f64>,
 }
 
 /// The arguments of `ensemble tune`.

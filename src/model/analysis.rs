@@ -33,6 +33,10 @@ pub struct Analysis {
     /// center, stable focus, stable node, unstable focus, unstable node, saddle,
     /// non-isolated, non-hyperbolic.
     pub classification: String,
+    /// With an exploration term: how the equilibrium was found and the
+    /// other interior equilibria (absent without one).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub exploration: Option<super::explore::ExplorationReport>,
 }
 
 /// The three spectra of §3.
@@ -64,7 +68,7 @@ pub fn jacobian(k: &[f64], m: usize, y: &[f64]) -> Vec<f64> {
     j
 }
 
-fn eig(a: &[f64], n: usize, topic: &str) -> Result<Vec<[f64; 2]>> {
+pub(crate) fn eig(a: &[f64], n: usize, topic: &str) -> Result<Vec<[f64; 2]>> {
     if n == 0 {
         return Ok(Vec::new());
     }
@@ -129,6 +133,7 @@ pub fn analyze(k: &[f64], m: usize) -> Result<Analysis> {
             },
             jacobian: Vec::new(),
             classification: "non-isolated".into(),
+            exploration: None,
         });
     }
     let interior = y.iter().all(|&v| v > 0.0);
@@ -161,6 +166,7 @@ pub fn analyze(k: &[f64], m: usize) -> Result<Analysis> {
             full,
         },
         classification,
+        exploration: None,
     })
 }
 

@@ -6,6 +6,7 @@
 //! immutable afterwards. Nothing here knows about files or engines.
 
 pub mod analysis;
+pub mod explore;
 pub mod law;
 pub mod ode;
 
@@ -28,6 +29,8 @@ pub struct ModelSpec {
     pub y0: Option<Vec<f64>>,
     /// Optional task names (default "0", "1", ...).
     pub tasks: Option<Vec<String>>,
+    /// Spontaneous task switching (MODEL.md §11).
+    pub exploration: Option<explore::ExplorationSpec>,
 }
 
 /// A validated task model.
@@ -43,6 +46,9 @@ pub struct Model {
     pub tasks: Vec<String>,
     /// A short description of where the matrix came from.
     pub origin: String,
+    /// Spontaneous task switching (MODEL.md §11); `None` without it (or
+    /// with every rate 0).
+    pub exploration: Option<explore::Exploration>,
 }
 
 /// Example 1 (Lotka-Volterra type, 3 tasks): parameter names and defaults.
@@ -153,7 +159,11 @@ impl Model {
             Some(t) => t.clone(),
             None => (0..m).map(|i| i.to_string()).collect(),
         };
-        Model::new(k, y0, tasks, origin)
+        let mut model = Model::new(k, y0, tasks, origin)?;
+        if let Some(e) = &spec.exploration {
+            model.exploration = explore::Exploration::from_spec(e, &model.k, model.m)?;
+        }
+        Ok(model)
     }
 
     /// Build and validate a model from a row-major matrix.
@@ -210,6 +220,7 @@ impl Model {
             y0,
             tasks,
             origin,
+            exploration: None,
         };
         model.check_connected()?;
         Ok(model)
@@ -300,6 +311,7 @@ impl Model {
             y0: self.y0.clone(),
             tasks: self.tasks.clone(),
             origin: format!("{} (pairwise mean field K - K^T)", self.origin),
+            exploration: self.exploration.clone(),
         }
     }
 

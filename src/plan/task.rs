@@ -398,10 +398,7 @@ pub(super) fn task_plan(
         }
         let reference = match &data_ref {
             Some((tr, _)) => tr.clone(),
-            None => Arc::new(
-                solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())
-                    .map_err(|e| reference_failed(e, "the controller's reference", &model.k, m))?,
-            ),
+            None => Arc::new(model_reference(&model, ReferenceKind::Replicator, t_end)?),
         };
         let method = match c.method {
             MethodName::Extrande => Method::Extrande { h },
@@ -421,6 +418,16 @@ pub(super) fn task_plan(
         None => floor,
     };
     let mut counters: Vec<String> = Vec::new();
+    let explore: Option<Vec<f64>> = match &model.exploration {
+        None => None,
+        Some(crate::model::explore::Exploration::Parallel { rates }) => Some(rates.clone()),
+        Some(crate::model::explore::Exploration::Eigen { .. }) => {
+            return Err(Error::invalid(
+                "model.exploration.form",
+                "\"eigen\" (the replicator-mutator) has no robot mechanism: it runs in `ensemble analyze` and `ensemble ode` only; the engines take form = \"parallel\"",
+            ))
+        }
+    };
     let engine = if let Some(ms) = &micro_spec {
         let saturated = ctl.is_some() && !k_max.is_empty();
         let reference = ctl.map(|c| c.reference);
@@ -436,6 +443,9 @@ pub(super) fn task_plan(
         if saturated {
             micro.saturate(&k_max)?;
         }
+        if let Some(rates) = &explore {
+            micro.set_exploration(rates);
+        }
         counters = micro
             .counter_names()
             .iter()
@@ -444,7 +454,7 @@ pub(super) fn task_plan(
         notes.extend(micro.notes());
         EnginePlan::Micro(micro)
     } else {
-        EnginePlan::Task(match ssa.network {
+        let net = match ssa.network {
             SsaNetwork::Triadic => {
                 if ssa.rates == RateMode::Explicit {
                     return Err(Error::invalid(
@@ -488,6 +498,10 @@ pub(super) fn task_plan(
                 }
                 TaskSsa::new(m, initial, &channels, s, floor, ctl)
             }
+        };
+        EnginePlan::Task(match &explore {
+            Some(rates) => net.with_exploration(rates),
+            None => net,
         })
     };
     // Clocks and reference samples.
@@ -497,18 +511,7 @@ pub(super) fn task_plan(
     };
     let ref_traj: Arc<Trajectory> = match (&data_ref, spec.reference.kind) {
         (Some((tr, _)), _) => tr.clone(),
-        (None, ReferenceKind::PairwiseMeanField) => {
-            let mf = model.pairwise_mean_field();
-            Arc::new(
-                solve_replicator(&mf.k, m, &model.y0, t_end, Tolerances::default()).map_err(
-                    |e| reference_failed(e, "the pairwise mean-field reference", &mf.k, m),
-                )?,
-            )
-        }
-        (None, _) => Arc::new(
-            solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())
-                .map_err(|e| reference_failed(e, "the replicator reference", &model.k, m))?,
-        ),
+        (None, kind) => Arc::new(model_reference(&model, kind, t_end)?),
     };
     let mut reference = vec![0.0; t_grid.len() * m];
     let mut hint = 0;
@@ -590,6 +593,28 @@ fn law_k_max(
             "control.law = \"saturated\" needs the bound on |K^c_ij|: k_max = 2.0, or per entry k_max = { \"10\" = 2.0 }",
         )),
         _ => Ok(Vec::new()),
+    }
+}
+
+/// The reference of a model-defined kind on `[0, t_end]` from `model.y0`:
+/// the replicator with K (the controller's reference: exploration is the
+/// robots' behaviour, not part of the target), or the pairwise mean field
+/// K − Kᵀ with the model's exploration (what the open-loop pairwise SSA
+/// follows). The kinds from data are loaded by [`super::reference::load`].
+///
+/// # Errors
+/// An ODE that cannot be integrated, named as an error of the model.
+pub fn model_reference(model: &Model, kind: ReferenceKind, t_end: f64) -> Result<Trajectory> {
+    let m = model.m;
+    match kind {
+        ReferenceKind::PairwiseMeanField => {
+            let mf = model.pairwise_mean_field();
+            crate::model::explore::Field::of_model(model, true)?
+                .solve(&model.y0, t_end, Tolerances::default())
+                .map_err(|e| reference_failed(e, "the pairwise mean-field reference", &mf.k, m))
+        }
+        _ => solve_replicator(&model.k, m, &model.y0, t_end, Tolerances::default())
+            .map_err(|e| reference_failed(e, "the replicator reference", &model.k, m)),
     }
 }
 

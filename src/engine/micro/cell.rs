@@ -377,6 +377,7 @@ impl Micro {
             // velocities' rounding (a speed up to v (1 + 6e-8)).
             margin: v * dt * (1.0 + 1e-6),
             neighbour_list: true,
+            explore: None,
             notes,
         };
         let notes = micro.build_notes();

@@ -38,6 +38,20 @@ impl MicroCounters {
         "candidates",
     ];
 
+    /// [`MicroCounters::NAMES`] and `explored` (a cell with exploration).
+    pub const NAMES_EXPLORE: [&'static str; 10] = [
+        "steps",
+        "fired",
+        "skipped_switched",
+        "skipped_floor",
+        "saturated",
+        "saturated_steps",
+        "zero_estimate",
+        "pairs_inside",
+        "candidates",
+        "explored",
+    ];
+
     /// The values, in the order of [`MicroCounters::NAMES`].
     pub fn values(&self) -> [u64; 9] {
         [

@@ -139,6 +139,7 @@ pub mod calibration;
 mod cell;
 pub mod consistency;
 mod counters;
+mod explore;
 mod grid;
 mod motion;
 mod neighbours;
@@ -262,6 +263,8 @@ pub struct Micro {
     /// reference).
     neighbour_list: bool,
     notes: Vec<String>,
+    /// Spontaneous switching (MODEL.md §11.1), when the model explores.
+    explore: Option<explore::MicroExplore>,
 }
 
 impl Micro {
@@ -276,8 +279,24 @@ impl Micro {
     /// evaluated pair with `estimator = mean`); `pairs_inside` (pair-steps
     /// with `d_now` below the pair's largest radius); `candidates` (local:
     /// pairs within the cap radius and the sensing radius).
+    /// With exploration, `explored` follows: the spontaneous switches
+    /// applied (those blocked by the floor are in `skipped_floor`).
     pub fn counter_names(&self) -> &'static [&'static str] {
-        &MicroCounters::NAMES
+        if self.explore.is_some() {
+            &MicroCounters::NAMES_EXPLORE
+        } else {
+            &MicroCounters::NAMES
+        }
+    }
+
+    /// Add the exploration of MODEL.md §11.1 with rates `m_ij` (row-major,
+    /// ODE units, zero diagonal).
+    ///
+    /// # Panics
+    /// `rates` not `M * M` long (the model checked it).
+    pub fn set_exploration(&mut self, rates: &[f64]) {
+        assert_eq!(rates.len(), self.m * self.m, "exploration rates are M x M");
+        self.explore = explore::MicroExplore::new(rates, self.m, self.s, self.dt);
     }
 
     /// Facts worth reporting once per cell: the arena's `kappa_max`, the cap,
@@ -491,11 +510,12 @@ impl Micro {
             hint: 0,
             counts_changed: true,
             window: 0,
+            explored: 0,
         };
         let mut stop = StopReason::TEnd;
         let mut done = 0u64;
         for step in 1..=n_steps {
-            if st.counts_changed && !self.any_pair_active(&sc.counts) {
+            if st.counts_changed && self.explore.is_none() && !self.any_pair_active(&sc.counts) {
                 stop = StopReason::Absorbing;
                 break;
             }
@@ -551,7 +571,13 @@ impl Micro {
             time_at_one: sc.at_one.iter().map(|&d| (d / span).min(1.0)).collect(),
             final_state: sc.counts.clone(),
             t_first_event: st.t_first,
-            counters: sc.counters.values().to_vec(),
+            counters: {
+                let mut c = sc.counters.values().to_vec();
+                if self.explore.is_some() {
+                    c.push(st.explored);
+                }
+                c
+            },
             detail: None,
         }
     }
@@ -608,6 +634,9 @@ impl Micro {
         sc.counters.steps += 1;
         st.counts_changed = false;
         self.resolve(step, tau, rng, sc, st);
+        if let Some(ex) = &self.explore {
+            self.explore_step(ex, step, tau, rng, sc, st);
+        }
         Ok(())
     }
 }
@@ -623,6 +652,8 @@ struct RunState {
     counts_changed: bool,
     /// The self-consistent correction's time window of the last step.
     window: usize,
+    /// Exploration switches applied.
+    explored: u64,
 }
 
 /// Example 1's payoff open loop at s = 0.01 on `spec`'s robots, starting

@@ -79,7 +79,10 @@ impl PairChans {
                         flip: g < 0.0,
                     });
                 }
-                Rate::Triad { .. } | Rate::TriadCtrl { .. } | Rate::CtrlExpr { .. } => return None,
+                Rate::Triad { .. }
+                | Rate::TriadCtrl { .. }
+                | Rate::CtrlExpr { .. }
+                | Rate::Explore { .. } => return None,
             }
         }
         Some(p)

@@ -99,6 +99,9 @@ enum Rate {
     /// n_i n_j / N` with K^c from the formula, `g` the signed gain in ODE
     /// units; its direction is the sign of K^c.
     CtrlExpr { i: usize, j: usize, g: f64 },
+    /// Exploration (MODEL.md §11): a `loser` robot becomes `winner` on its
+    /// own, `c * n_loser` with `c = s m_ij`.
+    Explore { c: f64, winner: usize, loser: usize },
     /// Triadic l -> i, with the weights row of (i, l).
     Triad { i: usize, l: usize, w: usize },
     /// Controlled triadic l -> i (payoff K^c(t, n/N) of §6.1 in §5's channel).
@@ -270,6 +273,38 @@ impl TaskSsa {
             },
             feedback,
         }
+    }
+
+    /// The same network with the exploration channels of MODEL.md §11: for
+    /// every `rates[i * m + j] = m_ij > 0` (ODE units), "a j-robot becomes
+    /// i" at `s m_ij n_j`, after the network's own channels. They run on the
+    /// general paths (direct, and Extrande over every propensity: constant
+    /// between events, they enter its bound as they are).
+    ///
+    /// # Panics
+    /// `rates` not `M * M` long (the model checked it).
+    pub fn with_exploration(mut self, rates: &[f64]) -> TaskSsa {
+        let m = self.m;
+        assert_eq!(rates.len(), m * m, "exploration rates are M x M");
+        for i in 0..m {
+            for j in 0..m {
+                let r = rates[i * m + j];
+                if i != j && r > 0.0 {
+                    self.chans.push(Rate::Explore {
+                        c: self.s * r,
+                        winner: i,
+                        loser: j,
+                    });
+                }
+            }
+        }
+        if let Net::Pairwise { fast } = &mut self.net {
+            *fast = None;
+        }
+        if let Some(f) = &mut self.feedback {
+            f.pair = None;
+        }
+        self
     }
 
     /// Number of tasks.

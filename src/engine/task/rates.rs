@@ -22,6 +22,7 @@ impl TaskSsa {
         let nf = self.n_total as f64;
         match *ch {
             Rate::Pair { c, winner, loser } => (c * (n[winner] * n[loser]) as f64, winner, loser),
+            Rate::Explore { c, winner, loser } => (c * n[loser] as f64, winner, loser),
             Rate::Ctrl { i, j, g, gn, cn } => {
                 if n[i] < 1 {
                     (0.0, i, j)

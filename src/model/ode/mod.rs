@@ -62,6 +62,18 @@ impl Trajectory {
             repr: Repr::Knots(knots),
         }
     }
+    /// The dense output of an integration in linear coordinates, every
+    /// component integrated.
+    pub fn from_dense(sol: DenseSolution, m: usize) -> Trajectory {
+        Trajectory {
+            m,
+            repr: Repr::Ode {
+                sol,
+                active: (0..m).collect(),
+                log: false,
+            },
+        }
+    }
     /// The knots, for a reference given as knots.
     pub fn knots(&self) -> Option<&Knots> {
         match &self.repr {
