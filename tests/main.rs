@@ -9,6 +9,7 @@ mod agreement;
 mod check;
 mod cli;
 mod dsmts;
+mod explore;
 mod hardening;
 mod mapping;
 mod micro;

@@ -12,7 +12,7 @@ use ensemble::plan::{recorder, CellPlan, Scratch};
 use ensemble::rng::{trial_rng, trial_seed};
 
 /// Mean and SE of fractions over runs: (mean, se), `grid x m` each.
-fn ensemble_stats(plan: &CellPlan, runs: u64, master: u64) -> (Vec<f64>, Vec<f64>) {
+pub(crate) fn ensemble_stats(plan: &CellPlan, runs: u64, master: u64) -> (Vec<f64>, Vec<f64>) {
     let m = plan.n_species();
     let k1 = plan.t_grid.len();
     let n = plan.n_total as f64;
@@ -41,7 +41,13 @@ fn ensemble_stats(plan: &CellPlan, runs: u64, master: u64) -> (Vec<f64>, Vec<f64
 }
 
 /// max over t <= 10 and tasks of |mean - ode| - slack, in units of SE.
-fn agreement(plan: &CellPlan, mean: &[f64], se: &[f64], ode: &[f64], slack: f64) -> (f64, String) {
+pub(crate) fn agreement(
+    plan: &CellPlan,
+    mean: &[f64],
+    se: &[f64],
+    ode: &[f64],
+    slack: f64,
+) -> (f64, String) {
     let m = plan.n_species();
     let mut worst = 0.0f64;
     let mut at = String::new();

@@ -455,6 +455,45 @@ pub fn solve_closed_loop_law(
     })
 }
 
+/// [`solve_closed_loop_law`] with the exploration term of MODEL.md §11.1,
+/// `Σ_j (m_ij Y_j − m_ji Y_i)` with `explore[i * m + j] = m_ij` (ODE
+/// units), added to either closed loop.
+///
+/// # Errors
+/// An integration failure.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_closed_loop_explore(
+    kind: ClosedLoop,
+    k0: &[f64],
+    g: &[f64],
+    k_max: &[f64],
+    explore: &[f64],
+    m: usize,
+    reference: &Trajectory,
+    y0: &[f64],
+    t_end: f64,
+    tol: Tolerances,
+) -> Result<Trajectory> {
+    closed_loop_with(
+        kind,
+        m,
+        reference,
+        y0,
+        t_end,
+        tol,
+        explore,
+        |_, i, j, y, ystar| {
+            let q = i * m + j;
+            let mut u = g[q] * (ystar[i] - y[i]);
+            if let Some(&km) = k_max.get(q).filter(|v| v.is_finite()) {
+                let cap = km * y[i].max(0.0);
+                u = u.clamp(-cap, cap);
+            }
+            u * y[j] + k0[q] * y[i] * y[j]
+        },
+    )
+}
+
 /// Integrate a closed loop of §6.2 in linear coordinates from the pair flow
 /// `flow(t, i, j, Y, Y*) = P_ij`.
 fn closed_loop<F>(
@@ -464,6 +503,24 @@ fn closed_loop<F>(
     y0: &[f64],
     t_end: f64,
     tol: Tolerances,
+    flow: F,
+) -> Result<Trajectory>
+where
+    F: FnMut(f64, usize, usize, &[f64], &[f64]) -> f64,
+{
+    closed_loop_with(kind, m, reference, y0, t_end, tol, &[], flow)
+}
+
+/// [`closed_loop`] plus the exploration term of `explore` (empty: none).
+#[allow(clippy::too_many_arguments)]
+fn closed_loop_with<F>(
+    kind: ClosedLoop,
+    m: usize,
+    reference: &Trajectory,
+    y0: &[f64],
+    t_end: f64,
+    tol: Tolerances,
+    explore: &[f64],
     mut flow: F,
 ) -> Result<Trajectory>
 where
@@ -480,6 +537,9 @@ where
             }
         }
         closed_loop_rhs(kind, &p, y, m, dy);
+        if !explore.is_empty() {
+            crate::model::explore::explore_term(explore, m, y, dy);
+        }
     };
     let sol = integrate(rhs, 0.0, y0, t_end, tol)?;
     Ok(Trajectory {
