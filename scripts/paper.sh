@@ -98,6 +98,24 @@ sweep extinction sweeps/paper_choices.toml --replicates 100 --set ssa.floor=off 
     --set name=extinction
 plot extinction.png "$RUNS/extinction" --kind extinction --x init.N
 
+step "Exploration against extinction: epsilon x N, floor off, Examples 1 and 2"
+for spec in exploration exploration_ex2; do
+    rm -rf "${RUNS:?}/$spec"
+    t0=$(date +%s)
+    "$BIN" sweep "sweeps/$spec.toml" --quiet --threads "$THREADS" --out "$RUNS/$spec"
+    echo "   $spec: $(( $(date +%s) - t0 )) s" >&2
+done
+plot exploration-extinction.png "$RUNS/exploration" --kind extinction --x model.exploration.epsilon \
+    --where control.enabled=false
+plot exploration-extinction-controlled.png "$RUNS/exploration" --kind extinction --x model.exploration.epsilon \
+    --where control.enabled=true
+plot exploration-tracking.png "$RUNS/exploration" --kind heatmap --x model.exploration.epsilon --y init.N \
+    --metric rmse_late --where control.enabled=true
+plot exploration-ex2-extinction.png "$RUNS/exploration_ex2" --kind extinction --x model.exploration.epsilon \
+    --where control.enabled=false
+plot exploration-ex2-tracking.png "$RUNS/exploration_ex2" --kind heatmap --x model.exploration.epsilon --y init.N \
+    --metric rmse_late --where control.enabled=true
+
 step "Local sensing: radius x fleet size"
 sweep micro_sensing sweeps/micro_sensing.toml
 plot sensing.png "$RUNS/micro_sensing" --kind heatmap --x micro.sensing_radius --y init.N
