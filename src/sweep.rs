@@ -214,6 +214,16 @@ impl Sweep {
                 });
             }
         }
+        if base.lna == Some(true) {
+            // Checked before any trial runs: the finished run adds the LNA's
+            // columns to its summary.
+            for c in &cells {
+                crate::output::lna::cell_lna(c.id, &c.plan).map_err(|e| Error::Spec {
+                    path: origin.clone(),
+                    msg: format!("lna = true, cell {}: {e}", c.key),
+                })?;
+            }
+        }
         Ok(Sweep {
             spec_sha256: sha256_hex(request.spec_text.as_bytes()),
             request,

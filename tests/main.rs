@@ -11,6 +11,7 @@ mod cli;
 mod dsmts;
 mod explore;
 mod hardening;
+mod lna;
 mod mapping;
 mod micro;
 mod model;

@@ -97,6 +97,12 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             write_ode(m.m, dt_out, n, &rows, format, out)?;
             Ok(exit::OK)
         }
+        Command::Lna {
+            spec,
+            out,
+            sets,
+            json,
+        } => lna_command(&spec, out, sets, json),
         Command::Model { model } => {
             let m = load_model(&model)?;
             outln!("model: {}", m.origin);
@@ -790,6 +796,72 @@ pub(super) fn parse_shard(s: &str) -> anyhow::Result<(u64, u64)> {
         return Err(bad());
     }
     Ok((i, n))
+}
+
+/// `ensemble lna SPEC`.
+fn lna_command(
+    spec: &std::path::Path,
+    out: Option<PathBuf>,
+    sets: Vec<String>,
+    json: bool,
+) -> anyhow::Result<i32> {
+    let text = ensemble::input::read_text(spec)?;
+    let sw = Sweep::resolve(Request {
+        origin: spec.display().to_string(),
+        spec_text: text,
+        sets,
+        replicates: None,
+        seed: None,
+        timeseries: false,
+    })?;
+    let cells = ensemble::output::lna::sweep_lna(&sw)?;
+    let m = sw.species.len();
+    let dir = out.unwrap_or_else(|| PathBuf::from("results").join(format!("lna-{}", sw.name)));
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let path = dir.join(ensemble::output::schema::files::LNA);
+    let mut frame = ensemble::output::lna::lna_frame(&cells, m)?;
+    ensemble::output::write_parquet(&path, &mut frame, None)?;
+    let rows: Vec<serde_json::Value> = cells
+        .iter()
+        .zip(&sw.cells)
+        .map(|(c, cell)| {
+            serde_json::json!({
+                "cell_id": c.cell_id,
+                "cell": cell.key,
+                "n": c.n,
+                "predicted_rmse2": c.mse,
+                "predicted_rmse_late2": c.mse_late,
+                "approximate": c.sol.approximate,
+            })
+        })
+        .collect();
+    if json {
+        print_json(&serde_json::json!({ "name": sw.name, "lna": path, "cells": rows }))?;
+    } else {
+        outln!(
+            "{}: the linear noise approximation of {} cells (MODEL.md §13)",
+            sw.name,
+            cells.len()
+        );
+        for (c, cell) in cells.iter().zip(&sw.cells) {
+            outln!(
+                "  cell {} [{}]: N = {}, predicted E[rmse^2] = {:.6e} (sqrt {:.5}), E[rmse_late^2] = {:.6e}{}",
+                c.cell_id,
+                if cell.key.is_empty() { "-" } else { &cell.key },
+                c.n,
+                c.mse,
+                c.mse.sqrt(),
+                c.mse_late,
+                if c.sol.approximate {
+                    " (approximate: controlled, one-sided derivative)"
+                } else {
+                    ""
+                }
+            );
+        }
+        outln!("table: {}", path.display());
+    }
+    Ok(exit::OK)
 }
 
 pub(super) fn resolve_run(run: &RunArgs, timeseries: bool) -> anyhow::Result<(Sweep, RunOptions)> {

@@ -92,6 +92,23 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The linear noise approximation of a spec's cells (MODEL.md §13): the
+    /// mean and covariance of the task fractions on the output grid into
+    /// OUT/lna.parquet, and the predicted per-trial E[rmse^2], without
+    /// simulating.
+    Lna {
+        /// The spec file (TOML): task-model SSA cells.
+        spec: PathBuf,
+        /// Output folder (default results/lna-<name>/).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Override a key: --set init.N=5000 (TOML value).
+        #[arg(long = "set", value_name = "KEY=VALUE", allow_hyphen_values = true)]
+        sets: Vec<String>,
+        /// Print the per-cell predictions as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Tasks, payoff matrix, task-graph edges and the implied reactions.
     Model {
         #[command(flatten)]

@@ -8,6 +8,7 @@
 pub mod analysis;
 pub mod explore;
 pub mod law;
+pub mod lna;
 pub mod ode;
 
 use crate::error::{Error, Result};

@@ -7,6 +7,7 @@
 //! named only by the plot readers.
 
 pub mod compare;
+pub mod lna;
 pub(crate) mod mixing;
 pub mod parts;
 pub mod provenance;

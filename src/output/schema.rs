@@ -287,6 +287,8 @@ pub mod files {
     pub const SUMMARY: &str = "summary.parquet";
     /// One row per trial, output time and task (with `--timeseries`).
     pub const TIMESERIES: &str = "timeseries.parquet";
+    /// The linear noise approximation of every cell (`lna = true`).
+    pub const LNA: &str = "lna.parquet";
     /// Realised rates per task pair (a replay's logs, a micro sweep's trials).
     pub const INTERACTIONS: &str = "interactions.parquet";
     /// A replay's task messages (one log).

@@ -61,6 +61,34 @@ impl CellAcc {
         }
     }
 
+    /// The mean of the squares of metric `q` (`mean² + m2 / n`), NaN
+    /// without values.
+    pub(crate) fn mean_square(&self, q: usize) -> f64 {
+        let mo = &self.metrics[q];
+        if mo.n == 0 {
+            return f64::NAN;
+        }
+        let sd = if mo.n >= 2 { mo.sd() } else { 0.0 };
+        mo.mean().powi(2) + sd * sd * (mo.n - 1) as f64 / mo.n as f64
+    }
+
+    /// The sample variance of the fraction of task `i` at output time `k`
+    /// over the trials that recorded it, for a fleet of `n` (`None` when
+    /// the sums overflowed or fewer than 2 trials recorded it).
+    pub(crate) fn fraction_variance(&self, k: usize, i: usize, n: f64) -> Option<f64> {
+        let c = *self.mean_n.get(k)?;
+        if c < 2 {
+            return None;
+        }
+        let q = k * self.m + i;
+        // Exact in integers: c s2 - s^2 over c (c - 1).
+        let s = *self.mean_sum.as_ref()?.get(q)? as i128;
+        let s2 = *self.mean_sq.as_ref()?.get(q)? as i128;
+        let c = c as i128;
+        let num = c.checked_mul(s2)?.checked_sub(s.checked_mul(s)?)?;
+        Some(num as f64 / (c * (c - 1)) as f64 / (n * n))
+    }
+
     /// One row of a mean part: `n` trials' summed counts and squared
     /// counts at output time `k` (a sum that would overflow drops the
     /// cell's ensemble mean, or its squares; a part's square sum saturates

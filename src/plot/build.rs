@@ -205,10 +205,56 @@ fn band_series(cs: &CellSeries, method: BandMethod, prefix: &str) -> Vec<Series>
 /// # Errors
 /// Missing folder, timeseries table or columns; an unknown cell.
 pub fn band(dir: &Path, cell: u32, method: BandMethod) -> Result<Figure> {
+    band_with(dir, cell, method, false)
+}
+
+/// [`band`]; with `lna`, the linear noise approximation's mean ± 1.96 sd
+/// of each task (MODEL.md §13, from the folder's `lna.parquet`) as dashed
+/// lines over the simulated band, in place of the reference.
+///
+/// # Errors
+/// As [`band`], and a folder without `lna.parquet` or without the cell in it.
+pub fn band_with(dir: &Path, cell: u32, method: BandMethod, lna: bool) -> Result<Figure> {
     let run = RunDir::open(dir)?;
     let cs = read_cell(&run.timeseries()?, cell)?;
     let mut series = band_series(&cs, method, "");
-    if cs.has_reference() {
+    let mut notes = Vec::new();
+    if lna {
+        let path = run.table(
+            crate::output::schema::files::LNA,
+            "the LNA band needs lna.parquet: run the sweep with `lna = true`, or `ensemble lna SPEC --out DIR` into this folder",
+        )?;
+        let (mu, sd) = super::tables::read_lna(&path, cell, cs.m)?;
+        if mu.len() != cs.times.len() * cs.m {
+            return Err(Error::table(
+                &path,
+                format!(
+                    "cell {cell} has {} LNA rows but the timeseries {} output times of {} tasks",
+                    mu.len(),
+                    cs.times.len(),
+                    cs.m
+                ),
+            ));
+        }
+        for i in 0..cs.m {
+            for (side, sign) in [("lower", -1.0), ("upper", 1.0)] {
+                let pts = cs
+                    .times
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &t)| Point::xy(t, mu[k * cs.m + i] + sign * 1.96 * sd[k * cs.m + i]))
+                    .collect();
+                let s = Series::new(format!("task {i}: LNA mean ± 1.96 sd"), Mark::Line, i, pts)
+                    .dashed();
+                series.push(if side == "lower" {
+                    s
+                } else {
+                    s.with_legend(None)
+                });
+            }
+        }
+        notes.push("dashed: LNA y(t) ± 1.96 sqrt(C_ii(t)/N) (MODEL.md §13)".to_string());
+    } else if cs.has_reference() {
         let label = run.reference_label();
         for i in 0..cs.m {
             series.push(reference_series(&cs, i, &label).dashed());
@@ -225,12 +271,19 @@ pub fn band(dir: &Path, cell: u32, method: BandMethod) -> Result<Figure> {
         y: fraction_axis(),
         series,
         colour_bar: None,
-        notes: vec![match method {
-            BandMethod::Se => {
-                "band: pointwise mean ± t(0.975, n-1) SE (Student t, as summary.parquet)".into()
-            }
-            BandMethod::Quantile => "band: pointwise 2.5% and 97.5% quantiles".into(),
-        }],
+        notes: {
+            notes.insert(
+                0,
+                match method {
+                    BandMethod::Se => {
+                        "band: pointwise mean ± t(0.975, n-1) SE (Student t, as summary.parquet)"
+                            .into()
+                    }
+                    BandMethod::Quantile => "band: pointwise 2.5% and 97.5% quantiles".into(),
+                },
+            );
+            notes
+        },
     })
 }
 

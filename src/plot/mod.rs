@@ -106,6 +106,11 @@ pub struct PlotArgs {
     /// folder written with --timeseries.
     #[arg(long, value_name = "SWEEPDIR")]
     pub ensemble: Option<PathBuf>,
+    /// Band: draw the linear noise approximation's mean ± 1.96 sd over the
+    /// simulated band (from the folder's lna.parquet; the band defaults to
+    /// the trials' 2.5-97.5% quantiles).
+    #[arg(long)]
+    pub lna: bool,
     /// Keep only the trials with this grid value (heatmap, extinction; repeatable).
     #[arg(long = "where", value_name = "KEY=VALUE")]
     pub filters: Vec<String>,
@@ -128,6 +133,7 @@ impl PlotArgs {
             metric: "rmse".into(),
             band: None,
             ensemble: None,
+            lna: false,
             filters: Vec::new(),
             title: None,
         }
@@ -146,8 +152,18 @@ impl PlotArgs {
 /// # Errors
 /// Missing folders, tables or columns; unknown cells, axes or metrics.
 pub fn figure(args: &PlotArgs) -> Result<Figure> {
+    if args.lna && args.kind != Kind::Band {
+        return Err(Error::invalid("--lna", "applies to --kind band"));
+    }
     let mut fig = match args.kind {
         Kind::Trajectories => trajectories(&args.dir, args.cell, args.trials)?,
+        // Beside the LNA the band of interest is where the trials lie.
+        Kind::Band if args.lna => build::band_with(
+            &args.dir,
+            args.cell,
+            args.band.unwrap_or(BandMethod::Quantile),
+            true,
+        )?,
         Kind::Band => band(&args.dir, args.cell, args.band.unwrap_or(BandMethod::Se))?,
         Kind::Heatmap => heatmap(
             &args.dir,

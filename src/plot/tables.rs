@@ -157,6 +157,40 @@ impl RunDir {
     }
 }
 
+/// The LNA of one cell from `lna.parquet`: per output time k and task i,
+/// the predicted mean and standard deviation of `Y_i(t_k)`, `k1 × m` each
+/// (ordered as the file: time, then task).
+///
+/// # Errors
+/// A missing or malformed table, or a cell it does not hold.
+pub fn read_lna(path: &Path, cell: u32, m: usize) -> Result<(Vec<f64>, Vec<f64>)> {
+    let df = read_columns(path, &["cell_id", "task", "mean", "sd"], &[])?;
+    let ids = col_u64(&df, "cell_id", path)?;
+    let task = col_u64(&df, "task", path)?;
+    let mean = col_f64(&df, "mean", path)?;
+    let sd = col_f64(&df, "sd", path)?;
+    let (mut mu, mut s) = (Vec::new(), Vec::new());
+    for r in 0..ids.len() {
+        if ids[r] == cell as u64 {
+            if task[r] as usize != mu.len() % m {
+                return Err(Error::table(
+                    path,
+                    "rows are not ordered by time, then task",
+                ));
+            }
+            mu.push(mean[r]);
+            s.push(sd[r]);
+        }
+    }
+    if mu.is_empty() {
+        return Err(Error::invalid(
+            "--cell",
+            format!("cell {cell} is not in {}", path.display()),
+        ));
+    }
+    Ok((mu, s))
+}
+
 /// The column names of a Parquet file.
 ///
 /// # Errors
@@ -209,11 +243,11 @@ pub fn read_columns(path: &Path, need: &[&str], optional: &[&str]) -> Result<Dat
         .map_err(|e| Error::table(path, e))
 }
 
-fn col_f64(df: &DataFrame, name: &str, path: &Path) -> Result<Vec<f64>> {
+pub(super) fn col_f64(df: &DataFrame, name: &str, path: &Path) -> Result<Vec<f64>> {
     f64_col(df, name).map_err(|e| Error::table(path, format!("column `{name}`: {e}")))
 }
 
-fn col_u64(df: &DataFrame, name: &str, path: &Path) -> Result<Vec<u64>> {
+pub(super) fn col_u64(df: &DataFrame, name: &str, path: &Path) -> Result<Vec<u64>> {
     u64_col(df, name).map_err(|e| Error::table(path, format!("column `{name}`: {e}")))
 }
 

@@ -193,6 +193,15 @@ impl Finalizer {
                 .hstack_mut(&peer_columns(sw, &acc))
                 .map_err(|e| Error::table(files::SUMMARY, e))?;
         }
+        let lna = sw.spec.lna == Some(true);
+        if lna {
+            let cells = crate::output::lna::sweep_lna(sw)?;
+            summary
+                .hstack_mut(&crate::output::lna::summary_columns(&cells, &acc, m, k1))
+                .map_err(|e| Error::table(files::SUMMARY, e))?;
+            let mut frame = crate::output::lna::lna_frame(&cells, m)?;
+            output::write_parquet(&out.join(files::LNA), &mut frame, Some(&meta))?;
+        }
         output::write_parquet(&out.join(files::SUMMARY), &mut summary, Some(&meta))?;
         // Manifest last: its presence marks a finished run.
         let now = std::time::SystemTime::now()
@@ -220,6 +229,9 @@ impl Finalizer {
                 "timeseries": if sw.request.timeseries { Some(files::TIMESERIES) } else { None },
             },
         });
+        if lna {
+            manifest["tables"]["lna"] = serde_json::json!(files::LNA);
+        }
         if let Some(obj) = manifest.as_object_mut() {
             if sw.stop_details() {
                 obj.insert("failures".into(), serde_json::json!(self.failures));

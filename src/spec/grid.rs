@@ -114,7 +114,7 @@ fn is_range(t: &toml::Table) -> bool {
 }
 
 /// Keys that apply to the whole sweep and cannot vary between cells.
-const SWEEP_KEYS: [&str; 5] = ["name", "description", "engine", "replicates", "seed"];
+const SWEEP_KEYS: [&str; 6] = ["name", "description", "engine", "replicates", "seed", "lna"];
 
 fn num(v: &toml::Value, topic: &str) -> Result<f64> {
     match v {

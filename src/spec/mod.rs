@@ -181,6 +181,9 @@ pub struct Spec {
     pub reference: ReferenceSpec,
     /// Reference time from which `rmse_late` is computed (default t_end / 2).
     pub late_from: Option<f64>,
+    /// Add the linear noise approximation's predictions to the summary and
+    /// write `lna.parquet` (MODEL.md §13; task-model SSA sweeps).
+    pub lna: Option<bool>,
     /// `[model]`.
     pub model: Option<ModelSpec>,
     /// `[init]`.

@@ -17,6 +17,7 @@ use pair::{pair_kernel, PairTable};
 
 mod direct;
 mod extrande;
+mod lna;
 mod pair;
 mod rates;
 #[cfg(test)]

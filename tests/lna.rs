@@ -1,0 +1,216 @@
+//! The linear noise approximation (MODEL.md §13) against the SSA: the
+//! sample variance of every task fraction at N = 5000 within 4 standard
+//! errors of C_ii(t)/N for t <= 5, on the pairwise, triadic, exploration and
+//! (flagged approximate) controlled networks; the predicted tracking error
+//! against the simulated mean of rmse²; the sweep's summary columns and
+//! lna.parquet; and the errors for networks outside §13.
+
+use crate::common;
+
+use common::resolve as sweep;
+use ensemble::output::lna::cell_lna;
+use ensemble::plan::{recorder, CellPlan, Scratch};
+use ensemble::rng::{trial_rng, trial_seed};
+
+/// Per output time and task: the sample variance of Y_i(t_k) over `runs`
+/// trials and its standard error (from the sample fourth central moment),
+/// and the mean of the trials' rmse² with its standard error.
+fn sample_variance(plan: &CellPlan, runs: u64, master: u64) -> (Vec<f64>, Vec<f64>, (f64, f64)) {
+    let m = plan.n_species();
+    let k1 = plan.t_grid.len();
+    let n = plan.n_total as f64;
+    let mut ys = vec![Vec::with_capacity(runs as usize); k1 * m];
+    let mut sc = Scratch::default();
+    let mut mse = Vec::with_capacity(runs as usize);
+    for r in 0..runs {
+        let mut rng = trial_rng(trial_seed(master, "lna", r));
+        let o = plan.run(&mut rng, &mut sc);
+        assert!(!o.stop.failed(), "{:?}", o.stop);
+        let rec = recorder(&sc);
+        let reference = plan.reference.as_ref().unwrap();
+        let mut s = 0.0;
+        for q in 0..k1 * m {
+            let y = rec.counts[q] as f64 / n;
+            ys[q].push(y);
+            s += (y - reference[q]).powi(2);
+        }
+        mse.push(s / (k1 * m) as f64);
+    }
+    let rf = runs as f64;
+    let mse_mean = mse.iter().sum::<f64>() / rf;
+    let mse_se = (mse.iter().map(|v| (v - mse_mean).powi(2)).sum::<f64>() / (rf - 1.0) / rf).sqrt();
+    let mut var = vec![0.0; k1 * m];
+    let mut se = vec![0.0; k1 * m];
+    for q in 0..k1 * m {
+        let mu = ys[q].iter().sum::<f64>() / rf;
+        let m2 = ys[q].iter().map(|y| (y - mu).powi(2)).sum::<f64>() / rf;
+        let m4 = ys[q].iter().map(|y| (y - mu).powi(4)).sum::<f64>() / rf;
+        var[q] = m2 * rf / (rf - 1.0);
+        se[q] = ((m4 - m2 * m2 * (rf - 3.0) / (rf - 1.0)) / rf)
+            .max(0.0)
+            .sqrt();
+    }
+    (var, se, (mse_mean, mse_se))
+}
+
+/// max over 0 < t <= 5 and tasks of |sample var − C_ii/N| / SE, with where.
+fn worst(plan: &CellPlan, var: &[f64], se: &[f64]) -> (f64, f64, String) {
+    let m = plan.n_species();
+    let l = cell_lna(0, plan).unwrap();
+    let (mut z, mut rel, mut at) = (0.0f64, 0.0f64, String::new());
+    for (k, &t) in plan.t_grid.iter().enumerate() {
+        if k == 0 || t > 5.0 + 1e-9 {
+            continue;
+        }
+        for i in 0..m {
+            let q = k * m + i;
+            let p = l.sol.var(k, i, l.n);
+            let zq = (var[q] - p).abs() / se[q].max(1e-300);
+            rel = rel.max((var[q] / p - 1.0).abs());
+            if zq > z {
+                z = zq;
+                at = format!(
+                    "t = {t}, task {i}: sample variance {:.4e} (SE {:.2e}), LNA {p:.4e}",
+                    var[q], se[q]
+                );
+            }
+        }
+    }
+    (z, rel, at)
+}
+
+const BASE: &str = "t_end = 5.0\ndt_out = 0.25\n[init]\nN = 5000\n";
+
+#[test]
+fn lna_variance_matches_the_ssa_at_n_5000() {
+    let cases = [
+        ("pairwise example 1", "[model]\npreset = \"example1\"\n"),
+        (
+            "triadic example 2",
+            "[model]\npreset = \"example2\"\n[ssa]\nnetwork = \"triadic\"\n",
+        ),
+        (
+            "pairwise example 1 with exploration",
+            "[model]\npreset = \"example1\"\nexploration = { epsilon = 0.5 }\n",
+        ),
+    ];
+    for (name, model) in cases {
+        let sw = sweep(&format!("{BASE}{model}"), &[]);
+        let plan = &sw.cells[0].plan;
+        let (var, se, mse) = sample_variance(plan, 400, 61);
+        let (z, rel, at) = worst(plan, &var, &se);
+        let l = cell_lna(0, plan).unwrap();
+        eprintln!("{name}: max |z| {z:.2}, max relative difference {rel:.3} ({at}); E[rmse^2] LNA {:.4e} against {:.4e} (SE {:.1e})", l.mse, mse.0, mse.1);
+        assert!(!l.sol.approximate, "{name}");
+        assert!(z <= 4.0, "{name}: {z:.2} SE at {at}");
+        // The predicted tracking error against the trials' mean of rmse².
+        assert!(
+            (l.mse - mse.0).abs() <= 4.0 * mse.1,
+            "{name}: predicted E[rmse^2] {:.5e} against the trials' mean {:.5e} (SE {:.2e})",
+            l.mse,
+            mse.0,
+            mse.1
+        );
+    }
+}
+
+#[test]
+fn controlled_lna_is_flagged_and_close() {
+    // The controlled pairwise network (§6.3) with the one-sided derivative:
+    // flagged approximate; at N = 5000 under the gains of Fig. 3a the
+    // variance still agrees with the SSA.
+    let text = format!(
+        "{BASE}[model]\npreset = \"example1\"\n[control]\ngains = {{ \"10\" = 2.0, \"12\" = 0.2, \"20\" = 1.5, \"21\" = 0.4 }}\n"
+    );
+    let sw = sweep(&text, &[]);
+    let plan = &sw.cells[0].plan;
+    let l = cell_lna(0, plan).unwrap();
+    assert!(l.sol.approximate);
+    let (var, se, mse) = sample_variance(plan, 400, 67);
+    let (z, rel, at) = worst(plan, &var, &se);
+    eprintln!("controlled example 1: max |z| {z:.2}, max relative difference {rel:.3} ({at}); E[rmse^2] LNA {:.4e} against {:.4e} (SE {:.1e})", l.mse, mse.0, mse.1);
+    assert!(z <= 5.0, "controlled: {z:.2} SE at {at}");
+}
+
+#[test]
+fn sweep_with_lna_adds_the_predicted_columns() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = common::write(
+        dir.path(),
+        "l.toml",
+        &format!("name = \"l\"\nreplicates = 40\nlna = true\n{BASE}[model]\npreset = \"example1\"\n[grid]\n\"init.N\" = [500, 5000]\n"),
+    );
+    let out = dir.path().join("out");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_ensemble"))
+        .args([
+            "sweep",
+            spec.to_str().unwrap(),
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let summary = ensemble::output::read_parquet(&out.join("summary.parquet")).unwrap();
+    for c in [
+        "lna_rmse2",
+        "rmse2_mean",
+        "lna_rmse_late2",
+        "rmse_late2_mean",
+        "lna_var_task_0",
+        "var_task_2",
+        "lna_approximate",
+    ] {
+        assert!(
+            summary.column(c).is_ok(),
+            "summary lacks {c}: {:?}",
+            summary.get_column_names()
+        );
+    }
+    let lna = ensemble::output::read_parquet(&out.join("lna.parquet")).unwrap();
+    // 2 cells x 21 output times x 3 tasks.
+    assert_eq!(lna.height(), 2 * 21 * 3);
+    let var = summary.column("lna_var_task_1").unwrap().f64().unwrap();
+    let (a, b) = (var.get(0).unwrap(), var.get(1).unwrap());
+    // The variance of the fractions falls as 1/N.
+    assert!(
+        (a / b - 10.0).abs() < 1e-6,
+        "Var at N = 500 over N = 5000: {}",
+        a / b
+    );
+    // And the plot draws the band over the simulated one.
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_ensemble"))
+        .args([
+            "lna",
+            spec.to_str().unwrap(),
+            "--out",
+            dir.path().join("lna").to_str().unwrap(),
+        ])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let a = ensemble::output::read_parquet(&dir.path().join("lna/lna.parquet")).unwrap();
+    assert!(
+        a.equals(&lna),
+        "ensemble lna and the sweep's lna.parquet differ"
+    );
+}
+
+#[test]
+fn lna_refuses_what_section_13_does_not_cover() {
+    for (top, extra, key) in [
+        ("engine = \"micro\"\n", "[model]\npreset = \"example1\"\n[micro]\ntime_scale = 0.1\ndt = 0.05\n", "engine"),
+        ("", "[model]\npreset = \"example1\"\n[ssa]\nnetwork = \"triadic\"\n[control]\ngains = { \"10\" = 2.0 }\n", "ssa.network"),
+    ] {
+        let e = ensemble::sweep::Sweep::resolve(ensemble::sweep::Request {
+            origin: "x.toml".into(),
+            spec_text: format!("lna = true\n{top}{BASE}{extra}"),
+            ..Default::default()
+        })
+        .err()
+        .unwrap_or_else(|| panic!("{extra} was accepted"))
+        .to_string();
+        assert!(e.contains(key) && e.contains("lna"), "`{e}` does not name {key}");
+    }
+}
