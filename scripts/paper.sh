@@ -116,6 +116,12 @@ plot exploration-ex2-extinction.png "$RUNS/exploration_ex2" --kind extinction --
 plot exploration-ex2-tracking.png "$RUNS/exploration_ex2" --kind heatmap --x model.exploration.epsilon --y init.N \
     --metric rmse_late --where control.enabled=true
 
+step "Linear noise approximation against the SSA: variance against N"
+sweep lna sweeps/lna.toml
+plot lna-variance-pairwise.png "$RUNS/lna" --kind lna --where ssa.network=pairwise
+plot lna-variance-triadic.png "$RUNS/lna" --kind lna --where ssa.network=triadic
+plot lna-band.png "$RUNS/lna" --kind band --lna --cell 1
+
 step "Local sensing: radius x fleet size"
 sweep micro_sensing sweeps/micro_sensing.toml
 plot sensing.png "$RUNS/micro_sensing" --kind heatmap --x micro.sensing_radius --y init.N

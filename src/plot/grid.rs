@@ -542,3 +542,125 @@ pub fn extinction(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<Fig
         },
     })
 }
+
+/// LNA: per task the simulated scaled variance `N Var Y_i(t_end)` (the
+/// trials' sample variance at the last output time, `var_task_<i>` of a
+/// sweep with `lna = true`, with a normal-theory 95% interval) as intervals
+/// and the linear noise approximation's `C_ii(t_end)` (`N lna_var_task_<i>`,
+/// the same for every N) as a line, against a grid axis (default `init.N`).
+/// The other axes must be fixed by `--where`.
+///
+/// Series: per task `task i: simulated` (Interval) and `task i: LNA` (Line).
+///
+/// # Errors
+/// A folder without the LNA columns, no grid axis, unknown axes, or other
+/// axes left free.
+pub fn lna_variance(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<Figure> {
+    let run = RunDir::open(dir)?;
+    let path = run.table("summary.parquet", "run `ensemble sweep SPEC` first")?;
+    let names = column_names(&path)?;
+    let m = (0..)
+        .take_while(|i| names.iter().any(|n| *n == format!("lna_var_task_{i}")))
+        .count();
+    if m == 0 {
+        return Err(Error::table(
+            &path,
+            "no lna_var_task_<i> columns: run the sweep with `lna = true` (MODEL.md §13)",
+        ));
+    }
+    let finals: Vec<String> = names
+        .iter()
+        .filter(|n| n.starts_with(trials::FINAL_PREFIX) && n.ends_with("_mean"))
+        .cloned()
+        .collect();
+    let axis_names = schema::table_axes(&path, &names, true)?;
+    let mut extra: Vec<String> = vec![summary::N.to_string()];
+    for i in 0..m {
+        extra.push(format!("lna_var_task_{i}"));
+        extra.push(format!("var_task_{i}"));
+    }
+    extra.extend(finals.iter().cloned());
+    let extra_ref: Vec<&str> = extra.iter().map(String::as_str).collect();
+    let (grid, df) = Grid::load(&path, axis_names, &extra_ref, filters)?;
+    if grid.axes.is_empty() {
+        return Err(Error::invalid("--x", format!("{} has no grid axis", run.name)));
+    }
+    let xi = match x {
+        Some(k) => grid.axis("--x", k)?,
+        None => grid
+            .axes
+            .iter()
+            .position(|a| a.key == "N" || a.key.ends_with(".N"))
+            .unwrap_or(0),
+    };
+    let others = grid.other_axes(&[xi]);
+    if let Some(&q) = others.first() {
+        let a = &grid.axes[q];
+        return Err(Error::invalid(
+            "--where",
+            format!(
+                "the axis `{}` varies too; fix it with --where {}={}",
+                a.key, a.key, a.labels[grid.rows[0]]
+            ),
+        ));
+    }
+    let xa = &grid.axes[xi];
+    // Categories in order: fleet sizes from tens to thousands on one axis.
+    let cats = xa.categories(&grid.rows);
+    let col = |c: &str| f64_col(&df, c).map_err(|e| Error::table(&path, e));
+    let trials_n = col(summary::N)?;
+    // N per cell: the final counts' means add up to the fleet.
+    let mut fleet = vec![0.0; df.height()];
+    for f in &finals {
+        for (v, x) in fleet.iter_mut().zip(col(f)?) {
+            *v += x;
+        }
+    }
+    let mut series = Vec::new();
+    let (mut lo_y, mut hi_y) = (f64::INFINITY, 0.0f64);
+    for i in 0..m {
+        let sim = col(&format!("var_task_{i}"))?;
+        let pred = col(&format!("lna_var_task_{i}"))?;
+        let (mut sp, mut lp) = (Vec::new(), Vec::new());
+        for &r in &grid.rows {
+            let xv = cats.iter().position(|c| *c == xa.labels[r]).unwrap_or(0) as f64;
+            let nf = fleet[r].round();
+            let nt = trials_n[r];
+            if sim[r].is_finite() && nt >= 2.0 {
+                let v = nf * sim[r];
+                let half = 1.96 * v * (2.0 / (nt - 1.0)).sqrt();
+                sp.push(Point::span(xv, v, (v - half).max(0.0), v + half));
+                lo_y = lo_y.min(v - half);
+                hi_y = hi_y.max(v + half);
+            }
+            if pred[r].is_finite() {
+                let v = nf * pred[r];
+                lp.push(Point::xy(xv, v));
+                lo_y = lo_y.min(v);
+                hi_y = hi_y.max(v);
+            }
+        }
+        lp.sort_by(|a, b| a.x.total_cmp(&b.x));
+        series.push(Series::new(format!("task {i}: simulated"), Mark::Interval, i, sp));
+        series.push(Series::new(format!("task {i}: LNA C_ii"), Mark::Line, i, lp).dashed());
+    }
+    let xaxis = Axis::categorical(axis_label(&xa.key), cats);
+    let span = (hi_y - lo_y.min(0.0)).max(1e-12);
+    Ok(Figure {
+        title: format!(
+            "{}: N Var Y_i(t_end), simulated against the LNA, against {}{}",
+            run.name,
+            xa.key,
+            grid.where_text()
+        ),
+        x: xaxis,
+        y: Axis::numeric("N x variance of the fraction (dimensionless)", 0.0, hi_y + 0.08 * span),
+        series,
+        colour_bar: None,
+        notes: vec![
+            "dots: N x the trials' sample variance at the last output time".into(),
+            "bars: 95% interval, var (1 ± 1.96 sqrt(2/(n-1)))".into(),
+            "dashed: LNA C_ii(t_end) (MODEL.md §13)".into(),
+        ],
+    })
+}

@@ -51,6 +51,9 @@ pub enum Kind {
     /// A micro sweep's max |z| against its pairwise SSA peer, against the
     /// well-mixedness diagnostic, per cell.
     Agreement,
+    /// The simulated N Var Y_i(t_end) against the linear noise
+    /// approximation's C_ii, against a grid axis (a sweep with lna = true).
+    Lna,
 }
 
 impl Kind {
@@ -64,6 +67,7 @@ impl Kind {
             Kind::Tank => "tank",
             Kind::Tune => "tune",
             Kind::Agreement => "agreement",
+            Kind::Lna => "lna",
         }
     }
 }
@@ -173,6 +177,7 @@ pub fn figure(args: &PlotArgs) -> Result<Figure> {
             &args.filters,
         )?,
         Kind::Extinction => extinction(&args.dir, args.x.as_deref(), &args.filters)?,
+        Kind::Lna => grid::lna_variance(&args.dir, args.x.as_deref(), &args.filters)?,
         Kind::Tune => tune::tune(&args.dir)?,
         Kind::Agreement => agreement::agreement(&args.dir)?,
         Kind::Tank => {
