@@ -401,7 +401,8 @@ fn zero_exploration_is_the_model_without_it() {
 fn micro_with_exploration_follows_the_ssa_with_exploration() {
     // §11.1: per step, probability 1 − exp(−s m_j dt) and a target by the
     // rates. Example 1, N = 52, s = 0.1 (radii as in micro.rs), ε = 0.5:
-    // the micro's and the SSA's ensemble means within 4 SE + 0.01 for t <= 10.
+    // the micro's and the SSA's ensemble means within 4 SE of each other for
+    // t <= 10 (max |z| 3.1 with these seeds).
     let text = "t_end = 10.0\ndt_out = 0.5\n[model]\npreset = \"example1\"\nexploration = { epsilon = 0.5 }\n[init]\ncounts = [11, 10, 31]\n";
     let micro = sweep(
         &format!("engine = \"micro\"\n{text}[micro]\ntime_scale = 0.1\ndt = 0.05\n"),

@@ -130,6 +130,27 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                     r.magnitude
                 );
             }
+            match &m.exploration {
+                Some(Exploration::Parallel { rates }) => {
+                    outln!("exploration (MODEL.md §11; per-robot rate s*m_ij in the SSA):");
+                    for i in 0..m.m {
+                        for j in 0..m.m {
+                            let r = rates[i * m.m + j];
+                            if r > 0.0 {
+                                outln!(
+                                    "  m_{i}{j} = {r}:  {} -> {}",
+                                    m.tasks[j],
+                                    m.tasks[i]
+                                );
+                            }
+                        }
+                    }
+                }
+                Some(Exploration::Eigen { shift, .. }) => outln!(
+                    "Eigen replicator-mutator (ODE and analysis only); K shifted by {shift:?} per column"
+                ),
+                None => {}
+            }
             outln!("reference y0: {:?}", m.y0);
             Ok(exit::OK)
         }
@@ -592,7 +613,7 @@ fn analyze_scan(m: &Model, arg: &str, cycle_time: f64, json: bool) -> anyhow::Re
         .ok()
         .filter(|&n| (2..=100_000).contains(&n))
         .ok_or_else(|| bad("COUNT must be an integer from 2 to 100000"))?;
-    if !(a < b) {
+    if a >= b {
         return Err(bad("FROM must be below TO"));
     }
     let values: Vec<f64> = (0..n)

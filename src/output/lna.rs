@@ -20,7 +20,7 @@ pub struct CellLna {
     pub sol: LnaSolution,
     /// Fleet size N.
     pub n: f64,
-    /// Predicted E[rmse²] over every output time (§13).
+    /// Predicted E\[rmse²\] over every output time (§13).
     pub mse: f64,
     /// The same over the output times of `rmse_late`.
     pub mse_late: f64,
@@ -102,11 +102,11 @@ pub fn lna_frame(cells: &[CellLna], m: usize) -> Result<DataFrame> {
     for c in cells {
         for (k, &tk) in c.sol.times.iter().enumerate() {
             let y = c.sol.mean_at(k);
-            for i in 0..m {
+            for (i, &yi) in y.iter().enumerate().take(m) {
                 id.push(c.cell_id);
                 t.push(tk);
                 task.push(i as u32);
-                mean.push(y[i]);
+                mean.push(yi);
                 let v = c.sol.var(k, i, c.n);
                 var.push(v);
                 sd.push(v.max(0.0).sqrt());
@@ -133,7 +133,7 @@ pub fn lna_frame(cells: &[CellLna], m: usize) -> Result<DataFrame> {
 }
 
 /// The summary's LNA columns, one value per cell: `lna_rmse2` and
-/// `lna_rmse_late2` (predicted E[rmse²] and E[rmse_late²]) beside the
+/// `lna_rmse_late2` (predicted E\[rmse²\] and E\[rmse_late²\]) beside the
 /// simulated `rmse2_mean` and `rmse_late2_mean` (the trials' mean of the
 /// squares); `lna_var_task_<i>` (predicted Var Y_i at the last output time)
 /// beside `var_task_<i>` (the trials' sample variance of Y_i there, from the

@@ -583,7 +583,10 @@ pub fn lna_variance(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<F
     let extra_ref: Vec<&str> = extra.iter().map(String::as_str).collect();
     let (grid, df) = Grid::load(&path, axis_names, &extra_ref, filters)?;
     if grid.axes.is_empty() {
-        return Err(Error::invalid("--x", format!("{} has no grid axis", run.name)));
+        return Err(Error::invalid(
+            "--x",
+            format!("{} has no grid axis", run.name),
+        ));
     }
     let xi = match x {
         Some(k) => grid.axis("--x", k)?,
@@ -641,7 +644,12 @@ pub fn lna_variance(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<F
             }
         }
         lp.sort_by(|a, b| a.x.total_cmp(&b.x));
-        series.push(Series::new(format!("task {i}: simulated"), Mark::Interval, i, sp));
+        series.push(Series::new(
+            format!("task {i}: simulated"),
+            Mark::Interval,
+            i,
+            sp,
+        ));
         series.push(Series::new(format!("task {i}: LNA C_ii"), Mark::Line, i, lp).dashed());
     }
     let xaxis = Axis::categorical(axis_label(&xa.key), cats);
@@ -654,7 +662,11 @@ pub fn lna_variance(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<F
             grid.where_text()
         ),
         x: xaxis,
-        y: Axis::numeric("N x variance of the fraction (dimensionless)", 0.0, hi_y + 0.08 * span),
+        y: Axis::numeric(
+            "N x variance of the fraction (dimensionless)",
+            0.0,
+            hi_y + 0.08 * span,
+        ),
         series,
         colour_bar: None,
         notes: vec![
