@@ -253,6 +253,16 @@ static ZIG_EXP_F: [f64; 257] = [
     1.0,
 ];
 
+/// A small linear congruential generator for the unit tests' random points:
+/// the next uniform in [0, 1) from `state` (Knuth's MMIX constants, 53 bits).
+#[cfg(test)]
+pub(crate) fn test_unit(state: &mut u64) -> f64 {
+    *state = state
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (*state >> 11) as f64 / (1u64 << 53) as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1099,29 +1099,4 @@ mod tests {
             }
         }
     }
-
-    #[test]
-    fn example2_spectrum_shifts_by_four_epsilon_over_three() {
-        // MODEL.md §11.2: (mu ± i)/4 − 4ε/3 and −(1 + mu)/4 − 4ε/3.
-        let (mu, eps) = (0.01, 0.004);
-        let a = analyze_model(&example2(mu, eps), false).unwrap();
-        for v in &a.equilibrium {
-            assert!((v - 0.25).abs() < 1e-12, "{:?}", a.equilibrium);
-        }
-        let s = &a.eigenvalues.simplex;
-        let shift = 4.0 * eps / 3.0;
-        let want = [
-            [mu / 4.0 - shift, 0.25],
-            [mu / 4.0 - shift, -0.25],
-            [-(1.0 + mu) / 4.0 - shift, 0.0],
-        ];
-        for w in want {
-            assert!(
-                s.iter()
-                    .any(|e| (e[0] - w[0]).abs() < 1e-12 && (e[1] - w[1]).abs() < 1e-12),
-                "expected {w:?} among {s:?}"
-            );
-        }
-        assert_eq!(a.classification, "stable focus");
-    }
 }

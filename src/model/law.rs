@@ -425,12 +425,7 @@ fn var_of(name: &str, m: usize) -> Option<Var> {
 mod tests {
     use super::*;
 
-    fn lcg(st: &mut u64) -> f64 {
-        *st = st
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*st >> 11) as f64 / (1u64 << 53) as f64
-    }
+    use crate::rng::test_unit as lcg;
 
     #[test]
     fn the_papers_law_as_a_formula_is_the_papers_law() {

@@ -666,12 +666,7 @@ mod tests {
     use crate::model::ode::{Interp, Knots};
     use crate::model::ModelSpec;
 
-    fn lcg(st: &mut u64) -> f64 {
-        *st = st
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*st >> 11) as f64 / (1u64 << 53) as f64
-    }
+    use crate::rng::test_unit as lcg;
 
     /// A random point of the simplex interior, every entry above 0.03.
     fn interior(m: usize, st: &mut u64) -> Vec<f64> {

@@ -100,6 +100,19 @@ impl Grid {
             .ok_or_else(|| unknown_axis(flag, key, &self.axes))
     }
 
+    /// The axis `--x` names, or by default `init.N` (or another key named
+    /// N), else the first.
+    fn x_axis(&self, x: Option<&str>) -> Result<usize> {
+        match x {
+            Some(k) => self.axis("--x", k),
+            None => Ok(self
+                .axes
+                .iter()
+                .position(|a| a.key == "N" || a.key.ends_with(".N"))
+                .unwrap_or(0)),
+        }
+    }
+
     fn where_text(&self) -> String {
         if self.filters.is_empty() {
             String::new()
@@ -421,14 +434,7 @@ pub fn extinction(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<Fig
             format!("{} has no grid axis to plot extinction against", run.name),
         ));
     }
-    let xi = match x {
-        Some(k) => grid.axis("--x", k)?,
-        None => grid
-            .axes
-            .iter()
-            .position(|a| a.key == "N" || a.key.ends_with(".N"))
-            .unwrap_or(0),
-    };
+    let xi = grid.x_axis(x)?;
     let ext = f64_col(&df, "extinct").map_err(|e| Error::table(&trials, e))?;
     let xa = &grid.axes[xi];
     let xc = xa.categories(&grid.rows);
@@ -588,14 +594,7 @@ pub fn lna_variance(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<F
             format!("{} has no grid axis", run.name),
         ));
     }
-    let xi = match x {
-        Some(k) => grid.axis("--x", k)?,
-        None => grid
-            .axes
-            .iter()
-            .position(|a| a.key == "N" || a.key.ends_with(".N"))
-            .unwrap_or(0),
-    };
+    let xi = grid.x_axis(x)?;
     let others = grid.other_axes(&[xi]);
     if let Some(&q) = others.first() {
         let a = &grid.axes[q];

@@ -39,18 +39,16 @@ impl MicroCounters {
     ];
 
     /// [`MicroCounters::NAMES`] and `explored` (a cell with exploration).
-    pub const NAMES_EXPLORE: [&'static str; 10] = [
-        "steps",
-        "fired",
-        "skipped_switched",
-        "skipped_floor",
-        "saturated",
-        "saturated_steps",
-        "zero_estimate",
-        "pairs_inside",
-        "candidates",
-        "explored",
-    ];
+    pub const NAMES_EXPLORE: [&'static str; 10] = {
+        let mut a = [""; 10];
+        let mut q = 0;
+        while q < 9 {
+            a[q] = MicroCounters::NAMES[q];
+            q += 1;
+        }
+        a[9] = "explored";
+        a
+    };
 
     /// The values, in the order of [`MicroCounters::NAMES`].
     pub fn values(&self) -> [u64; 9] {

@@ -215,12 +215,7 @@ fn part(a: f64, b: f64, p: usize, parts: usize) -> (f64, f64) {
 mod tests {
     use super::*;
 
-    fn lcg(state: &mut u64) -> f64 {
-        *state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*state >> 11) as f64 / (1u64 << 53) as f64
-    }
+    use crate::rng::test_unit as lcg;
 
     fn random_knots(interp: Interp, seed: u64) -> Knots {
         let mut st = seed;

@@ -444,15 +444,7 @@ pub fn solve_closed_loop_law(
     t_end: f64,
     tol: Tolerances,
 ) -> Result<Trajectory> {
-    closed_loop(kind, m, reference, y0, t_end, tol, |_, i, j, y, ystar| {
-        let q = i * m + j;
-        let mut u = g[q] * (ystar[i] - y[i]);
-        if let Some(&km) = k_max.get(q).filter(|v| v.is_finite()) {
-            let cap = km * y[i].max(0.0);
-            u = u.clamp(-cap, cap);
-        }
-        u * y[j] + k0[q] * y[i] * y[j]
-    })
+    solve_closed_loop_explore(kind, k0, g, k_max, &[], m, reference, y0, t_end, tol)
 }
 
 /// [`solve_closed_loop_law`] with the exploration term of MODEL.md §11.1,
