@@ -508,6 +508,15 @@ fn models_the_format_cannot_express_are_refused() {
     }
     assert!(!path.exists());
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    // Exploration has no field in the format.
+    let explore = OPEN.replace(
+        "preset = \"example1\"",
+        "preset = \"example1\"\nexploration = { epsilon = 0.2 }",
+    );
+    let sw = resolve(&explore, &[]);
+    let e = record_trial(&sw.cells[0].plan, 1, &path, &RecordOptions::default()).unwrap_err();
+    assert!(e.to_string().starts_with("model.exploration:"), "{e}");
+    assert!(!path.exists());
     // The SSA has no robots to log.
     let ssa = r#"
 engine = "ssa"

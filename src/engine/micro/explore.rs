@@ -60,6 +60,7 @@ impl Micro {
         st: &mut RunState,
     ) {
         let m = self.m;
+        sc.explored.clear();
         for l in 0..self.n_total {
             let j = sc.task[l] as usize;
             let p = ex.p[j];
@@ -84,6 +85,8 @@ impl Micro {
             sc.hist[self.bin_of(pos, i as u8) as usize] += 1;
             sc.task[l] = i as u8;
             sc.stamp[l] = step;
+            sc.stamp_task[l] = j as u8;
+            sc.explored.push(l as u32);
             sc.counts[j] -= 1;
             sc.counts[i] += 1;
             st.events += 1;

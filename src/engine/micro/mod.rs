@@ -680,6 +680,73 @@ mod tests {
     use super::*;
     use crate::rng::trial_rng;
 
+    /// Every task change reaches an observer: replaying the frames' task
+    /// changes (interaction switches, then explorations) from the initial
+    /// tasks gives every step's tasks and the trial's event count, under
+    /// global and local estimation.
+    #[test]
+    fn observers_see_exploration_switches() {
+        struct Replay {
+            task: Vec<u8>,
+            changes: u64,
+            explored: u64,
+            ok: bool,
+        }
+        impl MicroObserver for Replay {
+            fn start(&mut self, f: &MicroFrame<'_>) {
+                self.task = vec![0; f.tasks.len()];
+                for (l, &id) in f.ids.iter().enumerate() {
+                    self.task[id as usize] = f.tasks[l];
+                }
+            }
+            fn step(&mut self, f: &MicroFrame<'_>) {
+                for sw in f.task_changes() {
+                    self.ok &= self.task[sw.robot as usize] == sw.from;
+                    self.task[sw.robot as usize] = sw.to;
+                    self.changes += 1;
+                }
+                self.explored += f.explorations().count() as u64;
+                for (l, &id) in f.ids.iter().enumerate() {
+                    self.ok &= self.task[id as usize] == f.tasks[l];
+                }
+            }
+        }
+        for estimation in [Estimation::Global, Estimation::Local] {
+            let spec = MicroSpec {
+                estimation,
+                sensing_radius: Some(5.0),
+                ..MicroSpec::default()
+            };
+            let mut micro = example1_open(&spec, vec![11, 10, 31]);
+            micro.set_exploration(&[0.0, 2.0, 2.0, 2.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
+            let grid = Arc::new(vec![0.0, 10.0]);
+            let mut rec = Recorder::new(grid, 3);
+            let mut sc = MicroScratch::default();
+            let budget = Budget {
+                max_events: u64::MAX,
+                wall_s: None,
+            };
+            let mut obs = Replay {
+                task: Vec::new(),
+                changes: 0,
+                explored: 0,
+                ok: true,
+            };
+            let mut rng = trial_rng(3);
+            let o = micro.simulate_observed(10.0, budget, &mut rng, &mut rec, &mut sc, &mut obs);
+            assert!(
+                obs.ok,
+                "{estimation:?}: the replayed tasks differ from the frames'"
+            );
+            assert_eq!(obs.changes, o.events, "{estimation:?}");
+            assert!(
+                obs.explored > 0,
+                "{estimation:?}: no exploration in the trial"
+            );
+            assert_eq!(o.counters.last(), Some(&obs.explored), "{estimation:?}");
+        }
+    }
+
     /// The local estimation pass (§7.4): the mean neighbourhood size is
     /// `1 + (N - 1) F(R)` (self included), and a task-0 robot of MIC1's
     /// counts [2, 25, 25] estimates its own task at about 0.127 at R = 5

@@ -63,12 +63,14 @@ pub struct MicroFrame<'a> {
     /// radius; under local estimation its bound).
     pub(super) evals: &'a [PairEval],
     switched: &'a [u32],
+    explored: &'a [u32],
     stamp: &'a [u64],
     stamp_task: &'a [u8],
 }
 
 impl<'a> MicroFrame<'a> {
-    /// The switches of this step, in the order the engine applied them.
+    /// The interaction switches of this step, in the order the engine
+    /// applied them (exploration switches: [`MicroFrame::explorations`]).
     pub fn switches(&self) -> impl Iterator<Item = Switch> + 'a {
         let (step, stamp, stamp_task) = (self.step, self.stamp, self.stamp_task);
         let (tasks, ids, switched) = (self.tasks, self.ids, self.switched);
@@ -85,6 +87,28 @@ impl<'a> MicroFrame<'a> {
             })
     }
 
+    /// The exploration switches of this step (MODEL.md §11.1), after the
+    /// interaction switches, in the order the engine applied them.
+    pub fn explorations(&self) -> impl Iterator<Item = Switch> + 'a {
+        let (step, stamp, stamp_task) = (self.step, self.stamp, self.stamp_task);
+        let (tasks, ids) = (self.tasks, self.ids);
+        self.explored
+            .iter()
+            .map(|&l| l as usize)
+            .filter(move |&l| step > 0 && stamp[l] == step)
+            .map(move |l| Switch {
+                robot: ids[l],
+                from: stamp_task[l],
+                to: tasks[l],
+            })
+    }
+
+    /// Every task change of this step: the interaction switches, then the
+    /// exploration switches.
+    pub fn task_changes(&self) -> impl Iterator<Item = Switch> + 'a {
+        self.switches().chain(self.explorations())
+    }
+
     pub(super) fn new(step: u64, tau: f64, n: usize, sc: &'a MicroScratch) -> MicroFrame<'a> {
         MicroFrame {
             step,
@@ -97,6 +121,7 @@ impl<'a> MicroFrame<'a> {
             ystar: &sc.ystar,
             evals: &sc.evals,
             switched: &sc.switched,
+            explored: &sc.explored,
             stamp: &sc.stamp,
             stamp_task: &sc.stamp_task,
         }

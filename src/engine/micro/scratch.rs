@@ -37,6 +37,9 @@ pub struct MicroScratch {
     pub(super) stamp: Vec<u64>,
     /// Robots switched in this step (layout indices), and their old tasks.
     pub(super) switched: Vec<u32>,
+    /// Robots that switched by exploration in this step (layout indices;
+    /// their old tasks in `stamp_task`).
+    pub(super) explored: Vec<u32>,
     pub(super) stamp_task: Vec<u8>,
     pub(super) counts: Vec<i64>,
     pub(super) ystar: Vec<f64>,
@@ -144,6 +147,7 @@ impl Micro {
         sc.fire.clear();
         sc.fire.reserve(n);
         sc.switched.clear();
+        sc.explored.clear();
         sc.switched.reserve(n);
     }
 }

@@ -341,6 +341,14 @@ fn write_log<W: Write + Seek>(
 
 /// The tank model name and `reference` object of a preset model.
 fn tank_model(model: &Model) -> Result<(&'static str, Value)> {
+    if model.exploration.is_some() {
+        // A log that said "example1" would hide the spontaneous switches from
+        // every replay's reader.
+        return Err(Error::invalid(
+            "model.exploration",
+            "tank log format v1 has no field for exploration (spontaneous switching): a log of this cell would describe a team without it; record a cell without [model.exploration]",
+        ));
+    }
     let k = &model.k;
     let y0 = json!(model.y0);
     if model.m == 3 && *k == crate::model::example1_k(k[3], -k[5], -k[6], k[7]) {

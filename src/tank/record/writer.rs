@@ -307,11 +307,11 @@ impl<W: Write + Seek> MicroObserver for TankWriter<'_, W> {
 
     fn step(&mut self, f: &MicroFrame<'_>) {
         let at = self.ns(self.s * f.tau);
-        let n_sw = f.switches().count() as u64;
+        let n_sw = f.task_changes().count() as u64;
         let band_lo = at - 1 - n_sw;
         // Repeats before the switches carry the state of the previous step.
         self.repeats_before(band_lo);
-        for (q, sw) in f.switches().enumerate() {
+        for (q, sw) in f.task_changes().enumerate() {
             let a = sw.robot as usize;
             debug_assert_eq!(self.cur[a], sw.from);
             self.cur[a] = sw.to;
