@@ -117,7 +117,7 @@ impl RateTally {
 
 /// The encounter part at one radius per task pair: encounters, contact time
 /// and switches in contact per ordered pair of tasks.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct ContactTally {
     m: usize,
     encounters: Vec<u64>,

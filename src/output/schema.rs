@@ -294,7 +294,7 @@ pub mod files {
     /// A replay's task messages (one log).
     pub const EVENTS: &str = "events.parquet";
     /// Every table, in the order `check --exact` compares them.
-    pub const ALL: [&str; 5] = [TRIALS, SUMMARY, TIMESERIES, INTERACTIONS, EVENTS];
+    pub const ALL: [&str; 6] = [TRIALS, SUMMARY, TIMESERIES, INTERACTIONS, EVENTS, LNA];
 }
 
 /// The Parquet metadata key of the grid axes: JSON, one array of keys per

@@ -64,10 +64,13 @@ pub struct RateObserver<'a> {
     prev_pos: Vec<[f64; 2]>,
     prev_task: Vec<u8>,
     now_pos: Vec<[f64; 2]>,
-    order: Vec<u32>,
-    /// This step's robots in `order`: (position, previous position,
-    /// previous task).
+    /// This step's robots by cell of the contact grid: (position, previous
+    /// position, previous task).
     sorted: Vec<([f64; 2], [f64; 2], u8)>,
+    /// The first entry of each cell in `sorted` (and the end), and each
+    /// cell's write cursor while sorting.
+    start: Vec<u32>,
+    fill: Vec<u32>,
     /// This step's squared radius per ordered task pair `a * M + b`.
     r2: Vec<f64>,
     time: f64,
@@ -148,8 +151,9 @@ impl<'a> RateObserver<'a> {
             prev_pos: vec![[0.0; 2]; n],
             prev_task: vec![0; n],
             now_pos: vec![[0.0; 2]; n],
-            order: (0..n as u32).collect(),
             sorted: Vec::with_capacity(n),
+            start: Vec::new(),
+            fill: Vec::new(),
             r2: vec![0.0; micro.m * micro.m],
             time: 0.0,
         }
@@ -183,6 +187,100 @@ impl<'a> RateObserver<'a> {
                 }
             })
             .collect()
+    }
+
+    /// The pairs of robots of different tasks within their pair's radius
+    /// at the step's positions, each counted once into the contact tally
+    /// (and as an encounter when they were apart at the step's start). The
+    /// robots are binned on a grid of cells at least `rmax` wide, so a pair
+    /// within `rmax` lies in one cell or two neighbouring ones: each cell
+    /// is checked against itself and its four forward neighbours. Every
+    /// contact adds the same `dt`, so the tally does not depend on the order
+    /// the pairs are found in; the pairs are those of a sweep over x that
+    /// stops at `|dx| >= rmax`.
+    fn contacts_on_grid(&mut self, rmax: f64, dt: f64) {
+        let mi = self.micro;
+        let (m, n) = (mi.m, self.now_pos.len());
+        // Cells at least rmax wide (the margin covers the rounding of the
+        // cell index), at most about 2N of them.
+        let side = |len: f64| ((len / (rmax * (1.0 + 1e-9))).floor()).clamp(1.0, 4096.0) as usize;
+        let (mut nx, mut ny) = (side(mi.lx), side(mi.ly));
+        while nx * ny > 2 * n + 16 {
+            if nx >= ny {
+                nx = (nx / 2).max(1);
+            } else {
+                ny = (ny / 2).max(1);
+            }
+        }
+        let (fx, fy) = (nx as f64 / mi.lx, ny as f64 / mi.ly);
+        let cell = |p: [f64; 2]| {
+            ((p[0] * fx) as usize).min(nx - 1) + nx * ((p[1] * fy) as usize).min(ny - 1)
+        };
+        let cells = nx * ny;
+        self.start.clear();
+        self.start.resize(cells + 1, 0);
+        for p in &self.now_pos {
+            self.start[cell(*p) + 1] += 1;
+        }
+        for c in 0..cells {
+            self.start[c + 1] += self.start[c];
+        }
+        self.fill.clear();
+        self.fill.extend_from_slice(&self.start[..cells]);
+        self.sorted.clear();
+        self.sorted.resize(n, ([0.0; 2], [0.0; 2], 0));
+        for r in 0..n {
+            let c = cell(self.now_pos[r]);
+            self.sorted[self.fill[c] as usize] =
+                (self.now_pos[r], self.prev_pos[r], self.prev_task[r]);
+            self.fill[c] += 1;
+        }
+        let (sorted, start, r2, contacts) =
+            (&self.sorted, &self.start, &self.r2, &mut self.contacts);
+        let range = |c: usize| start[c] as usize..start[c + 1] as usize;
+        for cy in 0..ny {
+            for cx in 0..nx {
+                let c = cy * nx + cx;
+                // The forward neighbours: each unordered pair of cells once.
+                let mut next = [usize::MAX; 4];
+                if cx + 1 < nx {
+                    next[0] = c + 1;
+                }
+                if cy + 1 < ny {
+                    next[1] = c + nx;
+                    if cx > 0 {
+                        next[2] = c + nx - 1;
+                    }
+                    if cx + 1 < nx {
+                        next[3] = c + nx + 1;
+                    }
+                }
+                let own = range(c);
+                for k in own.clone() {
+                    let (pa, qa, ta) = sorted[k];
+                    let row = &r2[ta as usize * m..(ta as usize + 1) * m];
+                    let mut visit = |(pb, qb, tb): ([f64; 2], [f64; 2], u8)| {
+                        if (pb[0] - pa[0]).abs() >= rmax {
+                            return;
+                        }
+                        let r2 = row[tb as usize];
+                        if ta == tb || !(d2(pa, pb) < r2) {
+                            return;
+                        }
+                        let entered = d2(qa, qb) >= r2;
+                        contacts.within(ta as usize, tb as usize, entered, dt);
+                    };
+                    for &b in &sorted[k + 1..own.end] {
+                        visit(b);
+                    }
+                    for &nc in next.iter().filter(|&&nc| nc != usize::MAX) {
+                        for &b in &sorted[range(nc)] {
+                            visit(b);
+                        }
+                    }
+                }
+            }
+        }
     }
 
     fn radius2(&self, frame: &MicroFrame<'_>, a: usize, b: usize) -> f64 {
@@ -234,40 +332,7 @@ impl MicroObserver for RateObserver<'_> {
         }
         let rmax = self.r2.iter().copied().fold(0.0f64, f64::max).sqrt();
         if rmax > 0.0 {
-            // The last step's order is nearly sorted (a robot moves v dt):
-            // an insertion sort is about linear here. The counts do not
-            // depend on the order.
-            let pos = &self.now_pos;
-            let x = |r: u32| pos[r as usize][0];
-            for k in 1..self.order.len() {
-                let r = self.order[k];
-                let mut j = k;
-                while j > 0 && x(self.order[j - 1]) > x(r) {
-                    self.order[j] = self.order[j - 1];
-                    j -= 1;
-                }
-                self.order[j] = r;
-            }
-            self.sorted.clear();
-            self.sorted.extend(self.order.iter().map(|&r| {
-                let r = r as usize;
-                (self.now_pos[r], self.prev_pos[r], self.prev_task[r])
-            }));
-            let r2 = &self.r2;
-            for (k, &(pa, qa, ta)) in self.sorted.iter().enumerate() {
-                let row = &r2[ta as usize * m..(ta as usize + 1) * m];
-                for &(pb, qb, tb) in &self.sorted[k + 1..] {
-                    if pb[0] - pa[0] >= rmax {
-                        break;
-                    }
-                    let r2 = row[tb as usize];
-                    if ta == tb || !(d2(pa, pb) < r2) {
-                        continue;
-                    }
-                    let entered = d2(qa, qb) >= r2;
-                    self.contacts.within(ta as usize, tb as usize, entered, dt);
-                }
-            }
+            self.contacts_on_grid(rmax, dt);
         }
         for sw in frame.switches() {
             let (a, from, to) = (sw.robot as usize, sw.from as usize, sw.to as usize);
@@ -287,5 +352,70 @@ impl MicroObserver for RateObserver<'_> {
         std::mem::swap(&mut self.prev_pos, &mut self.now_pos);
         self.counts.clear();
         self.counts.extend_from_slice(frame.counts);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::micro::{example1_open, MicroSpec};
+    use crate::rng::test_unit;
+
+    /// The grid's contacts are those of every pair checked directly, for
+    /// radii from a hundredth of the arena to beyond it (one cell), with
+    /// robots on cell edges and just outside the arena.
+    #[test]
+    fn grid_contacts_equal_the_direct_count() {
+        let micro = example1_open(&MicroSpec::default(), vec![30, 40, 50]);
+        let (lx, ly) = (micro.lx, micro.ly);
+        let m = 3;
+        let mut st = 11u64;
+        for (q, rmax) in [0.18, 0.5, 1.3, 4.0, 30.0].into_iter().enumerate() {
+            let mut obs = RateObserver::new(&micro);
+            let n = obs.now_pos.len();
+            for r in 0..n {
+                let mut p = [test_unit(&mut st) * lx, test_unit(&mut st) * ly];
+                if r % 17 == 0 {
+                    // On a cell edge of the grid of this radius, or outside.
+                    p[0] = (p[0] / rmax).floor() * rmax;
+                }
+                if r == 5 {
+                    p = [-1e-9, ly + 1e-9];
+                }
+                obs.now_pos[r] = p;
+                obs.prev_pos[r] = [p[0] + 0.3 * (test_unit(&mut st) - 0.5), p[1]];
+                obs.prev_task[r] = (r % 3) as u8;
+            }
+            for a in 0..m {
+                for b in 0..m {
+                    let v = if a == b {
+                        0.0
+                    } else {
+                        rmax * (0.5 + 0.25 * ((a + b) % 3) as f64)
+                    };
+                    obs.r2[a * m + b] = v * v;
+                }
+            }
+            let rm = obs.r2.iter().copied().fold(0.0f64, f64::max).sqrt();
+            obs.contacts_on_grid(rm, 0.01);
+            let mut direct = ContactTally::new(m);
+            for a in 0..n {
+                for b in a + 1..n {
+                    let (pa, pb) = (obs.now_pos[a], obs.now_pos[b]);
+                    let (ta, tb) = (obs.prev_task[a] as usize, obs.prev_task[b] as usize);
+                    let r2 = obs.r2[ta * m + tb];
+                    if ta != tb && d2(pa, pb) < r2 && (pa[0] - pb[0]).abs() < rm {
+                        let entered = d2(obs.prev_pos[a], obs.prev_pos[b]) >= r2;
+                        direct.within(ta, tb, entered, 0.01);
+                    }
+                }
+            }
+            assert_eq!(obs.contacts, direct, "case {q}: rmax {rmax}");
+            // The case is not empty: some pair is in contact.
+            assert!(
+                direct != ContactTally::new(m) || rmax < 0.2,
+                "case {q}: no contact at all"
+            );
+        }
     }
 }
