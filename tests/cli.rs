@@ -72,6 +72,75 @@ fn analyze_json_has_the_documented_fields() {
 }
 
 #[test]
+fn analyze_scan_reports_the_hopf_point_and_refuses_bad_scans() {
+    let out = bin()
+        .args([
+            "analyze",
+            "example2",
+            "--scan",
+            "exploration.epsilon=0:0.004:9",
+            "--cycle-time",
+            "2000",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let scans = v["scans"].as_array().unwrap();
+    assert_eq!(scans.len(), 2, "replicator and pairwise mean field");
+    let hopf = scans[0]["hopf"].as_array().unwrap();
+    assert_eq!(hopf.len(), 1);
+    assert!(
+        (hopf[0].as_f64().unwrap() - 3.0 * 0.01 / 16.0).abs() < 1e-6,
+        "{hopf:?}"
+    );
+    assert!(scans[1]["hopf"].as_array().unwrap().is_empty());
+    assert_eq!(scans[0]["points"].as_array().unwrap().len(), 9);
+    // The analysis with exploration names how it found the equilibrium.
+    let out = bin()
+        .args(["analyze", "example1", "--epsilon", "0.05", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["exploration"]["method"]
+        .as_str()
+        .unwrap()
+        .starts_with("continuation"));
+    for (args, what) in [
+        (vec!["--scan", "model.params.mu=0:1:3"], "cannot scan"),
+        (
+            vec!["--scan", "exploration.epsilon=0.004:0:3"],
+            "FROM must be below TO",
+        ),
+        (vec!["--scan", "exploration.epsilon=0:1"], "FROM:TO:COUNT"),
+        (vec!["--scan", "exploration.epsilon=0:1:1"], "COUNT"),
+        (
+            vec!["--scan", "exploration.q=0:0.5:3", "--epsilon", "0.1"],
+            "",
+        ),
+        (vec!["--epsilon", "-1"], "model.exploration.epsilon"),
+    ] {
+        let mut a = vec!["analyze", "example2"];
+        a.extend(&args);
+        let out = bin().args(&a).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        if what.is_empty() {
+            // q scans the Eigen form whatever the model's own exploration.
+            assert!(out.status.success(), "{args:?}: {err}");
+            continue;
+        }
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(what), "{args:?}: `{err}` does not say {what}");
+    }
+}
+
+#[test]
 fn ode_writes_columns_and_rejects_bad_y0() {
     let out = bin()
         .args([

@@ -313,11 +313,16 @@ struct ModelArgs {
     #[arg(long, allow_hyphen_values = true)]
     payoff: Option<String>,
     /// Uniform exploration rate ε (model.exploration.epsilon, MODEL.md §11).
-    #[arg(long, value_name = "EPS", conflicts_with = "eigen_q")]
+    #[arg(
+        long,
+        value_name = "EPS",
+        conflicts_with = "eigen_q",
+        allow_hyphen_values = true
+    )]
     epsilon: Option<f64>,
     /// The Eigen replicator-mutator with uniform mutation probability Q
     /// (model.exploration.form = "eigen", q = Q).
-    #[arg(long, value_name = "Q")]
+    #[arg(long, value_name = "Q", allow_hyphen_values = true)]
     eigen_q: Option<f64>,
 }
 
