@@ -197,6 +197,19 @@ impl Sweep {
                 plan,
             });
         }
+        // One set of counter columns: where some micro cell explores, every
+        // micro cell reports `explored`.
+        if cells
+            .iter()
+            .any(|c| c.plan.counters.iter().any(|n| n == "explored"))
+        {
+            for c in &mut cells {
+                if let crate::plan::EnginePlan::Micro(mi) = &mut c.plan.engine {
+                    mi.report_explored();
+                    c.plan.counters = mi.counter_names().iter().map(|n| n.to_string()).collect();
+                }
+            }
+        }
         let first = &cells[0].plan;
         let task_model = first.model.is_some();
         let species = first.species.clone();
@@ -204,6 +217,7 @@ impl Sweep {
             if c.plan.species != species
                 || c.plan.model.is_some() != task_model
                 || c.plan.t_grid != first.t_grid
+                || c.plan.counters != first.counters
             {
                 return Err(Error::Spec {
                     path: origin,

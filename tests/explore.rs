@@ -446,9 +446,20 @@ fn micro_with_exploration_follows_the_ssa_with_exploration() {
         "micro vs SSA with exploration: max |z| = {:.2} ({})",
         worst.0, worst.1
     );
-    // The micro counted its spontaneous switches.
+    // The micro counted its spontaneous switches, in every cell of a sweep
+    // where one cell explores (one set of columns).
     let names = micro.cells[0].plan.counters.clone();
     assert_eq!(names.last().map(String::as_str), Some("explored"));
+    let mixed = sweep(
+        &format!("engine = \"micro\"\n{text}[micro]\ntime_scale = 0.1\ndt = 0.05\n[grid]\n\"model.exploration.epsilon\" = [0.0, 0.5]\n"),
+        &[],
+    );
+    let mut sc = Scratch::default();
+    for c in &mixed.cells {
+        assert_eq!(c.plan.counters, names, "cell {}", c.key);
+        let o = c.plan.run(&mut trial_rng(9), &mut sc);
+        assert_eq!(o.counters.len(), names.len(), "cell {}", c.key);
+    }
 }
 
 #[test]

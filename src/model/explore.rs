@@ -108,8 +108,8 @@ impl Exploration {
     }
 
     /// Validate `spec` for a model with payoff `k` (M tasks). `None` when
-    /// every rate is 0 (no exploration: the model is the one without the
-    /// table, trial for trial).
+    /// every rate is 0, or Q is the identity (no exploration: the model is
+    /// the one without the table, trial for trial).
     ///
     /// # Errors
     /// Names the key: `model.exploration.epsilon`, `.rates.ij`, `.q`,
@@ -215,7 +215,8 @@ impl Exploration {
                                 format!("a probability in [0, 1], got {q}"),
                             ));
                         }
-                        return Ok(Some(Exploration::eigen_uniform(q, k, m)));
+                        // q = 0 is Q = I: the replicator itself.
+                        return Ok((q > 0.0).then(|| Exploration::eigen_uniform(q, k, m)));
                     }
                     (None, Some(rows)) => rows,
                 };
@@ -241,7 +242,9 @@ impl Exploration {
                         ));
                     }
                 }
-                Ok(Some(Exploration::Eigen {
+                // The identity matrix mutates nothing: the replicator itself.
+                let moves = (0..m).any(|j| (0..m).any(|i| i != j && q[j][i] > 0.0));
+                Ok(moves.then(|| Exploration::Eigen {
                     q: q.concat(),
                     shift: eigen_shift(k, m),
                 }))

@@ -378,6 +378,7 @@ impl Micro {
             margin: v * dt * (1.0 + 1e-6),
             neighbour_list: true,
             explore: None,
+            explored_column: false,
             notes,
         };
         let notes = micro.build_notes();

@@ -10,7 +10,8 @@ pub struct MicroCounters {
     pub fired: u64,
     /// Firing pairs skipped because a robot had already switched.
     pub skipped_switched: u64,
-    /// Firing pairs skipped by the extinction floor.
+    /// Firing pairs skipped by the extinction floor (and, with exploration,
+    /// spontaneous switches the floor blocked).
     pub skipped_floor: u64,
     /// Task-pair evaluations whose target exceeded the cap.
     pub saturated: u64,

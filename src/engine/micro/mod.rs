@@ -265,6 +265,9 @@ pub struct Micro {
     notes: Vec<String>,
     /// Spontaneous switching (MODEL.md §11.1), when the model explores.
     explore: Option<explore::MicroExplore>,
+    /// Whether the `explored` counter is reported: with exploration, and in
+    /// every cell of a sweep where some cell explores (one set of columns).
+    explored_column: bool,
 }
 
 impl Micro {
@@ -282,7 +285,7 @@ impl Micro {
     /// With exploration, `explored` follows: the spontaneous switches
     /// applied (those blocked by the floor are in `skipped_floor`).
     pub fn counter_names(&self) -> &'static [&'static str] {
-        if self.explore.is_some() {
+        if self.explored_column {
             &MicroCounters::NAMES_EXPLORE
         } else {
             &MicroCounters::NAMES
@@ -297,6 +300,13 @@ impl Micro {
     pub fn set_exploration(&mut self, rates: &[f64]) {
         assert_eq!(rates.len(), self.m * self.m, "exploration rates are M x M");
         self.explore = explore::MicroExplore::new(rates, self.m, self.s, self.dt);
+        self.explored_column |= self.explore.is_some();
+    }
+
+    /// Report the `explored` counter (0 without exploration), so that the
+    /// cells of one sweep share their columns.
+    pub fn report_explored(&mut self) {
+        self.explored_column = true;
     }
 
     /// Facts worth reporting once per cell: the arena's `kappa_max`, the cap,
@@ -573,7 +583,7 @@ impl Micro {
             t_first_event: st.t_first,
             counters: {
                 let mut c = sc.counters.values().to_vec();
-                if self.explore.is_some() {
+                if self.explored_column {
                     c.push(st.explored);
                 }
                 c
@@ -726,24 +736,24 @@ mod tests {
                 max_events: u64::MAX,
                 wall_s: None,
             };
-            let mut obs = Replay {
-                task: Vec::new(),
-                changes: 0,
-                explored: 0,
-                ok: true,
-            };
-            let mut rng = trial_rng(3);
-            let o = micro.simulate_observed(10.0, budget, &mut rng, &mut rec, &mut sc, &mut obs);
-            assert!(
-                obs.ok,
-                "{estimation:?}: the replayed tasks differ from the frames'"
-            );
-            assert_eq!(obs.changes, o.events, "{estimation:?}");
-            assert!(
-                obs.explored > 0,
-                "{estimation:?}: no exploration in the trial"
-            );
-            assert_eq!(o.counters.last(), Some(&obs.explored), "{estimation:?}");
+            // Seeds enough that a robot explores at the layout index of an
+            // earlier step's interaction switch in a step where no pair fires.
+            for seed in 0..16 {
+                let mut obs = Replay {
+                    task: Vec::new(),
+                    changes: 0,
+                    explored: 0,
+                    ok: true,
+                };
+                let mut rng = trial_rng(seed);
+                let o =
+                    micro.simulate_observed(10.0, budget, &mut rng, &mut rec, &mut sc, &mut obs);
+                let at = format!("{estimation:?}, seed {seed}");
+                assert!(obs.ok, "{at}: the replayed tasks differ from the frames'");
+                assert_eq!(obs.changes, o.events, "{at}");
+                assert!(obs.explored > 0, "{at}: no exploration in the trial");
+                assert_eq!(o.counters.last(), Some(&obs.explored), "{at}");
+            }
         }
     }
 

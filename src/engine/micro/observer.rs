@@ -74,8 +74,8 @@ impl<'a> MicroFrame<'a> {
     pub fn switches(&self) -> impl Iterator<Item = Switch> + 'a {
         let (step, stamp, stamp_task) = (self.step, self.stamp, self.stamp_task);
         let (tasks, ids, switched) = (self.tasks, self.ids, self.switched);
-        // The list is only cleared in steps with firing pairs: entries of
-        // earlier steps carry older stamps.
+        // The list is cleared in every step; the stamp check keeps it
+        // honest should that change.
         switched
             .iter()
             .map(|&l| l as usize)

@@ -21,6 +21,9 @@ impl Micro {
         st: &mut RunState,
     ) {
         let nfire = sc.fire.len();
+        // Cleared in every step: an exploration later in the step stamps
+        // robots too, so an old entry would pass for this step's switch.
+        sc.switched.clear();
         if nfire == 0 {
             return;
         }
@@ -30,7 +33,6 @@ impl Micro {
             let j = ((unit01(rng) * (i + 1) as f64) as usize).min(i);
             sc.fire.swap(i, j);
         }
-        sc.switched.clear();
         for q in 0..nfire {
             let f = sc.fire[q];
             let (l, o) = (f.loser as usize, f.other as usize);
