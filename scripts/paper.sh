@@ -10,7 +10,8 @@
 # Every sweep is rerun from scratch (its runs/ folder is replaced), with the
 # replicates of its spec. On two cores the sweeps and plots took 19 s after
 # the build before the agreement sweeps came (micro_sensing, 14 s, the
-# longest); the two agreement sweeps add about 3 minutes. Each sweep's time
+# longest); the two agreement sweeps add about 3 minutes, the exploration and
+# LNA sweeps (with --timeseries for lna) about 5 s. Each sweep's time
 # and the total are printed.
 # paper_choices runs without --timeseries: its figures need only the trials.
 set -euo pipefail
