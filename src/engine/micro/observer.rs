@@ -72,28 +72,22 @@ impl<'a> MicroFrame<'a> {
     /// The interaction switches of this step, in the order the engine
     /// applied them (exploration switches: [`MicroFrame::explorations`]).
     pub fn switches(&self) -> impl Iterator<Item = Switch> + 'a {
-        let (step, stamp, stamp_task) = (self.step, self.stamp, self.stamp_task);
-        let (tasks, ids, switched) = (self.tasks, self.ids, self.switched);
-        // The list is cleared in every step; the stamp check keeps it
-        // honest should that change.
-        switched
-            .iter()
-            .map(|&l| l as usize)
-            .filter(move |&l| step > 0 && stamp[l] == step)
-            .map(move |l| Switch {
-                robot: ids[l],
-                from: stamp_task[l],
-                to: tasks[l],
-            })
+        self.stamped(self.switched)
     }
 
     /// The exploration switches of this step (MODEL.md §11.1), after the
     /// interaction switches, in the order the engine applied them.
     pub fn explorations(&self) -> impl Iterator<Item = Switch> + 'a {
+        self.stamped(self.explored)
+    }
+
+    /// The switches of `list` (layout indices) stamped in this step. The
+    /// lists are cleared in every step; the stamp check keeps them honest
+    /// should that change.
+    fn stamped(&self, list: &'a [u32]) -> impl Iterator<Item = Switch> + 'a {
         let (step, stamp, stamp_task) = (self.step, self.stamp, self.stamp_task);
         let (tasks, ids) = (self.tasks, self.ids);
-        self.explored
-            .iter()
+        list.iter()
             .map(|&l| l as usize)
             .filter(move |&l| step > 0 && stamp[l] == step)
             .map(move |l| Switch {
