@@ -5,14 +5,14 @@
 //! errors. Fixed seeds; tolerances in standard errors, printed on failure.
 
 use crate::common;
-use crate::ssa::{agreement, ensemble_stats};
+use crate::ssa::{agreement, ensemble_stats, sample_at as sample};
 
 use common::resolve as sweep;
 use ensemble::engine::StopReason;
 use ensemble::model::explore::{analyze_model, scan, Exploration, Field, ScanKey};
 use ensemble::model::ode::{solve_closed_loop_explore, solve_replicator, ClosedLoop, Tolerances};
 use ensemble::model::{example2_k, Model};
-use ensemble::plan::{recorder, CellPlan, Scratch};
+use ensemble::plan::{recorder, Scratch};
 use ensemble::rng::{trial_rng, trial_seed};
 
 fn example2(mu: f64) -> Model {
@@ -208,24 +208,16 @@ fn eigen_mutator_keeps_the_uniform_point_and_has_a_hopf_point() {
     }
 }
 
-/// The fractions of `plan`'s initial counts.
-fn y0_of(plan: &CellPlan) -> Vec<f64> {
+/// The fractions of the cell's initial counts.
+fn y0_of(sw: &ensemble::sweep::Sweep) -> Vec<f64> {
+    let plan = &sw.cells[0].plan;
+    let model = plan.model.as_ref().unwrap();
     let n = plan.n_total as f64;
-    let mut sc = Scratch::default();
-    plan.run(&mut trial_rng(1), &mut sc);
-    let m = plan.n_species();
-    recorder(&sc).counts[..m]
+    ensemble::plan::initial_counts(&sw.spec, model)
+        .unwrap()
         .iter()
         .map(|&c| c as f64 / n)
         .collect()
-}
-
-fn sample(tr: &ensemble::model::ode::Trajectory, t: &[f64], m: usize) -> Vec<f64> {
-    let mut out = vec![0.0; t.len() * m];
-    for (q, &tq) in t.iter().enumerate() {
-        tr.eval(tq, &mut out[q * m..(q + 1) * m]);
-    }
-    out
 }
 
 const EX1: &str = "t_end = 10.0\ndt_out = 0.5\n[model]\npreset = \"example1\"\nexploration = { epsilon = 0.3 }\n[init]\nN = 5000\n";
@@ -240,7 +232,7 @@ fn ssa_with_exploration_follows_its_mean_field() {
             let sw = sweep(text, &[&format!("ssa.network=\"{net}\"")]);
             let plan = &sw.cells[0].plan;
             let model = plan.model.as_ref().unwrap();
-            let y0 = y0_of(plan);
+            let y0 = y0_of(&sw);
             let (mean, se) = ensemble_stats(plan, 200, 41);
             let f = Field::of_model(model, pairwise).unwrap();
             let ode = sample(
@@ -287,7 +279,7 @@ fn controlled_ssa_with_exploration_tracks_its_closed_loop() {
     let sw = sweep(&text, &[]);
     let plan = &sw.cells[0].plan;
     let model = plan.model.as_ref().unwrap();
-    let y0 = y0_of(plan);
+    let y0 = y0_of(&sw);
     let (mean, se) = ensemble_stats(plan, 200, 43);
     let reference = solve_replicator(&model.k, 3, &model.y0, 10.0, Tolerances::default()).unwrap();
     let mut g = vec![0.0; 9];

@@ -72,6 +72,11 @@ pub(crate) fn agreement(
 
 fn sample(k: &[f64], m: usize, y0: &[f64], t: &[f64]) -> Vec<f64> {
     let tr = solve_replicator(k, m, y0, *t.last().unwrap(), Tolerances::default()).unwrap();
+    sample_at(&tr, t, m)
+}
+
+/// `tr` at the times `t`, `t.len() x m` values.
+pub(crate) fn sample_at(tr: &ensemble::model::ode::Trajectory, t: &[f64], m: usize) -> Vec<f64> {
     let mut out = vec![0.0; t.len() * m];
     for (q, &tq) in t.iter().enumerate() {
         tr.eval(tq, &mut out[q * m..(q + 1) * m]);

@@ -87,11 +87,8 @@ impl Exploration {
 
     /// The uniform parallel form: `m_ij = ε / (M − 1)`.
     pub fn uniform(epsilon: f64, m: usize) -> Exploration {
-        let r = epsilon / (m - 1) as f64;
         Exploration::Parallel {
-            rates: (0..m * m)
-                .map(|q| if q / m == q % m { 0.0 } else { r })
-                .collect(),
+            rates: uniform_rates(epsilon, m),
         }
     }
 
@@ -150,10 +147,7 @@ impl Exploration {
                         ))
                     }
                     (Some(e), true) => {
-                        let e = finite_nonneg(format!("{T}.epsilon"), e)?;
-                        if let Exploration::Parallel { rates: r } = Exploration::uniform(e, m) {
-                            rates = r;
-                        }
+                        rates = uniform_rates(finite_nonneg(format!("{T}.epsilon"), e)?, m);
                     }
                     (None, false) => {
                         let mut seen: Vec<(usize, usize, &str)> = Vec::new();
@@ -251,6 +245,14 @@ impl Exploration {
             }
         }
     }
+}
+
+/// `m_ij = ε / (M − 1)` off the diagonal, row-major.
+fn uniform_rates(epsilon: f64, m: usize) -> Vec<f64> {
+    let r = epsilon / (m - 1) as f64;
+    (0..m * m)
+        .map(|q| if q / m == q % m { 0.0 } else { r })
+        .collect()
 }
 
 /// The constant `c_j = max(0, −min_i K_ij)` added to column j, so that
@@ -643,6 +645,15 @@ impl Field {
     /// that one exists and is isolated, else the first of
     /// [`Field::interior_equilibria`] (lexicographic).
     pub fn equilibrium(&self) -> Option<(Vec<f64>, &'static str)> {
+        self.equilibrium_or(|| self.interior_equilibria())
+    }
+
+    /// [`Field::equilibrium`], with the lattice's equilibria from `lattice`
+    /// when it needs them.
+    fn equilibrium_or(
+        &self,
+        lattice: impl FnOnce() -> Vec<Vec<f64>>,
+    ) -> Option<(Vec<f64>, &'static str)> {
         let base = self.base();
         if let Ok((y, _)) = super::analysis::equilibrium(&base.k, self.m) {
             if y.iter().all(|&v| v > 0.0) {
@@ -656,7 +667,7 @@ impl Field {
                 }
             }
         }
-        self.interior_equilibria()
+        lattice()
             .into_iter()
             .next()
             .map(|y| (y, "Newton from a lattice of interior starts"))
@@ -721,7 +732,7 @@ pub fn analyze_model(model: &Model, pairwise: bool) -> Result<Analysis> {
         Some(Exploration::Eigen { shift, .. }) => ("eigen", Some(shift.clone())),
         _ => ("parallel", None),
     };
-    let Some((y, method)) = field.equilibrium() else {
+    let Some((y, method)) = field.equilibrium_or(|| others.clone()) else {
         return Ok(Analysis {
             m: model.m,
             equilibrium: Vec::new(),
@@ -1011,11 +1022,7 @@ fn omega_amplitude(
         rtol: 1e-10,
         atol: 1e-12,
     };
-    let tr = if f.explores() {
-        f.solve(&start, t_run, tol)?
-    } else {
-        super::ode::solve_replicator(f.payoff(), m, &start, t_run, tol)?
-    };
+    let tr = f.solve(&start, t_run, tol)?;
     let steps = 4000usize;
     let mut z = vec![0.0; m];
     let mut hint = 0;

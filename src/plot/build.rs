@@ -237,7 +237,8 @@ pub fn band_with(dir: &Path, cell: u32, method: BandMethod, lna: bool) -> Result
             ));
         }
         for i in 0..cs.m {
-            for (side, sign) in [("lower", -1.0), ("upper", 1.0)] {
+            // One legend entry per task: the lower line's.
+            for sign in [-1.0, 1.0] {
                 let pts = cs
                     .times
                     .iter()
@@ -246,11 +247,7 @@ pub fn band_with(dir: &Path, cell: u32, method: BandMethod, lna: bool) -> Result
                     .collect();
                 let s = Series::new(format!("task {i}: LNA mean ± 1.96 sd"), Mark::Line, i, pts)
                     .dashed();
-                series.push(if side == "lower" {
-                    s
-                } else {
-                    s.with_legend(None)
-                });
+                series.push(if sign < 0.0 { s } else { s.with_legend(None) });
             }
         }
         notes.push("dashed: LNA y(t) ± 1.96 sqrt(C_ii(t)/N) (MODEL.md §13)".to_string());

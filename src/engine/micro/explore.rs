@@ -72,7 +72,7 @@ impl Micro {
             }
             let u = unit01(rng);
             let row = &ex.cum[j * m..(j + 1) * m];
-            let i = row.iter().position(|&c| u < c).unwrap_or(m - 1).min(m - 1);
+            let i = row.iter().position(|&c| u < c).unwrap_or(m - 1);
             debug_assert!(i != j, "exploration leaves its task");
             st.t_first.get_or_insert(tau);
             if self.floor != Floor::Off && sc.counts[j] <= 1 {
