@@ -15,6 +15,7 @@ use std::sync::Arc;
 use extrande::{ExtrandeTable, PairChans};
 use pair::{pair_kernel, PairTable};
 
+mod ctrl;
 mod direct;
 mod extrande;
 mod lna;
@@ -372,11 +373,11 @@ impl TaskSsa {
         rec: &mut Recorder,
         sc: &mut Scratch,
     ) -> Outcome {
-        self.simulate_with(tau_end, budget, rng, rec, sc, true)
+        self.simulate_with(tau_end, budget, rng, rec, sc, Path::Kernel)
     }
 
-    /// [`TaskSsa::simulate`]; `fast = false` keeps open-loop pairwise networks
-    /// on the general path (the reference of the fast path's tests).
+    /// [`TaskSsa::simulate`] on the chosen path (the slower ones are the
+    /// references of the faster ones' tests).
     fn simulate_with(
         &self,
         tau_end: f64,
@@ -384,7 +385,7 @@ impl TaskSsa {
         rng: &mut TrialRng,
         rec: &mut Recorder,
         sc: &mut Scratch,
-        fast: bool,
+        path: Path,
     ) -> Outcome {
         let m = self.m;
         let nc = self.chans.len();
@@ -404,6 +405,8 @@ impl TaskSsa {
             sc,
             st: &mut st,
         };
+        let fast = path != Path::General;
+        let mut t = t;
         let stop = match self.feedback.as_ref().map(|f| &f.control) {
             None => match (self.fast_pair(), fast) {
                 (Some(tab), true) => self.run_pair(tab, t),
@@ -412,9 +415,12 @@ impl TaskSsa {
             Some(ctl) => match ctl.method {
                 Method::Extrande { .. } => match self.feedback.as_ref().map(|f| (&f.xtab, &f.pair))
                 {
-                    Some((Some(tab), Some(chans))) if fast => {
-                        self.run_extrande_pair(ctl, tab, chans, t)
-                    }
+                    Some((Some(tab), Some(chans))) if fast => match path {
+                        Path::Kernel => self
+                            .run_extrande_pair_fast(ctl, tab, chans, t.reborrow())
+                            .unwrap_or_else(|| self.run_extrande_pair(ctl, tab, chans, t)),
+                        _ => self.run_extrande_pair(ctl, tab, chans, t),
+                    },
                     _ => self.run_extrande(ctl, t),
                 },
                 Method::Frozen { h } => self.run_frozen(ctl, h, t),
@@ -638,6 +644,21 @@ struct State {
     /// When each task at count 1 reached it (meaningless for the others).
     enter: Vec<f64>,
     t_first: Option<f64>,
+}
+
+/// Which loops [`TaskSsa::simulate_with`] runs a trial on; all draw the same
+/// law, and the first two the same trajectories, bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Path {
+    /// The fixed-size kernels where the shape has one.
+    Kernel,
+    /// The controlled pairwise network on its loop by channel
+    /// ([`TaskSsa::run_extrande_pair`]), without the kernel.
+    #[cfg_attr(not(test), allow(dead_code))]
+    ByChannel,
+    /// The general loops: the direct method over every channel, Extrande
+    /// over every propensity.
+    General,
 }
 
 /// One trial's run: what every loop of the engine works on.
