@@ -423,7 +423,12 @@ impl TaskSsa {
                     },
                     _ => self.run_extrande(ctl, t),
                 },
-                Method::Frozen { h } => self.run_frozen(ctl, h, t),
+                Method::Frozen { h } => match path {
+                    Path::Kernel => self
+                        .run_frozen_fast(ctl, h, t.reborrow())
+                        .unwrap_or_else(|| self.run_frozen(ctl, h, t)),
+                    _ => self.run_frozen(ctl, h, t),
+                },
             },
         };
         self.outcome(st, stop, tau_end)
@@ -652,8 +657,9 @@ struct State {
 enum Path {
     /// The fixed-size kernels where the shape has one.
     Kernel,
-    /// The controlled pairwise network on its loop by channel
-    /// ([`TaskSsa::run_extrande_pair`]), without the kernel.
+    /// Without the controlled kernels: the controlled pairwise network on
+    /// its loop by channel ([`TaskSsa::run_extrande_pair`]) or the frozen
+    /// loop ([`TaskSsa::run_frozen`]).
     #[cfg_attr(not(test), allow(dead_code))]
     ByChannel,
     /// The general loops: the direct method over every channel, Extrande

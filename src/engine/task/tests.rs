@@ -533,27 +533,33 @@ fn extrande_by_channel_and_over_all_propensities_agree_in_law() {
     }
 }
 
-/// The controlled pairwise kernel draws the trajectories of the loop by
-/// channel, bit for bit: every controlled case (fixed channels, signed
-/// gains, the mask floor, tables, steps, formulas, the saturated law), each
-/// floor, with and without an event budget, 30 seeds each: the outcome, the
-/// recorded counts and the generator afterwards.
+/// The controlled pairwise kernels draw the trajectories of the loops they
+/// replace, bit for bit: Extrande's loop by channel and the frozen loop, on
+/// every controlled case (fixed channels, signed gains, the mask floor,
+/// tables, steps, formulas, the saturated law), each floor, with and without
+/// an event budget, 30 seeds each: the outcome, the recorded counts and the
+/// generator afterwards.
 #[test]
-fn controlled_kernel_draws_the_loop_by_channels_trajectories() {
-    let mut kernels = 0;
+fn controlled_kernels_draw_the_loops_trajectories() {
+    let mut kernels = [0, 0];
     let mut stops = std::collections::HashSet::new();
     for (spec, extra) in controlled_cases() {
-        for floor in ["reject", "mask", "off"] {
+        for (floor, method) in ["reject", "mask", "off"]
+            .into_iter()
+            .flat_map(|f| [(f, "extrande"), (f, "frozen")])
+        {
             let mut extra = extra.clone();
             if !extra.iter().any(|(k, _)| *k == "ssa.floor") {
                 extra.push(("ssa.floor", floor.into()));
             }
+            extra.push(("control.method", method.into()));
             let (ssa, tau_end, grid) = shipped_controlled(spec, &extra);
             let f = ssa.feedback.as_ref().unwrap();
-            if f.pair.is_none() || f.xtab.is_none() {
+            if f.pair.is_none() {
+                // A formula law: no kernel.
                 continue;
             }
-            kernels += 1;
+            kernels[(method == "frozen") as usize] += 1;
             let m = ssa.m;
             for max_events in [u64::MAX, 150] {
                 let budget = Budget {
@@ -586,7 +592,10 @@ fn controlled_kernel_draws_the_loop_by_channels_trajectories() {
             }
         }
     }
-    assert!(kernels >= 20, "{kernels} cells ran the kernel");
+    assert!(
+        kernels[0] >= 15 && kernels[1] >= 15,
+        "{kernels:?} cells ran the kernels"
+    );
     assert!(stops.contains(&StopReason::TEnd) && stops.contains(&StopReason::MaxEvents));
 }
 
