@@ -346,47 +346,7 @@ impl CellPlan {
     }
 }
 
-/// Trials of [`CellPlan::run_group`] at a time.
-pub const GROUP: usize = 4;
-
-/// What [`CellPlan::run_group`] leaves: each trial's outcome and wall time
-/// in seconds, and the recorders holding their trajectories.
-pub type Group<'s> = ([(Outcome, f64); GROUP], &'s [Recorder; GROUP]);
-
 impl CellPlan {
-    /// Whether [`CellPlan::run_group`] runs this cell's trials: task-model
-    /// SSA cells scored against a reference.
-    pub fn groups_trials(&self) -> bool {
-        matches!(self.engine, EnginePlan::Task(_)) && self.reference.is_some()
-    }
-
-    /// [`GROUP`] trials one after the other, each exactly as [`CellPlan::run`]
-    /// runs it but into its own recorder: the outcomes with each trial's wall
-    /// time in seconds, and the recorders, so that their tracking errors can
-    /// be summed side by side ([`crate::metrics::tracking_group`]). `None`
-    /// where the cell does not group its trials.
-    pub fn run_group<'s>(
-        &self,
-        rngs: &mut [TrialRng; GROUP],
-        scratch: &'s mut Scratch,
-    ) -> Option<Group<'s>> {
-        let EnginePlan::Task(t) = &self.engine else {
-            return None;
-        };
-        let recs: &mut [Recorder; GROUP] = self
-            .lane_recorders(&mut scratch.lanes, GROUP)
-            .try_into()
-            .expect("GROUP recorders");
-        let task = &mut scratch.task;
-        let mut run = |j: usize| {
-            let t0 = std::time::Instant::now();
-            let o = t.simulate(self.tau_end, self.budget, &mut rngs[j], &mut recs[j], task);
-            (o, t0.elapsed().as_secs_f64())
-        };
-        let out = [run(0), run(1), run(2), run(3)];
-        Some((out, recs))
-    }
-
     /// A general network's cell whose sweep writes no timeseries: nothing
     /// reads its trials' trajectories (they have no tracking metrics), so
     /// they record none. The trials, their draws and every table are the

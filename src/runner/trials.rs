@@ -4,7 +4,7 @@
 use crate::engine::micro::RateObserver;
 use crate::engine::{Outcome, Recorder};
 use crate::metrics;
-use crate::plan::{recorder, EnginePlan, Scratch, GROUP};
+use crate::plan::{recorder, EnginePlan, Scratch};
 use crate::rng::{trial_rng, trial_seed};
 use crate::sweep::{MeanPart, Sweep, TrialRow};
 use std::time::Instant;
@@ -45,28 +45,14 @@ pub(super) fn run_chunk(
     let plan = &sw.cells[cell].plan;
     let mut mean = sw.task_model.then(|| MeanPart::new(sw, cell));
     if !plan.interleaves() {
-        let mut rows = Vec::with_capacity(chunk.len());
-        let mut rest = chunk;
-        if plan.groups_trials() {
-            // Trials in groups, their tracking errors summed side by side
-            // (the same trials, rows and order).
-            let (groups, tail) = chunk.as_chunks::<GROUP>();
-            for group in groups {
-                let mut rngs = group.map(|t| trial_rng(trial_seed_of(sw, t)));
-                let (outs, recs) = plan.run_group(&mut rngs, sc).expect("a grouping cell");
-                let tracks = metrics::tracking_group(plan, recs);
-                for (j, ((o, wall), tr)) in outs.into_iter().zip(tracks).enumerate() {
-                    let row = trial_row(sw, group[j], o, &recs[j], wall, mean.as_mut(), Some(tr));
-                    rows.push(row);
-                    tick();
-                }
-            }
-            rest = tail;
-        }
-        for &t in rest {
-            rows.push(run_trial(sw, t, sc, mean.as_mut()));
-            tick();
-        }
+        let rows = chunk
+            .iter()
+            .map(|&t| {
+                let row = run_trial(sw, t, sc, mean.as_mut());
+                tick();
+                row
+            })
+            .collect();
         return (rows, mean);
     }
     let seeds: Vec<u64> = chunk.iter().map(|&t| trial_seed_of(sw, t)).collect();
@@ -77,15 +63,7 @@ pub(super) fn run_chunk(
     let mut aside = 0.0;
     plan.run_batch(&mut jobs, sc, &mut |i, outcome, rec| {
         let t1 = Instant::now();
-        rows[i] = Some(trial_row(
-            sw,
-            chunk[i],
-            outcome,
-            rec,
-            0.0,
-            mean.as_mut(),
-            None,
-        ));
+        rows[i] = Some(trial_row(sw, chunk[i], outcome, rec, 0.0, mean.as_mut()));
         tick();
         aside += t1.elapsed().as_secs_f64();
     });
@@ -134,13 +112,12 @@ pub(super) fn run_trial(
         _ => (plan.run(&mut rng, sc), Vec::new()),
     };
     let wall_s = t0.elapsed().as_secs_f64();
-    let mut row = trial_row(sw, t, outcome, recorder(sc), wall_s, mean, None);
+    let mut row = trial_row(sw, t, outcome, recorder(sc), wall_s, mean);
     row.interactions = interactions;
     row
 }
 
-/// The row of trial `t` from its outcome and trajectory; `tracking`: its
-/// tracking errors if already summed.
+/// The row of trial `t` from its outcome and trajectory.
 pub(super) fn trial_row(
     sw: &Sweep,
     t: u64,
@@ -148,7 +125,6 @@ pub(super) fn trial_row(
     rec: &Recorder,
     wall_s: f64,
     mean: Option<&mut MeanPart>,
-    tracking: Option<Option<metrics::Tracking>>,
 ) -> TrialRow {
     let cell = &sw.cells[(t / sw.replicates) as usize];
     if let Some(m) = mean {
@@ -156,10 +132,7 @@ pub(super) fn trial_row(
     }
     let replicate = (t % sw.replicates) as u32;
     let seed = trial_seed_of(sw, t);
-    let tracking = match tracking {
-        Some(tr) => metrics::scored(&mut outcome, tr),
-        None => metrics::score(&cell.plan, &mut outcome, rec),
-    };
+    let tracking = metrics::score(&cell.plan, &mut outcome, rec);
     let counts = if sw.request.timeseries {
         Some(rec.counts[..rec.recorded() * cell.plan.n_species()].to_vec())
     } else {
