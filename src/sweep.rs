@@ -411,31 +411,14 @@ impl MeanPart {
     /// far below what could overflow a block's sum.
     pub fn record(&mut self, rec: &Recorder) {
         let rows = rec.recorded();
-        let counts = &rec.counts[..rows * self.m];
-        let (sums, sq) = (&mut self.sums[..counts.len()], &mut self.sq[..counts.len()]);
-        // Where no square and no sum of squares can saturate (counts in
-        // [0, 2^32), and the largest sum so far at most i64::MAX less the
-        // largest square), the same sums without the saturating arithmetic,
-        // which the compiler vectorises: each a pass over values in cache.
-        let (lo, hi) = counts
-            .iter()
-            .fold((0i64, 0i64), |(lo, hi), &c| (lo.min(c), hi.max(c)));
-        let top = sq.iter().fold(0i64, |a, &q| a.max(q));
-        let exact = lo >= 0
-            && u32::try_from(hi).is_ok_and(|h| {
-                (h as u64 * h as u64) <= (i64::MAX as u64).saturating_sub(top.max(0) as u64)
-            });
-        if exact {
-            for ((s, q), &c) in sums.iter_mut().zip(sq.iter_mut()).zip(counts) {
-                *s += c;
-                let c = c as u32 as u64;
-                *q = (*q as u64 + c * c) as i64;
-            }
-        } else {
-            for ((s, q), &c) in sums.iter_mut().zip(sq.iter_mut()).zip(counts) {
-                *s += c;
-                *q = q.saturating_add(c.saturating_mul(c));
-            }
+        for ((s, q), &c) in self
+            .sums
+            .iter_mut()
+            .zip(self.sq.iter_mut())
+            .zip(&rec.counts[..rows * self.m])
+        {
+            *s += c;
+            *q = q.saturating_add(c.saturating_mul(c));
         }
         for n in &mut self.n[..rows] {
             *n += 1;
@@ -453,72 +436,5 @@ impl MeanPart {
         for (n, o) in self.n.iter_mut().zip(&other.n) {
             *n += o;
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::rng::trial_rng;
-    use rand::Rng;
-
-    /// `record` sums as the saturating loop does, value for value, on the
-    /// path without saturation and on the saturating one: task counts,
-    /// counts near 2^32, beyond it, negative ones, and sums of squares that
-    /// reach `i64::MAX`; a prefix of rows (a failed trial) included.
-    #[test]
-    fn mean_part_sums_as_the_saturating_loop_does() {
-        let m = 3;
-        let k1 = 40;
-        let grid = std::sync::Arc::new((0..k1).map(|k| k as f64).collect::<Vec<_>>());
-        let mut rng = trial_rng(5);
-        let mut paths = [0usize; 2];
-        for case in 0..400 {
-            let hi: i64 = match case % 4 {
-                0 => 300,
-                1 => u32::MAX as i64,
-                2 => 1 << 40,
-                _ => 3_037_000_499,
-            };
-            let mut part = MeanPart {
-                cell: 0,
-                m,
-                sums: vec![0; k1 * m],
-                sq: vec![0; k1 * m],
-                n: vec![0; k1],
-            };
-            let (mut sums, mut sq) = (vec![0i64; k1 * m], vec![0i64; k1 * m]);
-            for _ in 0..(1 + case % 3) {
-                let mut rec = Recorder::new(grid.clone(), m);
-                let rows = if case % 5 == 0 { k1 / 2 } else { k1 };
-                for k in 0..rows {
-                    let st: Vec<i64> = (0..m)
-                        .map(|_| {
-                            let c = rng.random_range(0..=hi);
-                            if case % 7 == 0 && k == 3 {
-                                -c
-                            } else {
-                                c
-                            }
-                        })
-                        .collect();
-                    rec.before(k as f64 + 0.5, &st);
-                }
-                assert_eq!(rec.recorded(), rows);
-                let top = part.sq.iter().copied().max().unwrap_or(0);
-                let c_max = rec.counts[..rows * m].iter().copied().max().unwrap_or(0);
-                let exact = (c_max as i128).pow(2) <= (i64::MAX as i128) - top as i128
-                    && rec.counts[..rows * m].iter().all(|&c| c >= 0);
-                paths[exact as usize] += 1;
-                part.record(&rec);
-                for (q, &c) in rec.counts[..rows * m].iter().enumerate() {
-                    sums[q] += c;
-                    sq[q] = sq[q].saturating_add(c.saturating_mul(c));
-                }
-            }
-            assert_eq!(part.sums, sums, "case {case}");
-            assert_eq!(part.sq, sq, "case {case}");
-        }
-        assert!(paths[0] > 50 && paths[1] > 50, "both paths ran: {paths:?}");
     }
 }

@@ -36,25 +36,25 @@ pub(super) struct ExtrandeTable {
 #[derive(Debug, Clone, Default)]
 pub(super) struct PairChans {
     /// The controlled entries.
-    pub(super) ctrl: Vec<CtrlChan>,
+    ctrl: Vec<CtrlChan>,
     /// Fixed: `c n_win n_lose`, the same at every time.
-    pub(super) fc: Vec<f64>,
+    fc: Vec<f64>,
     /// Whether a controlled entry has a finite cap (`law = "saturated"`).
-    pub(super) saturated: bool,
-    pub(super) fw: Vec<usize>,
-    pub(super) fl: Vec<usize>,
+    saturated: bool,
+    fw: Vec<usize>,
+    fl: Vec<usize>,
 }
 
 /// Controlled entry (i, j): `min(gn |N Y*_i - n_i|, cn n_i) n_j [n_i >= 1]`
 /// (`cn` infinite under the paper's law); `flip` when the gain is negative
 /// (the direction is reversed).
 #[derive(Debug, Clone, Copy)]
-pub(super) struct CtrlChan {
-    pub(super) i: usize,
-    pub(super) j: usize,
-    pub(super) gn: f64,
-    pub(super) cn: f64,
-    pub(super) flip: bool,
+struct CtrlChan {
+    i: usize,
+    j: usize,
+    gn: f64,
+    cn: f64,
+    flip: bool,
 }
 
 impl PairChans {
@@ -229,12 +229,6 @@ impl ExtrandeTable {
             self.ends[*k]
         };
         Some((*t + *e / *b).min(cap))
-    }
-
-    /// The reference's cursor at the start of piece `k`.
-    #[inline]
-    pub(super) fn cursor_at(&self, k: usize) -> usize {
-        self.cursor[k]
     }
 
     /// The bounds of `N Y*` in piece `k`.

@@ -15,9 +15,9 @@ use std::sync::Arc;
 use extrande::{ExtrandeTable, PairChans};
 use pair::{pair_kernel, PairTable};
 
-mod ctrl;
 mod direct;
 mod extrande;
+mod frozen;
 mod lna;
 mod pair;
 mod rates;
@@ -373,11 +373,12 @@ impl TaskSsa {
         rec: &mut Recorder,
         sc: &mut Scratch,
     ) -> Outcome {
-        self.simulate_with(tau_end, budget, rng, rec, sc, Path::Kernel)
+        self.simulate_with(tau_end, budget, rng, rec, sc, true)
     }
 
-    /// [`TaskSsa::simulate`] on the chosen path (the slower ones are the
-    /// references of the faster ones' tests).
+    /// [`TaskSsa::simulate`]; `fast = false` keeps open-loop pairwise networks
+    /// and the frozen-rate loop on the general paths (the references of the
+    /// fast paths' tests).
     fn simulate_with(
         &self,
         tau_end: f64,
@@ -385,7 +386,7 @@ impl TaskSsa {
         rng: &mut TrialRng,
         rec: &mut Recorder,
         sc: &mut Scratch,
-        path: Path,
+        fast: bool,
     ) -> Outcome {
         let m = self.m;
         let nc = self.chans.len();
@@ -405,8 +406,6 @@ impl TaskSsa {
             sc,
             st: &mut st,
         };
-        let fast = path != Path::General;
-        let mut t = t;
         let stop = match self.feedback.as_ref().map(|f| &f.control) {
             None => match (self.fast_pair(), fast) {
                 (Some(tab), true) => self.run_pair(tab, t),
@@ -415,20 +414,17 @@ impl TaskSsa {
             Some(ctl) => match ctl.method {
                 Method::Extrande { .. } => match self.feedback.as_ref().map(|f| (&f.xtab, &f.pair))
                 {
-                    Some((Some(tab), Some(chans))) if fast => match path {
-                        Path::Kernel => self
-                            .run_extrande_pair_fast(ctl, tab, chans, t.reborrow())
-                            .unwrap_or_else(|| self.run_extrande_pair(ctl, tab, chans, t)),
-                        _ => self.run_extrande_pair(ctl, tab, chans, t),
-                    },
+                    Some((Some(tab), Some(chans))) if fast => {
+                        self.run_extrande_pair(ctl, tab, chans, t)
+                    }
                     _ => self.run_extrande(ctl, t),
                 },
-                Method::Frozen { h } => match path {
-                    Path::Kernel => self
-                        .run_frozen_fast(ctl, h, t.reborrow())
-                        .unwrap_or_else(|| self.run_frozen(ctl, h, t)),
-                    _ => self.run_frozen(ctl, h, t),
-                },
+                Method::Frozen { h } if fast => {
+                    let mut t = t;
+                    self.run_frozen_fast(ctl, h, t.reborrow())
+                        .unwrap_or_else(|| self.run_frozen(ctl, h, t))
+                }
+                Method::Frozen { h } => self.run_frozen(ctl, h, t),
             },
         };
         self.outcome(st, stop, tau_end)
@@ -649,22 +645,6 @@ struct State {
     /// When each task at count 1 reached it (meaningless for the others).
     enter: Vec<f64>,
     t_first: Option<f64>,
-}
-
-/// Which loops [`TaskSsa::simulate_with`] runs a trial on; all draw the same
-/// law, and the first two the same trajectories, bit for bit.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Path {
-    /// The fixed-size kernels where the shape has one.
-    Kernel,
-    /// Without the controlled kernels: the controlled pairwise network on
-    /// its loop by channel ([`TaskSsa::run_extrande_pair`]) or the frozen
-    /// loop ([`TaskSsa::run_frozen`]).
-    #[cfg_attr(not(test), allow(dead_code))]
-    ByChannel,
-    /// The general loops: the direct method over every channel, Extrande
-    /// over every propensity.
-    General,
 }
 
 /// One trial's run: what every loop of the engine works on.

@@ -156,7 +156,7 @@ fn fast_pairwise_path_draws_the_general_paths_trajectories() {
                         &mut trial_rng(seed),
                         &mut ra,
                         &mut sa,
-                        Path::Kernel,
+                        true,
                     );
                     let b = ssa.simulate_with(
                         tau_end,
@@ -164,7 +164,7 @@ fn fast_pairwise_path_draws_the_general_paths_trajectories() {
                         &mut trial_rng(seed),
                         &mut rb,
                         &mut sb,
-                        Path::General,
+                        false,
                     );
                     assert_eq!(a, b, "{name} {floor:?} seed {r}");
                     assert_eq!(ra.recorded(), rb.recorded());
@@ -199,14 +199,7 @@ fn interleaved_batches_draw_each_trials_own_trajectory() {
                 let (mut sc, mut rec) = (Scratch::default(), Recorder::new(g.clone(), m));
                 for &seed in &seeds {
                     let mut rng = trial_rng(seed);
-                    let o = ssa.simulate_with(
-                        tau_end,
-                        budget,
-                        &mut rng,
-                        &mut rec,
-                        &mut sc,
-                        Path::General,
-                    );
+                    let o = ssa.simulate_with(tau_end, budget, &mut rng, &mut rec, &mut sc, false);
                     let rows = rec.recorded();
                     alone.push((o, rng, rec.counts[..rows * m].to_vec(), rows));
                 }
@@ -500,12 +493,12 @@ fn extrande_by_channel_and_over_all_propensities_agree_in_law() {
             max_events: 10_000_000,
             wall_s: None,
         };
-        for (p, path) in [(0usize, Path::Kernel), (1, Path::General)] {
+        for (p, fast) in [(0usize, true), (1, false)] {
             let mut rec = Recorder::new(grid.clone(), m);
             let mut sc = Scratch::default();
             for r in 0..trials {
                 let mut rng = trial_rng(trial_seed(99, spec, r + p as u64 * trials));
-                let o = ssa.simulate_with(tau_end, budget, &mut rng, &mut rec, &mut sc, path);
+                let o = ssa.simulate_with(tau_end, budget, &mut rng, &mut rec, &mut sc, fast);
                 assert_eq!(o.stop, StopReason::TEnd);
                 let mut v = vec![o.events as f64, o.thinned as f64];
                 for &k in &at {
@@ -533,33 +526,29 @@ fn extrande_by_channel_and_over_all_propensities_agree_in_law() {
     }
 }
 
-/// The controlled pairwise kernels draw the trajectories of the loops they
-/// replace, bit for bit: Extrande's loop by channel and the frozen loop, on
-/// every controlled case (fixed channels, signed gains, the mask floor,
-/// tables, steps, formulas, the saturated law), each floor, with and without
-/// an event budget, 30 seeds each: the outcome, the recorded counts and the
-/// generator afterwards.
+/// The frozen-rate kernel draws the trajectories of the frozen loop, bit for
+/// bit: every controlled case (fixed channels, signed gains, the mask floor,
+/// tables, steps, formulas, the saturated law) under frozen rates, each
+/// floor, with and without an event budget, 30 seeds each: the outcome, the
+/// recorded counts and the generator afterwards.
 #[test]
-fn controlled_kernels_draw_the_loops_trajectories() {
-    let mut kernels = [0, 0];
+fn frozen_kernel_draws_the_frozen_loops_trajectories() {
+    let mut kernels = 0;
     let mut stops = std::collections::HashSet::new();
     for (spec, extra) in controlled_cases() {
-        for (floor, method) in ["reject", "mask", "off"]
-            .into_iter()
-            .flat_map(|f| [(f, "extrande"), (f, "frozen")])
-        {
+        for floor in ["reject", "mask", "off"] {
             let mut extra = extra.clone();
             if !extra.iter().any(|(k, _)| *k == "ssa.floor") {
                 extra.push(("ssa.floor", floor.into()));
             }
-            extra.push(("control.method", method.into()));
+            extra.push(("control.method", "frozen".into()));
             let (ssa, tau_end, grid) = shipped_controlled(spec, &extra);
             let f = ssa.feedback.as_ref().unwrap();
             if f.pair.is_none() {
                 // A formula law: no kernel.
                 continue;
             }
-            kernels[(method == "frozen") as usize] += 1;
+            kernels += 1;
             let m = ssa.m;
             for max_events in [u64::MAX, 150] {
                 let budget = Budget {
@@ -572,16 +561,8 @@ fn controlled_kernels_draw_the_loops_trajectories() {
                 for r in 0..30 {
                     let seed = trial_seed(17, spec, r);
                     let (mut ga, mut gb) = (trial_rng(seed), trial_rng(seed));
-                    let a =
-                        ssa.simulate_with(tau_end, budget, &mut ga, &mut ra, &mut sa, Path::Kernel);
-                    let b = ssa.simulate_with(
-                        tau_end,
-                        budget,
-                        &mut gb,
-                        &mut rb,
-                        &mut sb,
-                        Path::ByChannel,
-                    );
+                    let a = ssa.simulate_with(tau_end, budget, &mut ga, &mut ra, &mut sa, true);
+                    let b = ssa.simulate_with(tau_end, budget, &mut gb, &mut rb, &mut sb, false);
                     let what = format!("{spec} {extra:?} max_events {max_events} seed {r}");
                     assert_eq!(a, b, "{what}");
                     assert_eq!(ra.recorded(), rb.recorded(), "{what}");
@@ -592,10 +573,7 @@ fn controlled_kernels_draw_the_loops_trajectories() {
             }
         }
     }
-    assert!(
-        kernels[0] >= 15 && kernels[1] >= 15,
-        "{kernels:?} cells ran the kernels"
-    );
+    assert!(kernels >= 15, "{kernels} cells ran the kernel");
     assert!(stops.contains(&StopReason::TEnd) && stops.contains(&StopReason::MaxEvents));
 }
 
@@ -607,15 +585,15 @@ fn an_overflowing_extrande_bound_ends_non_finite() {
     // N * 1e306 is finite; the bound, times counts, is not.
     let (ssa, tau_end, grid) =
         shipped_controlled("ssa1c", &[("control.gains.10", toml::Value::from(1e306))]);
-    for path in [Path::Kernel, Path::ByChannel, Path::General] {
+    for fast in [true, false] {
         let mut rec = Recorder::new(grid.clone(), ssa.m);
         let budget = Budget {
             max_events: 1000,
             wall_s: None,
         };
         let mut sc = Scratch::default();
-        let o = ssa.simulate_with(tau_end, budget, &mut trial_rng(3), &mut rec, &mut sc, path);
-        assert_eq!(o.stop, StopReason::NonFinite, "{path:?}: {o:?}");
+        let o = ssa.simulate_with(tau_end, budget, &mut trial_rng(3), &mut rec, &mut sc, fast);
+        assert_eq!(o.stop, StopReason::NonFinite, "fast = {fast}: {o:?}");
     }
 }
 

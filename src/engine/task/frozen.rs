@@ -1,0 +1,254 @@
+//! The frozen-rate controlled pairwise network (the paper's approximation,
+//! MODEL.md §6.4) on fixed-size kernels for up to 4 tasks: [`TaskSsa::run_frozen`]
+//! with the counts, the reference and the channels in fixed-size arrays (no
+//! bounds checks, the channel loop unrolled), and the same reference
+//! evaluations, propensities, cumulative sums, draws and recorder calls, bit
+//! for bit. Measured as `ensemble sweep sweeps/ssa1c.toml --set
+//! control.method=frozen --replicates 20000 --threads 1`: 95-102 ns per event
+//! against 124-128 ns on the loop over `Rate`s (the trials' `wall_s`).
+//!
+//! The same arrangement of Extrande's loop by channel
+//! ([`TaskSsa::run_extrande_pair`]) was measured and left out: 104-111 ns per
+//! fired event against 108-110, within the noise. Interleaving four
+//! controlled trials, as the open-loop network does, took 7% longer. That
+//! loop is bound by its random branches (an empty window, a thinned or fired
+//! candidate, the sign of `N Y*_i - n_i` settled by the bounds or not), not
+//! by bounds checks or by one trial's chain of dependent operations.
+
+use super::{dwell_moved, Control, TaskSsa};
+use crate::engine::{Floor, StopReason};
+use crate::rng::{exp1, unit01};
+
+/// The shapes with a kernel, dispatched in one place:
+/// `frozen_kernel!(m, c, |M, C| body)` is `Some(body)` for up to 4 tasks and
+/// at most one channel per ordered task pair, `None` otherwise.
+macro_rules! frozen_kernel {
+    ($m:expr, $c:expr, |$M:ident, $C:ident| $body:expr) => {
+        frozen_kernel!(@arms ($m, $c) ($M, $C) $body;
+            2: [1, 2], 3: [1, 2, 3, 4, 5, 6], 4: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12])
+    };
+    (@arms ($m:expr, $c:expr) ($M:ident, $C:ident) $body:expr;
+        $($mm:literal: [$($cc:literal),*]),*) => {
+        match ($m, $c) {
+            $($(
+                ($mm, $cc) => Some({
+                    const $M: usize = $mm;
+                    const $C: usize = $cc;
+                    $body
+                }),
+            )*)*
+            _ => None,
+        }
+    };
+}
+
+/// The channels of a controlled pairwise network under the frozen-rate
+/// method in fixed-size arrays, in channel order: a controlled entry (`ctrl`)
+/// is row `a`, column `b`, signed gain `g`, `gn` and cap `cn` of
+/// [`super::Rate::Ctrl`]; a fixed one is winner `a`, loser `b` and constant
+/// `gn`.
+struct FrozenK<const M: usize, const C: usize> {
+    ctrl: [bool; C],
+    a: [usize; C],
+    b: [usize; C],
+    g: [f64; C],
+    gn: [f64; C],
+    cn: [f64; C],
+    floor_on: bool,
+    mask: bool,
+}
+
+impl<const M: usize, const C: usize> FrozenK<M, C> {
+    /// The kernel's constants, if every channel is pairwise (fixed or
+    /// controlled by the paper's or the saturated law) and there are `C`.
+    fn new(chans: &[super::Rate], floor: Floor) -> Option<Self> {
+        use super::Rate;
+        if chans.len() != C {
+            return None;
+        }
+        let mut k = FrozenK {
+            ctrl: [false; C],
+            a: [0; C],
+            b: [0; C],
+            g: [0.0; C],
+            gn: [0.0; C],
+            cn: [0.0; C],
+            floor_on: floor != Floor::Off,
+            mask: floor == Floor::Mask,
+        };
+        for (q, ch) in chans.iter().enumerate() {
+            match *ch {
+                Rate::Pair { c, winner, loser } => {
+                    (k.a[q], k.b[q], k.gn[q]) = (winner % M, loser % M, c);
+                }
+                Rate::Ctrl { i, j, g, gn, cn } => {
+                    (k.ctrl[q], k.a[q], k.b[q]) = (true, i % M, j % M);
+                    (k.g[q], k.gn[q], k.cn[q]) = (g, gn, cn);
+                }
+                _ => return None,
+            }
+        }
+        Some(k)
+    }
+
+    /// [`TaskSsa::eval`] with `Y*` frozen at `ystar`: the propensities of
+    /// [`TaskSsa::rate`] (under the mask floor, 0 where the loser is at
+    /// count 1), their directions, and the same cumulative sums.
+    #[inline(always)]
+    fn eval(
+        &self,
+        n: &[f64; M],
+        ystar: &[f64; M],
+        nf: f64,
+        cum: &mut [f64; C],
+        dir: &mut [(usize, usize); C],
+    ) -> f64 {
+        for q in 0..C {
+            let (i, j) = (self.a[q], self.b[q]);
+            let (a, w, l) = if !self.ctrl[q] {
+                (self.gn[q] * (n[i] * n[j]), i, j)
+            } else if n[i] < 1.0 {
+                (0.0, i, j)
+            } else {
+                let ni = n[i];
+                let d = nf * ystar[i] - ni;
+                let mag = d.abs();
+                let r = if self.cn[q].is_finite() {
+                    (self.gn[q] * mag).min(self.cn[q] * ni)
+                } else {
+                    self.gn[q] * mag
+                };
+                let a = r * n[j];
+                if self.g[q] * d >= 0.0 {
+                    (a, i, j)
+                } else {
+                    (a, j, i)
+                }
+            };
+            cum[q] = if self.mask && n[l] <= 1.0 { 0.0 } else { a };
+            dir[q] = (w, l);
+        }
+        super::rates::prefix_sums(cum)
+    }
+}
+
+impl TaskSsa {
+    /// [`TaskSsa::run_frozen`] on a fixed-size kernel for up to 4 tasks: the
+    /// same reference evaluations, propensities, draws and recorder calls,
+    /// bit for bit. `None` for a shape without one.
+    pub(super) fn run_frozen_fast(
+        &self,
+        ctl: &Control,
+        h: f64,
+        t: super::Trial<'_>,
+    ) -> Option<StopReason> {
+        frozen_kernel!(self.m, self.chans.len(), |M, C| {
+            let kk = FrozenK::<M, C>::new(&self.chans, self.floor)?;
+            Some(self.run_frozen_k::<M, C>(&kk, ctl, h, t))
+        })
+        .flatten()
+    }
+
+    #[inline(never)]
+    fn run_frozen_k<const M: usize, const C: usize>(
+        &self,
+        kk: &FrozenK<M, C>,
+        ctl: &Control,
+        h: f64,
+        t: super::Trial<'_>,
+    ) -> StopReason {
+        let super::Trial {
+            tau_end,
+            watch,
+            rng: rng_out,
+            rec,
+            st,
+            ..
+        } = t;
+        let s = self.s;
+        let nf = self.n_total as f64;
+        let mut rng = rng_out.clone();
+        let mut n = [0.0f64; M];
+        for (v, &c) in n.iter_mut().zip(&st.n) {
+            *v = c as f64;
+        }
+        let mut at_one = [0.0f64; M];
+        let mut enter = [0.0f64; M];
+        at_one.copy_from_slice(&st.at_one);
+        enter.copy_from_slice(&st.enter);
+        let mut extinct = st.t_extinct.zip(st.extinct_task);
+        let (mut tt, mut selections, mut events, mut blocked) =
+            (st.t, st.selections, st.events, st.blocked);
+        let mut t_first = st.t_first;
+        let mut hint = 0usize;
+        let mut ystar = [0.0f64; M];
+        let mut cum = [0.0f64; C];
+        let mut dir = [(0usize, 0usize); C];
+        let mut next_rec = rec.next_time();
+        let counts = |n: &[f64; M]| n.map(|v| v as i64);
+        let reason = loop {
+            if tt >= tau_end {
+                rec.fill_fixed(&counts(&n));
+                break StopReason::TEnd;
+            }
+            ctl.reference.eval_hint(s * tt, &mut ystar, &mut hint);
+            let a0 = kk.eval(&n, &ystar, nf, &mut cum, &mut dir);
+            if !a0.is_finite() {
+                // Only an overflow gets here (no formula law on this path).
+                break if a0 == f64::NEG_INFINITY {
+                    StopReason::RateBound
+                } else {
+                    StopReason::NonFinite
+                };
+            }
+            if a0 <= 0.0 {
+                // Every rate is 0 while Y* moves on: step ahead and re-evaluate.
+                tt = (tt + h).min(tau_end);
+                continue;
+            }
+            let tn = tt + exp1(&mut rng) / a0;
+            if tn > tau_end {
+                rec.fill_fixed(&counts(&n));
+                break StopReason::TEnd;
+            }
+            if next_rec < tn {
+                next_rec = rec.before_fixed(tn, &counts(&n));
+            }
+            tt = tn;
+            let target = unit01(&mut rng) * a0;
+            let mut q = 0usize;
+            for &c in &cum[..C - 1] {
+                q += (c <= target) as usize;
+            }
+            let (win, lose) = dir[q % C];
+            // `apply`.
+            selections += 1;
+            t_first.get_or_insert(tt);
+            let (ow, ol) = (n[win], n[lose]);
+            if (ol <= 1.0 && kk.floor_on) || ol <= 0.0 {
+                blocked += 1;
+            } else {
+                dwell_moved(&mut at_one, &mut enter, tt, win, lose, ow, ol);
+                n[lose] = ol - 1.0;
+                n[win] = ow + 1.0;
+                events += 1;
+                if ol == 1.0 && extinct.is_none() {
+                    extinct = Some((tt, lose));
+                }
+            }
+            if let Some(r) = watch.check(selections) {
+                break r;
+            }
+        };
+        for (c, v) in st.n.iter_mut().zip(n) {
+            *c = v as i64;
+        }
+        st.at_one.copy_from_slice(&at_one);
+        st.enter.copy_from_slice(&enter);
+        (st.t, st.selections, st.events, st.blocked) = (tt, selections, events, blocked);
+        st.t_first = t_first;
+        (st.t_extinct, st.extinct_task) = extinct.unzip();
+        *rng_out = rng;
+        reason
+    }
+}
