@@ -2,7 +2,7 @@
 //! approximation of the controlled network (§6.3).
 
 use super::rates::pick;
-use super::{Control, TaskSsa, Trial};
+use super::{not_finite, Control, TaskSsa, Trial};
 use crate::engine::StopReason;
 use crate::rng::{exp_rate, unit01};
 
@@ -65,11 +65,7 @@ impl TaskSsa {
             ctl.reference.eval_hint(s * st.t, &mut ystar, hint);
             let a0 = self.eval(&st.n, &ystar, None, (s * st.t, s * st.t), sc);
             if !a0.is_finite() {
-                break if a0 == f64::NEG_INFINITY {
-                    StopReason::RateBound
-                } else {
-                    StopReason::NonFinite
-                };
+                break not_finite(a0);
             }
             if a0 <= 0.0 {
                 // Every rate is 0 while Y* moves on: step ahead and re-evaluate.

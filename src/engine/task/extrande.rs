@@ -4,7 +4,7 @@
 //! pairwise loop, which bounds each channel and looks at one.
 
 use super::rates::pick;
-use super::{Control, Method, Rate, TaskSsa, Trial};
+use super::{not_finite, Control, Method, Rate, TaskSsa, Trial};
 use crate::engine::{Floor, StopReason};
 use crate::rng::{exp1, unit01};
 use std::sync::Arc;
@@ -472,11 +472,7 @@ impl TaskSsa {
             if !a0.is_finite() {
                 // A formula law that is not finite here, or above the user's
                 // rate_bound.
-                break if a0 == f64::NEG_INFINITY {
-                    StopReason::RateBound
-                } else {
-                    StopReason::NonFinite
-                };
+                break not_finite(a0);
             }
             debug_assert!(
                 a0 <= b * (1.0 + 1e-9) + 1e-12,

@@ -15,7 +15,7 @@
 //! candidate, the sign of `N Y*_i - n_i` settled by the bounds or not), not
 //! by bounds checks or by one trial's chain of dependent operations.
 
-use super::{dwell_moved, Control, TaskSsa};
+use super::{dwell_moved, not_finite, Control, TaskSsa};
 use crate::engine::{Floor, StopReason};
 use crate::rng::{exp1, unit01};
 
@@ -168,14 +168,7 @@ impl TaskSsa {
         let s = self.s;
         let nf = self.n_total as f64;
         let mut rng = rng_out.clone();
-        let mut n = [0.0f64; M];
-        for (v, &c) in n.iter_mut().zip(&st.n) {
-            *v = c as f64;
-        }
-        let mut at_one = [0.0f64; M];
-        let mut enter = [0.0f64; M];
-        at_one.copy_from_slice(&st.at_one);
-        enter.copy_from_slice(&st.enter);
+        let [mut n, mut at_one, mut enter] = st.fixed::<M>();
         let mut extinct = st.t_extinct.zip(st.extinct_task);
         let (mut tt, mut selections, mut events, mut blocked) =
             (st.t, st.selections, st.events, st.blocked);
@@ -195,11 +188,7 @@ impl TaskSsa {
             let a0 = kk.eval(&n, &ystar, nf, &mut cum, &mut dir);
             if !a0.is_finite() {
                 // Only an overflow gets here (no formula law on this path).
-                break if a0 == f64::NEG_INFINITY {
-                    StopReason::RateBound
-                } else {
-                    StopReason::NonFinite
-                };
+                break not_finite(a0);
             }
             if a0 <= 0.0 {
                 // Every rate is 0 while Y* moves on: step ahead and re-evaluate.
@@ -240,11 +229,7 @@ impl TaskSsa {
                 break r;
             }
         };
-        for (c, v) in st.n.iter_mut().zip(n) {
-            *c = v as i64;
-        }
-        st.at_one.copy_from_slice(&at_one);
-        st.enter.copy_from_slice(&enter);
+        st.set_fixed(&n, &at_one, &enter);
         (st.t, st.selections, st.events, st.blocked) = (tt, selections, events, blocked);
         st.t_first = t_first;
         (st.t_extinct, st.extinct_task) = extinct.unzip();

@@ -25,6 +25,16 @@ mod rates;
 mod tests;
 mod triadic;
 
+/// Why a trial whose total rate `a0` is not finite stops: `rate_bound` for
+/// -inf (a formula law above the user's `rate_bound`), else `non_finite`.
+fn not_finite(a0: f64) -> StopReason {
+    if a0 == f64::NEG_INFINITY {
+        StopReason::RateBound
+    } else {
+        StopReason::NonFinite
+    }
+}
+
 /// Which stochastic network realises the task model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NetworkKind {
@@ -741,6 +751,29 @@ impl State {
             self.t_extinct = Some(self.t);
             self.extinct_task = Some(lose);
         }
+    }
+
+    /// The counts (exact as `f64`), the times at count 1 and the entry
+    /// times in fixed-size arrays, for the kernels.
+    #[inline(always)]
+    fn fixed<const M: usize>(&self) -> [[f64; M]; 3] {
+        let mut out = [[0.0f64; M]; 3];
+        for (v, &c) in out[0].iter_mut().zip(&self.n) {
+            *v = c as f64;
+        }
+        out[1].copy_from_slice(&self.at_one);
+        out[2].copy_from_slice(&self.enter);
+        out
+    }
+
+    /// Write back what [`State::fixed`] gave.
+    #[inline(always)]
+    fn set_fixed<const M: usize>(&mut self, n: &[f64; M], at_one: &[f64; M], enter: &[f64; M]) {
+        for (c, v) in self.n.iter_mut().zip(n) {
+            *c = *v as i64;
+        }
+        self.at_one.copy_from_slice(at_one);
+        self.enter.copy_from_slice(enter);
     }
 
     /// Close the stays at count 1 still open at `t_stop`.

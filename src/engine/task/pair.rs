@@ -234,14 +234,7 @@ impl<const M: usize, const C: usize> Lane<M, C> {
         next_rec: f64,
         watch: Watch,
     ) -> Self {
-        let mut n = [0.0f64; M];
-        for (v, &c) in n.iter_mut().zip(&st.n) {
-            *v = c as f64;
-        }
-        let mut at_one = [0.0f64; M];
-        let mut enter = [0.0f64; M];
-        at_one.copy_from_slice(&st.at_one);
-        enter.copy_from_slice(&st.enter);
+        let [n, at_one, enter] = st.fixed::<M>();
         let mut pcum = [0.0f64; C];
         let pa0 = pair_props::<M, C, MASK>(&n, &k.c, &k.win, &k.lose, &mut pcum);
         Lane {
@@ -269,11 +262,7 @@ impl<const M: usize, const C: usize> Lane<M, C> {
     /// Write the lane back into `st`; returns its generator.
     #[inline(always)]
     fn store(&self, st: &mut State) -> TrialRng {
-        for (c, v) in st.n.iter_mut().zip(self.n) {
-            *c = v as i64;
-        }
-        st.at_one.copy_from_slice(&self.at_one);
-        st.enter.copy_from_slice(&self.enter);
+        st.set_fixed(&self.n, &self.at_one, &self.enter);
         st.t = self.t;
         st.selections = self.selections;
         st.events = self.events;
