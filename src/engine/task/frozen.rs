@@ -15,32 +15,10 @@
 //! candidate, the sign of `N Y*_i - n_i` settled by the bounds or not), not
 //! by bounds checks or by one trial's chain of dependent operations.
 
+use super::pair::pair_kernel;
 use super::{dwell_moved, not_finite, Control, TaskSsa};
 use crate::engine::{Floor, StopReason};
 use crate::rng::{exp1, unit01};
-
-/// The shapes with a kernel, dispatched in one place:
-/// `frozen_kernel!(m, c, |M, C| body)` is `Some(body)` for up to 4 tasks and
-/// at most one channel per ordered task pair, `None` otherwise.
-macro_rules! frozen_kernel {
-    ($m:expr, $c:expr, |$M:ident, $C:ident| $body:expr) => {
-        frozen_kernel!(@arms ($m, $c) ($M, $C) $body;
-            2: [1, 2], 3: [1, 2, 3, 4, 5, 6], 4: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12])
-    };
-    (@arms ($m:expr, $c:expr) ($M:ident, $C:ident) $body:expr;
-        $($mm:literal: [$($cc:literal),*]),*) => {
-        match ($m, $c) {
-            $($(
-                ($mm, $cc) => Some({
-                    const $M: usize = $mm;
-                    const $C: usize = $cc;
-                    $body
-                }),
-            )*)*
-            _ => None,
-        }
-    };
-}
 
 /// The channels of a controlled pairwise network under the frozen-rate
 /// method in fixed-size arrays, in channel order: a controlled entry (`ctrl`)
@@ -55,7 +33,6 @@ struct FrozenK<const M: usize, const C: usize> {
     gn: [f64; C],
     cn: [f64; C],
     floor_on: bool,
-    mask: bool,
 }
 
 impl<const M: usize, const C: usize> FrozenK<M, C> {
@@ -74,7 +51,6 @@ impl<const M: usize, const C: usize> FrozenK<M, C> {
             gn: [0.0; C],
             cn: [0.0; C],
             floor_on: floor != Floor::Off,
-            mask: floor == Floor::Mask,
         };
         for (q, ch) in chans.iter().enumerate() {
             match *ch {
@@ -92,10 +68,10 @@ impl<const M: usize, const C: usize> FrozenK<M, C> {
     }
 
     /// [`TaskSsa::eval`] with `Y*` frozen at `ystar`: the propensities of
-    /// [`TaskSsa::rate`] (under the mask floor, 0 where the loser is at
-    /// count 1), their directions, and the same cumulative sums.
+    /// [`TaskSsa::rate`] (under the mask floor, `MASK`, 0 where the loser is
+    /// at count 1), their directions, and the same cumulative sums.
     #[inline(always)]
-    fn eval(
+    fn eval<const MASK: bool>(
         &self,
         n: &[f64; M],
         ystar: &[f64; M],
@@ -125,7 +101,7 @@ impl<const M: usize, const C: usize> FrozenK<M, C> {
                     (a, j, i)
                 }
             };
-            cum[q] = if self.mask && n[l] <= 1.0 { 0.0 } else { a };
+            cum[q] = if MASK && n[l] <= 1.0 { 0.0 } else { a };
             dir[q] = (w, l);
         }
         super::rates::prefix_sums(cum)
@@ -142,15 +118,16 @@ impl TaskSsa {
         h: f64,
         t: super::Trial<'_>,
     ) -> Option<StopReason> {
-        frozen_kernel!(self.m, self.chans.len(), |M, C| {
+        let mask = self.floor == Floor::Mask;
+        pair_kernel!(self.m, self.chans.len(), mask, |M, C, MASK| {
             let kk = FrozenK::<M, C>::new(&self.chans, self.floor)?;
-            Some(self.run_frozen_k::<M, C>(&kk, ctl, h, t))
+            Some(self.run_frozen_k::<M, C, MASK>(&kk, ctl, h, t))
         })
         .flatten()
     }
 
     #[inline(never)]
-    fn run_frozen_k<const M: usize, const C: usize>(
+    fn run_frozen_k<const M: usize, const C: usize, const MASK: bool>(
         &self,
         kk: &FrozenK<M, C>,
         ctl: &Control,
@@ -185,7 +162,7 @@ impl TaskSsa {
                 break StopReason::TEnd;
             }
             ctl.reference.eval_hint(s * tt, &mut ystar, &mut hint);
-            let a0 = kk.eval(&n, &ystar, nf, &mut cum, &mut dir);
+            let a0 = kk.eval::<MASK>(&n, &ystar, nf, &mut cum, &mut dir);
             if !a0.is_finite() {
                 // Only an overflow gets here (no formula law on this path).
                 break not_finite(a0);
