@@ -70,6 +70,9 @@ pub struct Sweep {
     pub task_model: bool,
     /// Names of the recorded species.
     pub species: Vec<String>,
+    /// The LNA of every cell, in cell order, solved when the spec asks for
+    /// it (`lna = true`) before any trial runs.
+    pub lna: Option<Vec<crate::output::lna::CellLna>>,
 }
 
 /// Hex SHA-256.
@@ -199,14 +202,15 @@ impl Sweep {
         }
         // One set of counter columns: where some micro cell explores, every
         // micro cell reports `explored`.
+        use crate::plan::EnginePlan;
         if cells
             .iter()
-            .any(|c| c.plan.counters.iter().any(|n| n == "explored"))
+            .any(|c| matches!(&c.plan.engine, EnginePlan::Micro(mi) if mi.reports_explored()))
         {
             for c in &mut cells {
-                if let crate::plan::EnginePlan::Micro(mi) = &mut c.plan.engine {
+                if let EnginePlan::Micro(mi) = &mut c.plan.engine {
                     mi.report_explored();
-                    c.plan.counters = mi.counter_names().iter().map(|n| n.to_string()).collect();
+                    c.plan.counters = mi.counter_columns();
                 }
             }
         }
@@ -228,16 +232,22 @@ impl Sweep {
                 });
             }
         }
-        if base.lna == Some(true) {
-            // Checked before any trial runs: the finished run adds the LNA's
-            // columns to its summary.
-            for c in &cells {
-                crate::output::lna::cell_lna(c.id, &c.plan).map_err(|e| Error::Spec {
-                    path: origin.clone(),
-                    msg: format!("lna = true, cell {}: {e}", c.key),
-                })?;
-            }
-        }
+        // Solved before any trial runs: the finished run adds the LNA's
+        // columns to its summary.
+        let lna = match base.lna {
+            Some(true) => Some(
+                cells
+                    .iter()
+                    .map(|c| {
+                        crate::output::lna::cell_lna(c.id, &c.plan).map_err(|e| Error::Spec {
+                            path: origin.clone(),
+                            msg: format!("lna = true, cell {}: {e}", c.key),
+                        })
+                    })
+                    .collect::<Result<Vec<_>>>()?,
+            ),
+            _ => None,
+        };
         Ok(Sweep {
             spec_sha256: sha256_hex(request.spec_text.as_bytes()),
             request,
@@ -249,6 +259,7 @@ impl Sweep {
             seed,
             task_model,
             species,
+            lna,
         })
     }
 

@@ -321,16 +321,6 @@ fn controlled_ssa_with_exploration_tracks_its_closed_loop() {
     );
 }
 
-/// Wilson 95% interval of k successes in n.
-fn wilson(k: u64, n: u64) -> (f64, f64) {
-    let (p, n) = (k as f64 / n as f64, n as f64);
-    let z = 1.959963984540054;
-    let d = 1.0 + z * z / n;
-    let c = (p + z * z / (2.0 * n)) / d;
-    let h = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / d;
-    (c - h, c + h)
-}
-
 #[test]
 fn exploration_lowers_extinction_without_the_floor() {
     // Example 1, N = 51, floor off, t = 100: some task dies in almost every
@@ -352,7 +342,7 @@ fn exploration_lowers_extinction_without_the_floor() {
             );
             dead += o.t_extinct.is_some() as u64;
         }
-        out.push((eps, dead, wilson(dead, runs)));
+        out.push((eps, dead, ensemble::stats::wilson95(dead, runs)));
     }
     eprintln!("extinct by t = 100 (of {runs}): {out:?}");
     let (first, last) = (out[0].2, out[out.len() - 1].2);
@@ -369,7 +359,7 @@ fn exploration_lowers_extinction_without_the_floor() {
 #[test]
 fn zero_exploration_is_the_model_without_it() {
     // ε = 0 adds no channel: the trials are those of the model without the
-    // table, bit for bit (pairwise fast path, triadic, micro).
+    // table, bit for bit (pairwise fast path and triadic network).
     for extra in ["", "[ssa]\nnetwork = \"triadic\"\n"] {
         let base = format!(
             "t_end = 5.0\ndt_out = 0.5\n[model]\npreset = \"example1\"\n[init]\nN = 300\n{extra}"
@@ -394,7 +384,8 @@ fn micro_with_exploration_follows_the_ssa_with_exploration() {
     // §11.1: per step, probability 1 − exp(−s m_j dt) and a target by the
     // rates. Example 1, N = 52, s = 0.1 (radii as in micro.rs), ε = 0.5:
     // the micro's and the SSA's ensemble means within 4 SE of each other for
-    // t <= 10 (max |z| 3.1 with these seeds).
+    // t <= 10, beyond an allowance of 0.01 in fraction (`SLACK`; max |z|
+    // without it 3.1 with these seeds).
     let text = "t_end = 10.0\ndt_out = 0.5\n[model]\npreset = \"example1\"\nexploration = { epsilon = 0.5 }\n[init]\ncounts = [11, 10, 31]\n";
     let micro = sweep(
         &format!("engine = \"micro\"\n{text}[micro]\ntime_scale = 0.1\ndt = 0.05\n"),
@@ -405,12 +396,13 @@ fn micro_with_exploration_follows_the_ssa_with_exploration() {
         &[],
     );
     let trials = 300;
+    const SLACK: f64 = 0.01;
     let (mm, ms) = ensemble_stats(&micro.cells[0].plan, trials, 47);
     let (sm, ss) = ensemble_stats(&ssa.cells[0].plan, trials, 53);
     let mut worst = (0.0f64, String::new());
     for q in 0..mm.len() {
         let se = (ms[q].powi(2) + ss[q].powi(2)).sqrt();
-        let z = (((mm[q] - sm[q]).abs() - 0.01).max(0.0)) / se.max(1e-12);
+        let z = (((mm[q] - sm[q]).abs() - SLACK).max(0.0)) / se.max(1e-12);
         let raw = (mm[q] - sm[q]).abs() / se.max(1e-12);
         if raw > worst.0 {
             worst = (
@@ -427,7 +419,7 @@ fn micro_with_exploration_follows_the_ssa_with_exploration() {
         }
         assert!(
             z <= 4.0,
-            "t = {}, task {}: micro {:.4}, SSA {:.4}, SE of the difference {se:.4}",
+            "t = {}, task {}: micro {:.4}, SSA {:.4}, SE of the difference {se:.4}, z {raw:.2} ({z:.2} beyond the allowance {SLACK})",
             (q / 3) as f64 * 0.5,
             q % 3,
             mm[q],

@@ -141,17 +141,7 @@ fn sweep_with_lna_adds_the_predicted_columns() {
         &format!("name = \"l\"\nreplicates = 40\nlna = true\n{BASE}[model]\npreset = \"example1\"\n[grid]\n\"init.N\" = [500, 5000]\n"),
     );
     let out = dir.path().join("out");
-    let st = std::process::Command::new(env!("CARGO_BIN_EXE_ensemble"))
-        .args([
-            "sweep",
-            spec.to_str().unwrap(),
-            "--quiet",
-            "--out",
-            out.to_str().unwrap(),
-        ])
-        .status()
-        .unwrap();
-    assert!(st.success());
+    common::sweep(&spec, &out, &["--quiet"]).assert().success();
     let summary = ensemble::output::read_parquet(&out.join("summary.parquet")).unwrap();
     for c in [
         "lna_rmse2",
@@ -179,17 +169,14 @@ fn sweep_with_lna_adds_the_predicted_columns() {
         "Var at N = 500 over N = 5000: {}",
         a / b
     );
-    // And the plot draws the band over the simulated one.
-    let st = std::process::Command::new(env!("CARGO_BIN_EXE_ensemble"))
-        .args([
-            "lna",
-            spec.to_str().unwrap(),
-            "--out",
-            dir.path().join("lna").to_str().unwrap(),
-        ])
-        .status()
-        .unwrap();
-    assert!(st.success());
+    // And `ensemble lna` writes the sweep's own table.
+    common::bin()
+        .arg("lna")
+        .arg(&spec)
+        .arg("--out")
+        .arg(dir.path().join("lna"))
+        .assert()
+        .success();
     let a = ensemble::output::read_parquet(&dir.path().join("lna/lna.parquet")).unwrap();
     assert!(
         a.equals(&lna),

@@ -63,11 +63,15 @@ pub fn cell_lna(cell_id: u32, plan: &CellPlan) -> Result<CellLna> {
     })
 }
 
-/// The LNA of every cell of `sw`, in cell order.
+/// The LNA of every cell of `sw`, in cell order: the sweep's own where it
+/// solved them (`lna = true`), else solved here.
 ///
 /// # Errors
 /// As [`cell_lna`], naming the cell.
-pub fn sweep_lna(sw: &Sweep) -> Result<Vec<CellLna>> {
+pub fn sweep_lna(sw: &Sweep) -> Result<std::borrow::Cow<'_, [CellLna]>> {
+    if let Some(cells) = &sw.lna {
+        return Ok(std::borrow::Cow::Borrowed(cells));
+    }
     sw.cells
         .iter()
         .map(|c| {
@@ -78,7 +82,24 @@ pub fn sweep_lna(sw: &Sweep) -> Result<Vec<CellLna>> {
                 other => other,
             })
         })
-        .collect()
+        .collect::<Result<Vec<_>>>()
+        .map(std::borrow::Cow::Owned)
+}
+
+/// Write `cells` as `dir/lna.parquet` ([`lna_frame`]); returns its path.
+///
+/// # Errors
+/// Polars and I/O failures.
+pub fn write(
+    dir: &std::path::Path,
+    cells: &[CellLna],
+    m: usize,
+    meta: Option<&super::TableMeta>,
+) -> Result<std::path::PathBuf> {
+    let path = dir.join(super::schema::files::LNA);
+    let mut frame = lna_frame(cells, m)?;
+    super::write_parquet(&path, &mut frame, meta)?;
+    Ok(path)
 }
 
 /// `lna.parquet`: one row per cell, output time and task, ordered by

@@ -446,11 +446,7 @@ pub(super) fn task_plan(
         if let Some(rates) = &explore {
             micro.set_exploration(rates);
         }
-        counters = micro
-            .counter_names()
-            .iter()
-            .map(|n| n.to_string())
-            .collect();
+        counters = micro.counter_columns();
         notes.extend(micro.notes());
         EnginePlan::Micro(micro)
     } else {

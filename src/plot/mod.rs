@@ -162,13 +162,16 @@ pub fn figure(args: &PlotArgs) -> Result<Figure> {
     let mut fig = match args.kind {
         Kind::Trajectories => trajectories(&args.dir, args.cell, args.trials)?,
         // Beside the LNA the band of interest is where the trials lie.
-        Kind::Band if args.lna => build::band_with(
+        Kind::Band => build::band_with(
             &args.dir,
             args.cell,
-            args.band.unwrap_or(BandMethod::Quantile),
-            true,
+            args.band.unwrap_or(if args.lna {
+                BandMethod::Quantile
+            } else {
+                BandMethod::Se
+            }),
+            args.lna,
         )?,
-        Kind::Band => band(&args.dir, args.cell, args.band.unwrap_or(BandMethod::Se))?,
         Kind::Heatmap => heatmap(
             &args.dir,
             args.x.as_deref(),

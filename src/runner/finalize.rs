@@ -199,8 +199,7 @@ impl Finalizer {
             summary
                 .hstack_mut(&crate::output::lna::summary_columns(&cells, &acc, m, k1))
                 .map_err(|e| Error::table(files::SUMMARY, e))?;
-            let mut frame = crate::output::lna::lna_frame(&cells, m)?;
-            output::write_parquet(&out.join(files::LNA), &mut frame, Some(&meta))?;
+            crate::output::lna::write(out, &cells, m, Some(&meta))?;
         }
         output::write_parquet(&out.join(files::SUMMARY), &mut summary, Some(&meta))?;
         // Manifest last: its presence marks a finished run.

@@ -309,6 +309,16 @@ impl Micro {
         self.explored_column = true;
     }
 
+    /// Whether the cell reports `explored` ([`Micro::counter_names`]).
+    pub fn reports_explored(&self) -> bool {
+        self.explored_column
+    }
+
+    /// [`Micro::counter_names`] as the plan's counter columns.
+    pub fn counter_columns(&self) -> Vec<String> {
+        self.counter_names().iter().map(|n| n.to_string()).collect()
+    }
+
     /// Facts worth reporting once per cell: the arena's `kappa_max`, the cap,
     /// calibrated radii of the fixed task pairs, infeasible targets.
     pub fn notes(&self) -> Vec<String> {

@@ -37,12 +37,10 @@ struct FrozenK<const M: usize, const C: usize> {
 
 impl<const M: usize, const C: usize> FrozenK<M, C> {
     /// The kernel's constants, if every channel is pairwise (fixed or
-    /// controlled by the paper's or the saturated law) and there are `C`.
+    /// controlled by the paper's or the saturated law); `chans` holds `C`
+    /// (the dispatch matched them).
     fn new(chans: &[super::Rate], floor: Floor) -> Option<Self> {
         use super::Rate;
-        if chans.len() != C {
-            return None;
-        }
         let mut k = FrozenK {
             ctrl: [false; C],
             a: [0; C],
@@ -111,19 +109,25 @@ impl<const M: usize, const C: usize> FrozenK<M, C> {
 impl TaskSsa {
     /// [`TaskSsa::run_frozen`] on a fixed-size kernel for up to 4 tasks: the
     /// same reference evaluations, propensities, draws and recorder calls,
-    /// bit for bit. `None` for a shape without one.
-    pub(super) fn run_frozen_fast(
-        &self,
-        ctl: &Control,
-        h: f64,
-        t: super::Trial<'_>,
-    ) -> Option<StopReason> {
+    /// bit for bit; a shape without one runs [`TaskSsa::run_frozen`].
+    pub(super) fn run_frozen_fast(&self, ctl: &Control, h: f64, t: super::Trial<'_>) -> StopReason {
         let mask = self.floor == Floor::Mask;
+        let mut t = t;
         pair_kernel!(self.m, self.chans.len(), mask, |M, C, MASK| {
-            let kk = FrozenK::<M, C>::new(&self.chans, self.floor)?;
-            Some(self.run_frozen_k::<M, C, MASK>(&kk, ctl, h, t))
+            FrozenK::<M, C>::new(&self.chans, self.floor)
+                .map(|kk| self.run_frozen_k::<M, C, MASK>(&kk, ctl, h, t.reborrow()))
         })
         .flatten()
+        .unwrap_or_else(|| self.run_frozen(ctl, h, t))
+    }
+
+    /// Whether [`TaskSsa::run_frozen_fast`] has a kernel for this network.
+    #[cfg(test)]
+    pub(super) fn frozen_kernel_fits(&self) -> bool {
+        pair_kernel!(self.m, self.chans.len(), false, |M, C, _MASK| {
+            FrozenK::<M, C>::new(&self.chans, self.floor).is_some()
+        })
+        .unwrap_or(false)
     }
 
     #[inline(never)]

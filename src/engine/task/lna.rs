@@ -2,7 +2,7 @@
 //! (MODEL.md §13): every channel's propensity `N β(t, y)` on the reference
 //! clock, from the same constants the SSA fires with.
 
-use super::{Net, Rate, TaskSsa};
+use super::{Rate, TaskSsa};
 use crate::error::{Error, Result};
 use crate::model::lna::{Beta, Channel, LnaSystem};
 
@@ -36,10 +36,10 @@ impl TaskSsa {
                     (winner, loser, Beta::Linear { c: c / s, j: loser })
                 }
                 Rate::Triad { i, l, w } => {
-                    let Net::Triadic(t) = &self.net else {
-                        unreachable!("triadic channels belong to a triadic network")
-                    };
-                    let row = t.weights[w..w + self.m].iter().map(|v| v / s).collect();
+                    let row = self.triad().weights[w..w + self.m]
+                        .iter()
+                        .map(|v| v / s)
+                        .collect();
                     (i, l, Beta::Triad { i, l, w: row })
                 }
                 Rate::Ctrl { i, j, g, cn, .. } => (

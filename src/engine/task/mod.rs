@@ -386,9 +386,9 @@ impl TaskSsa {
         self.simulate_with(tau_end, budget, rng, rec, sc, true)
     }
 
-    /// [`TaskSsa::simulate`]; `fast = false` keeps open-loop pairwise networks
-    /// and the frozen-rate loop on the general paths (the references of the
-    /// fast paths' tests).
+    /// [`TaskSsa::simulate`]; `fast = false` runs every network on its
+    /// general loop (`run_direct`, `run_extrande`, `run_frozen`: the
+    /// references of the fast paths' tests).
     fn simulate_with(
         &self,
         tau_end: f64,
@@ -429,11 +429,7 @@ impl TaskSsa {
                     }
                     _ => self.run_extrande(ctl, t),
                 },
-                Method::Frozen { h } if fast => {
-                    let mut t = t;
-                    self.run_frozen_fast(ctl, h, t.reborrow())
-                        .unwrap_or_else(|| self.run_frozen(ctl, h, t))
-                }
+                Method::Frozen { h } if fast => self.run_frozen_fast(ctl, h, t),
                 Method::Frozen { h } => self.run_frozen(ctl, h, t),
             },
         };

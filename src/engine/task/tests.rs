@@ -543,12 +543,7 @@ fn frozen_kernel_draws_the_frozen_loops_trajectories() {
             }
             extra.push(("control.method", "frozen".into()));
             let (ssa, tau_end, grid) = shipped_controlled(spec, &extra);
-            let f = ssa.feedback.as_ref().unwrap();
-            if f.pair.is_none() {
-                // A formula law: no kernel.
-                continue;
-            }
-            kernels += 1;
+            kernels += ssa.frozen_kernel_fits() as usize;
             let m = ssa.m;
             for max_events in [u64::MAX, 150] {
                 let budget = Budget {

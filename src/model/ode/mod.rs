@@ -582,12 +582,7 @@ mod tests {
         let y0 = [0.02, 0.49, 0.49];
         let tr = solve_replicator(&k, 3, &y0, 60.0, Tolerances::default()).unwrap();
         let mut state = 0x1234_5678_9abc_def0u64;
-        let mut unit = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut unit = || crate::rng::test_unit(&mut state);
         let (mut lo, mut hi, mut y) = ([0.0; 3], [0.0; 3], [0.0; 3]);
         for _ in 0..2000 {
             let ta = unit() * 62.0 - 1.0;
