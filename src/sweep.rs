@@ -200,18 +200,35 @@ impl Sweep {
                 plan,
             });
         }
-        // One set of counter columns: where some micro cell explores, every
-        // micro cell reports `explored`.
+        // One set of counter columns: where some micro cell explores (has
+        // dwell times), every micro cell reports `explored`
+        // (`skipped_busy`).
         use crate::plan::EnginePlan;
-        if cells
-            .iter()
-            .any(|c| matches!(&c.plan.engine, EnginePlan::Micro(mi) if mi.reports_explored()))
-        {
-            for c in &mut cells {
-                if let EnginePlan::Micro(mi) = &mut c.plan.engine {
+        let any_micro = |f: fn(&crate::engine::micro::Micro) -> bool| {
+            cells
+                .iter()
+                .any(|c| matches!(&c.plan.engine, EnginePlan::Micro(mi) if f(mi)))
+        };
+        let (explored, busy) = (
+            any_micro(|mi| mi.reports_explored()),
+            any_micro(|mi| mi.reports_busy()),
+        );
+        for c in &mut cells {
+            if let EnginePlan::Micro(mi) = &mut c.plan.engine {
+                if explored {
                     mi.report_explored();
-                    c.plan.counters = mi.counter_columns();
                 }
+                if busy {
+                    mi.report_busy();
+                }
+                c.plan.counters = mi.counter_columns();
+            }
+        }
+        // One set of busy columns: where some cell has dwell times, every
+        // cell records its busy robots (none without dwell).
+        if cells.iter().any(|c| c.plan.records_busy) {
+            for c in &mut cells {
+                c.plan.records_busy = true;
             }
         }
         let first = &cells[0].plan;
@@ -266,6 +283,12 @@ impl Sweep {
     /// Total number of trials.
     pub fn n_trials(&self) -> u64 {
         self.cells.len() as u64 * self.replicates
+    }
+
+    /// Whether the trials record busy robots (some cell has dwell times,
+    /// MODEL.md §14.1): the busy columns of the tables.
+    pub fn records_busy(&self) -> bool {
+        self.cells[0].plan.records_busy
     }
 
     /// Whether the sweep's trials write interactions.parquet: a micro
@@ -381,6 +404,12 @@ pub struct TrialRow {
     pub wall_s: f64,
     /// Recorded counts, `recorded * species` (with --timeseries).
     pub counts: Option<Vec<i64>>,
+    /// Recorded busy robots per task, laid out like `counts` (with
+    /// --timeseries, in sweeps with dwell times).
+    pub busy: Option<Vec<i64>>,
+    /// The busy fraction averaged over the recorded output times (sweeps
+    /// with dwell times).
+    pub busy_mean: Option<f64>,
     /// Realised rates per ordered task pair (micro trials; empty otherwise).
     pub interactions: Vec<crate::engine::micro::ChannelRates>,
 }

@@ -9,6 +9,7 @@ mod agreement;
 mod check;
 mod cli;
 mod dsmts;
+mod dwell;
 mod explore;
 mod hardening;
 mod lna;

@@ -2,6 +2,7 @@
 //! and a [`Recorder`], and returns an [`Outcome`]. Engines know nothing of
 //! sweeps, files, threads or progress bars.
 
+pub mod dwell;
 pub mod micro;
 pub mod network;
 pub mod task;
@@ -156,6 +157,10 @@ pub struct Recorder {
     next: usize,
     /// Recorded counts, `grid.len() * species`, row k = output time k.
     pub counts: Vec<i64>,
+    /// Busy robots per task at each output time (cells with dwell times,
+    /// MODEL.md §14.1), laid out like `counts`; empty unless
+    /// [`Recorder::with_busy`]. An engine without dwell leaves it at 0.
+    pub busy: Vec<i64>,
 }
 
 impl Recorder {
@@ -167,6 +172,45 @@ impl Recorder {
             species,
             next: 0,
             counts: vec![0; n * species],
+            busy: Vec::new(),
+        }
+    }
+
+    /// The same recorder also keeping the busy robots per task.
+    pub fn with_busy(mut self) -> Recorder {
+        self.busy = vec![0; self.counts.len()];
+        self
+    }
+
+    /// Whether the recorder keeps busy counts.
+    pub fn records_busy(&self) -> bool {
+        self.busy.len() == self.counts.len() && !self.counts.is_empty()
+    }
+
+    /// [`Recorder::before`] with the busy counts per task (`busy`, as many
+    /// as `state`) for the rows it records; a recorder without busy rows
+    /// ignores them.
+    #[inline]
+    pub fn before_busy(&mut self, t: f64, state: &[i64], busy: &[i64]) {
+        let k0 = self.next;
+        self.before(t, state);
+        self.busy_rows(k0, busy);
+    }
+
+    /// [`Recorder::fill`] with the busy counts per task.
+    pub fn fill_busy(&mut self, state: &[i64], busy: &[i64]) {
+        let k0 = self.next;
+        self.fill(state);
+        self.busy_rows(k0, busy);
+    }
+
+    fn busy_rows(&mut self, k0: usize, busy: &[i64]) {
+        if self.busy.is_empty() {
+            return;
+        }
+        let m = self.species;
+        for k in k0..self.next {
+            self.busy[k * m..(k + 1) * m].copy_from_slice(&busy[..m]);
         }
     }
 

@@ -58,6 +58,10 @@ pub mod trials {
     /// Prefix of the fraction of time each task spent at count 1,
     /// `frac_time_at_one_task_<i>`.
     const AT_ONE_PREFIX: &str = "frac_time_at_one_task_";
+    /// The busy fraction of the team (busy robots over N, every task)
+    /// averaged over the trial's recorded output times (sweeps with dwell
+    /// times, MODEL.md §14.1).
+    pub const BUSY_MEAN: &str = "busy_mean";
 
     /// The final count of species (or task) `name`.
     pub fn final_of(name: &str) -> String {
@@ -88,6 +92,8 @@ pub mod timeseries {
     pub const FRACTION: &str = "fraction";
     /// The reference Y*_i(t) (task models).
     pub const YSTAR: &str = "ystar";
+    /// Busy robots of the task (sweeps with dwell times, MODEL.md §14.1).
+    pub const BUSY: &str = "busy";
 }
 
 /// The columns of a block's ensemble-mean part (one row per cell and output

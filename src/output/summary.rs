@@ -143,6 +143,9 @@ pub(crate) fn summary_metrics(sw: &Sweep) -> Vec<String> {
     if sw.task_model {
         v.extend((0..sw.species.len()).map(trials::at_one));
     }
+    if sw.records_busy() {
+        v.push(trials::BUSY_MEAN.into());
+    }
     v.extend(sw.species.iter().map(|s| trials::final_of(s)));
     v
 }

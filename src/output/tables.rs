@@ -234,6 +234,14 @@ pub fn trials_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
             ));
         }
     }
+    if sw.records_busy() {
+        cols.push(Column::new(
+            trials::BUSY_MEAN.into(),
+            rows.iter()
+                .map(|r| r.busy_mean.unwrap_or(f64::NAN))
+                .collect::<Vec<f64>>(),
+        ));
+    }
     for (q, name) in sw.species.iter().enumerate() {
         cols.push(Column::new(
             trials::final_of(name).into(),
@@ -260,6 +268,7 @@ pub fn timeseries_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
         Vec::new(),
         Vec::new(),
     );
+    let mut busy: Vec<i64> = Vec::new();
     for r in rows {
         let Some(c) = &r.counts else { continue };
         let plan = &sw.cells[r.cell_id as usize].plan;
@@ -272,6 +281,9 @@ pub fn timeseries_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
                 task.push(i as u32);
                 let n = c[k * m + i];
                 count.push(n);
+                if let Some(b) = &r.busy {
+                    busy.push(b[k * m + i]);
+                }
                 if let Some(rf) = &plan.reference {
                     frac.push(Some(n as f64 / plan.n_total as f64));
                     ystar.push(Some(rf[k * m + i]));
@@ -297,9 +309,19 @@ pub fn timeseries_frame(sw: &Sweep, rows: &[TrialRow]) -> Result<DataFrame> {
             &names,
         )?);
     }
+    let rows_out = count.len();
     cols.push(Column::new(timeseries::COUNT.into(), count));
     cols.push(Column::new(timeseries::FRACTION.into(), frac));
     cols.push(Column::new(timeseries::YSTAR.into(), ystar));
+    if sw.records_busy() {
+        if busy.len() != rows_out {
+            return Err(Error::Invalid {
+                topic: "timeseries".into(),
+                msg: "a trial of a sweep with dwell times has no busy counts".into(),
+            });
+        }
+        cols.push(Column::new(timeseries::BUSY.into(), busy));
+    }
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("timeseries", e))
 }
 

@@ -86,6 +86,9 @@ pub struct CellPlan {
     pub counters: Vec<String>,
     /// A micro cell's pairwise SSA peer (`[micro] ssa_peer`), once run.
     pub peer: Option<peer::Peer>,
+    /// Whether the trials record busy robots per task (dwell times,
+    /// MODEL.md §14.1; every cell of a sweep where some cell has them).
+    pub records_busy: bool,
 }
 
 impl CellPlan {
@@ -161,6 +164,7 @@ impl CellPlan {
                 let network = Network::from_spec(net)?;
                 Ok(CellPlan {
                     counters: Vec::new(),
+                    records_busy: false,
                     peer: None,
                     species: network.species.clone(),
                     engine: EnginePlan::Network(network),
@@ -195,12 +199,28 @@ impl CellPlan {
         self.species.len()
     }
 
-    /// The scratch's recorder, made for this cell's grid if it is not.
+    /// A recorder for this cell's grid (keeping busy counts where the
+    /// cell's trials record them).
+    fn new_recorder(&self) -> Recorder {
+        let rec = Recorder::new(self.rec_grid.clone(), self.species.len());
+        if self.records_busy {
+            rec.with_busy()
+        } else {
+            rec
+        }
+    }
+
+    /// Whether `rec` is a recorder of this cell's.
+    fn fits(&self, rec: &Recorder) -> bool {
+        Arc::ptr_eq(&rec_grid(rec), &self.rec_grid)
+            && (rec.records_busy() == self.records_busy || self.rec_grid.is_empty())
+    }
+
+    /// The scratch's recorder, made for this cell if it is not.
     fn recorder_in<'a>(&self, slot: &'a mut Option<Recorder>) -> &'a mut Recorder {
-        let rec =
-            slot.get_or_insert_with(|| Recorder::new(self.rec_grid.clone(), self.species.len()));
-        if !Arc::ptr_eq(&rec_grid(rec), &self.rec_grid) {
-            *rec = Recorder::new(self.rec_grid.clone(), self.species.len());
+        let rec = slot.get_or_insert_with(|| self.new_recorder());
+        if !self.fits(rec) {
+            *rec = self.new_recorder();
         }
         rec
     }
@@ -366,11 +386,8 @@ impl CellPlan {
     /// `count` recorders on this cell's grid in `lanes` (made anew when
     /// they are not).
     fn lane_recorders<'a>(&self, lanes: &'a mut Vec<Recorder>, count: usize) -> &'a mut [Recorder] {
-        let fresh = |r: &Recorder| Arc::ptr_eq(&rec_grid(r), &self.rec_grid);
-        if lanes.len() != count || !lanes.iter().all(fresh) {
-            *lanes = (0..count)
-                .map(|_| Recorder::new(self.rec_grid.clone(), self.species.len()))
-                .collect();
+        if lanes.len() != count || !lanes.iter().all(|r| self.fits(r)) {
+            *lanes = (0..count).map(|_| self.new_recorder()).collect();
         }
         lanes
     }

@@ -7,7 +7,8 @@
 //! replicate apart from the cell's trials; their per-time means and
 //! variances are kept, and the summary compares the micro trials' with them
 //! (`ssa_peer_max_abs_z`: the largest |difference of the mean counts| over
-//! its SE, over output times and tasks).
+//! its SE, over output times and tasks). A cell with exponential dwell
+//! times has the SSA with busy robots as its peer (`ssa.dwell`, §14.1).
 
 use super::{recorder, CellPlan, Scratch};
 use crate::error::{Error, Result};
@@ -63,6 +64,21 @@ pub fn peer_table(cell: &toml::Table) -> Result<toml::Table> {
     );
     if let Some(f) = micro.get("floor") {
         ssa.insert("floor".into(), f.clone());
+    }
+    // Dwell times: the SSA with busy robots (MODEL.md §14.1), the macro
+    // counterpart of the exponential law only.
+    if let Some(d) = micro.get("dwell") {
+        let exponential = d
+            .get("dist")
+            .and_then(|v| v.as_str())
+            .is_some_and(|s| s == "exponential");
+        if !exponential {
+            return Err(Error::invalid(
+                "micro.ssa_peer",
+                "the SSA peer of a cell with dwell times needs micro.dwell.dist = \"exponential\" (the law of its macro counterpart, MODEL.md §14.1)",
+            ));
+        }
+        ssa.insert("dwell".into(), d.clone());
     }
     t.insert("engine".into(), "ssa".into());
     t.insert("ssa".into(), toml::Value::Table(ssa));

@@ -3,6 +3,7 @@
 //! micro engine, and the reference samples of the metrics.
 
 use super::{CellPlan, EnginePlan, MAX_FLEET};
+use crate::engine::dwell::{Dwell, DwellDist};
 use crate::engine::micro::Micro;
 use crate::engine::task::{ChannelSpec, Control, Method, TaskSsa};
 use crate::engine::{Budget, Floor};
@@ -495,10 +496,19 @@ pub(super) fn task_plan(
                 TaskSsa::new(m, initial, &channels, s, floor, ctl)
             }
         };
-        EnginePlan::Task(match &explore {
+        let net = match &explore {
             Some(rates) => net.with_exploration(rates),
             None => net,
+        };
+        EnginePlan::Task(match ssa_dwell(&ssa)? {
+            Some(d) => net.with_dwell(d)?,
+            None => net,
         })
+    };
+    let records_busy = match &engine {
+        EnginePlan::Task(t) => t.has_dwell(),
+        EnginePlan::Micro(mi) => mi.has_dwell(),
+        EnginePlan::Network(_) => false,
     };
     // Clocks and reference samples.
     let (tau_grid, tau_end) = match spec.compare_clock {
@@ -519,6 +529,7 @@ pub(super) fn task_plan(
     }
     Ok(CellPlan {
         counters,
+        records_busy,
         peer: None,
         species: model.tasks.clone(),
         engine,
@@ -535,6 +546,27 @@ pub(super) fn task_plan(
         budget,
         notes,
     })
+}
+
+/// The mean of `ssa.dwell` (reference time units), `None` without dwell.
+///
+/// # Errors
+/// An invalid table, or a law other than the exponential (the busy robots
+/// of the SSA are released at a constant rate).
+fn ssa_dwell(ssa: &crate::spec::SsaSpec) -> Result<Option<f64>> {
+    let Some(spec) = &ssa.dwell else {
+        return Ok(None);
+    };
+    if spec.dist != DwellDist::Exponential {
+        return Err(Error::invalid(
+            "ssa.dwell.dist",
+            format!(
+                "the SSA releases busy robots at a constant rate: dist = \"exponential\" only, got \"{}\" (fixed and lognormal dwell times run in [micro])",
+                spec.dist.name()
+            ),
+        ));
+    }
+    Ok(Dwell::new(spec, "ssa.dwell")?.map(|d| d.mean()))
 }
 
 /// The saturation `k_max` of every entry under `law = "saturated"` (`M * M`

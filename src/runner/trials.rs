@@ -133,11 +133,12 @@ pub(super) fn trial_row(
     let replicate = (t % sw.replicates) as u32;
     let seed = trial_seed_of(sw, t);
     let tracking = metrics::score(&cell.plan, &mut outcome, rec);
-    let counts = if sw.request.timeseries {
-        Some(rec.counts[..rec.recorded() * cell.plan.n_species()].to_vec())
-    } else {
-        None
-    };
+    let width = rec.recorded() * cell.plan.n_species();
+    let counts = sw.request.timeseries.then(|| rec.counts[..width].to_vec());
+    let busy = (sw.request.timeseries && sw.records_busy()).then(|| rec.busy[..width].to_vec());
+    let busy_mean = sw
+        .records_busy()
+        .then(|| busy_fraction_mean(&rec.busy[..width], cell.plan.n_species(), cell.plan.n_total));
     TrialRow {
         cell_id: cell.id,
         replicate,
@@ -146,8 +147,22 @@ pub(super) fn trial_row(
         tracking,
         wall_s,
         counts,
+        busy,
+        busy_mean,
         interactions: Vec::new(),
     }
+}
+
+/// The busy fraction (all tasks' busy robots over N) averaged over the
+/// recorded rows of `busy` (`m` tasks per row; NaN without a row).
+fn busy_fraction_mean(busy: &[i64], m: usize, n_total: i64) -> f64 {
+    let rows = busy.len() / m.max(1);
+    if rows == 0 || n_total <= 0 {
+        return f64::NAN;
+    }
+    // Exact in integers up to the division: the sum over rows and tasks.
+    let total: i128 = busy.iter().map(|&b| b as i128).sum();
+    total as f64 / rows as f64 / n_total as f64
 }
 
 /// A finished block: its rows and the per-cell sums of its trajectories.

@@ -269,6 +269,9 @@ pub struct SsaSpec {
     /// Extinction floor.
     #[serde(default)]
     pub floor: Floor,
+    /// Dwell times after a switch (MODEL.md §14.1): the pairwise network
+    /// with active and busy sub-populations; `dist = "exponential"` only.
+    pub dwell: Option<crate::engine::dwell::DwellSpec>,
 }
 
 /// `control.gain_units`.

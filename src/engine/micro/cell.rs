@@ -337,6 +337,10 @@ impl Micro {
             PaperSpeed::V => v,
             PaperSpeed::MeanRelative => calibration::mean_relative_speed(v),
         };
+        let dwell = match &spec.dwell {
+            Some(d) => crate::engine::dwell::Dwell::new(d, "dwell")?,
+            None => None,
+        };
         let micro = Micro {
             m,
             n_total: n_total as usize,
@@ -379,6 +383,9 @@ impl Micro {
             neighbour_list: true,
             explore: None,
             explored_column: false,
+            dwell,
+            busy_stop: spec.busy_motion == super::BusyMotion::Stop,
+            busy_column: dwell.is_some(),
             notes,
         };
         let notes = micro.build_notes();

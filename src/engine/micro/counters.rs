@@ -39,18 +39,6 @@ impl MicroCounters {
         "candidates",
     ];
 
-    /// [`MicroCounters::NAMES`] and `explored` (a cell with exploration).
-    pub const NAMES_EXPLORE: [&'static str; 10] = {
-        let mut a = [""; 10];
-        let mut q = 0;
-        while q < 9 {
-            a[q] = MicroCounters::NAMES[q];
-            q += 1;
-        }
-        a[9] = "explored";
-        a
-    };
-
     /// The values, in the order of [`MicroCounters::NAMES`].
     pub fn values(&self) -> [u64; 9] {
         [

@@ -64,7 +64,7 @@ impl Micro {
         for l in 0..self.n_total {
             let j = sc.task[l] as usize;
             let p = ex.p[j];
-            if p == 0.0 || sc.stamp[l] == step {
+            if p == 0.0 || sc.stamp[l] == step || self.is_busy(sc, l, step) {
                 continue;
             }
             if unit01(rng) >= p {
@@ -89,6 +89,9 @@ impl Micro {
             sc.explored.push(l as u32);
             sc.counts[j] -= 1;
             sc.counts[i] += 1;
+            if let Some(d) = &self.dwell {
+                self.start_busy(d, l, step, rng, sc);
+            }
             st.events += 1;
             st.explored += 1;
             st.counts_changed = true;

@@ -135,6 +135,7 @@
 //!   `D_theta > 0`. Velocities are stored in single precision; positions and
 //!   all distances are double precision.
 
+mod busy;
 pub mod calibration;
 mod cell;
 pub mod consistency;
@@ -165,7 +166,9 @@ use radii::RadiusRule;
 pub use realised::{ChannelRates, RateObserver};
 use rules::Interact;
 pub use scratch::MicroScratch;
-pub use spec::{Calibration, Estimation, Estimator, Interaction, MicroSpec, PaperSpeed, Walls};
+pub use spec::{
+    BusyMotion, Calibration, Estimation, Estimator, Interaction, MicroSpec, PaperSpeed, Walls,
+};
 
 /// A channel: entry (i, j) of E.
 #[derive(Debug, Clone, Copy)]
@@ -268,6 +271,13 @@ pub struct Micro {
     /// Whether the `explored` counter is reported: with exploration, and in
     /// every cell of a sweep where some cell explores (one set of columns).
     explored_column: bool,
+    /// Dwell times after a switch (MODEL.md §14.1), and whether a busy
+    /// robot stands still.
+    dwell: Option<crate::engine::dwell::Dwell>,
+    busy_stop: bool,
+    /// Whether the `skipped_busy` counter is reported: with dwell times, and
+    /// in every cell of a sweep where some cell has them.
+    busy_column: bool,
 }
 
 impl Micro {
@@ -283,13 +293,18 @@ impl Micro {
     /// with `d_now` below the pair's largest radius); `candidates` (local:
     /// pairs within the cap radius and the sensing radius).
     /// With exploration, `explored` follows: the spontaneous switches
-    /// applied (those blocked by the floor are in `skipped_floor`).
-    pub fn counter_names(&self) -> &'static [&'static str] {
+    /// applied (those blocked by the floor are in `skipped_floor`). With
+    /// dwell times, `skipped_busy` follows: firing pairs skipped because a
+    /// robot was busy (MODEL.md §14.1).
+    pub fn counter_names(&self) -> Vec<&'static str> {
+        let mut v = MicroCounters::NAMES.to_vec();
         if self.explored_column {
-            &MicroCounters::NAMES_EXPLORE
-        } else {
-            &MicroCounters::NAMES
+            v.push("explored");
         }
+        if self.busy_column {
+            v.push("skipped_busy");
+        }
+        v
     }
 
     /// Add the exploration of MODEL.md §11.1 with rates `m_ij` (row-major,
@@ -312,6 +327,22 @@ impl Micro {
     /// Whether the cell reports `explored` ([`Micro::counter_names`]).
     pub fn reports_explored(&self) -> bool {
         self.explored_column
+    }
+
+    /// Report the `skipped_busy` counter (0 without dwell times), so that
+    /// the cells of one sweep share their columns.
+    pub fn report_busy(&mut self) {
+        self.busy_column = true;
+    }
+
+    /// Whether the cell reports `skipped_busy` ([`Micro::counter_names`]).
+    pub fn reports_busy(&self) -> bool {
+        self.busy_column
+    }
+
+    /// Whether robots have dwell times (and the trials record busy counts).
+    pub fn has_dwell(&self) -> bool {
+        self.dwell.is_some()
     }
 
     /// [`Micro::counter_names`] as the plan's counter columns.
@@ -512,7 +543,13 @@ impl Micro {
         sc.at_one.clear();
         sc.at_one.resize(m, 0.0);
         sc.counters = MicroCounters::default();
-        rec.before(0.5 * self.dt, &sc.counts);
+        if self.dwell.is_some() {
+            sc.free_at.clear();
+            sc.free_at.resize(self.n_total, 0);
+        }
+        sc.busy_cnt.clear();
+        sc.busy_cnt.resize(m, 0);
+        self.record(rec, sc, 0.5 * self.dt, 0);
         if O::ACTIVE {
             obs.start(&MicroFrame::new(0, 0.0, self.n_total, sc));
         }
@@ -531,13 +568,23 @@ impl Micro {
             counts_changed: true,
             window: 0,
             explored: 0,
+            skipped_busy: 0,
+            wait_release: false,
         };
         let mut stop = StopReason::TEnd;
         let mut done = 0u64;
         for step in 1..=n_steps {
-            if st.counts_changed && self.explore.is_none() && !self.any_pair_active(&sc.counts) {
-                stop = StopReason::Absorbing;
-                break;
+            if (st.counts_changed || st.wait_release)
+                && self.explore.is_none()
+                && !self.any_pair_active(&sc.counts)
+            {
+                // Busy robots are released with the time: the trial goes on
+                // (with no switch) until none is left.
+                st.wait_release = self.any_busy(sc, step - 1);
+                if !st.wait_release {
+                    stop = StopReason::Absorbing;
+                    break;
+                }
             }
             let tau = step as f64 * self.dt;
             for (a, &c) in sc.at_one.iter_mut().zip(&sc.counts) {
@@ -551,7 +598,7 @@ impl Micro {
                 break;
             }
             done = step;
-            rec.before(tau + 0.5 * self.dt, &sc.counts);
+            self.record(rec, sc, tau + 0.5 * self.dt, step);
             if O::ACTIVE {
                 obs.step(&MicroFrame::new(step, tau, self.n_total, sc));
             }
@@ -566,7 +613,10 @@ impl Micro {
         }
         let span_steps = match stop {
             StopReason::TEnd | StopReason::Absorbing => {
-                rec.fill(&sc.counts);
+                if rec.records_busy() {
+                    self.count_busy(sc, done);
+                }
+                rec.fill_busy(&sc.counts, &sc.busy_cnt);
                 n_steps
             }
             _ => done,
@@ -596,6 +646,9 @@ impl Micro {
                 if self.explored_column {
                     c.push(st.explored);
                 }
+                if self.busy_column {
+                    c.push(st.skipped_busy);
+                }
                 c
             },
             detail: None,
@@ -606,7 +659,21 @@ impl Micro {
     /// observer, and for local estimation's list of pairs.
     #[inline(always)]
     fn tracks_ids<O: MicroObserver>(&self) -> bool {
-        O::ACTIVE || self.estimation == Estimation::Local
+        O::ACTIVE || self.estimation == Estimation::Local || self.dwell.is_some()
+    }
+
+    /// Record the counts (and the busy counts, for a recorder that keeps
+    /// them) at the output times before `t`, after step `step`.
+    #[inline]
+    fn record(&self, rec: &mut Recorder, sc: &mut MicroScratch, t: f64, step: u64) {
+        if rec.records_busy() && rec.next_time() < t {
+            if self.dwell.is_some() {
+                self.count_busy(sc, step);
+            }
+            rec.before_busy(t, &sc.counts, &sc.busy_cnt);
+        } else {
+            rec.before(t, &sc.counts);
+        }
     }
 
     /// Whether some task pair with a channel has both counts >= 1.
@@ -625,7 +692,7 @@ impl Micro {
         sc: &mut MicroScratch,
         st: &mut RunState,
     ) -> std::result::Result<(), StopReason> {
-        self.move_scatter::<O>(rng, sc);
+        self.move_scatter::<O>(step, rng, sc);
         if let Some(r) = &self.reference {
             r.eval_hint(self.s * tau, &mut sc.ystar, &mut st.hint);
             if sc.ystar.iter().any(|y| !y.is_finite()) {
@@ -674,6 +741,11 @@ struct RunState {
     window: usize,
     /// Exploration switches applied.
     explored: u64,
+    /// Firing pairs skipped because a robot was busy (dwell times).
+    skipped_busy: u64,
+    /// No task pair is active but robots are busy: the absorbing test runs
+    /// every step until they are released.
+    wait_release: bool,
 }
 
 /// Example 1's payoff open loop at s = 0.01 on `spec`'s robots, starting

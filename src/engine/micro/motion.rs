@@ -39,7 +39,14 @@ impl Micro {
     /// counts), move them (walls, noise) and count the bins of their new
     /// positions for the next step.
     /// With an active observer the robots' identities move with them.
-    pub(super) fn move_scatter<O: MicroObserver>(&self, rng: &mut TrialRng, sc: &mut MicroScratch) {
+    /// Under `busy_motion = "stop"` a robot busy at step `step` stays where
+    /// it is (its heading kept, no noise drawn).
+    pub(super) fn move_scatter<O: MicroObserver>(
+        &self,
+        step: u64,
+        rng: &mut TrialRng,
+        sc: &mut MicroScratch,
+    ) {
         let n = self.n_total;
         let nb = self.n_bins();
         let (lx, ly, dt) = (self.lx, self.ly, self.dt);
@@ -57,8 +64,10 @@ impl Micro {
             prev,
             ids,
             ids2,
+            free_at,
             ..
         } = sc;
+        let stop_busy = self.busy_stop && self.dwell.is_some();
         let hist = &mut hist[..nb];
         let start = &mut start[..nb + 1];
         // start[b + 1] = first slot of bin b (the write cursor).
@@ -80,6 +89,17 @@ impl Micro {
             let d = start[b + 1] as usize;
             start[b + 1] += 1;
             let [mut vx, mut vy] = v1[a].map(f64::from);
+            if stop_busy && free_at[ids[a] as usize] > step {
+                if store_prev {
+                    pr[d] = [x0, y0];
+                }
+                p2[d] = [x0, y0];
+                v2[d] = v1[a];
+                t2[d] = t;
+                ids2[d] = ids[a];
+                hist[b] += 1;
+                continue;
+            }
             let mut x = x0 + vx * dt;
             let mut y = y0 + vy * dt;
             match self.walls {

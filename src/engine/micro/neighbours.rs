@@ -275,7 +275,7 @@ mod tests {
             listed.init_robots(&mut rng, &mut sc);
             listed.initial_bins(&mut sc);
             for step in 0..(3 * every + 5) {
-                listed.move_scatter::<NoObserver>(&mut rng, &mut sc);
+                listed.move_scatter::<NoObserver>(step + 1, &mut rng, &mut sc);
                 // Tasks change under the list.
                 // Tasks change under the list (and in the next layout's
                 // bin counts, as a switch does).

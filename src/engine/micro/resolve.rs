@@ -40,6 +40,10 @@ impl Micro {
                 sc.counters.skipped_switched += 1;
                 continue;
             }
+            if self.is_busy(sc, l, step) || self.is_busy(sc, o, step) {
+                st.skipped_busy += 1;
+                continue;
+            }
             debug_assert!(
                 sc.task[l] == f.lt && sc.task[o] == f.wt,
                 "a robot that has not switched this step holds its task"
@@ -57,6 +61,9 @@ impl Micro {
             sc.stamp_task[l] = f.lt;
             sc.counts[lt] -= 1;
             sc.counts[wt] += 1;
+            if let Some(d) = &self.dwell {
+                self.start_busy(d, l, step, rng, sc);
+            }
             st.events += 1;
             st.counts_changed = true;
             if sc.counts[lt] == 0 && st.t_extinct.is_none() {

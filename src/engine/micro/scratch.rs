@@ -67,6 +67,11 @@ pub struct MicroScratch {
     pub(super) verlet_cap: Vec<u64>,
     pub(super) at_one: Vec<f64>,
     pub(super) counters: MicroCounters,
+    /// Dwell times: the step from which each robot (by identity) interacts
+    /// again (0: active from the start).
+    pub(super) free_at: Vec<u64>,
+    /// Busy robots per task after the last recorded step.
+    pub(super) busy_cnt: Vec<i64>,
 }
 
 /// A channel weight computed from one robot's estimate.

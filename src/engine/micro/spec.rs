@@ -95,6 +95,19 @@ pub enum Estimator {
     Mean,
 }
 
+/// What a busy robot does (MODEL.md §14.1): it neither initiates nor accepts
+/// a switch either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum BusyMotion {
+    /// It keeps moving as an active robot does (the well-mixed arena of the
+    /// macro counterpart).
+    #[default]
+    Move,
+    /// It stands still where it switched until released.
+    Stop,
+}
+
 /// The `[micro]` table of a spec file (MODEL.md §7). Every field is optional;
 /// the defaults are those of §7.
 #[derive(Debug, Clone, Deserialize, Default, PartialEq)]
@@ -146,6 +159,10 @@ pub struct MicroSpec {
     /// Extinction floor of the micro cell (default `reject`). Read by the
     /// plan layer, which passes it to [`Micro::new`](super::Micro::new).
     pub floor: Option<Floor>,
+    /// Dwell times after a switch (MODEL.md §14.1; absent or mean 0: none).
+    pub dwell: Option<crate::engine::dwell::DwellSpec>,
+    /// What a busy robot does (default `move`).
+    pub busy_motion: BusyMotion,
 }
 
 /// A positive, finite optional value with a default.

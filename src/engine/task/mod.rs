@@ -15,6 +15,7 @@ use std::sync::Arc;
 use extrande::{ExtrandeTable, PairChans};
 use pair::{pair_kernel, PairTable};
 
+mod busy;
 mod direct;
 mod extrande;
 mod frozen;
@@ -133,6 +134,9 @@ pub struct TaskSsa {
     net: Net,
     /// The feedback part of a controlled network.
     feedback: Option<Feedback>,
+    /// Dwell times (MODEL.md §14.1): the release rate `s / d` of a busy
+    /// robot (simulation clock); see [`TaskSsa::with_dwell`].
+    release: Option<f64>,
 }
 
 /// The data of one kind of network.
@@ -217,6 +221,8 @@ pub struct Scratch {
     ystar: Vec<f64>,
     lo: Vec<f64>,
     hi: Vec<f64>,
+    /// Busy robots per task (dwell times).
+    busy: Vec<i64>,
 }
 
 impl TaskSsa {
@@ -284,7 +290,49 @@ impl TaskSsa {
                 fast: all_pair.then_some(pair),
             },
             feedback,
+            release: None,
         }
+    }
+
+    /// The same open-loop pairwise network with exponential dwell times of
+    /// mean `d` (reference time units, `d > 0`): the active and busy
+    /// sub-populations of MODEL.md §14.1, on a direct method of their own
+    /// (`busy`). Exploration channels, added before or after, act on active
+    /// robots and make them busy too.
+    ///
+    /// # Errors
+    /// A controlled or triadic network (no macro counterpart here: dwell
+    /// times of those run in the micro engine), or `d` not positive.
+    pub fn with_dwell(mut self, d: f64) -> crate::error::Result<TaskSsa> {
+        use crate::error::Error;
+        if !(d.is_finite() && d > 0.0) {
+            return Err(Error::invalid(
+                "ssa.dwell.mean",
+                format!("must be positive and finite, got {d}"),
+            ));
+        }
+        if self.feedback.is_some() {
+            return Err(Error::invalid(
+                "ssa.dwell",
+                "the SSA with busy robots has open-loop channels only: a controlled cell with dwell times runs in the micro engine (engine = \"micro\", [micro] dwell)",
+            ));
+        }
+        if matches!(self.net, Net::Triadic(_)) {
+            return Err(Error::invalid(
+                "ssa.dwell",
+                "dwell times apply to the pairwise network (ssa.network = \"pairwise\")",
+            ));
+        }
+        if let Net::Pairwise { fast } = &mut self.net {
+            *fast = None;
+        }
+        self.release = Some(self.s / d);
+        Ok(self)
+    }
+
+    /// Whether the network has busy robots (dwell times).
+    pub fn has_dwell(&self) -> bool {
+        self.release.is_some()
     }
 
     /// The same network with the exploration channels of MODEL.md §11: for
@@ -417,8 +465,9 @@ impl TaskSsa {
             st: &mut st,
         };
         let stop = match self.feedback.as_ref().map(|f| &f.control) {
-            None => match (self.fast_pair(), fast) {
-                (Some(tab), true) => self.run_pair(tab, t),
+            None => match (self.release, self.fast_pair(), fast) {
+                (Some(release), ..) => self.run_busy(release, t),
+                (None, Some(tab), true) => self.run_pair(tab, t),
                 _ => self.run_direct(t),
             },
             Some(ctl) => match ctl.method {

@@ -59,6 +59,7 @@ impl TaskSsa {
                 k_max: Vec::new(),
             }),
             feedback: None,
+            release: None,
         }
     }
 

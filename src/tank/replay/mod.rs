@@ -306,6 +306,8 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
         tracking,
         wall_s: start.elapsed().as_secs_f64(),
         counts: Some(counts),
+        busy: None,
+        busy_mean: None,
         interactions: Vec::new(),
     };
     Ok(Replayed {
