@@ -11,7 +11,7 @@
 # replicates of its spec. On two cores the sweeps and plots took 19 s after
 # the build before the agreement sweeps came (micro_sensing, 14 s, the
 # longest); the two agreement sweeps add about 3 minutes, the exploration and
-# LNA sweeps (with --timeseries for lna) about 5 s. Each sweep's time
+# LNA sweeps (with --timeseries for lna) about 5 s, the dwell sweep 12 s. Each sweep's time
 # and the total are printed.
 # paper_choices runs without --timeseries: its figures need only the trials.
 set -euo pipefail
@@ -126,6 +126,15 @@ plot lna-band.png "$RUNS/lna" --kind band --lna --cell 1
 step "Local sensing: radius x fleet size"
 sweep micro_sensing sweeps/micro_sensing.toml
 plot sensing.png "$RUNS/micro_sensing" --kind heatmap --x micro.sensing_radius --y init.N
+
+step "Dwell times: mean dwell x gain on robots under feedback"
+# Without --timeseries: the figures need only the summary.
+rm -rf "${RUNS:?}/dwell"
+t0=$(date +%s)
+"$BIN" sweep sweeps/dwell.toml --quiet --threads "$THREADS" --out "$RUNS/dwell"
+echo "   dwell: $(( $(date +%s) - t0 )) s" >&2
+plot dwell-tracking.png "$RUNS/dwell" --kind heatmap --x micro.dwell.mean --y control.gains.10
+plot dwell-busy.png "$RUNS/dwell" --kind heatmap --x micro.dwell.mean --y control.gains.10 --metric busy_mean
 
 step "Interaction calibration and rule: consistent vs paper, crossing vs proximity"
 sweep calibration sweeps/calibration.toml

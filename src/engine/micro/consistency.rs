@@ -389,6 +389,8 @@ struct BinObserver<'a> {
     /// The step's (window, bin) per task pair (`None`: inactive).
     now: Vec<Option<(usize, i32)>>,
     counts: Vec<i64>,
+    /// The active robots per task (dwell times; `counts` without).
+    active: Vec<i64>,
 }
 
 impl<'a> BinObserver<'a> {
@@ -399,6 +401,7 @@ impl<'a> BinObserver<'a> {
             bins: vec![BTreeMap::new(); micro.slots.len()],
             now: vec![None; micro.slots.len()],
             counts: Vec::new(),
+            active: Vec::new(),
         }
     }
 }
@@ -407,6 +410,7 @@ impl MicroObserver for BinObserver<'_> {
     fn start(&mut self, frame: &MicroFrame<'_>) {
         self.counts.clear();
         self.counts.extend_from_slice(frame.counts);
+        frame.active_into(&mut self.active);
     }
 
     fn step(&mut self, frame: &MicroFrame<'_>) {
@@ -424,7 +428,9 @@ impl MicroObserver for BinObserver<'_> {
                 let (w, _, _, allowed) = mi.chan_target(&mi.chans[ci], c, frame.ystar);
                 wtot += w;
                 if allowed {
-                    target += w * (c[sl.p] * c[sl.q]) as f64 * dt;
+                    // Between active robots (all of them without dwell).
+                    let a = &self.active;
+                    target += w * (a[sl.p] * a[sl.q]) as f64 * dt;
                 }
             }
             // A saturated pair is left out: no radius reaches its rate.
@@ -445,6 +451,7 @@ impl MicroObserver for BinObserver<'_> {
         }
         self.counts.clear();
         self.counts.extend_from_slice(frame.counts);
+        frame.active_into(&mut self.active);
     }
 }
 

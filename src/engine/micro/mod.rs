@@ -600,6 +600,8 @@ impl Micro {
             done = step;
             self.record(rec, sc, tau + 0.5 * self.dt, step);
             if O::ACTIVE {
+                // The frame's busy counts are those after this step.
+                self.count_busy(sc, step);
                 obs.step(&MicroFrame::new(step, tau, self.n_total, sc));
             }
             if let Some(r) = watch.events(st.events + st.blocked) {

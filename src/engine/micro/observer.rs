@@ -56,6 +56,9 @@ pub struct MicroFrame<'a> {
     pub ids: &'a [u32],
     /// Task counts.
     pub counts: &'a [i64],
+    /// Busy robots per task after the step (dwell times, MODEL.md §14.1:
+    /// those that cannot interact at the next step; zeros without dwell).
+    pub busy: &'a [i64],
     /// The reference `Y*(s tau)` the step used (zeros without a reference,
     /// and at step 0).
     pub ystar: &'a [f64],
@@ -99,6 +102,13 @@ impl<'a> MicroFrame<'a> {
 
     /// Every task change of this step: the interaction switches, then the
     /// exploration switches.
+    /// The active robots per task (`counts - busy`) into `out`: those that
+    /// can meet at the next step.
+    pub fn active_into(&self, out: &mut Vec<i64>) {
+        out.clear();
+        out.extend(self.counts.iter().zip(self.busy).map(|(c, b)| c - b));
+    }
+
     pub fn task_changes(&self) -> impl Iterator<Item = Switch> + 'a {
         self.switches().chain(self.explorations())
     }
@@ -112,6 +122,7 @@ impl<'a> MicroFrame<'a> {
             tasks: &sc.task[..n],
             ids: &sc.ids[..n],
             counts: &sc.counts,
+            busy: &sc.busy_cnt,
             ystar: &sc.ystar,
             evals: &sc.evals,
             switched: &sc.switched,

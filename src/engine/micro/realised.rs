@@ -12,6 +12,11 @@
 //! task pair's radius in use; and the partner count `n_to` over time, for
 //! the partner density `rho pi r^2`.
 //!
+//! With dwell times (MODEL.md §14.1) the exposure, the target and the
+//! partner count are those of the active robots (the SSA with busy robots
+//! expects `kappa A_from A_to dt`), so realised / target stays the
+//! calibration's measure.
+//!
 //! Choices (documented here): the target uses the true counts under any
 //! estimation, so under local estimation realised / target also holds the
 //! estimation's effect; it is uncapped, so a saturated channel falls short
@@ -60,6 +65,9 @@ pub struct RateObserver<'a> {
     partner: Vec<f64>,
     kappa: Vec<f64>,
     counts: Vec<i64>,
+    /// The active robots per task at the step's start (`counts` without
+    /// dwell times).
+    active: Vec<i64>,
     /// By identity: position and task at the start of the step.
     prev_pos: Vec<[f64; 2]>,
     prev_task: Vec<u8>,
@@ -148,6 +156,7 @@ impl<'a> RateObserver<'a> {
             partner: vec![0.0; m * m],
             kappa: vec![0.0; m * m],
             counts: micro.initial.clone(),
+            active: micro.initial.clone(),
             prev_pos: vec![[0.0; 2]; n],
             prev_task: vec![0; n],
             now_pos: vec![[0.0; 2]; n],
@@ -304,22 +313,26 @@ impl MicroObserver for RateObserver<'_> {
         }
         self.counts.clear();
         self.counts.extend_from_slice(frame.counts);
+        frame.active_into(&mut self.active);
     }
 
     fn step(&mut self, frame: &MicroFrame<'_>) {
         let mi = self.micro;
         let (m, dt) = (mi.m, mi.dt);
-        // What the well-mixed model expects of this step's starting state.
+        // What the well-mixed model expects of this step's starting state:
+        // the rates at its counts, between its active robots (all of them
+        // without dwell times).
         mi.macro_rates(&self.counts, frame.ystar, &mut self.kappa);
+        let a = &self.active;
         for &q in &self.moves {
             let (from, to) = (q / m, q % m);
-            let pairs = (self.counts[from] * self.counts[to]) as f64 * dt;
+            let pairs = (a[from] * a[to]) as f64 * dt;
             self.rates.expect(from, to, self.kappa[q] * pairs);
             let r2 = self.radius2(frame, from, to);
             self.r_exposure[q] += r2.sqrt() * pairs;
-            self.partner[q] += self.counts[to] as f64 * dt;
+            self.partner[q] += a[to] as f64 * dt;
         }
-        self.rates.expose(&self.counts, dt);
+        self.rates.expose(&self.active, dt);
         self.time += dt;
         for (l, &id) in frame.ids.iter().enumerate() {
             self.now_pos[id as usize] = frame.positions[l];
@@ -352,6 +365,7 @@ impl MicroObserver for RateObserver<'_> {
         std::mem::swap(&mut self.prev_pos, &mut self.now_pos);
         self.counts.clear();
         self.counts.extend_from_slice(frame.counts);
+        frame.active_into(&mut self.active);
     }
 }
 
