@@ -655,3 +655,51 @@ fn dwell_errors_name_their_field() {
         );
     }
 }
+
+/// With dwell times the realised rates count between active robots: in the
+/// well-mixed setting of the comparison above (Example 1, N = 52, s = 0.1,
+/// mean dwell 2) every channel's pooled switches over its target switches
+/// is 1 within 4 SE (Poisson, 1 / sqrt(target)) plus 3% for the spatial
+/// correlations, although 30% of the team is busy; over all robots'
+/// exposure the ratio would be about (1 - 0.3)^2 = 0.5. Measured over 400
+/// trials: 1.023-1.028 (SE 0.008-0.012) with this dwell, 0.966-1.004
+/// without (the depletion of §7.3): the correlations at these radii shift
+/// by a few percent either way.
+#[test]
+fn realised_rates_count_between_active_robots() {
+    use ensemble::engine::micro::RateObserver;
+    let s = 0.1;
+    let (dw, trials) = (2.0, 100u64);
+    let spec = MicroSpec {
+        dwell: exponential(dw),
+        ..MicroSpec::default()
+    };
+    let mi = micro(&spec, vec![11, 10, 31], s);
+    let mut rec = Recorder::new(grid(5.0, 20), 3).with_busy();
+    let mut sc = MicroScratch::default();
+    let mut pooled: std::collections::BTreeMap<(u32, u32), (u64, f64)> = Default::default();
+    let mut busy = 0.0;
+    for seed in 0..trials {
+        let mut obs = RateObserver::new(&mi);
+        mi.simulate_observed(100.0, budget(), &mut trial_rng(seed), &mut rec, &mut sc, &mut obs);
+        busy += rec.busy.iter().sum::<i64>() as f64 / 21.0 / 52.0 / trials as f64;
+        for r in obs.rows() {
+            let e = pooled.entry((r.row.from_task, r.row.to_task)).or_default();
+            e.0 += r.row.switches;
+            e.1 += r.target_switches;
+        }
+    }
+    assert!(busy > 0.15, "busy fraction {busy}");
+    for ((from, to), (sw, target)) in pooled {
+        if target < 100.0 {
+            continue;
+        }
+        let ratio = sw as f64 / target;
+        let se = 1.0 / target.sqrt();
+        println!("{from}->{to}: realised/target {ratio:.3} (SE {se:.3}, {target:.0} target switches), busy {busy:.3}");
+        assert!(
+            (ratio - 1.0).abs() <= 4.0 * se + 0.03,
+            "{from}->{to}: realised/target {ratio:.4}, expected 1 (SE {se:.4})"
+        );
+    }
+}
