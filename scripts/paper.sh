@@ -11,7 +11,7 @@
 # replicates of its spec. On two cores the sweeps and plots took 19 s after
 # the build before the agreement sweeps came (micro_sensing, 14 s, the
 # longest); the two agreement sweeps add about 3 minutes, the exploration and
-# LNA sweeps (with --timeseries for lna) about 5 s, the dwell sweep 12 s. Each sweep's time
+# LNA sweeps (with --timeseries for lna) about 5 s, the dwell sweep 12 s and the memory sweep 21 s. Each sweep's time
 # and the total are printed.
 # paper_choices runs without --timeseries: its figures need only the trials.
 set -euo pipefail
@@ -135,6 +135,16 @@ t0=$(date +%s)
 echo "   dwell: $(( $(date +%s) - t0 )) s" >&2
 plot dwell-tracking.png "$RUNS/dwell" --kind heatmap --x micro.dwell.mean --y control.gains.10
 plot dwell-busy.png "$RUNS/dwell" --kind heatmap --x micro.dwell.mean --y control.gains.10 --metric busy_mean
+
+step "Local estimation with memory and communication: radius x memory x rounds"
+rm -rf "${RUNS:?}/memory"
+t0=$(date +%s)
+"$BIN" sweep sweeps/memory.toml --quiet --threads "$THREADS" --out "$RUNS/memory"
+echo "   memory: $(( $(date +%s) - t0 )) s" >&2
+plot memory.png "$RUNS/memory" --kind heatmap --x micro.memory --y micro.communication.rounds \
+    --where micro.sensing_radius=2.0 --where micro.exclude_self=false
+plot memory-sensing.png "$RUNS/memory" --kind heatmap --x micro.sensing_radius --y micro.memory \
+    --where micro.communication.rounds=1 --where micro.exclude_self=false
 
 step "Interaction calibration and rule: consistent vs paper, crossing vs proximity"
 sweep calibration sweeps/calibration.toml

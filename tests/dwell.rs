@@ -681,7 +681,14 @@ fn realised_rates_count_between_active_robots() {
     let mut busy = 0.0;
     for seed in 0..trials {
         let mut obs = RateObserver::new(&mi);
-        mi.simulate_observed(100.0, budget(), &mut trial_rng(seed), &mut rec, &mut sc, &mut obs);
+        mi.simulate_observed(
+            100.0,
+            budget(),
+            &mut trial_rng(seed),
+            &mut rec,
+            &mut sc,
+            &mut obs,
+        );
         busy += rec.busy.iter().sum::<i64>() as f64 / 21.0 / 52.0 / trials as f64;
         for r in obs.rows() {
             let e = pooled.entry((r.row.from_task, r.row.to_task)).or_default();

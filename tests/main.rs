@@ -14,6 +14,7 @@ mod explore;
 mod hardening;
 mod lna;
 mod mapping;
+mod memory;
 mod micro;
 mod model;
 mod plot;

@@ -175,6 +175,7 @@ impl Micro {
             Estimation::Global => spec.sensing_radius.unwrap_or(0.0),
         };
         let local = spec.estimation == Estimation::Local;
+        let (memory, communication) = memory_and_communication(spec, local, dt)?;
         let r_cap = match spec.radius_cap {
             None => {
                 if local {
@@ -386,6 +387,8 @@ impl Micro {
             dwell,
             busy_stop: spec.busy_motion == super::BusyMotion::Stop,
             busy_column: dwell.is_some(),
+            memory,
+            communication,
             notes,
         };
         let notes = micro.build_notes();
@@ -484,4 +487,61 @@ impl Micro {
         }
         notes
     }
+}
+
+/// `[micro] memory` and `communication` (MODEL.md §14.3): `dt / tau_m`,
+/// and the squared radius with the rounds.
+///
+/// # Errors
+/// Either without local estimation; a memory shorter than one step; a
+/// radius or a number of rounds out of range.
+fn memory_and_communication(
+    spec: &MicroSpec,
+    local: bool,
+    dt: f64,
+) -> Result<(Option<f64>, Option<(f64, u32)>)> {
+    let memory = match spec.memory {
+        None => None,
+        Some(t) if t == 0.0 => None,
+        Some(t) if t.is_finite() && t >= dt => Some(dt / t),
+        Some(t) => {
+            return Err(Error::invalid(
+                "micro.memory",
+                format!("must be 0 (none) or at least one step, dt = {dt} (simulation time), and finite; got {t}"),
+            ))
+        }
+    };
+    let communication = match &spec.communication {
+        None => None,
+        Some(c) => {
+            if !(c.radius.is_finite() && c.radius > 0.0) {
+                return Err(Error::invalid(
+                    "micro.communication.radius",
+                    format!("must be positive and finite, got {}", c.radius),
+                ));
+            }
+            match c.rounds.unwrap_or(1) {
+                0 => None,
+                r @ 1..=1000 => Some((c.radius * c.radius, r)),
+                r => {
+                    return Err(Error::invalid(
+                        "micro.communication.rounds",
+                        format!("must be 0 (none) to 1000, got {r}"),
+                    ))
+                }
+            }
+        }
+    };
+    if !local && (memory.is_some() || communication.is_some()) {
+        let key = if memory.is_some() {
+            "micro.memory"
+        } else {
+            "micro.communication"
+        };
+        return Err(Error::invalid(
+            key,
+            "applies to estimation = \"local\" (global estimates are exact)",
+        ));
+    }
+    Ok((memory, communication))
 }

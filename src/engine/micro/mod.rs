@@ -142,6 +142,7 @@ pub mod consistency;
 mod counters;
 mod explore;
 mod grid;
+mod memory;
 mod motion;
 mod neighbours;
 mod observer;
@@ -167,7 +168,8 @@ pub use realised::{ChannelRates, RateObserver};
 use rules::Interact;
 pub use scratch::MicroScratch;
 pub use spec::{
-    BusyMotion, Calibration, Estimation, Estimator, Interaction, MicroSpec, PaperSpeed, Walls,
+    BusyMotion, Calibration, CommunicationSpec, Estimation, Estimator, Interaction, MicroSpec,
+    PaperSpeed, Walls,
 };
 
 /// A channel: entry (i, j) of E.
@@ -275,6 +277,11 @@ pub struct Micro {
     /// robot stands still.
     dwell: Option<crate::engine::dwell::Dwell>,
     busy_stop: bool,
+    /// Local estimation with memory: `dt / tau_m` (MODEL.md §14.3).
+    memory: Option<f64>,
+    /// Local estimation with communication: the squared radius and the
+    /// rounds per step.
+    communication: Option<(f64, u32)>,
     /// Whether the `skipped_busy` counter is reported: with dwell times, and
     /// in every cell of a sweep where some cell has them.
     busy_column: bool,

@@ -97,7 +97,12 @@ impl Micro {
     /// positions at the start of the step, so the stencil is widened by the
     /// step's displacement.
     #[inline(always)]
-    fn pairs_within(&self, sc: &MicroScratch, r2: f64, mut f: impl FnMut(usize, usize, f64)) {
+    pub(super) fn pairs_within(
+        &self,
+        sc: &MicroScratch,
+        r2: f64,
+        mut f: impl FnMut(usize, usize, f64),
+    ) {
         let n = self.n_total;
         let m = self.m;
         let (nx, nc) = (self.nx, self.nx * self.ny);

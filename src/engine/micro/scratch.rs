@@ -72,6 +72,15 @@ pub struct MicroScratch {
     pub(super) free_at: Vec<u64>,
     /// Busy robots per task after the last recorded step.
     pub(super) busy_cnt: Vec<i64>,
+    /// Local estimation with memory or communication (MODEL.md §14.3):
+    /// the step's estimates in layout order (`est_y[a * M + i]`), the
+    /// remembered ones by identity (NaN before the first observation), and
+    /// the communication's pairs and sums.
+    pub(super) est_y: Vec<f64>,
+    pub(super) mem_y: Vec<f64>,
+    pub(super) comm_pairs: Vec<[u32; 2]>,
+    pub(super) comm_acc: Vec<f64>,
+    pub(super) comm_deg: Vec<u32>,
 }
 
 /// A channel weight computed from one robot's estimate.
@@ -148,6 +157,16 @@ impl Micro {
             sc.verlet_cap.resize(m * m, 0);
             // The first step lists its pairs.
             sc.verlet_age = u64::MAX;
+            if self.smooths() {
+                sc.est_y.clear();
+                sc.est_y.resize(n * m, 0.0);
+                sc.mem_y.clear();
+                sc.mem_y.resize(n * m, f64::NAN);
+                sc.comm_acc.clear();
+                sc.comm_acc.resize(n * m, 0.0);
+                sc.comm_deg.clear();
+                sc.comm_deg.resize(n, 0);
+            }
         }
         sc.fire.clear();
         sc.fire.reserve(n);

@@ -99,6 +99,10 @@ impl Micro {
         let rs2 = self.r_sense * self.r_sense;
         let cap2 = self.r_cap * self.r_cap;
         let ncand = self.neighbourhoods(sc);
+        let smooth = self.smooths();
+        if smooth {
+            self.smooth_estimates(sc);
+        }
         let MicroScratch {
             pos,
             vel,
@@ -111,6 +115,7 @@ impl Micro {
             fire,
             est_cnt,
             est_size,
+            est_y,
             rw,
             chan_wmax,
             slot_flag,
@@ -124,8 +129,20 @@ impl Micro {
         // 1. Neighbourhoods (the counts within R of every robot; see
         // `neighbours`).
         counters.candidates += ncand;
+        let est_y = &est_y[..if smooth { n * m } else { 0 }];
         let est_of = |r: usize, ch: &Chan| -> Est {
             let size = est_size[r] as f64;
+            if smooth {
+                // Memory or communication (§14.3): the robot's estimate,
+                // in counts of its neighbourhood's size.
+                let (yi, yj) = (est_y[r * m + ch.i], est_y[r * m + ch.j]);
+                return Est {
+                    yi,
+                    ci: yi * size,
+                    cj: yj * size,
+                    size,
+                };
+            }
             let ci = est_cnt[r * m + ch.i] as f64;
             Est {
                 yi: if size > 0.0 { ci / size } else { 0.0 },

@@ -108,6 +108,18 @@ pub enum BusyMotion {
     Stop,
 }
 
+/// `[micro] communication` (MODEL.md §14.3): each step, after the sensing
+/// update, `rounds` times, every robot replaces its estimate by the mean of
+/// the estimates of the robots within `radius` (itself included).
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CommunicationSpec {
+    /// The communication radius.
+    pub radius: f64,
+    /// Averaging rounds per step (default 1; 0: no communication).
+    pub rounds: Option<u32>,
+}
+
 /// The `[micro]` table of a spec file (MODEL.md §7). Every field is optional;
 /// the defaults are those of §7.
 #[derive(Debug, Clone, Deserialize, Default, PartialEq)]
@@ -163,6 +175,11 @@ pub struct MicroSpec {
     pub dwell: Option<crate::engine::dwell::DwellSpec>,
     /// What a busy robot does (default `move`).
     pub busy_motion: BusyMotion,
+    /// Local estimation with memory (MODEL.md §14.3): the time constant of
+    /// the exponential forgetting, simulation time (absent or 0: none).
+    pub memory: Option<f64>,
+    /// Local estimation with communication (MODEL.md §14.3).
+    pub communication: Option<CommunicationSpec>,
 }
 
 /// A positive, finite optional value with a default.
