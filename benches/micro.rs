@@ -29,9 +29,17 @@
 //!   estimation, and at most 1.5x growth from N = 1,000 to 100,000. The
 //!   `ratio local_R5/global` lines give local estimation's cost against
 //!   global estimation's at the same N and start.
+//! * The options of MODEL.md §14 at N = 1,000 (start `track`), each against
+//!   its case without it (`option ... x` lines): exponential dwell times of
+//!   mean 1 with busy robots moving (`+dwell`) and standing (`+dwell_stop`),
+//!   under global estimation; memory tau_m = 5 (`+memory`) and one round of
+//!   communication within 3 (`+comm`), under local estimation.
 
 use criterion::{Criterion, Throughput};
-use ensemble::engine::micro::{Estimation, Micro, MicroScratch, MicroSpec};
+use ensemble::engine::dwell::{DwellDist, DwellSpec};
+use ensemble::engine::micro::{
+    BusyMotion, CommunicationSpec, Estimation, Micro, MicroScratch, MicroSpec,
+};
 use ensemble::engine::{Budget, Floor, Recorder};
 use ensemble::model::ode::{solve_replicator, Tolerances};
 use ensemble::rng::trial_rng;
@@ -76,17 +84,62 @@ impl Start {
     }
 }
 
+/// An option of MODEL.md §14 on top of a case.
+#[derive(Clone, Copy, PartialEq)]
+enum Opt {
+    None,
+    Dwell,
+    DwellStop,
+    Memory,
+    Comm,
+}
+
+impl Opt {
+    fn name(self) -> &'static str {
+        match self {
+            Opt::None => "",
+            Opt::Dwell => "+dwell",
+            Opt::DwellStop => "+dwell_stop",
+            Opt::Memory => "+memory",
+            Opt::Comm => "+comm",
+        }
+    }
+    fn apply(self, spec: &mut MicroSpec) {
+        let dwell = Some(DwellSpec {
+            dist: DwellDist::Exponential,
+            mean: 1.0,
+            cv: None,
+        });
+        match self {
+            Opt::None => {}
+            Opt::Dwell => spec.dwell = dwell,
+            Opt::DwellStop => {
+                spec.dwell = dwell;
+                spec.busy_motion = BusyMotion::Stop;
+            }
+            Opt::Memory => spec.memory = Some(5.0),
+            Opt::Comm => {
+                spec.communication = Some(CommunicationSpec {
+                    radius: 3.0,
+                    rounds: Some(1),
+                })
+            }
+        }
+    }
+}
+
 struct Case {
     name: String,
     n: usize,
     local: bool,
     start: Start,
+    opt: Opt,
     micro: Micro,
 }
 
-fn case(n: usize, local: bool, start: Start) -> Case {
+fn case(n: usize, local: bool, start: Start, opt: Opt) -> Case {
     let side = 18.0 * (n as f64 / 52.0).sqrt();
-    let spec = MicroSpec {
+    let mut spec = MicroSpec {
         lx: Some(side),
         ly: Some(side),
         estimation: if local {
@@ -97,6 +150,7 @@ fn case(n: usize, local: bool, start: Start) -> Case {
         sensing_radius: local.then_some(5.0),
         ..MicroSpec::default()
     };
+    opt.apply(&mut spec);
     let reference = solve_replicator(&K, 3, &Y0, 10.0, Tolerances::default()).expect("reference");
     let controlled: Vec<bool> = G.iter().map(|&g| g != 0.0).collect();
     let micro = Micro::new(
@@ -113,10 +167,11 @@ fn case(n: usize, local: bool, start: Start) -> Case {
     .expect("valid micro cell");
     let est = if local { "local_R5" } else { "global" };
     Case {
-        name: format!("{}/{est}/N={n}", start.name()),
+        name: format!("{}/{est}{}/N={n}", start.name(), opt.name()),
         n,
         local,
         start,
+        opt,
         micro,
     }
 }
@@ -128,11 +183,22 @@ fn cases() -> Vec<Case> {
     for start in [Start::Mic1, Start::Track] {
         for local in [false, true] {
             for &n in &SIZES {
-                let c = case(n, local, start);
+                let c = case(n, local, start, Opt::None);
                 if only.as_deref().is_none_or(|o| c.name.contains(o)) {
                     v.push(c);
                 }
             }
+        }
+    }
+    for (local, opt) in [
+        (false, Opt::Dwell),
+        (false, Opt::DwellStop),
+        (true, Opt::Memory),
+        (true, Opt::Comm),
+    ] {
+        let c = case(1_000, local, Start::Track, opt);
+        if only.as_deref().is_none_or(|o| c.name.contains(o)) {
+            v.push(c);
         }
     }
     v
@@ -220,14 +286,24 @@ fn table(cases: &[Case], rounds: usize) {
         ns.push(v);
     }
     // Local estimation's cost against global estimation's, same N and start.
-    for cs in cases.iter().filter(|c| c.local) {
-        let at = |local: bool| {
-            cases
-                .iter()
-                .zip(&ns)
-                .find(|(c, _)| c.n == cs.n && c.start == cs.start && c.local == local)
-                .map(|(_, &v)| v)
-        };
+    let base = |n: usize, start: Start, local: bool| {
+        cases
+            .iter()
+            .zip(&ns)
+            .find(|(c, _)| c.n == n && c.start == start && c.local == local && c.opt == Opt::None)
+            .map(|(_, &v)| v)
+    };
+    for (cs, &v) in cases.iter().zip(&ns).filter(|(c, _)| c.opt != Opt::None) {
+        if let Some(b) = base(cs.n, cs.start, cs.local) {
+            println!(
+                "  option {}: {:.2}x its case without it ({v:.1} against {b:.1} ns)",
+                cs.name,
+                v / b
+            );
+        }
+    }
+    for cs in cases.iter().filter(|c| c.local && c.opt == Opt::None) {
+        let at = |local: bool| base(cs.n, cs.start, local);
         if let (Some(l), Some(g)) = (at(true), at(false)) {
             println!(
                 "  ratio local_R5/global {} N={}: {:.2}x ({l:.1} against {g:.1} ns)",
@@ -243,7 +319,9 @@ fn table(cases: &[Case], rounds: usize) {
                 cases
                     .iter()
                     .zip(&ns)
-                    .find(|(c, _)| c.n == n && c.local == local && c.start == start)
+                    .find(|(c, _)| {
+                        c.n == n && c.local == local && c.start == start && c.opt == Opt::None
+                    })
                     .map(|(_, &v)| v)
             };
             if let (Some(a), Some(b)) = (pick(1_000), pick(100_000)) {

@@ -489,20 +489,19 @@ impl Micro {
     }
 }
 
+/// `dt / tau_m`, and the squared communication radius with its rounds.
+type Smoothing = (Option<f64>, Option<(f64, u32)>);
+
 /// `[micro] memory` and `communication` (MODEL.md §14.3): `dt / tau_m`,
 /// and the squared radius with the rounds.
 ///
 /// # Errors
 /// Either without local estimation; a memory shorter than one step; a
 /// radius or a number of rounds out of range.
-fn memory_and_communication(
-    spec: &MicroSpec,
-    local: bool,
-    dt: f64,
-) -> Result<(Option<f64>, Option<(f64, u32)>)> {
+fn memory_and_communication(spec: &MicroSpec, local: bool, dt: f64) -> Result<Smoothing> {
     let memory = match spec.memory {
         None => None,
-        Some(t) if t == 0.0 => None,
+        Some(0.0) => None,
         Some(t) if t.is_finite() && t >= dt => Some(dt / t),
         Some(t) => {
             return Err(Error::invalid(

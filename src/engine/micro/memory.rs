@@ -149,6 +149,7 @@ mod tests {
     /// and without the robot itself, with memory, communication or both,
     /// for a communication radius below and beyond the arena's diagonal.
     #[test]
+    #[allow(clippy::needless_range_loop, clippy::type_complexity)]
     fn estimates_follow_the_update_and_the_averaging() {
         let cases: [(Option<f64>, Option<(f64, u32)>, bool); 5] = [
             (Some(0.5), None, false),
