@@ -17,6 +17,7 @@ mod mapping;
 mod memory;
 mod micro;
 mod model;
+mod motion;
 mod plot;
 mod record;
 mod reference;

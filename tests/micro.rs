@@ -8,7 +8,7 @@
 
 use ensemble::engine::micro::{
     calibration, Calibration, Estimation, Estimator, Interaction, Micro, MicroScratch, MicroSpec,
-    Walls,
+    Motion, Walls,
 };
 use ensemble::engine::task::{ChannelSpec, Control, Method, Scratch, TaskSsa};
 use ensemble::engine::{Budget, Floor, Outcome, Recorder, StopReason};
@@ -627,6 +627,56 @@ fn variants() -> Vec<(&'static str, MicroSpec)> {
                 ..MicroSpec::default()
             },
         ),
+        (
+            "levy",
+            MicroSpec {
+                motion: Some(Motion::Levy),
+                levy_exponent: Some(1.2),
+                levy_min_run: Some(0.5),
+                ..MicroSpec::default()
+            },
+        ),
+        (
+            "levy rot90 local",
+            MicroSpec {
+                motion: Some(Motion::Levy),
+                walls: Walls::PaperRot90,
+                ..local(5.0)
+            },
+        ),
+        (
+            "waypoint",
+            MicroSpec {
+                motion: Some(Motion::Waypoint),
+                waypoint_pause: Some(0.5),
+                ..MicroSpec::default()
+            },
+        ),
+        (
+            "waypoint no pause dwell stop",
+            MicroSpec {
+                motion: Some(Motion::Waypoint),
+                waypoint_pause: Some(0.0),
+                dwell: Some(ensemble::engine::dwell::DwellSpec {
+                    dist: ensemble::engine::dwell::DwellDist::Lognormal,
+                    mean: 0.5,
+                    cv: Some(0.5),
+                }),
+                busy_motion: ensemble::engine::micro::BusyMotion::Stop,
+                ..MicroSpec::default()
+            },
+        ),
+        (
+            "local memory communication",
+            MicroSpec {
+                memory: Some(2.0),
+                communication: Some(ensemble::engine::micro::CommunicationSpec {
+                    radius: 3.0,
+                    rounds: Some(2),
+                }),
+                ..local(3.0)
+            },
+        ),
     ]
 }
 
@@ -669,16 +719,26 @@ fn check_invariants(name: &str, spec: &MicroSpec, micro: &Micro, n: i64, tau: f6
             "{name}: robot outside the arena at {p:?}"
         );
     }
+    // A pausing waypoint robot stands still; every other robot moves at v.
+    let pauses = spec.motion == Some(Motion::Waypoint);
     for v in sc.velocities() {
         let speed = (v[0] as f64).hypot(v[1] as f64);
-        assert!((speed - 1.0).abs() < 1e-6, "{name}: speed {speed}");
+        assert!(
+            (speed - 1.0).abs() < 1e-6 || (pauses && speed == 0.0),
+            "{name}: speed {speed}"
+        );
     }
     let names = micro.counter_names();
     assert_eq!(o.counters.len(), names.len(), "{name}");
-    let c = |k: &str| o.counters[names.iter().position(|n| *n == k).unwrap()];
+    let c = |k: &str| {
+        names
+            .iter()
+            .position(|n| *n == k)
+            .map_or(0, |q| o.counters[q])
+    };
     assert_eq!(
         c("fired"),
-        o.events + c("skipped_switched") + c("skipped_floor"),
+        o.events + c("skipped_switched") + c("skipped_floor") + c("skipped_busy"),
         "{name}"
     );
     assert_eq!(c("skipped_floor"), o.blocked_events, "{name}");

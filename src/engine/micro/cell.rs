@@ -355,6 +355,7 @@ impl Micro {
             dt,
             walls: spec.walls,
             noise_sd: (2.0 * d_theta * dt).sqrt(),
+            walk: super::motion::Walk::of(spec, d_theta)?,
             interaction: spec.interaction,
             p_doi: -(-lambda_d * dt).exp_m1(),
             calibration: cal,

@@ -22,7 +22,10 @@
 //!    position is clamped onto the wall and the heading turned by +pi/2 or
 //!    -pi/2, whichever points inward for every wall touched, else reversed).
 //!    With rotational noise `D_theta > 0` (AMB-16) the heading then turns by
-//!    `sqrt(2 D_theta dt) Z`, `Z ~ N(0, 1)` (Box-Muller).
+//!    `sqrt(2 D_theta dt) Z`, `Z ~ N(0, 1)` (Box-Muller). Lévy runs and
+//!    random waypoints (§14.2) are in `motion`; busy robots (dwell times,
+//!    §14.1) in `busy`; memory and communication of local estimates (§14.3)
+//!    in `memory`.
 //! 2. The estimates `Yhat` (§7.4) and `Y*(s tau)` at the step's end give the
 //!    per-pair target rates (§7.3) and from them the radii, recomputed every
 //!    step for controlled channels (AMB-17).
@@ -169,7 +172,7 @@ use rules::Interact;
 pub use scratch::MicroScratch;
 pub use spec::{
     BusyMotion, Calibration, CommunicationSpec, Estimation, Estimator, Interaction, MicroSpec,
-    PaperSpeed, Walls,
+    Motion, PaperSpeed, Walls,
 };
 
 /// A channel: entry (i, j) of E.
@@ -225,6 +228,9 @@ pub struct Micro {
     walls: Walls,
     /// `sqrt(2 D_theta dt)`, 0 when ballistic.
     noise_sd: f64,
+    /// Lévy runs or random waypoints (MODEL.md §14.2); `None`: ballistic or
+    /// correlated random walk.
+    walk: Option<motion::Walk>,
     interaction: Interaction,
     /// `1 - exp(-lambda_D dt)`.
     p_doi: f64,
@@ -668,7 +674,10 @@ impl Micro {
     /// observer, and for local estimation's list of pairs.
     #[inline(always)]
     fn tracks_ids<O: MicroObserver>(&self) -> bool {
-        O::ACTIVE || self.estimation == Estimation::Local || self.dwell.is_some()
+        O::ACTIVE
+            || self.estimation == Estimation::Local
+            || self.dwell.is_some()
+            || self.walk.is_some()
     }
 
     /// Record the counts (and the busy counts, for a recorder that keeps

@@ -3,10 +3,125 @@
 
 use super::observer::MicroObserver;
 use super::scratch::MicroScratch;
-use super::spec::Walls;
+use super::spec::{MicroSpec, Motion, Walls};
 use super::Micro;
+use crate::error::{Error, Result};
 use crate::rng::{open01, unit01, TrialRng};
 use std::f64::consts::PI;
+
+/// Motion with a state per robot (MODEL.md §14.2), kept by robot identity
+/// in `MicroScratch::walk_left` and `walk_to`.
+/// * `Levy`: a run continues (reflected by the walls like a ballistic
+///   robot) until its length is spent, checked at the end of each step;
+///   then a uniform new heading and a new length `l_min U^(-1/alpha)`. The
+///   first runs are drawn fresh at the start (not the stationary residual).
+/// * `Waypoint`: straight to a uniform point of the arena at speed v, where
+///   it stops (within the step) and pauses for `pause`, then the next point;
+///   the walls are never reached. The trial starts with every robot moving
+///   to its first point. A pausing robot's velocity is 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Walk {
+    Levy { alpha: f64, l_min: f64 },
+    Waypoint { pause: f64 },
+}
+
+impl Walk {
+    /// The motion of `spec`, checked against its keys (`d_theta` is the
+    /// rotational noise).
+    ///
+    /// # Errors
+    /// A key of another motion, a rotational noise the motion does not have,
+    /// or a parameter out of range; the error names the key.
+    pub(super) fn of(spec: &MicroSpec, d_theta: f64) -> Result<Option<Walk>> {
+        let motion = spec.motion.unwrap_or(if d_theta > 0.0 {
+            Motion::Crw
+        } else {
+            Motion::Ballistic
+        });
+        let foreign = |key: &str, set: bool, owner: &str| -> Result<()> {
+            if set {
+                return Err(Error::invalid(
+                    format!("micro.{key}"),
+                    format!("applies to motion = \"{owner}\""),
+                ));
+            }
+            Ok(())
+        };
+        if motion != Motion::Levy {
+            foreign("levy_exponent", spec.levy_exponent.is_some(), "levy")?;
+            foreign("levy_min_run", spec.levy_min_run.is_some(), "levy")?;
+        }
+        if motion != Motion::Waypoint {
+            foreign("waypoint_pause", spec.waypoint_pause.is_some(), "waypoint")?;
+        }
+        let no_noise = |name: &str| -> Result<()> {
+            if d_theta > 0.0 {
+                return Err(Error::invalid(
+                    "micro.rotational_noise",
+                    format!(
+                        "motion = \"{name}\" has no rotational noise (that is motion = \"crw\")"
+                    ),
+                ));
+            }
+            Ok(())
+        };
+        let positive = |key: &str, v: Option<f64>, default: f64, zero_ok: bool| -> Result<f64> {
+            let x = v.unwrap_or(default);
+            if x.is_finite() && (x > 0.0 || (zero_ok && x == 0.0)) {
+                Ok(x)
+            } else {
+                Err(Error::invalid(
+                    format!("micro.{key}"),
+                    format!(
+                        "must be {} and finite, got {x}",
+                        if zero_ok { ">= 0" } else { "positive" }
+                    ),
+                ))
+            }
+        };
+        match motion {
+            Motion::Ballistic => {
+                no_noise("ballistic")?;
+                Ok(None)
+            }
+            Motion::Crw => {
+                if !(d_theta > 0.0) {
+                    return Err(Error::invalid(
+                        "micro.motion",
+                        "\"crw\" needs rotational_noise > 0 (the rotational diffusion D_theta)",
+                    ));
+                }
+                Ok(None)
+            }
+            Motion::Levy => {
+                no_noise("levy")?;
+                Ok(Some(Walk::Levy {
+                    alpha: positive("levy_exponent", spec.levy_exponent, 1.5, false)?,
+                    l_min: positive("levy_min_run", spec.levy_min_run, 1.0, false)?,
+                }))
+            }
+            Motion::Waypoint => {
+                no_noise("waypoint")?;
+                Ok(Some(Walk::Waypoint {
+                    pause: positive("waypoint_pause", spec.waypoint_pause, 1.0, true)?,
+                }))
+            }
+        }
+    }
+
+    /// A Lévy run's length.
+    #[inline]
+    fn run(alpha: f64, l_min: f64, rng: &mut TrialRng) -> f64 {
+        l_min * open01(rng).powf(-1.0 / alpha)
+    }
+}
+
+/// A uniform heading at speed `v`.
+#[inline]
+fn heading(v: f64, rng: &mut TrialRng) -> [f32; 2] {
+    let (s, c) = (2.0 * PI * unit01(rng)).sin_cos();
+    [(v * c) as f32, (v * s) as f32]
+}
 
 impl Micro {
     /// Uniform positions and headings; tasks a uniformly random permutation
@@ -31,6 +146,65 @@ impl Micro {
         for i in (1..n).rev() {
             let j = ((unit01(rng) * (i + 1) as f64) as usize).min(i);
             sc.task.swap(i, j);
+        }
+        // Identities are layout indices at the start.
+        match self.walk {
+            None => {}
+            Some(Walk::Levy { alpha, l_min }) => {
+                sc.walk_left.clear();
+                sc.walk_left
+                    .extend((0..n).map(|_| Walk::run(alpha, l_min, rng)));
+            }
+            Some(Walk::Waypoint { .. }) => {
+                sc.walk_left.clear();
+                sc.walk_left.resize(n, 0.0);
+                sc.walk_to.clear();
+                for a in 0..n {
+                    let to = [self.lx * unit01(rng), self.ly * unit01(rng)];
+                    sc.walk_to.push(to);
+                    sc.vel[a] = toward(sc.pos[a], to, self.v);
+                }
+            }
+        }
+    }
+
+    /// One step of a random-waypoint robot from `p` (identity `id`): its
+    /// new position and velocity.
+    #[inline]
+    fn waypoint_step(
+        &self,
+        pause: f64,
+        id: usize,
+        p: [f64; 2],
+        rng: &mut TrialRng,
+        left: &mut [f64],
+        to: &mut [[f64; 2]],
+    ) -> ([f64; 2], [f32; 2]) {
+        if left[id] > 0.0 {
+            // Pausing.
+            left[id] -= self.dt;
+            if left[id] > 1e-9 * self.dt {
+                return (p, [0.0; 2]);
+            }
+            left[id] = 0.0;
+            to[id] = [self.lx * unit01(rng), self.ly * unit01(rng)];
+            return (p, toward(p, to[id], self.v));
+        }
+        let t = to[id];
+        let (dx, dy) = (t[0] - p[0], t[1] - p[1]);
+        let dist = (dx * dx + dy * dy).sqrt();
+        let step = self.v * self.dt;
+        if dist > step {
+            let k = step / dist;
+            return ([p[0] + k * dx, p[1] + k * dy], toward(p, t, self.v));
+        }
+        // Arrived within the step: pause there (or go on at once).
+        if pause > 0.0 {
+            left[id] = pause;
+            (t, [0.0; 2])
+        } else {
+            to[id] = [self.lx * unit01(rng), self.ly * unit01(rng)];
+            (t, toward(t, to[id], self.v))
         }
     }
 
@@ -65,6 +239,8 @@ impl Micro {
             ids,
             ids2,
             free_at,
+            walk_left,
+            walk_to,
             ..
         } = sc;
         let stop_busy = self.busy_stop && self.dwell.is_some();
@@ -100,6 +276,19 @@ impl Micro {
                 hist[b] += 1;
                 continue;
             }
+            if let Some(Walk::Waypoint { pause }) = self.walk {
+                let id = ids[a] as usize;
+                let (p, v) = self.waypoint_step(pause, id, [x0, y0], rng, walk_left, walk_to);
+                if store_prev {
+                    pr[d] = [x0, y0];
+                }
+                p2[d] = p;
+                v2[d] = v;
+                t2[d] = t;
+                ids2[d] = ids[a];
+                hist[self.bin_of(p, t) as usize] += 1;
+                continue;
+            }
             let mut x = x0 + vx * dt;
             let mut y = y0 + vy * dt;
             match self.walls {
@@ -130,6 +319,16 @@ impl Micro {
                 vx = nvx * norm;
                 vy = nvy * norm;
             }
+            if let Some(Walk::Levy { alpha, l_min }) = self.walk {
+                // The run's length is spent at the end of a step: a new
+                // heading (the wall's reflection already applied).
+                let id = ids[a] as usize;
+                walk_left[id] -= self.v * dt;
+                if walk_left[id] <= 0.0 {
+                    [vx, vy] = heading(self.v, rng).map(f64::from);
+                    walk_left[id] = Walk::run(alpha, l_min, rng);
+                }
+            }
             debug_assert!((0.0..=lx).contains(&x) && (0.0..=ly).contains(&y));
             if store_prev {
                 pr[d] = [x0, y0];
@@ -155,7 +354,7 @@ impl Micro {
     /// Whether `d_prev` needs stored positions: specular ballistic motion is
     /// time-reversible, so the start of the step is `reflect(x - v dt)`.
     pub(super) fn store_prev(&self) -> bool {
-        self.walls != Walls::Specular || self.noise_sd > 0.0
+        self.walls != Walls::Specular || self.noise_sd > 0.0 || self.walk.is_some()
     }
 
     /// The position of robot `a` at the start of the step.
@@ -177,6 +376,18 @@ impl Micro {
                 reflect(y - vy * self.dt, vy, self.ly).0,
             ]
         }
+    }
+}
+
+/// The velocity from `p` toward `t` at speed `v` (0 at `t`).
+#[inline]
+fn toward(p: [f64; 2], t: [f64; 2], v: f64) -> [f32; 2] {
+    let (dx, dy) = (t[0] - p[0], t[1] - p[1]);
+    let dist = (dx * dx + dy * dy).sqrt();
+    if dist > 0.0 {
+        [(v * dx / dist) as f32, (v * dy / dist) as f32]
+    } else {
+        [0.0; 2]
     }
 }
 

@@ -81,6 +81,10 @@ pub struct MicroScratch {
     pub(super) comm_pairs: Vec<[u32; 2]>,
     pub(super) comm_acc: Vec<f64>,
     pub(super) comm_deg: Vec<u32>,
+    /// Lévy and waypoint motion, by identity: the run left, or the pause
+    /// left; the waypoint.
+    pub(super) walk_left: Vec<f64>,
+    pub(super) walk_to: Vec<[f64; 2]>,
 }
 
 /// A channel weight computed from one robot's estimate.

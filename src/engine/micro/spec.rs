@@ -16,6 +16,22 @@ pub enum Walls {
     PaperRot90,
 }
 
+/// How robots move between encounters (MODEL.md §7.1, §14.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Motion {
+    /// Straight at speed v, turned only by the walls.
+    Ballistic,
+    /// Correlated random walk: ballistic with rotational diffusion
+    /// `rotational_noise`.
+    Crw,
+    /// Straight runs with Pareto-tailed lengths `P(l > x) = (l_min / x)^alpha`
+    /// and a uniform new heading after each.
+    Levy,
+    /// Random waypoint: to a uniform point at speed v, a pause, repeat.
+    Waypoint,
+}
+
 /// Interaction rule (MODEL.md §7.2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -137,6 +153,16 @@ pub struct MicroSpec {
     pub walls: Walls,
     /// Rotational diffusion `D_theta` (default 0: ballistic).
     pub rotational_noise: Option<f64>,
+    /// The motion model (default: `ballistic`, or `crw` with
+    /// `rotational_noise > 0`).
+    pub motion: Option<Motion>,
+    /// `motion = "levy"`: the tail exponent alpha (default 1.5).
+    pub levy_exponent: Option<f64>,
+    /// `motion = "levy"`: the shortest run l_min (default 1).
+    pub levy_min_run: Option<f64>,
+    /// `motion = "waypoint"`: the pause at each waypoint (simulation time,
+    /// default 1).
+    pub waypoint_pause: Option<f64>,
     /// Interaction rule.
     pub interaction: Interaction,
     /// `lambda_D` of the `doi` rule (default 1).

@@ -1,0 +1,201 @@
+//! Motion models of the micro engine (MODEL.md §14.2): the Lévy runs' tail,
+//! the random waypoint's pauses, and the errors of their keys. The
+//! invariants (arena, N, speeds, reproducibility) of every motion are in
+//! tests/micro.rs's variants.
+
+use crate::common::{bin, write};
+use ensemble::engine::micro::{Micro, MicroFrame, MicroObserver, MicroScratch, MicroSpec, Motion};
+use ensemble::engine::{Budget, Floor, Recorder};
+use ensemble::rng::trial_rng;
+use std::sync::Arc;
+
+const K1: [f64; 9] = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
+
+fn budget() -> Budget {
+    Budget {
+        max_events: u64::MAX,
+        wall_s: None,
+    }
+}
+
+fn cell(spec: &MicroSpec, init: Vec<i64>) -> Micro {
+    Micro::new(
+        spec,
+        3,
+        &K1,
+        init,
+        0.1,
+        Floor::Reject,
+        vec![0.0; 9],
+        vec![false; 9],
+        None,
+    )
+    .expect("a valid micro cell")
+}
+
+/// Per robot identity: its velocity at the last frame, the step of its
+/// first heading change, and its paused and total steps.
+#[derive(Default)]
+struct Track {
+    vel: Vec<[f32; 2]>,
+    first_turn: Vec<Option<u64>>,
+    paused: Vec<u64>,
+    steps: u64,
+}
+
+impl MicroObserver for Track {
+    fn start(&mut self, f: &MicroFrame<'_>) {
+        let n = f.ids.len();
+        self.vel = vec![[0.0; 2]; n];
+        self.first_turn = vec![None; n];
+        self.paused = vec![0; n];
+        for (l, &id) in f.ids.iter().enumerate() {
+            self.vel[id as usize] = f.velocities[l];
+        }
+    }
+    fn step(&mut self, f: &MicroFrame<'_>) {
+        self.steps += 1;
+        for (l, &id) in f.ids.iter().enumerate() {
+            let id = id as usize;
+            let v = f.velocities[l];
+            if v != self.vel[id] && self.first_turn[id].is_none() {
+                self.first_turn[id] = Some(f.step);
+            }
+            if v == [0.0; 2] {
+                self.paused[id] += 1;
+            }
+            self.vel[id] = v;
+        }
+    }
+}
+
+/// Lévy runs (alpha = 1.5, l_min = 0.5) in an arena too large for any wall
+/// to be reached: the first run of each robot, drawn at the start, outlasts
+/// x with probability (l_min / x)^alpha (checked at x = 1, 2 and 5 over
+/// 6,000 robots, within 5 SE); with speed 1 and dt = 0.01, a run of length
+/// l ends at the step ceil(l / 0.01).
+#[test]
+fn levy_runs_have_the_pareto_tail() {
+    let spec = MicroSpec {
+        lx: Some(1e6),
+        ly: Some(1e6),
+        motion: Some(Motion::Levy),
+        levy_exponent: Some(1.5),
+        levy_min_run: Some(0.5),
+        interactions: Some(false),
+        ..MicroSpec::default()
+    };
+    let mi = cell(&spec, vec![1000, 1000, 1000]);
+    let mut rec = Recorder::new(Arc::new(vec![0.0]), 3);
+    let mut sc = MicroScratch::default();
+    let mut first: Vec<Option<u64>> = Vec::new();
+    for seed in 0..2 {
+        let mut t = Track::default();
+        // 6 simulation time units: 600 steps.
+        mi.simulate_observed(
+            6.0,
+            budget(),
+            &mut trial_rng(seed),
+            &mut rec,
+            &mut sc,
+            &mut t,
+        );
+        assert_eq!(t.steps, 600);
+        first.extend(t.first_turn);
+    }
+    let n = first.len() as f64;
+    for x in [1.0, 2.0, 5.0] {
+        let steps = (x / 0.01f64).round() as u64;
+        let p = first.iter().filter(|s| s.is_none_or(|s| s > steps)).count() as f64 / n;
+        let want = (0.5f64 / x).powf(1.5);
+        let se = (want * (1.0 - want) / n).sqrt();
+        assert!(
+            (p - want).abs() <= 5.0 * se,
+            "P(run > {x}) = {p:.4}, expected {want:.4} (SE {se:.4})"
+        );
+    }
+    // Nothing turns before the shortest run ends.
+    assert!(first.iter().all(|s| s.is_none_or(|s| s >= 50)));
+}
+
+/// Random waypoint in 18 x 18 at speed 1 with pauses of 5: the long-run
+/// fraction of time paused is `pause / (pause + E[D] / v)`, with E[D] =
+/// 0.521405 L the mean distance between two uniform points of a square of
+/// side L, here 0.3476 (the trial starts with a leg, at the start of a
+/// cycle; 1,000 time units are about 70 cycles). Within 5 SE over 200
+/// robots (their fractions are independent).
+#[test]
+fn waypoint_pauses_take_their_share_of_time() {
+    let spec = MicroSpec {
+        motion: Some(Motion::Waypoint),
+        waypoint_pause: Some(5.0),
+        interactions: Some(false),
+        ..MicroSpec::default()
+    };
+    let mi = cell(&spec, vec![100, 100, 0]);
+    let mut rec = Recorder::new(Arc::new(vec![0.0]), 3);
+    let mut sc = MicroScratch::default();
+    let mut t = Track::default();
+    mi.simulate_observed(
+        1000.0,
+        budget(),
+        &mut trial_rng(3),
+        &mut rec,
+        &mut sc,
+        &mut t,
+    );
+    let fr: Vec<f64> = t
+        .paused
+        .iter()
+        .map(|&p| p as f64 / t.steps as f64)
+        .collect();
+    let n = fr.len() as f64;
+    let mean = fr.iter().sum::<f64>() / n;
+    let se = (fr.iter().map(|f| (f - mean).powi(2)).sum::<f64>() / (n - 1.0) / n).sqrt();
+    let ed = 18.0 * (2.0 + 2f64.sqrt() + 5.0 * (1.0 + 2f64.sqrt()).ln()) / 15.0;
+    let want = 5.0 / (5.0 + ed);
+    assert!(
+        (mean - want).abs() <= 5.0 * se,
+        "paused fraction {mean:.4}, expected {want:.4} (SE {se:.4})"
+    );
+}
+
+/// The motion keys' errors name the key, exit 2 and do not panic.
+#[test]
+fn motion_errors_name_their_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases: [(&str, &str, &str); 5] = [
+        ("foreign", "levy_exponent = 2.0", "micro.levy_exponent"),
+        ("crw", "motion = \"crw\"", "micro.motion"),
+        (
+            "ballistic",
+            "motion = \"ballistic\"\nrotational_noise = 0.5",
+            "micro.rotational_noise",
+        ),
+        (
+            "pause",
+            "motion = \"waypoint\"\nwaypoint_pause = -1.0",
+            "micro.waypoint_pause",
+        ),
+        (
+            "levy",
+            "motion = \"levy\"\nlevy_exponent = 0.0",
+            "micro.levy_exponent",
+        ),
+    ];
+    for (name, micro, want) in cases {
+        let text = format!(
+            "name = \"{name}\"\nengine = \"micro\"\nreplicates = 2\nt_end = 1.0\n[model]\npreset = \"example1\"\n[init]\ncounts = [2, 25, 25]\n[micro]\n{micro}\n"
+        );
+        let path = write(dir.path(), &format!("{name}.toml"), &text);
+        let out = bin()
+            .args(["sweep", path.to_str().unwrap(), "--out"])
+            .arg(dir.path().join(name))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{name}: {err}");
+        assert!(err.contains(want), "{name}: the error names {want}: {err}");
+        assert!(!err.contains("panicked"), "{name}: {err}");
+    }
+}
