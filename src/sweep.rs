@@ -171,6 +171,16 @@ impl Sweep {
                     });
                     plan.notes.push(report.note());
                 }
+                if mi.simulated().is_some() {
+                    // Seeded apart from the cell's trials; no wall clock.
+                    let ck = format!("{key}#simulated");
+                    let analytic = mi.notes();
+                    mi.calibrate_by_simulation(crate::rng::trial_seed(seed, &ck, 0))
+                        .map_err(|e| spec_err(&cell_origin, e))?;
+                    // The measured curve's notes replace the analytic one's.
+                    plan.notes.retain(|n| !analytic.contains(n));
+                    plan.notes.extend(mi.notes());
+                }
             }
             let peer_trials = typed.micro.as_ref().and_then(|m| m.ssa_peer).unwrap_or(0);
             if peer_trials > 0 {

@@ -22,6 +22,7 @@ mod plot;
 mod record;
 mod reference;
 mod replay;
+mod simulated;
 mod ssa;
 mod tank_read;
 mod tune;

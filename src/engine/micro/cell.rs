@@ -136,8 +136,12 @@ impl Micro {
                 }
                 (Calibration::Consistent, Some(cfg))
             }
+            Calibration::Simulated => (Calibration::Consistent, None),
             c => (c, None),
         };
+        let simulated = (spec.calibration == Calibration::Simulated)
+            .then(|| super::simulated::SimulatedCfg::of(spec))
+            .transpose()?;
         let lx = positive(spec.lx, 18.0, "micro.lx")?;
         let ly = positive(spec.ly, 18.0, "micro.ly")?;
         let v = positive(spec.speed, 1.0, "micro.speed")?;
@@ -187,14 +191,16 @@ impl Micro {
             Some(c) => {
                 let c = positive(Some(c), 0.0, "micro.radius_cap")?;
                 let limit = match cal {
-                    Calibration::Consistent | Calibration::SelfConsistent => geo_cap,
+                    Calibration::Consistent
+                    | Calibration::SelfConsistent
+                    | Calibration::Simulated => geo_cap,
                     Calibration::Paper => lx.min(ly),
                 };
                 if c > limit * (1.0 + 1e-12) {
                     return Err(Error::invalid(
                         "micro.radius_cap",
                         match cal {
-                            Calibration::Consistent | Calibration::SelfConsistent => format!(
+                            Calibration::Consistent | Calibration::SelfConsistent | Calibration::Simulated => format!(
                                 "{c} is above min(r_peak, min(Lx, Ly) / 2) = {limit:.6}, beyond which the encounter rate no longer increases with r"
                             ),
                             Calibration::Paper => {
@@ -361,6 +367,8 @@ impl Micro {
             calibration: cal,
             self_consistent,
             correction: None,
+            simulated,
+            base_notes: notes.clone(),
             observe: spec.interactions.unwrap_or(true),
             v_paper,
             estimation: spec.estimation,
@@ -420,7 +428,7 @@ impl Micro {
             ));
         }
         match self.calibration {
-            Calibration::Consistent | Calibration::SelfConsistent => {
+            Calibration::Consistent | Calibration::SelfConsistent | Calibration::Simulated => {
                 for sl in &self.slots {
                     if sl.dynamic {
                         continue;

@@ -155,6 +155,7 @@ mod resolve;
 mod rules;
 mod scratch;
 mod search;
+pub mod simulated;
 mod spec;
 
 use super::{Budget, Floor, Outcome, Recorder, StopReason};
@@ -172,7 +173,7 @@ use rules::Interact;
 pub use scratch::MicroScratch;
 pub use spec::{
     BusyMotion, Calibration, CommunicationSpec, Estimation, Estimator, Interaction, MicroSpec,
-    Motion, PaperSpeed, Walls,
+    Motion, PaperSpeed, SimulatedSpec, Walls,
 };
 
 /// A channel: entry (i, j) of E.
@@ -240,6 +241,12 @@ pub struct Micro {
     self_consistent: Option<consistency::SelfConsistent>,
     /// The self-consistent correction, once measured.
     correction: Option<Arc<consistency::Correction>>,
+    /// `calibration = "simulated"`: the measurement's settings (the engine's
+    /// rule is then `Consistent`, its curve the measured one once
+    /// [`Micro::calibrate_by_simulation`] ran).
+    simulated: Option<simulated::SimulatedCfg>,
+    /// The notes before the curve's (rebuilt with a measured curve).
+    base_notes: Vec<String>,
     /// Whether sweeps watch the trials for their realised rates
     /// (`[micro] interactions`).
     observe: bool,
@@ -520,6 +527,9 @@ impl Micro {
             SelfConsistent, Crossing => radii::Consistent, rules::Crossing;
             SelfConsistent, Proximity => radii::Consistent, rules::Proximity;
             SelfConsistent, Doi => radii::Consistent, rules::Doi;
+            Simulated, Crossing => radii::Consistent, rules::Crossing;
+            Simulated, Proximity => radii::Consistent, rules::Proximity;
+            Simulated, Doi => radii::Consistent, rules::Doi;
             Paper, Crossing => radii::Paper, rules::Crossing;
             Paper, Proximity => radii::Paper, rules::Proximity;
             Paper, Doi => radii::Paper, rules::Doi

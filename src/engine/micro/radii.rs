@@ -259,7 +259,7 @@ impl Micro {
         ystar: &[f64],
     ) -> (f64, usize, usize, bool) {
         match self.calibration {
-            Calibration::Consistent | Calibration::SelfConsistent => {
+            Calibration::Consistent | Calibration::SelfConsistent | Calibration::Simulated => {
                 Consistent::eval_chan(self, c, e, ystar)
             }
             Calibration::Paper => Paper::eval_chan(self, c, e, ystar),

@@ -58,6 +58,24 @@ pub enum Calibration {
     /// The consistent inversion with a correction factor measured in
     /// calibration runs of the full simulation (`consistency`).
     SelfConsistent,
+    /// The per-pair encounter rate against the radius measured once per cell
+    /// in a simulation of the arena without switching, then inverted
+    /// (`simulated`, MODEL.md §14.2).
+    Simulated,
+}
+
+/// `[micro] simulated`: the settings of `calibration = "simulated"`
+/// (defaults in `simulated::SimulatedCfg`).
+#[derive(Debug, Clone, Copy, Deserialize, Default, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulatedSpec {
+    /// Simulation time measured (default: an expected 10,000 crossings at
+    /// an eighth of the radius cap).
+    pub time: Option<f64>,
+    /// Simulation time run before (default two crossings of the arena).
+    pub burn_in: Option<f64>,
+    /// Radii of the table, evenly spaced up to the cap (default 32).
+    pub radii: Option<u32>,
 }
 
 /// `[micro] self_consistent`: the settings of the self-consistent
@@ -171,6 +189,8 @@ pub struct MicroSpec {
     pub calibration: Calibration,
     /// Settings of `calibration = "self_consistent"`.
     pub self_consistent: Option<SelfConsistentSpec>,
+    /// Settings of `calibration = "simulated"`.
+    pub simulated: Option<SimulatedSpec>,
     /// Whether the trials are watched for their realised rates
     /// (interactions.parquet and the well-mixedness diagnostic; default
     /// true).
