@@ -165,7 +165,7 @@ fn waypoint_pauses_take_their_share_of_time() {
 fn motion_errors_name_their_key() {
     let dir = tempfile::tempdir().unwrap();
     let cases: [(&str, &str, &str); 5] = [
-        ("foreign", "levy_exponent = 2.0", "micro.levy_exponent"),
+        ("unused", "levy_exponent = -2.0", "micro.levy_exponent"),
         ("crw", "motion = \"crw\"", "micro.motion"),
         (
             "ballistic",

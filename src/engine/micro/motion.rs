@@ -30,30 +30,15 @@ impl Walk {
     /// rotational noise).
     ///
     /// # Errors
-    /// A key of another motion, a rotational noise the motion does not have,
-    /// or a parameter out of range; the error names the key.
+    /// A rotational noise the motion does not have, or a parameter out of
+    /// range (of any motion: they are checked, and ignored, with the
+    /// others); the error names the key.
     pub(super) fn of(spec: &MicroSpec, d_theta: f64) -> Result<Option<Walk>> {
         let motion = spec.motion.unwrap_or(if d_theta > 0.0 {
             Motion::Crw
         } else {
             Motion::Ballistic
         });
-        let foreign = |key: &str, set: bool, owner: &str| -> Result<()> {
-            if set {
-                return Err(Error::invalid(
-                    format!("micro.{key}"),
-                    format!("applies to motion = \"{owner}\""),
-                ));
-            }
-            Ok(())
-        };
-        if motion != Motion::Levy {
-            foreign("levy_exponent", spec.levy_exponent.is_some(), "levy")?;
-            foreign("levy_min_run", spec.levy_min_run.is_some(), "levy")?;
-        }
-        if motion != Motion::Waypoint {
-            foreign("waypoint_pause", spec.waypoint_pause.is_some(), "waypoint")?;
-        }
         let no_noise = |name: &str| -> Result<()> {
             if d_theta > 0.0 {
                 return Err(Error::invalid(
@@ -79,6 +64,11 @@ impl Walk {
                 ))
             }
         };
+        // Checked under every motion (so that one spec can sweep
+        // micro.motion), used by their own.
+        let alpha = positive("levy_exponent", spec.levy_exponent, 1.5, false)?;
+        let l_min = positive("levy_min_run", spec.levy_min_run, 1.0, false)?;
+        let pause = positive("waypoint_pause", spec.waypoint_pause, 1.0, true)?;
         match motion {
             Motion::Ballistic => {
                 no_noise("ballistic")?;
@@ -95,16 +85,11 @@ impl Walk {
             }
             Motion::Levy => {
                 no_noise("levy")?;
-                Ok(Some(Walk::Levy {
-                    alpha: positive("levy_exponent", spec.levy_exponent, 1.5, false)?,
-                    l_min: positive("levy_min_run", spec.levy_min_run, 1.0, false)?,
-                }))
+                Ok(Some(Walk::Levy { alpha, l_min }))
             }
             Motion::Waypoint => {
                 no_noise("waypoint")?;
-                Ok(Some(Walk::Waypoint {
-                    pause: positive("waypoint_pause", spec.waypoint_pause, 1.0, true)?,
-                }))
+                Ok(Some(Walk::Waypoint { pause }))
             }
         }
     }
