@@ -33,12 +33,15 @@
 //!   its case without it (`option ... x` lines): exponential dwell times of
 //!   mean 1 with busy robots moving (`+dwell`) and standing (`+dwell_stop`),
 //!   under global estimation; memory tau_m = 5 (`+memory`) and one round of
-//!   communication within 3 (`+comm`), under local estimation.
+//!   communication within 3 (`+comm`), under local estimation; Lévy runs
+//!   (`+levy`) and random waypoints (`+waypoint`) under global estimation.
+//!   Then the time one calibration by simulation takes at the paper's size
+//!   (MIC1's cell, 52 robots, the default measurement).
 
 use criterion::{Criterion, Throughput};
 use ensemble::engine::dwell::{DwellDist, DwellSpec};
 use ensemble::engine::micro::{
-    BusyMotion, CommunicationSpec, Estimation, Micro, MicroScratch, MicroSpec,
+    BusyMotion, Calibration, CommunicationSpec, Estimation, Micro, MicroScratch, MicroSpec, Motion,
 };
 use ensemble::engine::{Budget, Floor, Recorder};
 use ensemble::model::ode::{solve_replicator, Tolerances};
@@ -92,6 +95,8 @@ enum Opt {
     DwellStop,
     Memory,
     Comm,
+    Levy,
+    Waypoint,
 }
 
 impl Opt {
@@ -102,6 +107,8 @@ impl Opt {
             Opt::DwellStop => "+dwell_stop",
             Opt::Memory => "+memory",
             Opt::Comm => "+comm",
+            Opt::Levy => "+levy",
+            Opt::Waypoint => "+waypoint",
         }
     }
     fn apply(self, spec: &mut MicroSpec) {
@@ -124,6 +131,8 @@ impl Opt {
                     rounds: Some(1),
                 })
             }
+            Opt::Levy => spec.motion = Some(Motion::Levy),
+            Opt::Waypoint => spec.motion = Some(Motion::Waypoint),
         }
     }
 }
@@ -195,6 +204,8 @@ fn cases() -> Vec<Case> {
         (false, Opt::DwellStop),
         (true, Opt::Memory),
         (true, Opt::Comm),
+        (false, Opt::Levy),
+        (false, Opt::Waypoint),
     ] {
         let c = case(1_000, local, Start::Track, opt);
         if only.as_deref().is_none_or(|o| c.name.contains(o)) {
@@ -336,6 +347,41 @@ fn table(cases: &[Case], rounds: usize) {
     }
 }
 
+/// The wall time of one calibration by simulation of MIC1's cell (52 robots
+/// in 18 x 18, the default measurement), best of 3.
+fn simulated_calibration_time() {
+    let spec = MicroSpec {
+        calibration: Calibration::Simulated,
+        ..MicroSpec::default()
+    };
+    let reference = solve_replicator(&K, 3, &Y0, 10.0, Tolerances::default()).expect("reference");
+    let controlled: Vec<bool> = G.iter().map(|&g| g != 0.0).collect();
+    let micro = Micro::new(
+        &spec,
+        3,
+        &K,
+        vec![2, 25, 25],
+        1.0,
+        Floor::Reject,
+        G.to_vec(),
+        controlled,
+        Some(Arc::new(reference)),
+    )
+    .expect("valid micro cell");
+    let mut best = f64::INFINITY;
+    let mut time = 0.0;
+    for seed in 0..3 {
+        let mut mi = micro.clone();
+        let t0 = Instant::now();
+        let report = mi.calibrate_by_simulation(seed).expect("a measurement");
+        best = best.min(t0.elapsed().as_secs_f64());
+        time = report.time;
+    }
+    println!(
+        "  calibration by simulation, MIC1's cell (52 robots, {time:.0} time units measured): {best:.2} s"
+    );
+}
+
 fn main() {
     let start = Instant::now();
     let args: Vec<String> = std::env::args().collect();
@@ -348,6 +394,7 @@ fn main() {
     }
     if !has("--list") {
         table(&cases, if has("--test") { 1 } else { 5 });
+        simulated_calibration_time();
         println!("total bench time {:.1} s", start.elapsed().as_secs_f64());
     }
     c.final_summary();
