@@ -11,7 +11,7 @@
 # replicates of its spec. On two cores the sweeps and plots took 19 s after
 # the build before the agreement sweeps came (micro_sensing, 14 s, the
 # longest); the two agreement sweeps add about 3 minutes, the exploration and
-# LNA sweeps (with --timeseries for lna) about 5 s, the dwell sweep 12 s, the memory sweep 21 s and the motion sweep 23 s. Each sweep's time
+# LNA sweeps (with --timeseries for lna) about 5 s, the dwell sweep 12 s, the memory sweep 21 s and the motion sweep 38 s. Each sweep's time
 # and the total are printed.
 # paper_choices runs without --timeseries: its figures need only the trials.
 set -euo pipefail
@@ -146,13 +146,17 @@ plot memory.png "$RUNS/memory" --kind heatmap --x micro.memory --y micro.communi
 plot memory-sensing.png "$RUNS/memory" --kind heatmap --x micro.sensing_radius --y micro.memory \
     --where micro.communication.rounds=1 --where micro.exclude_self=false
 
-step "Motion models against the pairwise SSA: motion x calibration"
+step "Motion models against the pairwise SSA: motion x collisions x calibration"
 rm -rf "${RUNS:?}/motion"
 t0=$(date +%s)
 "$BIN" sweep sweeps/motion.toml --quiet --threads "$THREADS" --out "$RUNS/motion"
 echo "   motion: $(( $(date +%s) - t0 )) s" >&2
-plot motion.png "$RUNS/motion" --kind heatmap --x micro.motion --y micro.calibration --metric ssa_peer_max_abs_z
-plot motion-events.png "$RUNS/motion" --kind heatmap --x micro.motion --y micro.calibration --metric events
+plot motion.png "$RUNS/motion" --kind heatmap --x micro.motion --y micro.calibration --metric ssa_peer_max_abs_z \
+    --where micro.collisions=none
+plot motion-elastic.png "$RUNS/motion" --kind heatmap --x micro.motion --y micro.calibration --metric ssa_peer_max_abs_z \
+    --where micro.collisions=elastic
+plot motion-events.png "$RUNS/motion" --kind heatmap --x micro.motion --y micro.calibration --metric events \
+    --where micro.collisions=none
 
 step "Interaction calibration and rule: consistent vs paper, crossing vs proximity"
 sweep calibration sweeps/calibration.toml

@@ -7,8 +7,8 @@
 //! `cargo test --release --test main -- --ignored --nocapture micro::`.
 
 use ensemble::engine::micro::{
-    calibration, Calibration, Estimation, Estimator, Interaction, Micro, MicroScratch, MicroSpec,
-    Motion, Walls,
+    calibration, Calibration, Collisions, Estimation, Estimator, Interaction, Micro, MicroScratch,
+    MicroSpec, Motion, Walls,
 };
 use ensemble::engine::task::{ChannelSpec, Control, Method, Scratch, TaskSsa};
 use ensemble::engine::{Budget, Floor, Outcome, Recorder, StopReason};
@@ -664,6 +664,23 @@ fn variants() -> Vec<(&'static str, MicroSpec)> {
                 }),
                 busy_motion: ensemble::engine::micro::BusyMotion::Stop,
                 ..MicroSpec::default()
+            },
+        ),
+        (
+            "elastic",
+            MicroSpec {
+                collisions: Collisions::Elastic,
+                body_radius: Some(0.3),
+                ..MicroSpec::default()
+            },
+        ),
+        (
+            "repulsive local levy",
+            MicroSpec {
+                collisions: Collisions::Repulsive,
+                body_radius: Some(0.2),
+                motion: Some(Motion::Levy),
+                ..local(4.0)
             },
         ),
         (

@@ -4,7 +4,9 @@
 //! tests/micro.rs's variants.
 
 use crate::common::{bin, write};
-use ensemble::engine::micro::{Micro, MicroFrame, MicroObserver, MicroScratch, MicroSpec, Motion};
+use ensemble::engine::micro::{
+    Collisions, Micro, MicroFrame, MicroObserver, MicroScratch, MicroSpec, Motion,
+};
 use ensemble::engine::{Budget, Floor, Recorder};
 use ensemble::rng::trial_rng;
 use std::sync::Arc;
@@ -164,7 +166,7 @@ fn waypoint_pauses_take_their_share_of_time() {
 #[test]
 fn motion_errors_name_their_key() {
     let dir = tempfile::tempdir().unwrap();
-    let cases: [(&str, &str, &str); 5] = [
+    let cases: [(&str, &str, &str); 6] = [
         ("unused", "levy_exponent = -2.0", "micro.levy_exponent"),
         ("crw", "motion = \"crw\"", "micro.motion"),
         (
@@ -182,6 +184,7 @@ fn motion_errors_name_their_key() {
             "motion = \"levy\"\nlevy_exponent = 0.0",
             "micro.levy_exponent",
         ),
+        ("body", "collisions = \"elastic\"", "micro.body_radius"),
     ];
     for (name, micro, want) in cases {
         let text = format!(
@@ -197,5 +200,84 @@ fn motion_errors_name_their_key() {
         assert_eq!(out.status.code(), Some(2), "{name}: {err}");
         assert!(err.contains(want), "{name}: the error names {want}: {err}");
         assert!(!err.contains("panicked"), "{name}: {err}");
+    }
+}
+
+/// The closest pair of every step, and whether a robot left the arena.
+#[derive(Default)]
+struct Closest {
+    min_d: f64,
+    outside: u64,
+    steps: u64,
+}
+
+impl MicroObserver for Closest {
+    fn step(&mut self, f: &MicroFrame<'_>) {
+        self.steps += 1;
+        let p = f.positions;
+        for a in 0..p.len() {
+            if !((0.0..=18.0).contains(&p[a][0]) && (0.0..=18.0).contains(&p[a][1])) {
+                self.outside += 1;
+            }
+            for b in a + 1..p.len() {
+                let d = (p[a][0] - p[b][0]).hypot(p[a][1] - p[b][1]);
+                self.min_d = self.min_d.min(d);
+            }
+        }
+    }
+}
+
+/// Elastic robots (body radius 0.3, 52 robots in 18 x 18, with and without
+/// a Lévy motion) never overlap by more than 1% of the body diameter after
+/// a step, stay in the arena and keep N; without collisions they do
+/// overlap (the check can fail).
+#[test]
+fn elastic_robots_do_not_overlap() {
+    let rho = 0.3;
+    for (name, collisions, motion) in [
+        ("elastic", Collisions::Elastic, None),
+        ("elastic levy", Collisions::Elastic, Some(Motion::Levy)),
+        ("none", Collisions::None, None),
+    ] {
+        let spec = MicroSpec {
+            collisions,
+            body_radius: (collisions != Collisions::None).then_some(rho),
+            motion,
+            interactions: Some(false),
+            ..MicroSpec::default()
+        };
+        let mi = cell(&spec, vec![11, 10, 31]);
+        let mut rec = Recorder::new(Arc::new(vec![0.0, 20.0]), 3);
+        let mut sc = MicroScratch::default();
+        let mut obs = Closest {
+            min_d: f64::INFINITY,
+            ..Closest::default()
+        };
+        let o = mi.simulate_observed(
+            20.0,
+            budget(),
+            &mut trial_rng(9),
+            &mut rec,
+            &mut sc,
+            &mut obs,
+        );
+        assert_eq!(o.final_state.iter().sum::<i64>(), 52, "{name}");
+        assert_eq!(obs.outside, 0, "{name}: a robot left the arena");
+        assert_eq!(obs.steps, 2000, "{name}");
+        let floor = 2.0 * rho * 0.99;
+        println!(
+            "{name}: closest pair {:.4} (two body radii {})",
+            obs.min_d,
+            2.0 * rho
+        );
+        if collisions == Collisions::None {
+            assert!(obs.min_d < floor, "{name}: points overlap somewhere");
+        } else {
+            assert!(
+                obs.min_d >= floor,
+                "{name}: robots {:.4} apart, below 99% of two body radii ({floor:.4})",
+                obs.min_d
+            );
+        }
     }
 }

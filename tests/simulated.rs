@@ -5,7 +5,7 @@
 
 use crate::common::{bin, write};
 use ensemble::engine::micro::{
-    calibration, Calibration, Micro, MicroScratch, MicroSpec, Motion, SimulatedSpec,
+    calibration, Calibration, Collisions, Micro, MicroScratch, MicroSpec, Motion, SimulatedSpec,
 };
 use ensemble::engine::{Budget, Floor, Recorder};
 use ensemble::rng::trial_rng;
@@ -70,9 +70,11 @@ fn simulated_curve_reproduces_the_analytic_radii() {
 /// (as tests/micro.rs measures the analytic one: one robot in each of 30
 /// losing tasks, 60 robots of the winning task, every firing blocked by the
 /// floor, so the configuration never changes): within 3% of the target for
-/// the correlated random walk, Lévy runs and random waypoints, with about
+/// the correlated random walk, Lévy runs, random waypoints and elastic
+/// collisions (body radius 0.2), with about
 /// 40,000 encounters (SE about 0.5%) at a target of the analytic rate at
-/// r = 1. Measured: 0.988 (SE 0.004), 0.997 (0.009), 0.995 (0.009). The
+/// r = 1. Measured: 0.988 (SE 0.004), 0.997 (0.009), 0.995 (0.009) and
+/// 1.004 (0.003; its simulated radius 1.014). The
 /// waypoint robots crowd the centre and meet more often than uniform ones:
 /// their simulated radius for that target is 0.75, not 1.
 #[test]
@@ -87,7 +89,7 @@ fn realised_rate_matches_the_target_at_simulated_radii() {
     }
     let mut init = vec![1i64; m];
     init[ml] = nb;
-    let motions: [(&str, MicroSpec); 3] = [
+    let motions: [(&str, MicroSpec); 4] = [
         (
             "crw",
             MicroSpec {
@@ -109,6 +111,14 @@ fn realised_rate_matches_the_target_at_simulated_radii() {
             MicroSpec {
                 motion: Some(Motion::Waypoint),
                 waypoint_pause: Some(1.0),
+                ..MicroSpec::default()
+            },
+        ),
+        (
+            "elastic",
+            MicroSpec {
+                collisions: Collisions::Elastic,
+                body_radius: Some(0.2),
                 ..MicroSpec::default()
             },
         ),

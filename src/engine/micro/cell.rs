@@ -180,6 +180,38 @@ impl Micro {
         };
         let local = spec.estimation == Estimation::Local;
         let (memory, communication) = memory_and_communication(spec, local, dt)?;
+        // Checked with any collision rule (so that one spec can sweep
+        // micro.collisions), used by "elastic" and "repulsive".
+        if let Some(rho) = spec.body_radius {
+            if !(rho.is_finite() && rho > 0.0 && 4.0 * rho < lx.min(ly)) {
+                return Err(Error::invalid(
+                    "micro.body_radius",
+                    format!(
+                        "must be positive, finite and below a quarter of the arena's side, got {rho}"
+                    ),
+                ));
+            }
+            let packing = n_total as f64 * std::f64::consts::PI * rho * rho / (lx * ly);
+            if packing > 0.3 {
+                return Err(Error::invalid(
+                    "micro.body_radius",
+                    format!(
+                        "the bodies would cover {:.0}% of the arena (N pi rho^2 / (Lx Ly)); at most 30%",
+                        100.0 * packing
+                    ),
+                ));
+            }
+        }
+        let collisions = match (spec.collisions, spec.body_radius) {
+            (super::Collisions::None, _) => None,
+            (c, Some(rho)) => Some((c, rho)),
+            (_, None) => {
+                return Err(Error::invalid(
+                    "micro.body_radius",
+                    "required with collisions = \"elastic\" or \"repulsive\"",
+                ))
+            }
+        };
         let r_cap = match spec.radius_cap {
             None => {
                 if local {
@@ -362,6 +394,7 @@ impl Micro {
             walls: spec.walls,
             noise_sd: (2.0 * d_theta * dt).sqrt(),
             walk: super::motion::Walk::of(spec, d_theta)?,
+            collisions,
             interaction: spec.interaction,
             p_doi: -(-lambda_d * dt).exp_m1(),
             calibration: cal,
@@ -389,7 +422,7 @@ impl Micro {
             inv_cw_y: 1.0 / cw_y,
             // A step's largest displacement, with room for the f32
             // velocities' rounding (a speed up to v (1 + 6e-8)).
-            margin: v * dt * (1.0 + 1e-6),
+            margin: if collisions.is_some() { 2.0 } else { 1.0 } * v * dt * (1.0 + 1e-6),
             neighbour_list: true,
             explore: None,
             explored_column: false,

@@ -23,7 +23,8 @@
 //!    -pi/2, whichever points inward for every wall touched, else reversed).
 //!    With rotational noise `D_theta > 0` (AMB-16) the heading then turns by
 //!    `sqrt(2 D_theta dt) Z`, `Z ~ N(0, 1)` (Box-Muller). Lévy runs and
-//!    random waypoints (§14.2) are in `motion`; busy robots (dwell times,
+//!    random waypoints (§14.2) are in `motion`, collisions in `collide`,
+//!    calibration by simulation in `simulated`; busy robots (dwell times,
 //!    §14.1) in `busy`; memory and communication of local estimates (§14.3)
 //!    in `memory`.
 //! 2. The estimates `Yhat` (§7.4) and `Y*(s tau)` at the step's end give the
@@ -141,6 +142,7 @@
 mod busy;
 pub mod calibration;
 mod cell;
+mod collide;
 pub mod consistency;
 mod counters;
 mod explore;
@@ -172,8 +174,8 @@ pub use realised::{ChannelRates, RateObserver};
 use rules::Interact;
 pub use scratch::MicroScratch;
 pub use spec::{
-    BusyMotion, Calibration, CommunicationSpec, Estimation, Estimator, Interaction, MicroSpec,
-    Motion, PaperSpeed, SimulatedSpec, Walls,
+    BusyMotion, Calibration, Collisions, CommunicationSpec, Estimation, Estimator, Interaction,
+    MicroSpec, Motion, PaperSpeed, SimulatedSpec, Walls,
 };
 
 /// A channel: entry (i, j) of E.
@@ -232,6 +234,8 @@ pub struct Micro {
     /// Lévy runs or random waypoints (MODEL.md §14.2); `None`: ballistic or
     /// correlated random walk.
     walk: Option<motion::Walk>,
+    /// Collision avoidance and the body radius (MODEL.md §14.2).
+    collisions: Option<(spec::Collisions, f64)>,
     interaction: Interaction,
     /// `1 - exp(-lambda_D dt)`.
     p_doi: f64,
@@ -721,6 +725,7 @@ impl Micro {
         st: &mut RunState,
     ) -> std::result::Result<(), StopReason> {
         self.move_scatter::<O>(step, rng, sc);
+        self.collide(sc);
         if let Some(r) = &self.reference {
             r.eval_hint(self.s * tau, &mut sc.ystar, &mut st.hint);
             if sc.ystar.iter().any(|y| !y.is_finite()) {

@@ -121,6 +121,26 @@ impl Micro {
             let (s, c) = th.sin_cos();
             sc.vel[a] = [(self.v * c) as f32, (self.v * s) as f32];
         }
+        if let Some((_, rho)) = self.collisions {
+            // Bodies do not overlap at the start: a robot placed within two
+            // body radii of an earlier one is placed again (random
+            // sequential placement; the packing is checked at the cell's
+            // construction, so this ends; after 10^5 tries the last stays).
+            let d2min = 4.0 * rho * rho;
+            for a in 1..n {
+                for _ in 0..100_000 {
+                    let p = sc.pos[a];
+                    let clash = sc.pos[..a].iter().any(|q| {
+                        let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
+                        dx * dx + dy * dy < d2min
+                    });
+                    if !clash {
+                        break;
+                    }
+                    sc.pos[a] = [self.lx * unit01(rng), self.ly * unit01(rng)];
+                }
+            }
+        }
         let mut a = 0;
         for (t, &c) in self.initial.iter().enumerate() {
             for _ in 0..c {
@@ -339,7 +359,10 @@ impl Micro {
     /// Whether `d_prev` needs stored positions: specular ballistic motion is
     /// time-reversible, so the start of the step is `reflect(x - v dt)`.
     pub(super) fn store_prev(&self) -> bool {
-        self.walls != Walls::Specular || self.noise_sd > 0.0 || self.walk.is_some()
+        self.walls != Walls::Specular
+            || self.noise_sd > 0.0
+            || self.walk.is_some()
+            || self.collisions.is_some()
     }
 
     /// The position of robot `a` at the start of the step.

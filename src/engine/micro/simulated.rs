@@ -141,8 +141,8 @@ impl Micro {
     /// generator of `seed` and invert it from now on.
     ///
     /// # Errors
-    /// A measurement longer than 10^9 steps, or one without a crossing at
-    /// the smallest radius (raise `micro.simulated.time`).
+    /// A measurement longer than 10^9 steps, or one without any crossing
+    /// (raise `micro.simulated.time`).
     pub fn calibrate_by_simulation(&mut self, seed: u64) -> Result<SimulatedReport> {
         let cfg = self.simulated.unwrap_or(SimulatedCfg {
             time: None,
@@ -188,6 +188,7 @@ impl Micro {
         let mut diff = vec![0i64; k + 1];
         for step in 1..=(n_burn + n_cal) as u64 {
             probe.move_scatter::<NoObserver>(step, &mut rng, &mut sc);
+            probe.collide(&mut sc);
             if step as f64 <= n_burn {
                 continue;
             }
@@ -221,11 +222,14 @@ impl Micro {
             acc += d;
             crossings.push(acc.max(0) as u64);
         }
-        if crossings[0] == 0 {
+        // Bodies keep pairs apart: no crossing below two body radii, where
+        // the curve stays (almost) 0.
+        if crossings[k - 1] == 0 {
             return Err(Error::invalid(
                 "micro.simulated.time",
                 format!(
-                    "no crossing at r = {h:.4} in {time} simulation time units: measure longer"
+                    "no crossing at any radius up to {:.4} in {time} simulation time units: measure longer",
+                    self.r_cap
                 ),
             ));
         }

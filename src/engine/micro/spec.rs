@@ -32,6 +32,22 @@ pub enum Motion {
     Waypoint,
 }
 
+/// Collision avoidance between robots with a body radius (MODEL.md
+/// §14.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Collisions {
+    /// Robots pass through each other (points).
+    #[default]
+    None,
+    /// Approaching robots closer than two body radii exchange their normal
+    /// velocity components (kept at speed v) and are separated.
+    Elastic,
+    /// Robots closer than two body radii are pushed apart, their
+    /// velocities unchanged.
+    Repulsive,
+}
+
 /// Interaction rule (MODEL.md §7.2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -181,6 +197,10 @@ pub struct MicroSpec {
     /// `motion = "waypoint"`: the pause at each waypoint (simulation time,
     /// default 1).
     pub waypoint_pause: Option<f64>,
+    /// Collision avoidance (default none).
+    pub collisions: Collisions,
+    /// The body radius rho of `collisions` (required with them).
+    pub body_radius: Option<f64>,
     /// Interaction rule.
     pub interaction: Interaction,
     /// `lambda_D` of the `doi` rule (default 1).
