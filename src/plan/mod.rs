@@ -29,6 +29,8 @@ pub const MAX_FLEET: i64 = 1_000_000_000;
 pub const DEFAULT_MAX_EVENTS: u64 = 1_000_000_000;
 
 /// The engine of a cell.
+// One per cell, made once and read by every trial: its size does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum EnginePlan {
     /// A task model on the task SSA.
