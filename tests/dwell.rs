@@ -6,7 +6,7 @@
 //! Statistical checks use fixed seeds and print the expected value and its
 //! standard error on failure.
 
-use crate::common::{bin, sweep, write};
+use crate::common::{assert_spec_error, sweep, write};
 use ensemble::engine::dwell::{DwellDist, DwellSpec};
 use ensemble::engine::micro::{
     BusyMotion, Micro, MicroFrame, MicroObserver, MicroScratch, MicroSpec,
@@ -134,7 +134,8 @@ fn grid(step: f64, n: usize) -> Arc<Vec<f64>> {
 /// moving) follows the SSA with active and busy sub-populations: Example 1,
 /// N = 52, s = 0.1 (the radii of tests/micro.rs's comparison), 300 trials
 /// each, output times t = 0, 0.5, ..., 10: the fractions and the busy
-/// fractions of every task within 4 SE plus the micro allowance.
+/// fractions of every task within 4 SE plus the micro allowance, and the
+/// largest |z| at most 4.
 #[test]
 fn micro_with_dwell_follows_the_ssa_with_busy_robots() {
     let (s, init, trials) = (0.1, vec![11i64, 10, 31], 300u64);
@@ -169,6 +170,11 @@ fn micro_with_dwell_follows_the_ssa_with_busy_robots() {
         bad_b.is_none(),
         "busy fractions: {}",
         bad_b.unwrap_or_default()
+    );
+    // And without the allowance (measured: 1.42 and 2.02).
+    assert!(
+        zc <= 4.0 && zb <= 4.0,
+        "max |z| {zc:.2} (fractions), {zb:.2} (busy fractions)"
     );
     // The dwell matters: at t = 5 a sizeable part of the team is busy.
     let busy5: f64 = (0..3).map(|i| ens(&sb, 52.0).mean[10 * 3 + i]).sum();
@@ -628,16 +634,7 @@ fn dwell_errors_name_their_field() {
         let text = format!(
             "name = \"{name}\"\nreplicates = 2\nt_end = 1.0\n{engine}[model]\npreset = \"example1\"\n[init]\ncounts = [11, 10, 31]\n{tables}\n"
         );
-        let path = write(dir.path(), &format!("{name}.toml"), &text);
-        let out = bin()
-            .args(["sweep", path.to_str().unwrap(), "--out"])
-            .arg(dir.path().join(name))
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{name}: {err}");
-        assert!(err.contains(want), "{name}: the error names {want}: {err}");
-        assert!(!err.contains("panicked"), "{name}: {err}");
+        assert_spec_error(dir.path(), name, &text, want);
     }
     // Without dwell: no busy column.
     let spec = MICRO_SPEC.replace("\n[grid]\n\"micro.dwell.mean\" = [0.0, 0.5]\n", "\n");

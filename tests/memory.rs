@@ -4,7 +4,7 @@
 //! of bad settings. The estimates themselves are checked against a direct
 //! computation in the engine's unit tests (`memory`).
 
-use crate::common::{bin, sweep, write};
+use crate::common::{assert_spec_error, sweep, write};
 use ensemble::output::read::Table;
 
 const SPEC: &str = r#"
@@ -132,15 +132,6 @@ fn memory_and_communication_errors_name_their_field() {
         let text = format!(
             "name = \"{name}\"\nengine = \"micro\"\nreplicates = 2\nt_end = 1.0\n[model]\npreset = \"example1\"\n[init]\ncounts = [2, 25, 25]\n[micro]\n{micro}\n"
         );
-        let path = write(dir.path(), &format!("{name}.toml"), &text);
-        let out = bin()
-            .args(["sweep", path.to_str().unwrap(), "--out"])
-            .arg(dir.path().join(name))
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{name}: {err}");
-        assert!(err.contains(want), "{name}: the error names {want}: {err}");
-        assert!(!err.contains("panicked"), "{name}: {err}");
+        assert_spec_error(dir.path(), name, &text, want);
     }
 }

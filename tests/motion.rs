@@ -3,7 +3,7 @@
 //! invariants (arena, N, speeds, reproducibility) of every motion are in
 //! tests/micro.rs's variants.
 
-use crate::common::{bin, write};
+use crate::common::assert_spec_error;
 use ensemble::engine::micro::{
     Collisions, Micro, MicroFrame, MicroObserver, MicroScratch, MicroSpec, Motion,
 };
@@ -190,16 +190,7 @@ fn motion_errors_name_their_key() {
         let text = format!(
             "name = \"{name}\"\nengine = \"micro\"\nreplicates = 2\nt_end = 1.0\n[model]\npreset = \"example1\"\n[init]\ncounts = [2, 25, 25]\n[micro]\n{micro}\n"
         );
-        let path = write(dir.path(), &format!("{name}.toml"), &text);
-        let out = bin()
-            .args(["sweep", path.to_str().unwrap(), "--out"])
-            .arg(dir.path().join(name))
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{name}: {err}");
-        assert!(err.contains(want), "{name}: the error names {want}: {err}");
-        assert!(!err.contains("panicked"), "{name}: {err}");
+        assert_spec_error(dir.path(), name, &text, want);
     }
 }
 

@@ -3,7 +3,7 @@
 //! hold (ballistic robots, specular walls), and the realised per-pair rate
 //! at the measured radii for the other motions.
 
-use crate::common::{bin, write};
+use crate::common::assert_spec_error;
 use ensemble::engine::micro::{
     calibration, Calibration, Collisions, Micro, MicroScratch, MicroSpec, Motion, SimulatedSpec,
 };
@@ -210,15 +210,6 @@ fn simulated_errors_name_their_field() {
         let text = format!(
             "name = \"{name}\"\nengine = \"micro\"\nreplicates = 2\nt_end = 1.0\n[model]\npreset = \"example1\"\n[init]\ncounts = [2, 25, 25]\n[micro]\n{micro}\n"
         );
-        let path = write(dir.path(), &format!("{name}.toml"), &text);
-        let out = bin()
-            .args(["sweep", path.to_str().unwrap(), "--out"])
-            .arg(dir.path().join(name))
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{name}: {err}");
-        assert!(err.contains(want), "{name}: the error names {want}: {err}");
-        assert!(!err.contains("panicked"), "{name}: {err}");
+        assert_spec_error(dir.path(), name, &text, want);
     }
 }

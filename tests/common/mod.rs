@@ -64,3 +64,18 @@ gain_units = "per_pair"
 "control.method" = ["extrande", "frozen"]
 "init.counts" = [[2, 20, 20], [4, 40, 40]]
 "#;
+
+/// `ensemble sweep` of the spec `text` (written to `dir/name.toml`) fails
+/// with the usage exit code (2), an error that names `want`, and no panic.
+pub fn assert_spec_error(dir: &Path, name: &str, text: &str, want: &str) {
+    let path = write(dir, &format!("{name}.toml"), text);
+    let out = bin()
+        .args(["sweep", path.to_str().unwrap(), "--out"])
+        .arg(dir.join(name))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{name}: {err}");
+    assert!(err.contains(want), "{name}: the error names {want}: {err}");
+    assert!(!err.contains("panicked"), "{name}: {err}");
+}
