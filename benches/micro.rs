@@ -146,6 +146,24 @@ struct Case {
     micro: Micro,
 }
 
+/// MIC1's model, gains and reference on the robots of `spec`, from `counts`.
+fn mic1_cell(spec: &MicroSpec, counts: Vec<i64>) -> Micro {
+    let reference = solve_replicator(&K, 3, &Y0, 10.0, Tolerances::default()).expect("reference");
+    let controlled: Vec<bool> = G.iter().map(|&g| g != 0.0).collect();
+    Micro::new(
+        spec,
+        3,
+        &K,
+        counts,
+        1.0,
+        Floor::Reject,
+        G.to_vec(),
+        controlled,
+        Some(Arc::new(reference)),
+    )
+    .expect("valid micro cell")
+}
+
 fn case(n: usize, local: bool, start: Start, opt: Opt) -> Case {
     let side = 18.0 * (n as f64 / 52.0).sqrt();
     let mut spec = MicroSpec {
@@ -160,20 +178,7 @@ fn case(n: usize, local: bool, start: Start, opt: Opt) -> Case {
         ..MicroSpec::default()
     };
     opt.apply(&mut spec);
-    let reference = solve_replicator(&K, 3, &Y0, 10.0, Tolerances::default()).expect("reference");
-    let controlled: Vec<bool> = G.iter().map(|&g| g != 0.0).collect();
-    let micro = Micro::new(
-        &spec,
-        3,
-        &K,
-        start.counts(n),
-        1.0,
-        Floor::Reject,
-        G.to_vec(),
-        controlled,
-        Some(Arc::new(reference)),
-    )
-    .expect("valid micro cell");
+    let micro = mic1_cell(&spec, start.counts(n));
     let est = if local { "local_R5" } else { "global" };
     Case {
         name: format!("{}/{est}{}/N={n}", start.name(), opt.name()),
@@ -354,20 +359,7 @@ fn simulated_calibration_time() {
         calibration: Calibration::Simulated,
         ..MicroSpec::default()
     };
-    let reference = solve_replicator(&K, 3, &Y0, 10.0, Tolerances::default()).expect("reference");
-    let controlled: Vec<bool> = G.iter().map(|&g| g != 0.0).collect();
-    let micro = Micro::new(
-        &spec,
-        3,
-        &K,
-        vec![2, 25, 25],
-        1.0,
-        Floor::Reject,
-        G.to_vec(),
-        controlled,
-        Some(Arc::new(reference)),
-    )
-    .expect("valid micro cell");
+    let micro = mic1_cell(&spec, vec![2, 25, 25]);
     let mut best = f64::INFINITY;
     let mut time = 0.0;
     for seed in 0..3 {

@@ -175,13 +175,7 @@ mod tests {
             let (n, m) = (mi.n_total, mi.m);
             let mut rng = trial_rng(40 + c as u64);
             let mut sc = MicroScratch::default();
-            mi.prepare(&mut sc);
-            sc.ids.clear();
-            sc.ids.extend(0..n as u32);
-            sc.ids2.clear();
-            sc.ids2.resize(n, 0);
-            mi.init_robots(&mut rng, &mut sc);
-            mi.initial_bins(&mut sc);
+            mi.start_robots(true, &mut rng, &mut sc);
             let mut mem: Vec<Option<Vec<f64>>> = vec![None; n];
             let mut averaged = 0;
             for step in 1..=300u64 {

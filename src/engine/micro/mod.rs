@@ -553,16 +553,7 @@ impl Micro {
     ) -> Outcome {
         debug_assert!(C::KIND == self.calibration && I::KIND == self.interaction);
         let watch = budget.start();
-        self.prepare(sc);
-        if self.tracks_ids::<O>() {
-            let n = self.n_total;
-            sc.ids.clear();
-            sc.ids.extend(0..n as u32);
-            sc.ids2.clear();
-            sc.ids2.resize(n, 0);
-        }
-        self.init_robots(rng, sc);
-        self.initial_bins(sc);
+        self.start_robots(self.tracks_ids::<O>(), rng, sc);
         rec.reset();
         let m = self.m;
         sc.counts.clear();

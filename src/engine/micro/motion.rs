@@ -117,9 +117,7 @@ impl Micro {
             let x = self.lx * unit01(rng);
             let y = self.ly * unit01(rng);
             sc.pos[a] = [x, y];
-            let th = 2.0 * PI * unit01(rng);
-            let (s, c) = th.sin_cos();
-            sc.vel[a] = [(self.v * c) as f32, (self.v * s) as f32];
+            sc.vel[a] = heading(self.v, rng);
         }
         if let Some((_, rho)) = self.collisions {
             // Bodies do not overlap at the start: a robot placed within two

@@ -272,13 +272,7 @@ mod tests {
             };
             let mut rng = trial_rng(100 + c as u64);
             let mut sc = MicroScratch::default();
-            listed.prepare(&mut sc);
-            sc.ids.clear();
-            sc.ids.extend(0..listed.n_total as u32);
-            sc.ids2.clear();
-            sc.ids2.resize(listed.n_total, 0);
-            listed.init_robots(&mut rng, &mut sc);
-            listed.initial_bins(&mut sc);
+            listed.start_robots(true, &mut rng, &mut sc);
             for step in 0..(3 * every + 5) {
                 listed.move_scatter::<NoObserver>(step + 1, &mut rng, &mut sc);
                 // Tasks change under the list.

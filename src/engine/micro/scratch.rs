@@ -113,6 +113,27 @@ impl MicroScratch {
 }
 
 impl Micro {
+    /// The robots of a fresh trial: the buffers sized ([`Micro::prepare`]),
+    /// identities `0..N` when `ids` (they then move with the layout),
+    /// positions, headings and tasks drawn, and the first layout's bins.
+    pub(super) fn start_robots(
+        &self,
+        ids: bool,
+        rng: &mut crate::rng::TrialRng,
+        sc: &mut MicroScratch,
+    ) {
+        self.prepare(sc);
+        if ids {
+            let n = self.n_total;
+            sc.ids.clear();
+            sc.ids.extend(0..n as u32);
+            sc.ids2.clear();
+            sc.ids2.resize(n, 0);
+        }
+        self.init_robots(rng, sc);
+        self.initial_bins(sc);
+    }
+
     /// Size the scratch buffers for this cell (allocates only when a buffer
     /// is too small).
     pub(super) fn prepare(&self, sc: &mut MicroScratch) {

@@ -176,13 +176,7 @@ impl Micro {
         probe.dwell = None;
         let mut rng = trial_rng(seed);
         let mut sc = MicroScratch::default();
-        probe.prepare(&mut sc);
-        sc.ids.clear();
-        sc.ids.extend(0..n as u32);
-        sc.ids2.clear();
-        sc.ids2.resize(n, 0);
-        probe.init_robots(&mut rng, &mut sc);
-        probe.initial_bins(&mut sc);
+        probe.start_robots(true, &mut rng, &mut sc);
         let rmax2 = self.r_cap * self.r_cap;
         // Differences: crossings of radii k0..k1 add 1 at k0, -1 at k1.
         let mut diff = vec![0i64; k + 1];
