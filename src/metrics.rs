@@ -48,8 +48,24 @@ pub fn tracking(plan: &CellPlan, counts: &[i64], recorded: usize) -> Option<Trac
     // terms in the same order as one loop over (k, i) would.
     let late = plan.late_from.min(k1) * m;
     let (counts, reference) = (&counts[..k1 * m], &reference[..k1 * m]);
-    acc.add::<false>(&counts[..late], &reference[..late], inv_n, &mut per);
-    acc.add::<true>(&counts[late..], &reference[late..], inv_n, &mut per);
+    // Rows of a fixed width for the usual task counts (the same operations
+    // in the same order, without a loop per row).
+    macro_rules! rows {
+        ($($w:literal)*) => {
+            match m {
+                $($w => {
+                    let p: &mut [f64; $w] = (&mut per[..]).try_into().expect("row width");
+                    acc.add_rows::<$w, false>(&counts[..late], &reference[..late], inv_n, p);
+                    acc.add_rows::<$w, true>(&counts[late..], &reference[late..], inv_n, p);
+                })*
+                _ => {
+                    acc.add::<false>(&counts[..late], &reference[..late], inv_n, &mut per);
+                    acc.add::<true>(&counts[late..], &reference[late..], inv_n, &mut per);
+                }
+            }
+        };
+    }
+    rows!(1 2 3 4 5 6 7 8);
     let Sums {
         sq,
         sq_late,
@@ -71,7 +87,7 @@ pub fn tracking(plan: &CellPlan, counts: &[i64], recorded: usize) -> Option<Trac
 }
 
 /// The running sums of [`tracking`].
-#[derive(Default)]
+#[derive(Default, Clone, Copy)]
 struct Sums {
     sq: f64,
     sq_late: f64,
@@ -108,7 +124,93 @@ impl Sums {
     }
 }
 
+impl Sums {
+    /// [`Sums::add`] for rows of exactly `M` tasks: the same terms, added
+    /// in the same order, with the sums held in registers.
+    #[inline(always)]
+    fn add_rows<const M: usize, const LATE: bool>(
+        &mut self,
+        counts: &[i64],
+        reference: &[f64],
+        inv_n: f64,
+        per: &mut [f64; M],
+    ) {
+        let (counts, _) = counts.as_chunks::<M>();
+        let (reference, _) = reference.as_chunks::<M>();
+        let Sums {
+            mut sq,
+            mut sq_late,
+            mut abs,
+            mut mx,
+        } = *self;
+        let mut p = *per;
+        for (c, r) in counts.iter().zip(reference) {
+            for i in 0..M {
+                let e = c[i] as f64 * inv_n - r[i];
+                let e2 = e * e;
+                sq += e2;
+                p[i] += e2;
+                if LATE {
+                    sq_late += e2;
+                }
+                let a = e.abs();
+                abs += a;
+                // f64::max here: mx is never NaN, and a NaN a leaves it.
+                mx = if a > mx { a } else { mx };
+            }
+        }
+        *self = Sums {
+            sq,
+            sq_late,
+            abs,
+            mx,
+        };
+        *per = p;
+    }
+}
+
 /// Whether the trial saw an extinction.
 pub fn extinct(out: &Outcome) -> bool {
     out.t_extinct.is_some()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Sums;
+    use rand::{Rng, SeedableRng};
+
+    /// The fixed-width rows add the same terms in the same order as the
+    /// general loop: every sum equal bit for bit, for every width the
+    /// tracking dispatches and either side of the late split.
+    #[test]
+    fn fixed_width_rows_are_the_general_loop_bit_for_bit() {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+        macro_rules! check {
+            ($($w:literal)*) => {$(
+                for rows in [0usize, 1, 5, 1001] {
+                    let counts: Vec<i64> = (0..rows * $w).map(|_| rng.random_range(0..=102)).collect();
+                    let mut reference: Vec<f64> = (0..rows * $w).map(|_| rng.random::<f64>()).collect();
+                    if rows > 1 {
+                        // A NaN reference value: max_abs_err keeps what it had.
+                        reference[$w] = f64::NAN;
+                    }
+                    let split = rows / 3 * $w;
+                    let (mut a, mut b) = (Sums::default(), Sums::default());
+                    let (mut pa, mut pb) = (vec![0.0; $w], [0.0; $w]);
+                    a.add::<false>(&counts[..split], &reference[..split], 1.0 / 102.0, &mut pa);
+                    a.add::<true>(&counts[split..], &reference[split..], 1.0 / 102.0, &mut pa);
+                    b.add_rows::<$w, false>(&counts[..split], &reference[..split], 1.0 / 102.0, &mut pb);
+                    b.add_rows::<$w, true>(&counts[split..], &reference[split..], 1.0 / 102.0, &mut pb);
+                    let bits = |s: &Sums| [s.sq, s.sq_late, s.abs, s.mx].map(f64::to_bits);
+                    assert_eq!(bits(&a), bits(&b), "width {}, {rows} rows", $w);
+                    assert_eq!(
+                        pa.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        pb.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        "width {}, {rows} rows", $w
+                    );
+                }
+            )*};
+        }
+        check!(1 2 3 4 5 6 7 8);
+    }
 }

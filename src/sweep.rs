@@ -441,19 +441,48 @@ pub struct MeanPart {
     pub sq: Vec<i64>,
     /// Trials that recorded output time k.
     pub n: Vec<u64>,
+    /// `2^b - 1` for the fewest bits b that hold the cell's fleet size: no
+    /// count of its trials is larger.
+    lim: u64,
+    /// Trials this part can still add without any sum of squares reaching
+    /// `i64::MAX` (each adds at most `lim^2` to each); 0 where `lim` does
+    /// not fit 32 bits.
+    room: u64,
 }
 
 impl MeanPart {
     /// An empty part of cell index `cell` of `sw`.
     pub fn new(sw: &Sweep, cell: usize) -> MeanPart {
-        let k1 = sw.cells[cell].plan.t_grid.len();
-        let m = sw.species.len();
+        let plan = &sw.cells[cell].plan;
+        let fleet = plan.n_total.max(0) as u64;
+        MeanPart::empty(
+            sw.cells[cell].id,
+            sw.species.len(),
+            plan.t_grid.len(),
+            fleet,
+        )
+    }
+
+    /// An empty part of cell `cell` with `m` tasks, `k1` output times and
+    /// `fleet` robots.
+    fn empty(cell: u32, m: usize, k1: usize, fleet: u64) -> MeanPart {
+        let lim = fleet
+            .checked_add(1)
+            .and_then(u64::checked_next_power_of_two)
+            .map_or(u64::MAX, |p| p - 1);
+        let room = if lim <= u64::from(u32::MAX) {
+            (i64::MAX as u64) / (lim * lim).max(1)
+        } else {
+            0
+        };
         MeanPart {
-            cell: sw.cells[cell].id,
+            cell,
             m,
             sums: vec![0; k1 * m],
             sq: vec![0; k1 * m],
             n: vec![0; k1],
+            lim,
+            room,
         }
     }
 
@@ -461,14 +490,25 @@ impl MeanPart {
     /// far below what could overflow a block's sum.
     pub fn record(&mut self, rec: &Recorder) {
         let rows = rec.recorded();
-        for ((s, q), &c) in self
-            .sums
-            .iter_mut()
-            .zip(self.sq.iter_mut())
-            .zip(&rec.counts[..rows * self.m])
-        {
-            *s += c;
-            *q = q.saturating_add(c.saturating_mul(c));
+        let counts = &rec.counts[..rows * self.m];
+        // While no sum of squares can reach i64::MAX and every count is in
+        // [0, lim] (their bits' union is, as lim is all ones), plain
+        // arithmetic on 32-bit counts gives the saturating sums' values
+        // exactly, several counts per instruction.
+        let bits = counts.iter().fold(0u64, |a, &c| a | c as u64);
+        if self.room > 0 && bits <= self.lim {
+            self.room -= 1;
+            for ((s, q), &c) in self.sums.iter_mut().zip(self.sq.iter_mut()).zip(counts) {
+                let c32 = i64::from(c as u32);
+                *s += c;
+                *q += c32 * c32;
+            }
+        } else {
+            self.room = 0;
+            for ((s, q), &c) in self.sums.iter_mut().zip(self.sq.iter_mut()).zip(counts) {
+                *s += c;
+                *q = q.saturating_add(c.saturating_mul(c));
+            }
         }
         for n in &mut self.n[..rows] {
             *n += 1;
@@ -486,5 +526,88 @@ impl MeanPart {
         for (n, o) in self.n.iter_mut().zip(&other.n) {
             *n += o;
         }
+        // The merged sums' headroom is not tracked: later trials saturate.
+        self.room = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::MeanPart;
+    use crate::engine::Recorder;
+    use std::sync::Arc;
+
+    /// A recorder of two tasks on four output times holding `rows`.
+    fn recorded(rows: &[[i64; 2]]) -> Recorder {
+        let mut rec = Recorder::new(Arc::new(vec![0.0, 1.0, 2.0, 3.0]), 2);
+        for (k, row) in rows.iter().enumerate() {
+            rec.before_fixed(k as f64 + 0.5, row);
+        }
+        rec
+    }
+
+    /// The sums the saturating arithmetic gives, trial by trial.
+    fn saturating(trials: &[Vec<[i64; 2]>]) -> (Vec<i64>, Vec<i64>) {
+        let (mut s, mut q) = (vec![0i64; 8], vec![0i64; 8]);
+        for t in trials {
+            for (j, &c) in t.iter().flatten().enumerate() {
+                s[j] += c;
+                q[j] = q[j].saturating_add(c.saturating_mul(c));
+            }
+        }
+        (s, q)
+    }
+
+    /// The plain-arithmetic path gives the saturating sums exactly, and
+    /// hands over to them where a count is out of range or the headroom
+    /// is spent (the squares then saturate as before).
+    #[test]
+    fn the_fast_sums_are_the_saturating_sums() {
+        let mut trials: Vec<Vec<[i64; 2]>> = vec![
+            vec![[0, 102], [51, 51], [102, 0], [3, 99]],
+            vec![[7, 95], [8, 94]],
+            vec![[127, 0], [0, 127], [1, 1], [2, 2]],
+        ];
+        let mut part = MeanPart::empty(0, 2, 4, 102);
+        assert_eq!(part.lim, 127);
+        for t in &trials {
+            part.record(&recorded(t));
+        }
+        assert!(part.room > 0, "in range: the fast path throughout");
+        let (s, q) = saturating(&trials);
+        assert_eq!((&part.sums, &part.sq), (&s, &q));
+        assert_eq!(part.n, vec![3, 3, 2, 2]);
+
+        // Out of range (a count above lim, then a negative one, then one
+        // whose square saturates): the saturating path, with the same sums.
+        for t in [
+            vec![[128, 0]],
+            vec![[-1, 3]],
+            vec![[1 << 40, 0], [5, 5]],
+            vec![[4, 4]],
+        ] {
+            trials.push(t.clone());
+            part.record(&recorded(&t));
+        }
+        assert_eq!(part.room, 0);
+        let (s, q) = saturating(&trials);
+        assert_eq!((&part.sums, &part.sq), (&s, &q));
+        assert_eq!(part.sq[0], i64::MAX);
+
+        // The headroom: a fleet of 2^31 robots leaves one trial of room.
+        let mut big = MeanPart::empty(0, 2, 4, 1 << 31);
+        assert_eq!(big.lim, (1 << 32) - 1);
+        assert_eq!(big.room, 0, "(2^32 - 1)^2 passes i64::MAX");
+        let mut mid = MeanPart::empty(0, 2, 4, (1 << 30) - 1);
+        assert_eq!(mid.room, 8);
+        let t = vec![[(1 << 30) - 1, 0]];
+        for _ in 0..10 {
+            mid.record(&recorded(&t));
+            big.record(&recorded(&t));
+        }
+        let (s, q) = saturating(&vec![t; 10]);
+        assert_eq!((&mid.sums, &mid.sq), (&s, &q));
+        assert_eq!((&big.sums, &big.sq), (&s, &q));
+        assert_eq!(mid.room, 0);
     }
 }
