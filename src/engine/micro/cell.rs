@@ -424,7 +424,6 @@ impl Micro {
             // velocities' rounding (a speed up to v (1 + 6e-8)).
             margin: if collisions.is_some() { 2.0 } else { 1.0 } * v * dt * (1.0 + 1e-6),
             neighbour_list: true,
-            own_reach: true,
             explore: None,
             explored_column: false,
             dwell,

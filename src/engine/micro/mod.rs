@@ -284,10 +284,6 @@ pub struct Micro {
     /// it fits (see `neighbours`); `false` counts directly (the tests'
     /// reference).
     neighbour_list: bool,
-    /// Local estimation's pair search bounds each robot's reach by its own
-    /// weights (see `search`); `false` searches every robot at its task
-    /// pair's reach (the tests' reference).
-    own_reach: bool,
     notes: Vec<String>,
     /// Spontaneous switching (MODEL.md §11.1), when the model explores.
     explore: Option<explore::MicroExplore>,

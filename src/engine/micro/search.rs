@@ -256,41 +256,7 @@ impl Micro {
             let a0 = start[from * nc] as usize;
             let a1 = start[(from + 1) * nc] as usize;
             let to_base = to * nc;
-            // Under the consistent calibration with per-robot weights, robot
-            // a's pairs have their summed weight at most a's own weights
-            // plus the channel maxima for the weights its partners bring,
-            // and the radius grows with the weight: a's search needs only
-            // that bound's reach. Its stencil is part of the task pair's,
-            // visited in the same order, and the pairs it leaves out fail
-            // the tests below (none is saturated unless the bound is, and
-            // then both reaches are the cap's), so the meetings, their draws
-            // and the flags are the same.
-            let own_reach = self.own_reach && per_robot && C::KIND == Calibration::Consistent;
             for a in a0..a1 {
-                let reach = if own_reach {
-                    let mut wb = [0.0f64; 2];
-                    for (k, &ci) in sl.ch[..sl.nch].iter().enumerate() {
-                        let from_a =
-                            (self.chans[ci].i == from) == (self.estimator == Estimator::Regulated);
-                        wb[k] = if from_a {
-                            rw[a * m + to].w
-                        } else {
-                            chan_wmax[ci]
-                        };
-                    }
-                    let kb = wb[0] + wb[1];
-                    if !(kb > 0.0) {
-                        // Every pair of a has a summed weight of at most 0.
-                        continue;
-                    }
-                    if kb < self.curve.kappa_cap() {
-                        (self.curve.radius(kb) + self.margin).min(reach)
-                    } else {
-                        reach
-                    }
-                } else {
-                    reach
-                };
                 self.near(start, pos, to_base, a, reach, |b, dn2| {
                     // Within the bound, and sensed (r_cap may exceed R
                     // by rounding).
@@ -373,74 +339,5 @@ impl Micro {
         counters.pairs_inside += inside;
         counters.saturated += slot_flag.iter().filter(|&&f| f & SLOT_SAT != 0).count() as u64;
         Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::super::spec::{Estimation, Estimator, MicroSpec};
-    use super::super::{Micro, MicroScratch};
-    use crate::engine::{Budget, Floor, Recorder};
-    use crate::model::ode::{solve_replicator, Tolerances};
-    use crate::rng::trial_rng;
-    use std::sync::Arc;
-
-    /// Each robot's own reach leaves the trial as it was: MIC1 under
-    /// feedback with local estimation (both per-robot estimators, two
-    /// sensing radii, a team far from its reference), every trial's
-    /// outcome, counters, trajectory and generator afterwards the same as
-    /// with every robot searched at its task pair's reach.
-    #[test]
-    fn own_reach_is_the_task_pairs_reach_bit_for_bit() {
-        let k = [0.0, 0.0, 0.0, 2.0, 0.0, -0.2, -1.5, 0.4, 0.0];
-        let g = [0.0, 0.0, 0.0, 2.0, 0.0, 0.2, 1.5, 0.4, 0.0];
-        let reference = solve_replicator(&k, 3, &[0.2, 0.2, 0.6], 10.0, Tolerances::default())
-            .expect("reference");
-        let budget = Budget {
-            max_events: u64::MAX,
-            wall_s: None,
-        };
-        let mut fired = 0;
-        for estimator in [Estimator::Regulated, Estimator::Other] {
-            for r in [2.0, 5.0] {
-                let spec = MicroSpec {
-                    estimation: Estimation::Local,
-                    sensing_radius: Some(r),
-                    estimator,
-                    ..MicroSpec::default()
-                };
-                let own = Micro::new(
-                    &spec,
-                    3,
-                    &k,
-                    vec![2, 25, 25],
-                    1.0,
-                    Floor::Reject,
-                    g.to_vec(),
-                    g.iter().map(|&v| v != 0.0).collect(),
-                    Some(Arc::new(reference.clone())),
-                )
-                .expect("MIC1");
-                assert!(own.own_reach);
-                let plain = Micro {
-                    own_reach: false,
-                    ..own.clone()
-                };
-                let grid = Arc::new((0..=30).map(|i| i as f64 * 0.1).collect::<Vec<_>>());
-                let (mut ra, mut rb) = (Recorder::new(grid.clone(), 3), Recorder::new(grid, 3));
-                let (mut sa, mut sb) = (MicroScratch::default(), MicroScratch::default());
-                for seed in 0..4 {
-                    let (mut ga, mut gb) = (trial_rng(seed), trial_rng(seed));
-                    let oa = own.simulate(3.0, budget, &mut ga, &mut ra, &mut sa);
-                    let ob = plain.simulate(3.0, budget, &mut gb, &mut rb, &mut sb);
-                    let at = format!("{estimator:?}, R = {r}, seed {seed}");
-                    assert_eq!(oa, ob, "{at}");
-                    assert_eq!(ra.counts, rb.counts, "{at}");
-                    assert_eq!(ga, gb, "{at}: the generators afterwards");
-                    fired += oa.events;
-                }
-            }
-        }
-        assert!(fired > 100, "the trials switch tasks ({fired} switches)");
     }
 }
