@@ -23,7 +23,17 @@ pub struct Tracking {
 /// reached t_end with a non-finite tracking error becomes a `NonFinite`
 /// failure (one rule for sweeps, recordings and anything else that scores).
 pub fn score(plan: &CellPlan, outcome: &mut Outcome, rec: &Recorder) -> Option<Tracking> {
-    let tracking = tracking(plan, &rec.counts, rec.recorded());
+    score_summing(plan, outcome, rec, None)
+}
+
+/// [`score`] with the sums of [`tracking_summing`].
+pub fn score_summing(
+    plan: &CellPlan,
+    outcome: &mut Outcome,
+    rec: &Recorder,
+    sums: Option<(&mut [i64], &mut [i64])>,
+) -> Option<Tracking> {
+    let tracking = tracking_summing(plan, &rec.counts, rec.recorded(), sums);
     if let Some(tr) = &tracking {
         if !tr.rmse.is_finite() && outcome.stop == StopReason::TEnd {
             outcome.stop = StopReason::NonFinite;
@@ -35,6 +45,20 @@ pub fn score(plan: &CellPlan, outcome: &mut Outcome, rec: &Recorder) -> Option<T
 /// Tracking errors of the recorded counts against the plan's reference.
 /// `None` for general networks or trials that did not reach the end.
 pub fn tracking(plan: &CellPlan, counts: &[i64], recorded: usize) -> Option<Tracking> {
+    tracking_summing(plan, counts, recorded, None)
+}
+
+/// [`tracking`], adding in the same pass each count of the grid to `sums`
+/// and its square to `squares` (as many as the grid's counts), when it
+/// returns `Some`; with `None` the sums are untouched. The caller vouches
+/// that every count is in `[0, 2^32)` and that no sum can overflow. The
+/// integer work fills the time the tracking's chain of additions waits.
+pub fn tracking_summing(
+    plan: &CellPlan,
+    counts: &[i64],
+    recorded: usize,
+    sums: Option<(&mut [i64], &mut [i64])>,
+) -> Option<Tracking> {
     let reference = plan.reference.as_ref()?;
     let m = plan.n_species();
     let k1 = plan.t_grid.len();
@@ -52,15 +76,30 @@ pub fn tracking(plan: &CellPlan, counts: &[i64], recorded: usize) -> Option<Trac
     // in the same order, without a loop per row).
     macro_rules! rows {
         ($($w:literal)*) => {
-            match m {
-                $($w => {
+            match (m, sums) {
+                $(($w, None) => {
                     let p: &mut [f64; $w] = (&mut per[..]).try_into().expect("row width");
-                    acc.add_rows::<$w, false>(&counts[..late], &reference[..late], inv_n, p);
-                    acc.add_rows::<$w, true>(&counts[late..], &reference[late..], inv_n, p);
+                    acc.add_rows::<$w, false, false>(&counts[..late], &reference[..late], inv_n, p, &mut [], &mut []);
+                    acc.add_rows::<$w, true, false>(&counts[late..], &reference[late..], inv_n, p, &mut [], &mut []);
                 })*
-                _ => {
+                $(($w, Some((s, q))) => {
+                    let p: &mut [f64; $w] = (&mut per[..]).try_into().expect("row width");
+                    let (s, q) = (&mut s[..k1 * m], &mut q[..k1 * m]);
+                    let (s0, s1) = s.split_at_mut(late);
+                    let (q0, q1) = q.split_at_mut(late);
+                    acc.add_rows::<$w, false, true>(&counts[..late], &reference[..late], inv_n, p, s0, q0);
+                    acc.add_rows::<$w, true, true>(&counts[late..], &reference[late..], inv_n, p, s1, q1);
+                })*
+                (_, sums) => {
                     acc.add::<false>(&counts[..late], &reference[..late], inv_n, &mut per);
                     acc.add::<true>(&counts[late..], &reference[late..], inv_n, &mut per);
+                    if let Some((s, q)) = sums {
+                        for ((s, q), &c) in s.iter_mut().zip(q.iter_mut()).zip(counts) {
+                            let v = i64::from(c as u32);
+                            *s += v;
+                            *q += v * v;
+                        }
+                    }
                 }
             }
         };
@@ -126,14 +165,18 @@ impl Sums {
 
 impl Sums {
     /// [`Sums::add`] for rows of exactly `M` tasks: the same terms, added
-    /// in the same order, with the sums held in registers.
+    /// in the same order, with the sums held in registers. `SUM`: each
+    /// count is also added to `sums` and its square to `squares` (as long
+    /// as `counts`; counts in `[0, 2^32)`).
     #[inline(always)]
-    fn add_rows<const M: usize, const LATE: bool>(
+    fn add_rows<const M: usize, const LATE: bool, const SUM: bool>(
         &mut self,
         counts: &[i64],
         reference: &[f64],
         inv_n: f64,
         per: &mut [f64; M],
+        sums: &mut [i64],
+        squares: &mut [i64],
     ) {
         let (counts, _) = counts.as_chunks::<M>();
         let (reference, _) = reference.as_chunks::<M>();
@@ -144,12 +187,12 @@ impl Sums {
             mut mx,
         } = *self;
         let mut p = *per;
-        for (c, r) in counts.iter().zip(reference) {
-            for i in 0..M {
-                let e = c[i] as f64 * inv_n - r[i];
+        macro_rules! term {
+            ($c:expr, $r:expr, $i:expr) => {{
+                let e = $c as f64 * inv_n - $r;
                 let e2 = e * e;
                 sq += e2;
-                p[i] += e2;
+                p[$i] += e2;
                 if LATE {
                     sq_late += e2;
                 }
@@ -157,6 +200,29 @@ impl Sums {
                 abs += a;
                 // f64::max here: mx is never NaN, and a NaN a leaves it.
                 mx = if a > mx { a } else { mx };
+            }};
+        }
+        if SUM {
+            let (sums, _) = sums.as_chunks_mut::<M>();
+            let (squares, _) = squares.as_chunks_mut::<M>();
+            assert!(sums.len() == counts.len() && squares.len() == counts.len());
+            for ((c, r), (s, q)) in counts
+                .iter()
+                .zip(reference)
+                .zip(sums.iter_mut().zip(squares))
+            {
+                for i in 0..M {
+                    term!(c[i], r[i], i);
+                    let v = i64::from(c[i] as u32);
+                    s[i] += v;
+                    q[i] += v * v;
+                }
+            }
+        } else {
+            for (c, r) in counts.iter().zip(reference) {
+                for i in 0..M {
+                    term!(c[i], r[i], i);
+                }
             }
         }
         *self = Sums {
@@ -199,10 +265,21 @@ mod tests {
                     let (mut pa, mut pb) = (vec![0.0; $w], [0.0; $w]);
                     a.add::<false>(&counts[..split], &reference[..split], 1.0 / 102.0, &mut pa);
                     a.add::<true>(&counts[split..], &reference[split..], 1.0 / 102.0, &mut pa);
-                    b.add_rows::<$w, false>(&counts[..split], &reference[..split], 1.0 / 102.0, &mut pb);
-                    b.add_rows::<$w, true>(&counts[split..], &reference[split..], 1.0 / 102.0, &mut pb);
+                    b.add_rows::<$w, false, false>(&counts[..split], &reference[..split], 1.0 / 102.0, &mut pb, &mut [], &mut []);
+                    b.add_rows::<$w, true, false>(&counts[split..], &reference[split..], 1.0 / 102.0, &mut pb, &mut [], &mut []);
                     let bits = |s: &Sums| [s.sq, s.sq_late, s.abs, s.mx].map(f64::to_bits);
                     assert_eq!(bits(&a), bits(&b), "width {}, {rows} rows", $w);
+                    // The same pass adding the counts and their squares.
+                    let (mut c, mut pc) = (Sums::default(), [0.0; $w]);
+                    let (mut sums, mut squares) = (vec![5i64; rows * $w], vec![7i64; rows * $w]);
+                    let (s0, s1) = sums.split_at_mut(split);
+                    let (q0, q1) = squares.split_at_mut(split);
+                    c.add_rows::<$w, false, true>(&counts[..split], &reference[..split], 1.0 / 102.0, &mut pc, s0, q0);
+                    c.add_rows::<$w, true, true>(&counts[split..], &reference[split..], 1.0 / 102.0, &mut pc, s1, q1);
+                    assert_eq!(bits(&a), bits(&c), "width {}, {rows} rows, summing", $w);
+                    assert_eq!(pb.map(f64::to_bits), pc.map(f64::to_bits), "width {}", $w);
+                    assert_eq!(sums, counts.iter().map(|&v| 5 + v).collect::<Vec<_>>());
+                    assert_eq!(squares, counts.iter().map(|&v| 7 + v * v).collect::<Vec<_>>());
                     assert_eq!(
                         pa.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
                         pb.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),

@@ -515,6 +515,33 @@ impl MeanPart {
         }
     }
 
+    /// [`MeanPart::record`] and [`crate::metrics::score`] of one finished
+    /// trial of `plan`, in one pass over its counts where the plain
+    /// arithmetic holds (the same sums and tracking errors either way).
+    pub fn record_scored(
+        &mut self,
+        plan: &CellPlan,
+        outcome: &mut Outcome,
+        rec: &Recorder,
+    ) -> Option<Tracking> {
+        let rows = rec.recorded();
+        let counts = &rec.counts[..rows * self.m];
+        let bits = counts.iter().fold(0u64, |a, &c| a | c as u64);
+        if rows == plan.t_grid.len() && self.room > 0 && bits <= self.lim {
+            let n = counts.len();
+            let sums = Some((&mut self.sums[..n], &mut self.sq[..n]));
+            if let Some(tr) = crate::metrics::score_summing(plan, outcome, rec, sums) {
+                self.room -= 1;
+                for k in &mut self.n[..rows] {
+                    *k += 1;
+                }
+                return Some(tr);
+            }
+        }
+        self.record(rec);
+        crate::metrics::score(plan, outcome, rec)
+    }
+
     /// Add another part of the same cell.
     pub fn add(&mut self, other: &MeanPart) {
         for (s, o) in self.sums.iter_mut().zip(&other.sums) {

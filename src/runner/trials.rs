@@ -127,12 +127,12 @@ pub(super) fn trial_row(
     mean: Option<&mut MeanPart>,
 ) -> TrialRow {
     let cell = &sw.cells[(t / sw.replicates) as usize];
-    if let Some(m) = mean {
-        m.record(rec);
-    }
     let replicate = (t % sw.replicates) as u32;
     let seed = trial_seed_of(sw, t);
-    let tracking = metrics::score(&cell.plan, &mut outcome, rec);
+    let tracking = match mean {
+        Some(m) => m.record_scored(&cell.plan, &mut outcome, rec),
+        None => metrics::score(&cell.plan, &mut outcome, rec),
+    };
     let width = rec.recorded() * cell.plan.n_species();
     let counts = sw.request.timeseries.then(|| rec.counts[..width].to_vec());
     let busy = (sw.request.timeseries && sw.records_busy()).then(|| rec.busy[..width].to_vec());
