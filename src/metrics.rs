@@ -94,11 +94,7 @@ pub fn tracking_summing(
                     acc.add::<false>(&counts[..late], &reference[..late], inv_n, &mut per);
                     acc.add::<true>(&counts[late..], &reference[late..], inv_n, &mut per);
                     if let Some((s, q)) = sums {
-                        for ((s, q), &c) in s.iter_mut().zip(q.iter_mut()).zip(counts) {
-                            let v = i64::from(c as u32);
-                            *s += v;
-                            *q += v * v;
-                        }
+                        add_plain(s, q, counts);
                     }
                 }
             }
@@ -123,6 +119,18 @@ pub fn tracking_summing(
         max_abs_err: mx,
         rmse_task: per.iter().map(|&p| (p / k1 as f64).sqrt()).collect(),
     })
+}
+
+/// Add each count to `sums` and its square to `squares`, in plain
+/// arithmetic on the counts as 32-bit values: the caller vouches that every
+/// count is in `[0, 2^32)` and that no sum can overflow.
+#[inline]
+pub fn add_plain(sums: &mut [i64], squares: &mut [i64], counts: &[i64]) {
+    for ((s, q), &c) in sums.iter_mut().zip(squares.iter_mut()).zip(counts) {
+        let v = i64::from(c as u32);
+        *s += v;
+        *q += v * v;
+    }
 }
 
 /// The running sums of [`tracking`].

@@ -495,14 +495,9 @@ impl MeanPart {
         // [0, lim] (their bits' union is, as lim is all ones), plain
         // arithmetic on 32-bit counts gives the saturating sums' values
         // exactly, several counts per instruction.
-        let bits = counts.iter().fold(0u64, |a, &c| a | c as u64);
-        if self.room > 0 && bits <= self.lim {
+        if self.plain(counts) {
             self.room -= 1;
-            for ((s, q), &c) in self.sums.iter_mut().zip(self.sq.iter_mut()).zip(counts) {
-                let c32 = i64::from(c as u32);
-                *s += c;
-                *q += c32 * c32;
-            }
+            crate::metrics::add_plain(&mut self.sums, &mut self.sq, counts);
         } else {
             self.room = 0;
             for ((s, q), &c) in self.sums.iter_mut().zip(self.sq.iter_mut()).zip(counts) {
@@ -526,8 +521,7 @@ impl MeanPart {
     ) -> Option<Tracking> {
         let rows = rec.recorded();
         let counts = &rec.counts[..rows * self.m];
-        let bits = counts.iter().fold(0u64, |a, &c| a | c as u64);
-        if rows == plan.t_grid.len() && self.room > 0 && bits <= self.lim {
+        if rows == plan.t_grid.len() && self.plain(counts) {
             let n = counts.len();
             let sums = Some((&mut self.sums[..n], &mut self.sq[..n]));
             if let Some(tr) = crate::metrics::score_summing(plan, outcome, rec, sums) {
@@ -540,6 +534,13 @@ impl MeanPart {
         }
         self.record(rec);
         crate::metrics::score(plan, outcome, rec)
+    }
+
+    /// Whether one more trial's `counts` can be added in plain arithmetic:
+    /// headroom is left and every count is in `[0, lim]` (their bits'
+    /// union is, as lim is all ones).
+    fn plain(&self, counts: &[i64]) -> bool {
+        self.room > 0 && counts.iter().fold(0u64, |a, &c| a | c as u64) <= self.lim
     }
 
     /// Add another part of the same cell.
