@@ -491,23 +491,8 @@ impl MeanPart {
     pub fn record(&mut self, rec: &Recorder) {
         let rows = rec.recorded();
         let counts = &rec.counts[..rows * self.m];
-        // While no sum of squares can reach i64::MAX and every count is in
-        // [0, lim] (their bits' union is, as lim is all ones), plain
-        // arithmetic on 32-bit counts gives the saturating sums' values
-        // exactly, several counts per instruction.
-        if self.plain(counts) {
-            self.room -= 1;
-            crate::metrics::add_plain(&mut self.sums, &mut self.sq, counts);
-        } else {
-            self.room = 0;
-            for ((s, q), &c) in self.sums.iter_mut().zip(self.sq.iter_mut()).zip(counts) {
-                *s += c;
-                *q = q.saturating_add(c.saturating_mul(c));
-            }
-        }
-        for n in &mut self.n[..rows] {
-            *n += 1;
-        }
+        let plain = self.plain(counts);
+        self.add_trial(counts, rows, plain, true);
     }
 
     /// [`MeanPart::record`] and [`crate::metrics::score`] of one finished
@@ -521,19 +506,44 @@ impl MeanPart {
     ) -> Option<Tracking> {
         let rows = rec.recorded();
         let counts = &rec.counts[..rows * self.m];
-        if rows == plan.t_grid.len() && self.plain(counts) {
+        let plain = self.plain(counts);
+        if plain && rows == plan.t_grid.len() {
             let n = counts.len();
             let sums = Some((&mut self.sums[..n], &mut self.sq[..n]));
             if let Some(tr) = crate::metrics::score_summing(plan, outcome, rec, sums) {
-                self.room -= 1;
-                for k in &mut self.n[..rows] {
-                    *k += 1;
-                }
+                // The pass has added the counts.
+                self.add_trial(counts, rows, true, false);
                 return Some(tr);
             }
         }
-        self.record(rec);
+        self.add_trial(counts, rows, plain, true);
         crate::metrics::score(plan, outcome, rec)
+    }
+
+    /// Count one trial that recorded `rows` rows of `counts`, adding them
+    /// in plain arithmetic when `plain` ([`MeanPart::plain`]; unless `sum`
+    /// is false: another pass added them), else saturating, from then on.
+    fn add_trial(&mut self, counts: &[i64], rows: usize, plain: bool, sum: bool) {
+        debug_assert!(plain || sum, "only the plain sums are added elsewhere");
+        if plain {
+            // While no sum of squares can reach i64::MAX and every count
+            // is in [0, lim], plain arithmetic on 32-bit counts gives the
+            // saturating sums' values exactly, several counts per
+            // instruction.
+            self.room -= 1;
+            if sum {
+                crate::metrics::add_plain(&mut self.sums, &mut self.sq, counts);
+            }
+        } else {
+            self.room = 0;
+            for ((s, q), &c) in self.sums.iter_mut().zip(self.sq.iter_mut()).zip(counts) {
+                *s += c;
+                *q = q.saturating_add(c.saturating_mul(c));
+            }
+        }
+        for n in &mut self.n[..rows] {
+            *n += 1;
+        }
     }
 
     /// Whether one more trial's `counts` can be added in plain arithmetic:
@@ -637,5 +647,47 @@ mod tests {
         assert_eq!((&mid.sums, &mid.sq), (&s, &q));
         assert_eq!((&big.sums, &big.sq), (&s, &q));
         assert_eq!(mid.room, 0);
+    }
+
+    /// One pass for the sums and the tracking errors gives what the two
+    /// passes give: a controlled and an open-loop cell, finished trials and
+    /// one cut short by its event budget, counted into the same part.
+    #[test]
+    fn record_scored_is_record_and_score() {
+        use super::{Request, Sweep};
+        use crate::plan::{recorder, Scratch};
+        use crate::rng::trial_rng;
+        let spec = "name = \"t\"\nengine = \"ssa\"\nt_end = 20.0\ndt_out = 0.1\n\n[model]\npreset = \"example1\"\n\n[init]\ncounts = [2, 50, 50]\n\n[control]\ngains = { \"10\" = 0.03, \"12\" = 0.003, \"20\" = 0.0225, \"21\" = 0.006 }\ngain_units = \"per_pair\"\n";
+        for sets in [vec![], vec!["control.enabled=false".to_string()]] {
+            let sw = Sweep::resolve(Request {
+                origin: "test".into(),
+                spec_text: spec.into(),
+                sets,
+                replicates: Some(1),
+                ..Default::default()
+            })
+            .expect("spec");
+            let mut plan = sw.cells[0].plan.clone();
+            let (mut one, mut two) = (MeanPart::new(&sw, 0), MeanPart::new(&sw, 0));
+            let mut sc = Scratch::default();
+            let mut scored = 0;
+            for seed in 0..12 {
+                // The last trials stop after 30 events: a prefix of the grid.
+                plan.budget.max_events = if seed < 9 { u64::MAX } else { 30 };
+                let o = plan.run(&mut trial_rng(seed), &mut sc);
+                let rec = recorder(&sc);
+                let (mut oa, mut ob) = (o.clone(), o);
+                let a = one.record_scored(&plan, &mut oa, rec);
+                two.record(rec);
+                let b = crate::metrics::score(&plan, &mut ob, rec);
+                assert_eq!(a, b, "seed {seed}");
+                assert_eq!(oa, ob, "seed {seed}");
+                scored += a.is_some() as u32;
+            }
+            assert_eq!(scored, 9, "the finished trials are scored");
+            assert_eq!((&one.sums, &one.sq, &one.n), (&two.sums, &two.sq, &two.n));
+            assert_eq!(one.room, two.room);
+            assert!(one.n[0] == 12 && one.n[one.n.len() - 1] == 9);
+        }
     }
 }
