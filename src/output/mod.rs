@@ -20,7 +20,9 @@ pub mod tables;
 use crate::error::{Error, Result};
 use polars::prelude::*;
 use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, PoisonError};
 
 /// Metadata attached to every final table.
 #[derive(Debug, Clone, Default)]
@@ -113,7 +115,58 @@ fn arrow_schema_entry(
     ))
 }
 
-fn writer(f: File, schema: &Schema, meta: Option<&TableMeta>) -> PolarsResult<ParquetWriter<File>> {
+/// A temporary table file, buffered, shared with the polars writer that
+/// takes it by value. That writer puts a footer out field by field (a system
+/// call each on a bare [`File`], a serial tail of every sweep); the owner
+/// keeps a handle to flush the buffer and see its error before the file is
+/// synced and renamed (a buffer flushed only when dropped hides a full disk).
+#[derive(Clone)]
+struct TableFile(Arc<Mutex<BufWriter<File>>>);
+
+impl TableFile {
+    /// Create (or truncate) the file at `path`.
+    fn create(path: &Path) -> Result<TableFile> {
+        let f = File::create(path).map_err(|e| Error::io(path, e))?;
+        Ok(TableFile::of(f))
+    }
+
+    fn of(f: File) -> TableFile {
+        TableFile(Arc::new(Mutex::new(BufWriter::with_capacity(1 << 16, f))))
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, BufWriter<File>> {
+        self.0.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Flush the buffer and sync the file to disk (`path` names it in an
+    /// error).
+    fn sync(&self, path: &Path) -> Result<()> {
+        let mut w = self.lock();
+        w.flush()
+            .and_then(|()| w.get_ref().sync_all())
+            .map_err(|e| Error::io(path, e))
+    }
+}
+
+impl Write for TableFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.lock().write(buf)
+    }
+
+    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
+        self.lock().write_all(buf)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.lock().flush()
+    }
+}
+
+fn writer<W: Write>(
+    f: W,
+    schema: &Schema,
+    meta: Option<&TableMeta>,
+) -> PolarsResult<ParquetWriter<W>> {
     let w = ParquetWriter::new(f)
         .with_compression(ParquetCompression::Zstd(None))
         .with_statistics(StatisticsOptions::default())
@@ -135,14 +188,13 @@ fn writer(f: File, schema: &Schema, meta: Option<&TableMeta>) -> PolarsResult<Pa
 /// I/O or encoding failures, with the path.
 pub fn write_parquet(path: &Path, df: &mut DataFrame, meta: Option<&TableMeta>) -> Result<()> {
     let tmp = tmp_path(path);
-    let f = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let f = TableFile::create(&tmp)?;
     let guard = RemoveOnDrop(&tmp);
-    writer(f, df.schema(), meta)
+    writer(f.clone(), df.schema(), meta)
         .and_then(|w| w.finish(df))
         .map_err(|e| Error::table(&tmp, e))?;
-    File::open(&tmp)
-        .and_then(|f| f.sync_all())
-        .map_err(|e| Error::io(&tmp, e))?;
+    f.sync(&tmp)?;
+    drop(f);
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
     guard.disarm();
     Ok(())
@@ -153,7 +205,10 @@ pub fn write_parquet(path: &Path, df: &mut DataFrame, meta: Option<&TableMeta>) 
 pub struct StreamWriter {
     path: PathBuf,
     tmp: PathBuf,
-    inner: Option<polars::io::parquet::write::BatchedWriter<File>>,
+    inner: Option<(
+        polars::io::parquet::write::BatchedWriter<TableFile>,
+        TableFile,
+    )>,
     meta: Option<TableMeta>,
     /// Renamed into place (the temporary file is gone).
     done: bool,
@@ -192,14 +247,14 @@ impl StreamWriter {
     /// A schema mismatch or an I/O failure.
     pub fn write(&mut self, df: &DataFrame) -> Result<()> {
         if self.inner.is_none() {
-            let f = File::create(&self.tmp).map_err(|e| Error::io(&self.tmp, e))?;
-            let w = writer(f, df.schema(), self.meta.as_ref())
+            let f = TableFile::create(&self.tmp)?;
+            let w = writer(f.clone(), df.schema(), self.meta.as_ref())
                 .and_then(|w| w.batched(df.schema()))
                 .map_err(|e| Error::table(&self.tmp, e))?;
-            self.inner = Some(w);
+            self.inner = Some((w, f));
         }
         if df.height() > 0 {
-            let w = self.inner.as_mut().expect("set above");
+            let (w, _) = self.inner.as_mut().expect("set above");
             w.write_batch(df).map_err(|e| Error::table(&self.tmp, e))?;
         }
         Ok(())
@@ -217,15 +272,13 @@ impl StreamWriter {
             }
         }
         match self.inner.take() {
-            Some(w) => {
+            Some((w, f)) => {
                 w.finish().map_err(|e| Error::table(&self.tmp, e))?;
                 drop(w);
+                f.sync(&self.tmp)?;
             }
             None => return Err(Error::table(&self.path, "no data and no schema to write")),
         }
-        File::open(&self.tmp)
-            .and_then(|f| f.sync_all())
-            .map_err(|e| Error::io(&self.tmp, e))?;
         std::fs::rename(&self.tmp, &self.path).map_err(|e| Error::io(&self.path, e))?;
         self.done = true;
         Ok(())
@@ -356,4 +409,36 @@ pub fn take_rows(df: &DataFrame, order: &[usize]) -> Result<DataFrame> {
     let idx: Vec<IdxSize> = order.iter().map(|&i| i as IdxSize).collect();
     let ca = IdxCa::from_vec("idx".into(), idx);
     df.take(&ca).map_err(|e| Error::table("take", e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::TableFile;
+    use std::io::Write;
+    use std::path::Path;
+
+    /// A write the buffer took is not yet on disk: a failure to flush it (a
+    /// full disk) is the sync's error, not lost with the buffer.
+    #[test]
+    fn a_buffered_table_file_reports_a_full_disk_at_its_sync() {
+        let Ok(full) = std::fs::OpenOptions::new().write(true).open("/dev/full") else {
+            // Not every system has the device.
+            return;
+        };
+        let f = TableFile::of(full);
+        let mut w = f.clone();
+        w.write_all(b"PAR1 and a footer")
+            .expect("the buffer takes it");
+        drop(w);
+        let err = f
+            .sync(Path::new("t.parquet"))
+            .expect_err("a full disk fails the sync");
+        // ENOSPC from the flush (the device's sync fails otherwise, EINVAL).
+        let text = err.to_string();
+        let enospc = std::io::Error::from_raw_os_error(28).to_string();
+        assert!(
+            text.contains("t.parquet") && text.contains(&enospc),
+            "{text}"
+        );
+    }
 }

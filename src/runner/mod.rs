@@ -16,7 +16,7 @@ use crate::output;
 use crate::output::tables::{interactions_frame, mean_frame, timeseries_frame, trials_frame};
 use crate::plan::Scratch;
 use crate::progress::Progress;
-use crate::sweep::{MeanPart, Request, Sweep, TrialRow};
+use crate::sweep::{Request, Sweep};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -25,7 +25,7 @@ use std::time::Instant;
 use crate::output::parts::failed_in_part;
 use finalize::Finalizer;
 use folder::{claim_run_file, remove_dir_if_present, run_replacing, RunIdentity};
-use trials::{run_chunk, trial_chunks, Block};
+use trials::{run_chunk, trial_chunks, Block, Chunk};
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -220,8 +220,10 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
     } else {
         None
     };
-    let handle = |fin: &mut Option<Finalizer>, b: u64, done: Option<Block>| -> Result<()> {
-        if let Some(Block { rows, means }) = done {
+    let handle = |fin: &mut Option<Finalizer>, b: u64, done: Option<Vec<Chunk>>| -> Result<()> {
+        // The chunks merged here, beside the next block's trials, rather
+        // than between the blocks, where the workers would wait for it.
+        if let Some(Block { rows, means }) = done.map(Block::of) {
             if sw.task_model {
                 let mut df = mean_frame(sw, &means)?;
                 output::write_parquet(&parts.join(part_name(b, (si, sn), "mean")), &mut df, None)?;
@@ -252,7 +254,7 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
         }
     };
     // The last block run or skipped, not yet handled.
-    let mut prev: Option<(u64, Option<Block>)> = None;
+    let mut prev: Option<(u64, Option<Vec<Chunk>>)> = None;
     let mut pending = pending.into_iter().peekable();
     for b in 0..n_blocks {
         if pending.next_if_eq(&b).is_none() {
@@ -283,26 +285,16 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
                         .map_init(Scratch::default, |sc, chunk| {
                             run_chunk(sw, chunk, sc, &|| progress.inc(1))
                         })
-                        .collect::<Vec<(Vec<TrialRow>, Option<MeanPart>)>>()
+                        .collect::<Vec<Chunk>>()
                 },
             )
         });
         handled?;
-        let mut rows = Vec::with_capacity(trials.len());
-        let mut means: Vec<MeanPart> = Vec::new();
-        for (r, m) in ran_chunks {
-            rows.extend(r);
-            if let Some(m) = m {
-                // Chunks come in trial order: a cell's chunks are adjacent.
-                match means.last_mut() {
-                    Some(last) if last.cell == m.cell => last.add(&m),
-                    _ => means.push(m),
-                }
-            }
+        for (rows, _) in &ran_chunks {
+            failed += rows.iter().filter(|r| r.outcome.stop.failed()).count() as u64;
+            ran += rows.len() as u64;
         }
-        failed += rows.iter().filter(|r| r.outcome.stop.failed()).count() as u64;
-        ran += rows.len() as u64;
-        prev = Some((b, Some(Block { rows, means })));
+        prev = Some((b, Some(ran_chunks)));
     }
     if let Some((pb, rows)) = prev.take() {
         pool.install(|| handle(&mut fin, pb, rows))?;

@@ -170,3 +170,26 @@ pub(super) struct Block {
     pub(super) rows: Vec<TrialRow>,
     pub(super) means: Vec<MeanPart>,
 }
+
+/// A chunk's rows and its cell's ensemble-mean sums, as [`run_chunk`] gives
+/// them.
+pub(super) type Chunk = (Vec<TrialRow>, Option<MeanPart>);
+
+impl Block {
+    /// The block of a run's chunks, in trial order: their rows, and one mean
+    /// part per cell (a cell's chunks are adjacent).
+    pub(super) fn of(chunks: Vec<Chunk>) -> Block {
+        let mut rows = Vec::with_capacity(chunks.iter().map(|(r, _)| r.len()).sum());
+        let mut means: Vec<MeanPart> = Vec::new();
+        for (r, m) in chunks {
+            rows.extend(r);
+            if let Some(m) = m {
+                match means.last_mut() {
+                    Some(last) if last.cell == m.cell => last.add(&m),
+                    _ => means.push(m),
+                }
+            }
+        }
+        Block { rows, means }
+    }
+}
