@@ -162,11 +162,11 @@ impl Write for TableFile {
     }
 }
 
-fn writer<W: Write>(
-    f: W,
+fn writer(
+    f: TableFile,
     schema: &Schema,
     meta: Option<&TableMeta>,
-) -> PolarsResult<ParquetWriter<W>> {
+) -> PolarsResult<ParquetWriter<TableFile>> {
     let w = ParquetWriter::new(f)
         .with_compression(ParquetCompression::Zstd(None))
         .with_statistics(StatisticsOptions::default())
@@ -194,6 +194,7 @@ pub fn write_parquet(path: &Path, df: &mut DataFrame, meta: Option<&TableMeta>) 
         .and_then(|w| w.finish(df))
         .map_err(|e| Error::table(&tmp, e))?;
     f.sync(&tmp)?;
+    // Closed before the rename (the writer's handle went with it).
     drop(f);
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
     guard.disarm();
