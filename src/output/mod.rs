@@ -162,14 +162,30 @@ impl Write for TableFile {
     }
 }
 
+/// How a table file is encoded: a final table (zstd, column statistics for
+/// readers that skip row groups), or a run's small part (trials, ensemble
+/// means, interactions), read back only by this program (lz4, no
+/// statistics: cheaper to write and read, where a short trial's cost is
+/// mostly its tables).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Final,
+    Part,
+}
+
 fn writer(
     f: TableFile,
     schema: &Schema,
     meta: Option<&TableMeta>,
+    kind: Kind,
 ) -> PolarsResult<ParquetWriter<TableFile>> {
+    let (codec, stats) = match kind {
+        Kind::Final => (ParquetCompression::Zstd(None), StatisticsOptions::default()),
+        Kind::Part => (ParquetCompression::Lz4Raw, StatisticsOptions::empty()),
+    };
     let w = ParquetWriter::new(f)
-        .with_compression(ParquetCompression::Zstd(None))
-        .with_statistics(StatisticsOptions::default())
+        .with_compression(codec)
+        .with_statistics(stats)
         .set_parallel(false);
     Ok(match meta {
         Some(m) if !m.pairs.is_empty() => {
@@ -187,10 +203,25 @@ fn writer(
 /// # Errors
 /// I/O or encoding failures, with the path.
 pub fn write_parquet(path: &Path, df: &mut DataFrame, meta: Option<&TableMeta>) -> Result<()> {
+    write_kind(path, df, meta, Kind::Final)
+}
+
+/// [`write_parquet`] for a run's small part file (trials, ensemble means,
+/// interactions): the same table, lz4 and no column statistics. Its reader
+/// is [`read_parquet_here`], never a user's tool, and the final tables built
+/// from it are the same bit for bit.
+///
+/// # Errors
+/// I/O or encoding failures, with the path.
+pub fn write_part(path: &Path, df: &mut DataFrame) -> Result<()> {
+    write_kind(path, df, None, Kind::Part)
+}
+
+fn write_kind(path: &Path, df: &mut DataFrame, meta: Option<&TableMeta>, kind: Kind) -> Result<()> {
     let tmp = tmp_path(path);
     let f = TableFile::create(&tmp)?;
     let guard = RemoveOnDrop(&tmp);
-    writer(f.clone(), df.schema(), meta)
+    writer(f.clone(), df.schema(), meta, kind)
         .and_then(|w| w.finish(df))
         .map_err(|e| Error::table(&tmp, e))?;
     f.sync(&tmp)?;
@@ -249,7 +280,7 @@ impl StreamWriter {
     pub fn write(&mut self, df: &DataFrame) -> Result<()> {
         if self.inner.is_none() {
             let f = TableFile::create(&self.tmp)?;
-            let w = writer(f.clone(), df.schema(), self.meta.as_ref())
+            let w = writer(f.clone(), df.schema(), self.meta.as_ref(), Kind::Final)
                 .and_then(|w| w.batched(df.schema()))
                 .map_err(|e| Error::table(&self.tmp, e))?;
             self.inner = Some((w, f));

@@ -226,10 +226,13 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
         if let Some(Block { rows, means }) = done.map(Block::of) {
             if sw.task_model {
                 let mut df = mean_frame(sw, &means)?;
-                output::write_parquet(&parts.join(part_name(b, (si, sn), "mean")), &mut df, None)?;
+                output::write_part(&parts.join(part_name(b, (si, sn), "mean")), &mut df)?;
             }
             if sw.request.timeseries {
                 let mut ts = timeseries_frame(sw, &rows)?;
+                // zstd, as the final table: a trajectory part is large, and
+                // waits on disk for `merge` in a sharded run (lz4 made it
+                // 1.6 times larger).
                 output::write_parquet(
                     &parts.join(part_name(b, (si, sn), "timeseries")),
                     &mut ts,
@@ -238,15 +241,11 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
             }
             if sw.has_interactions() {
                 let mut df = interactions_frame(&rows)?;
-                output::write_parquet(
-                    &parts.join(part_name(b, (si, sn), "interactions")),
-                    &mut df,
-                    None,
-                )?;
+                output::write_part(&parts.join(part_name(b, (si, sn), "interactions")), &mut df)?;
             }
             // The trials part last: its presence marks the block finished.
             let mut df = trials_frame(sw, &rows)?;
-            output::write_parquet(&parts.join(part_name(b, (si, sn), "trials")), &mut df, None)?;
+            output::write_part(&parts.join(part_name(b, (si, sn), "trials")), &mut df)?;
         }
         match fin {
             Some(f) => f.add_block(sw, &parts, b, sn),
