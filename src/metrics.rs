@@ -127,10 +127,16 @@ pub fn tracking_summing(
 #[inline]
 pub fn add_plain(sums: &mut [i64], squares: &mut [i64], counts: &[i64]) {
     for ((s, q), &c) in sums.iter_mut().zip(squares.iter_mut()).zip(counts) {
-        let v = i64::from(c as u32);
-        *s += v;
-        *q += v * v;
+        add_count(s, q, c);
     }
+}
+
+/// One count of [`add_plain`] (also added in the tracking's pass).
+#[inline(always)]
+fn add_count(sum: &mut i64, square: &mut i64, c: i64) {
+    let v = i64::from(c as u32);
+    *sum += v;
+    *square += v * v;
 }
 
 /// The running sums of [`tracking`].
@@ -169,9 +175,7 @@ impl Sums {
             }
         }
     }
-}
 
-impl Sums {
     /// [`Sums::add`] for rows of exactly `M` tasks: the same terms, added
     /// in the same order, with the sums held in registers. `SUM`: each
     /// count is also added to `sums` and its square to `squares` (as long
@@ -221,9 +225,7 @@ impl Sums {
             {
                 for i in 0..M {
                     term!(c[i], r[i], i);
-                    let v = i64::from(c[i] as u32);
-                    s[i] += v;
-                    q[i] += v * v;
+                    add_count(&mut s[i], &mut q[i], c[i]);
                 }
             }
         } else {
