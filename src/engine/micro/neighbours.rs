@@ -6,13 +6,18 @@
 //! * direct: every pair in the stencil of the (task, cell) layout, once
 //!   from its robot of lower layout index;
 //! * a Verlet list (the default): the pairs within `R + skin` are listed
-//!   every `K` steps, and each step tests only those. A robot moves at most
-//!   `v dt` per step (speed `v`; a wall only shortens the path), so a pair
-//!   within R now was within `R + 2 K v dt` when the list was made; the skin
-//!   is that, with room for rounding, and the list holds every pair the
-//!   direct way would count. The list names robots by identity, since the
-//!   layout changes every step. The rebuild schedule depends only on the
-//!   step number, never on the trajectory.
+//!   every `K` steps. A robot moves at most `v dt` per step (speed `v`; a
+//!   wall only shortens the path), so a pair within R now was within
+//!   `R + 2 K v dt` when the list was made; the skin is that, with room for
+//!   rounding, and the list holds every pair the direct way would count.
+//!   The list names robots by identity, since the layout changes every
+//!   step. The rebuild schedule depends only on the step number, never on
+//!   the trajectory. The counts are kept by identity from step to step: a
+//!   pair's distance changes by at most twice the step's largest
+//!   displacement, so a step tests again only the pairs that may have
+//!   crossed R or the cap radius since their last test (each pair knows
+//!   when), and a robot that switched task moves its part of its listed
+//!   partners' counts.
 //!
 //! A robot's own count is added afterwards (unless `exclude_self`).
 
@@ -26,8 +31,9 @@ use std::f64::consts::PI;
 const MAX_LISTED_PAIRS: f64 = 4.0e6;
 
 /// The skin targets this fraction of R (fewer rebuilds against longer lists;
-/// measured at the paper's density with R = 5).
-const SKIN_OF_R: f64 = 0.1;
+/// measured at the paper's density with R = 5: a step tests only the pairs
+/// near R or the cap radius, so a longer list costs only when it is made).
+const SKIN_OF_R: f64 = 0.3;
 
 /// Steps between two rebuilds at most.
 const MAX_EVERY: u64 = 64;
@@ -64,9 +70,12 @@ impl Micro {
                 if sc.verlet_age >= every {
                     self.verlet_build(sc, reach);
                     sc.verlet_age = 0;
+                    self.verlet_count(sc, every);
+                } else {
+                    self.verlet_update(sc, every);
                 }
                 sc.verlet_age += 1;
-                self.verlet_count(sc)
+                self.verlet_out(sc)
             }
             None => self.count_direct(sc),
         };
@@ -167,54 +176,230 @@ impl Micro {
         sc.verlet = list;
     }
 
-    /// The count over the listed pairs. The pairs name identities, so the
-    /// robots' positions and tasks are first gathered by identity (one pass),
-    /// the counts are made by identity and then put back in layout order.
-    fn verlet_count(&self, sc: &mut MicroScratch) -> u64 {
-        let n = self.n_total;
-        let m = self.m;
+    /// Whether a listed pair at squared distance `d2` is within R and
+    /// within the cap radius: `INSIDE` and `IN_CAP`, the direct count's tests.
+    #[inline(always)]
+    fn flags(&self, d2: f64) -> u8 {
         let rs2 = self.r_sense * self.r_sense;
         let cap2 = self.r_cap * self.r_cap;
+        let inside = d2 <= rs2;
+        (inside as u8 * INSIDE) | ((inside & (d2 < cap2)) as u8 * IN_CAP)
+    }
+
+    /// The squared distance of listed pair `[i, j]` at this step's
+    /// positions (by identity), with the direct count's arithmetic (the sign
+    /// of dx and dy does not change their squares).
+    #[inline(always)]
+    fn listed_d2(by_id: &[([f64; 2], usize)], [i, j]: [u32; 2]) -> f64 {
+        let [xa, ya] = by_id[i as usize].0;
+        let [xb, yb] = by_id[j as usize].0;
+        let dx = xb - xa;
+        let dy = yb - ya;
+        dx * dx + dy * dy
+    }
+
+    /// The step of the list's life (`age` now, `every` in all) at which
+    /// listed pair `p`, at squared distance `d2`, must be tested again: its
+    /// distance changes by at most twice the margin per step, so neither
+    /// test can change before it comes within that of R or of the cap
+    /// radius (less a slack far above the rounding of the distance). `None`:
+    /// not before the list is made again.
+    #[inline(always)]
+    fn due(&self, d2: f64, age: u64, every: u64) -> Option<u64> {
+        let d = d2.sqrt();
+        let slack = 1e-9 * (self.lx + self.ly + self.r_sense);
+        let gap = (d - self.r_sense).abs().min((d - self.r_cap).abs()) - slack;
+        // Steps after this one on which the tests cannot change (infinite
+        // for robots that do not move, off a radius).
+        let safe = gap / (2.0 * self.margin);
+        let left = (every - age - 1) as f64;
+        if !(safe < left) {
+            return None;
+        }
+        let due = age + 1 + if safe > 0.0 { safe as u64 } else { 0 };
+        (due < every).then_some(due)
+    }
+
+    /// Gather this step's position and task of every identity.
+    fn gather_by_id(&self, sc: &mut MicroScratch) {
+        let n = self.n_total;
+        let by_id = &mut sc.verlet_by_id[..n];
+        for ((&id, &p), &t) in sc.ids[..n].iter().zip(&sc.pos[..n]).zip(&sc.task[..n]) {
+            by_id[id as usize] = (p, t as usize);
+        }
+    }
+
+    /// The count over every listed pair, on the step the list is made: the
+    /// counts by identity, the pairs within the cap per (task, task), each
+    /// pair's tests and when to make them again, and each identity's pairs.
+    fn verlet_count(&self, sc: &mut MicroScratch, every: u64) {
+        let n = self.n_total;
+        let m = self.m;
+        self.gather_by_id(sc);
         let MicroScratch {
-            pos,
-            task,
-            ids,
-            est_cnt,
             verlet,
             verlet_by_id,
             verlet_cnt,
             verlet_cap,
+            verlet_flag,
+            verlet_task,
+            verlet_adj_start,
+            verlet_adj,
+            verlet_due,
             ..
         } = sc;
-        let (pos, task, ids) = (&pos[..n], &task[..n], &ids[..n]);
-        let by_id = &mut verlet_by_id[..n];
-        for ((&id, &p), &t) in ids.iter().zip(pos).zip(task) {
-            by_id[id as usize] = (p, t as usize);
-        }
+        let by_id = &verlet_by_id[..n];
         let cnt = &mut verlet_cnt[..n * m];
         cnt.iter_mut().for_each(|c| *c = 0);
-        // Pairs within the cap radius, per (task, task).
         let cap = &mut verlet_cap[..m * m];
         cap.iter_mut().for_each(|c| *c = 0);
+        verlet_flag.clear();
+        verlet_due.resize_with(every as usize, Vec::new);
+        verlet_due.iter_mut().for_each(Vec::clear);
+        for (p, &[i, j]) in verlet.iter().enumerate() {
+            let d2 = Self::listed_d2(by_id, [i, j]);
+            let f = self.flags(d2);
+            let (ta, tb) = (by_id[i as usize].1, by_id[j as usize].1);
+            let inside = (f & INSIDE) as u32;
+            cnt[i as usize * m + tb] += inside;
+            cnt[j as usize * m + ta] += inside;
+            cap[ta * m + tb] += u64::from(f & IN_CAP != 0);
+            verlet_flag.push(f);
+            if let Some(due) = self.due(d2, 0, every) {
+                verlet_due[due as usize].push(p as u32);
+            }
+        }
+        verlet_task.clear();
+        verlet_task.extend(by_id.iter().map(|&(_, t)| t as u8));
+        // Each identity's pairs, by counting.
+        verlet_adj_start.clear();
+        verlet_adj_start.resize(n + 1, 0);
         for &[i, j] in verlet.iter() {
-            let (i, j) = (i as usize, j as usize);
-            let ([xa, ya], ta) = by_id[i];
-            let ([xb, yb], tb) = by_id[j];
-            // The same arithmetic as the direct count (the sign of dx and dy
-            // does not change their squares).
-            let dx = xb - xa;
-            let dy = yb - ya;
-            let d2 = dx * dx + dy * dy;
-            let inside = d2 <= rs2;
-            cnt[i * m + tb] += inside as u32;
-            cnt[j * m + ta] += inside as u32;
-            cap[ta * m + tb] += (inside & (d2 < cap2)) as u64;
+            verlet_adj_start[i as usize + 1] += 1;
+            verlet_adj_start[j as usize + 1] += 1;
         }
-        let est_cnt = &mut est_cnt[..n * m];
-        for (row, &id) in est_cnt.chunks_exact_mut(m).zip(ids) {
+        for id in 0..n {
+            verlet_adj_start[id + 1] += verlet_adj_start[id];
+        }
+        verlet_adj.clear();
+        verlet_adj.resize(2 * verlet.len(), 0);
+        let mut next: Vec<u32> = verlet_adj_start[..n].to_vec();
+        for (p, &[i, j]) in verlet.iter().enumerate() {
+            for id in [i, j] {
+                let k = &mut next[id as usize];
+                verlet_adj[*k as usize] = p as u32;
+                *k += 1;
+            }
+        }
+    }
+
+    /// The counts of a later step of the list's life: the robots whose task
+    /// changed move their part of their partners' counts, and only the
+    /// pairs due now are tested again (the others' tests cannot have
+    /// changed, see [`Micro::due`]). The result is that of testing every
+    /// listed pair, integer for integer.
+    fn verlet_update(&self, sc: &mut MicroScratch, every: u64) {
+        let n = self.n_total;
+        let m = self.m;
+        let age = sc.verlet_age;
+        self.gather_by_id(sc);
+        let MicroScratch {
+            verlet,
+            verlet_by_id,
+            verlet_cnt,
+            verlet_cap,
+            verlet_flag,
+            verlet_task,
+            verlet_adj_start,
+            verlet_adj,
+            verlet_due,
+            ..
+        } = sc;
+        let by_id = &verlet_by_id[..n];
+        let cnt = &mut verlet_cnt[..n * m];
+        let cap = &mut verlet_cap[..m * m];
+        // Switches since the last step.
+        for id in 0..n {
+            let new = by_id[id].1;
+            let old = verlet_task[id] as usize;
+            if new == old {
+                continue;
+            }
+            let (a0, a1) = (
+                verlet_adj_start[id] as usize,
+                verlet_adj_start[id + 1] as usize,
+            );
+            for &p in &verlet_adj[a0..a1] {
+                let [i, j] = verlet[p as usize];
+                let f = verlet_flag[p as usize];
+                let other = if i as usize == id { j } else { i } as usize;
+                if f & INSIDE != 0 {
+                    cnt[other * m + old] -= 1;
+                    cnt[other * m + new] += 1;
+                }
+                if f & IN_CAP != 0 {
+                    let to = verlet_task[other] as usize;
+                    let (was, now) = if i as usize == id {
+                        (old * m + to, new * m + to)
+                    } else {
+                        (to * m + old, to * m + new)
+                    };
+                    cap[was] -= 1;
+                    cap[now] += 1;
+                }
+            }
+            verlet_task[id] = new as u8;
+        }
+        // The pairs due now, tested again.
+        let mut due_now = std::mem::take(&mut verlet_due[age as usize]);
+        for &p in &due_now {
+            let [i, j] = verlet[p as usize];
+            let d2 = Self::listed_d2(by_id, [i, j]);
+            let f = self.flags(d2);
+            let was = std::mem::replace(&mut verlet_flag[p as usize], f);
+            if f != was {
+                let (ta, tb) = (by_id[i as usize].1, by_id[j as usize].1);
+                if (f ^ was) & INSIDE != 0 {
+                    if f & INSIDE != 0 {
+                        cnt[i as usize * m + tb] += 1;
+                        cnt[j as usize * m + ta] += 1;
+                    } else {
+                        cnt[i as usize * m + tb] -= 1;
+                        cnt[j as usize * m + ta] -= 1;
+                    }
+                }
+                if (f ^ was) & IN_CAP != 0 {
+                    if f & IN_CAP != 0 {
+                        cap[ta * m + tb] += 1;
+                    } else {
+                        cap[ta * m + tb] -= 1;
+                    }
+                }
+            }
+            if let Some(due) = self.due(d2, age, every) {
+                verlet_due[due as usize].push(p);
+            }
+        }
+        due_now.clear();
+        verlet_due[age as usize] = due_now;
+    }
+
+    /// The counts by identity put back in layout order, and the candidates
+    /// (the pairs within the cap of a task pair with a channel).
+    fn verlet_out(&self, sc: &mut MicroScratch) -> u64 {
+        let n = self.n_total;
+        let m = self.m;
+        let cnt = &sc.verlet_cnt[..n * m];
+        let est_cnt = &mut sc.est_cnt[..n * m];
+        for (row, &id) in est_cnt.chunks_exact_mut(m).zip(&sc.ids[..n]) {
             let id = id as usize;
-            row.copy_from_slice(&cnt[id * m..(id + 1) * m]);
+            // Element by element: a few counts, where a copy of a slice
+            // calls memcpy.
+            for (c, &v) in row.iter_mut().zip(&cnt[id * m..(id + 1) * m]) {
+                *c = v;
+            }
         }
+        let cap = &sc.verlet_cap[..m * m];
         let mut ncand = 0u64;
         for ta in 0..m {
             for tb in 0..m {
@@ -227,12 +412,78 @@ impl Micro {
     }
 }
 
+/// A listed pair's flag: within the sensing radius R.
+const INSIDE: u8 = 1;
+/// A listed pair's flag: within R and the cap radius.
+const IN_CAP: u8 = 2;
+
 #[cfg(test)]
 mod tests {
     use super::super::observer::NoObserver;
     use super::super::spec::{Estimation, MicroSpec, Walls};
     use super::*;
     use crate::rng::{trial_rng, unit01};
+
+    /// When a listed pair is tested again: never past the list's life,
+    /// always after this step, at once for a pair on R or the cap radius,
+    /// and never later than its distance allows (twice the margin per
+    /// step, less the slack).
+    #[test]
+    fn a_pair_is_tested_again_before_it_can_cross() {
+        let spec = MicroSpec {
+            estimation: Estimation::Local,
+            sensing_radius: Some(5.0),
+            radius_cap: Some(2.0),
+            ..MicroSpec::default()
+        };
+        let mi = super::super::example1_open(&spec, vec![40, 60, 50]);
+        let (every, _) = mi.verlet_plan().expect("a list fits");
+        assert!(every > 2, "the list outlives two steps ({every})");
+        let (r, cap, step) = (mi.r_sense, mi.r_cap, mi.margin);
+        let mut tested = 0;
+        for age in 0..every {
+            for d in [
+                0.0,
+                0.5,
+                cap - 1e-12,
+                cap,
+                3.0,
+                r - 0.05,
+                r,
+                r + 1e-12,
+                5.3,
+                9.0,
+            ] {
+                let due = mi.due(d * d, age, every);
+                if let Some(k) = due {
+                    assert!(k > age && k < every, "d {d} at {age}: due {k} of {every}");
+                    tested += 1;
+                }
+                // The first step it could cross on: after the steps the
+                // gap covers at 2 margins each.
+                let gap = (d - r).abs().min((d - cap).abs());
+                let first = age + 1 + (gap / (2.0 * step)).floor() as u64;
+                match due {
+                    Some(k) => assert!(k <= first, "d {d} at {age}: due {k}, may cross at {first}"),
+                    None => assert!(
+                        first >= every,
+                        "d {d} at {age}: not tested again, may cross at {first}"
+                    ),
+                }
+                if gap < 1e-6 && age + 1 < every {
+                    assert_eq!(due, Some(age + 1), "d {d} at {age}: on a radius");
+                }
+            }
+        }
+        assert!(tested > every, "pairs are tested again ({tested})");
+        // Robots that do not move keep every test off a radius.
+        let still = Micro {
+            margin: 0.0,
+            ..mi.clone()
+        };
+        assert_eq!(still.due(9.0, 0, every), None);
+        assert_eq!(still.due(0.0, 3, every), None);
+    }
 
     /// The Verlet list's counts are the direct count's, integer for
     /// integer, step after step: robots moving (ballistic and with noise,

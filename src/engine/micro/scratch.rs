@@ -61,10 +61,23 @@ pub struct MicroScratch {
     pub(super) verlet_age: u64,
     /// Local estimation: this step's position and task of each identity,
     /// the counts by identity, and the pairs within the cap radius per
-    /// (task, task).
+    /// (task, task); the counts and the pairs are kept from step to step
+    /// while the list lasts.
     pub(super) verlet_by_id: Vec<([f64; 2], usize)>,
     pub(super) verlet_cnt: Vec<u32>,
     pub(super) verlet_cap: Vec<u64>,
+    /// Local estimation: per listed pair, whether it is within R and within
+    /// the cap radius (`neighbours::INSIDE`, `neighbours::IN_CAP`).
+    pub(super) verlet_flag: Vec<u8>,
+    /// Local estimation: per identity, the task the counts were made with.
+    pub(super) verlet_task: Vec<u8>,
+    /// Local estimation: per identity, its listed pairs
+    /// (`verlet_adj[verlet_adj_start[id]..verlet_adj_start[id + 1]]`).
+    pub(super) verlet_adj_start: Vec<u32>,
+    pub(super) verlet_adj: Vec<u32>,
+    /// Local estimation: per step of the list's life, the listed pairs to
+    /// test again then.
+    pub(super) verlet_due: Vec<Vec<u32>>,
     pub(super) at_one: Vec<f64>,
     pub(super) counters: MicroCounters,
     /// Dwell times: the step from which each robot (by identity) interacts
