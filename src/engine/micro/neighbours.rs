@@ -75,7 +75,8 @@ impl Micro {
                     self.verlet_update(sc, every);
                 }
                 sc.verlet_age += 1;
-                self.verlet_out(sc)
+                // The robot itself and the sizes in the same pass.
+                return self.verlet_out(sc);
             }
             None => self.count_direct(sc),
         };
@@ -384,20 +385,27 @@ impl Micro {
         verlet_due[age as usize] = due_now;
     }
 
-    /// The counts by identity put back in layout order, and the candidates
-    /// (the pairs within the cap of a task pair with a channel).
+    /// The counts by identity put back in layout order, with the robot
+    /// itself (unless `exclude_self`) and the neighbourhoods' sizes, and the
+    /// candidates (the pairs within the cap of a task pair with a channel).
     fn verlet_out(&self, sc: &mut MicroScratch) -> u64 {
         let n = self.n_total;
         let m = self.m;
+        let own = u32::from(!self.exclude_self);
         let cnt = &sc.verlet_cnt[..n * m];
         let est_cnt = &mut sc.est_cnt[..n * m];
-        for (row, &id) in est_cnt.chunks_exact_mut(m).zip(&sc.ids[..n]) {
+        let rows = est_cnt.chunks_exact_mut(m).zip(&mut sc.est_size[..n]);
+        for ((row, size), (&id, &t)) in rows.zip(sc.ids[..n].iter().zip(&sc.task[..n])) {
             let id = id as usize;
             // Element by element: a few counts, where a copy of a slice
             // calls memcpy.
+            let mut sum = 0;
             for (c, &v) in row.iter_mut().zip(&cnt[id * m..(id + 1) * m]) {
                 *c = v;
+                sum += v;
             }
+            row[t as usize] += own;
+            *size = sum + own;
         }
         let cap = &sc.verlet_cap[..m * m];
         let mut ncand = 0u64;
