@@ -67,14 +67,14 @@ impl Micro {
         let m = self.m;
         let ncand = match self.verlet_plan() {
             Some((every, reach)) => {
-                if sc.verlet_age >= every {
+                if sc.list.age >= every {
                     self.verlet_build(sc, reach);
-                    sc.verlet_age = 0;
+                    sc.list.age = 0;
                     self.verlet_count(sc, every);
                 } else {
                     self.verlet_update(sc, every);
                 }
-                sc.verlet_age += 1;
+                sc.list.age += 1;
                 // The robot itself and the sizes in the same pass.
                 return self.verlet_out(sc);
             }
@@ -165,7 +165,7 @@ impl Micro {
 
     /// List the pairs within `reach` of the step's positions, by identity.
     fn verlet_build(&self, sc: &mut MicroScratch, reach: f64) {
-        let mut list = std::mem::take(&mut sc.verlet);
+        let mut list = std::mem::take(&mut sc.list.pairs);
         list.clear();
         let ids = &sc.ids[..self.n_total];
         let r2 = reach * reach;
@@ -174,7 +174,7 @@ impl Micro {
                 list.push([ids[a], ids[b]]);
             }
         });
-        sc.verlet = list;
+        sc.list.pairs = list;
     }
 
     /// Whether a listed pair at squared distance `d2` is within R and
@@ -224,7 +224,7 @@ impl Micro {
     /// Gather this step's position and task of every identity.
     fn gather_by_id(&self, sc: &mut MicroScratch) {
         let n = self.n_total;
-        let by_id = &mut sc.verlet_by_id[..n];
+        let by_id = &mut sc.list.by_id[..n];
         for ((&id, &p), &t) in sc.ids[..n].iter().zip(&sc.pos[..n]).zip(&sc.task[..n]) {
             by_id[id as usize] = (p, t as usize);
         }
@@ -237,27 +237,16 @@ impl Micro {
         let n = self.n_total;
         let m = self.m;
         self.gather_by_id(sc);
-        let MicroScratch {
-            verlet,
-            verlet_by_id,
-            verlet_cnt,
-            verlet_cap,
-            verlet_flag,
-            verlet_task,
-            verlet_adj_start,
-            verlet_adj,
-            verlet_due,
-            ..
-        } = sc;
-        let by_id = &verlet_by_id[..n];
-        let cnt = &mut verlet_cnt[..n * m];
+        let l = &mut sc.list;
+        let by_id = &l.by_id[..n];
+        let cnt = &mut l.cnt[..n * m];
         cnt.iter_mut().for_each(|c| *c = 0);
-        let cap = &mut verlet_cap[..m * m];
+        let cap = &mut l.cap[..m * m];
         cap.iter_mut().for_each(|c| *c = 0);
-        verlet_flag.clear();
-        verlet_due.resize_with(every as usize, Vec::new);
-        verlet_due.iter_mut().for_each(Vec::clear);
-        for (p, &[i, j]) in verlet.iter().enumerate() {
+        l.flag.clear();
+        l.due.resize_with(every as usize, Vec::new);
+        l.due.iter_mut().for_each(Vec::clear);
+        for (p, &[i, j]) in l.pairs.iter().enumerate() {
             let d2 = Self::listed_d2(by_id, [i, j]);
             let f = self.flags(d2);
             let (ta, tb) = (by_id[i as usize].1, by_id[j as usize].1);
@@ -265,30 +254,36 @@ impl Micro {
             cnt[i as usize * m + tb] += inside;
             cnt[j as usize * m + ta] += inside;
             cap[ta * m + tb] += u64::from(f & IN_CAP != 0);
-            verlet_flag.push(f);
+            l.flag.push(f);
             if let Some(due) = self.due(d2, 0, every) {
-                verlet_due[due as usize].push(p as u32);
+                l.due[due as usize].push(p as u32);
             }
         }
-        verlet_task.clear();
-        verlet_task.extend(by_id.iter().map(|&(_, t)| t as u8));
+        // Pair indices and adjacency offsets are u32: the list is made only
+        // when its expected length is at most `MAX_LISTED_PAIRS`.
+        debug_assert!(
+            2 * l.pairs.len() <= u32::MAX as usize,
+            "a list of u32 indices"
+        );
+        l.task.clear();
+        l.task.extend(by_id.iter().map(|&(_, t)| t as u8));
         // Each identity's pairs, by counting.
-        verlet_adj_start.clear();
-        verlet_adj_start.resize(n + 1, 0);
-        for &[i, j] in verlet.iter() {
-            verlet_adj_start[i as usize + 1] += 1;
-            verlet_adj_start[j as usize + 1] += 1;
+        l.adj_start.clear();
+        l.adj_start.resize(n + 1, 0);
+        for &[i, j] in l.pairs.iter() {
+            l.adj_start[i as usize + 1] += 1;
+            l.adj_start[j as usize + 1] += 1;
         }
         for id in 0..n {
-            verlet_adj_start[id + 1] += verlet_adj_start[id];
+            l.adj_start[id + 1] += l.adj_start[id];
         }
-        verlet_adj.clear();
-        verlet_adj.resize(2 * verlet.len(), 0);
-        let mut next: Vec<u32> = verlet_adj_start[..n].to_vec();
-        for (p, &[i, j]) in verlet.iter().enumerate() {
+        l.adj.clear();
+        l.adj.resize(2 * l.pairs.len(), 0);
+        let mut next: Vec<u32> = l.adj_start[..n].to_vec();
+        for (p, &[i, j]) in l.pairs.iter().enumerate() {
             for id in [i, j] {
                 let k = &mut next[id as usize];
-                verlet_adj[*k as usize] = p as u32;
+                l.adj[*k as usize] = p as u32;
                 *k += 1;
             }
         }
@@ -302,44 +297,30 @@ impl Micro {
     fn verlet_update(&self, sc: &mut MicroScratch, every: u64) {
         let n = self.n_total;
         let m = self.m;
-        let age = sc.verlet_age;
+        let age = sc.list.age;
         self.gather_by_id(sc);
-        let MicroScratch {
-            verlet,
-            verlet_by_id,
-            verlet_cnt,
-            verlet_cap,
-            verlet_flag,
-            verlet_task,
-            verlet_adj_start,
-            verlet_adj,
-            verlet_due,
-            ..
-        } = sc;
-        let by_id = &verlet_by_id[..n];
-        let cnt = &mut verlet_cnt[..n * m];
-        let cap = &mut verlet_cap[..m * m];
+        let l = &mut sc.list;
+        let by_id = &l.by_id[..n];
+        let cnt = &mut l.cnt[..n * m];
+        let cap = &mut l.cap[..m * m];
         // Switches since the last step.
         for id in 0..n {
             let new = by_id[id].1;
-            let old = verlet_task[id] as usize;
+            let old = l.task[id] as usize;
             if new == old {
                 continue;
             }
-            let (a0, a1) = (
-                verlet_adj_start[id] as usize,
-                verlet_adj_start[id + 1] as usize,
-            );
-            for &p in &verlet_adj[a0..a1] {
-                let [i, j] = verlet[p as usize];
-                let f = verlet_flag[p as usize];
+            let (a0, a1) = (l.adj_start[id] as usize, l.adj_start[id + 1] as usize);
+            for &p in &l.adj[a0..a1] {
+                let [i, j] = l.pairs[p as usize];
+                let f = l.flag[p as usize];
                 let other = if i as usize == id { j } else { i } as usize;
                 if f & INSIDE != 0 {
                     cnt[other * m + old] -= 1;
                     cnt[other * m + new] += 1;
                 }
                 if f & IN_CAP != 0 {
-                    let to = verlet_task[other] as usize;
+                    let to = l.task[other] as usize;
                     let (was, now) = if i as usize == id {
                         (old * m + to, new * m + to)
                     } else {
@@ -349,15 +330,15 @@ impl Micro {
                     cap[now] += 1;
                 }
             }
-            verlet_task[id] = new as u8;
+            l.task[id] = new as u8;
         }
         // The pairs due now, tested again.
-        let mut due_now = std::mem::take(&mut verlet_due[age as usize]);
+        let mut due_now = std::mem::take(&mut l.due[age as usize]);
         for &p in &due_now {
-            let [i, j] = verlet[p as usize];
+            let [i, j] = l.pairs[p as usize];
             let d2 = Self::listed_d2(by_id, [i, j]);
             let f = self.flags(d2);
-            let was = std::mem::replace(&mut verlet_flag[p as usize], f);
+            let was = std::mem::replace(&mut l.flag[p as usize], f);
             if f != was {
                 let (ta, tb) = (by_id[i as usize].1, by_id[j as usize].1);
                 if (f ^ was) & INSIDE != 0 {
@@ -378,11 +359,11 @@ impl Micro {
                 }
             }
             if let Some(due) = self.due(d2, age, every) {
-                verlet_due[due as usize].push(p);
+                l.due[due as usize].push(p);
             }
         }
         due_now.clear();
-        verlet_due[age as usize] = due_now;
+        l.due[age as usize] = due_now;
     }
 
     /// The counts by identity put back in layout order, with the robot
@@ -392,7 +373,7 @@ impl Micro {
         let n = self.n_total;
         let m = self.m;
         let own = u32::from(!self.exclude_self);
-        let cnt = &sc.verlet_cnt[..n * m];
+        let cnt = &sc.list.cnt[..n * m];
         let est_cnt = &mut sc.est_cnt[..n * m];
         let rows = est_cnt.chunks_exact_mut(m).zip(&mut sc.est_size[..n]);
         for ((row, size), (&id, &t)) in rows.zip(sc.ids[..n].iter().zip(&sc.task[..n])) {
@@ -407,7 +388,7 @@ impl Micro {
             row[t as usize] += own;
             *size = sum + own;
         }
-        let cap = &sc.verlet_cap[..m * m];
+        let cap = &sc.list.cap[..m * m];
         let mut ncand = 0u64;
         for ta in 0..m {
             for tb in 0..m {
@@ -418,6 +399,31 @@ impl Micro {
         }
         ncand
     }
+}
+
+/// Local estimation's Verlet list (robot identities) and the counts it
+/// keeps from step to step while it lasts.
+#[derive(Debug, Default, Clone)]
+pub(super) struct VerletList {
+    /// The listed pairs within the list's radius, once each.
+    pub(super) pairs: Vec<[u32; 2]>,
+    /// Steps since the list was made (`u64::MAX`: make it).
+    pub(super) age: u64,
+    /// This step's position and task of each identity.
+    pub(super) by_id: Vec<([f64; 2], usize)>,
+    /// Each identity's count of every task within R (`id * M + t`).
+    pub(super) cnt: Vec<u32>,
+    /// The listed pairs within the cap radius, per (task, task).
+    pub(super) cap: Vec<u64>,
+    /// Per listed pair, `INSIDE` and `IN_CAP`.
+    pub(super) flag: Vec<u8>,
+    /// Per identity, the task the counts were made with.
+    pub(super) task: Vec<u8>,
+    /// Per identity, its listed pairs: `adj[adj_start[id]..adj_start[id + 1]]`.
+    pub(super) adj_start: Vec<u32>,
+    pub(super) adj: Vec<u32>,
+    /// Per step of the list's life, the listed pairs to test again then.
+    pub(super) due: Vec<Vec<u32>>,
 }
 
 /// A listed pair's flag: within the sensing radius R.

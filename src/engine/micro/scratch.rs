@@ -1,6 +1,7 @@
 //! Per-worker buffers of the engine, re-sized at the start of every trial
 //! (allocating only when one is too small) and reused across trials.
 
+use super::neighbours::VerletList;
 use super::radii::PairEval;
 use super::rules::Fire;
 use super::spec::Estimation;
@@ -54,30 +55,8 @@ pub struct MicroScratch {
     pub(super) chan_wmax: Vec<f64>,
     /// Local estimation: per task pair, `SLOT_ACTIVE` and `SLOT_SAT`.
     pub(super) slot_flag: Vec<u8>,
-    /// Local estimation: the listed pairs (robot identities) within the
-    /// list's radius, and the steps since the list was made (see
-    /// `neighbours`).
-    pub(super) verlet: Vec<[u32; 2]>,
-    pub(super) verlet_age: u64,
-    /// Local estimation: this step's position and task of each identity,
-    /// the counts by identity, and the pairs within the cap radius per
-    /// (task, task); the counts and the pairs are kept from step to step
-    /// while the list lasts.
-    pub(super) verlet_by_id: Vec<([f64; 2], usize)>,
-    pub(super) verlet_cnt: Vec<u32>,
-    pub(super) verlet_cap: Vec<u64>,
-    /// Local estimation: per listed pair, whether it is within R and within
-    /// the cap radius (`neighbours::INSIDE`, `neighbours::IN_CAP`).
-    pub(super) verlet_flag: Vec<u8>,
-    /// Local estimation: per identity, the task the counts were made with.
-    pub(super) verlet_task: Vec<u8>,
-    /// Local estimation: per identity, its listed pairs
-    /// (`verlet_adj[verlet_adj_start[id]..verlet_adj_start[id + 1]]`).
-    pub(super) verlet_adj_start: Vec<u32>,
-    pub(super) verlet_adj: Vec<u32>,
-    /// Local estimation: per step of the list's life, the listed pairs to
-    /// test again then.
-    pub(super) verlet_due: Vec<Vec<u32>>,
+    /// Local estimation: the Verlet list and its counts (see `neighbours`).
+    pub(super) list: VerletList,
     pub(super) at_one: Vec<f64>,
     pub(super) counters: MicroCounters,
     /// Dwell times: the step from which each robot (by identity) interacts
@@ -188,15 +167,16 @@ impl Micro {
             sc.chan_wmax.resize(self.chans.len(), 0.0);
             sc.slot_flag.clear();
             sc.slot_flag.resize(self.slots.len(), 0);
-            sc.verlet.clear();
-            sc.verlet_by_id.clear();
-            sc.verlet_by_id.resize(n, ([0.0; 2], 0));
-            sc.verlet_cnt.clear();
-            sc.verlet_cnt.resize(n * m, 0);
-            sc.verlet_cap.clear();
-            sc.verlet_cap.resize(m * m, 0);
+            let list = &mut sc.list;
+            list.pairs.clear();
+            list.by_id.clear();
+            list.by_id.resize(n, ([0.0; 2], 0));
+            list.cnt.clear();
+            list.cnt.resize(n * m, 0);
+            list.cap.clear();
+            list.cap.resize(m * m, 0);
             // The first step lists its pairs.
-            sc.verlet_age = u64::MAX;
+            sc.list.age = u64::MAX;
             if self.smooths() {
                 sc.est_y.clear();
                 sc.est_y.resize(n * m, 0.0);
