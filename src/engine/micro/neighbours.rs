@@ -304,8 +304,7 @@ impl Micro {
         let cnt = &mut l.cnt[..n * m];
         let cap = &mut l.cap[..m * m];
         // Switches since the last step.
-        for id in 0..n {
-            let new = by_id[id].1;
+        for (id, &(_, new)) in by_id.iter().enumerate() {
             let old = l.task[id] as usize;
             if new == old {
                 continue;
