@@ -114,11 +114,11 @@ impl RadiusRule for Consistent {
                 } else {
                     m.s * g.abs() * err.abs() / (nf * e.yi)
                 };
-                if g * err >= 0.0 {
-                    (mag, i, j, false)
-                } else {
-                    (mag, j, i, false)
-                }
+                // The direction by a select, not a branch: under local
+                // estimation its sign changes from robot to robot, which
+                // no predictor guesses.
+                let winner = if g * err >= 0.0 { i } else { j };
+                (mag, winner, i + j - winner, false)
             }
         }
     }

@@ -57,6 +57,10 @@ pub struct MicroScratch {
     pub(super) slot_flag: Vec<u8>,
     /// Local estimation: the Verlet list and its counts (see `neighbours`).
     pub(super) list: VerletList,
+    /// Local estimation's pair search: one robot's partners within the
+    /// bound (layout index, squared distance); room for every robot and
+    /// one more, as every robot visited is written before it is kept.
+    pub(super) near_buf: Vec<(u32, f64)>,
     pub(super) at_one: Vec<f64>,
     pub(super) counters: MicroCounters,
     /// Dwell times: the step from which each robot (by identity) interacts
@@ -167,6 +171,8 @@ impl Micro {
             sc.chan_wmax.resize(self.chans.len(), 0.0);
             sc.slot_flag.clear();
             sc.slot_flag.resize(self.slots.len(), 0);
+            sc.near_buf.clear();
+            sc.near_buf.resize(n + 1, (0, 0.0));
             let list = &mut sc.list;
             list.pairs.clear();
             list.by_id.clear();

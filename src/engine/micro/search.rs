@@ -120,6 +120,7 @@ impl Micro {
             chan_wmax,
             slot_flag,
             counters,
+            near_buf,
             ..
         } = sc;
         let (pos, vel, prev, task) = (&pos[..n], &vel[..n], &prev[..n], &task[..n]);
@@ -257,12 +258,19 @@ impl Micro {
             let a1 = start[(from + 1) * nc] as usize;
             let to_base = to * nc;
             for a in a0..a1 {
-                self.near(start, pos, to_base, a, reach, |b, dn2| {
-                    // Within the bound, and sensed (r_cap may exceed R
-                    // by rounding).
-                    if !(dn2 < rb2 && dn2 <= rs2) {
-                        return Ok(());
-                    }
+                // The robots within the bound, and sensed (r_cap may exceed
+                // R by rounding), in the search's order: gathered without
+                // a branch per robot (about a quarter pass, which no
+                // predictor guesses), then evaluated one by one.
+                let mut k = 0;
+                let all = self.near(start, pos, to_base, a, reach, |b, dn2| {
+                    near_buf[k] = (b as u32, dn2);
+                    k += (dn2 < rb2 && dn2 <= rs2) as usize;
+                    Ok(())
+                });
+                debug_assert!(all.is_ok(), "the gathering never stops early");
+                for &(b, dn2) in &near_buf[..k] {
+                    let b = b as usize;
                     // The pair's evaluation, made only past the quick test
                     // (`finish_pair` writes all of it).
                     let pe = if per_robot {
@@ -295,12 +303,12 @@ impl Micro {
                             // within are exactly those of `dn2 < r^2`.
                             let ktot = subs[0].w + subs[1].w;
                             if !(ktot > 0.0) {
-                                return Ok(());
+                                continue;
                             }
                             if ktot < self.curve.kappa_cap()
                                 && self.curve.rate(dn2.sqrt()) > ktot * (1.0 + 1e-9)
                             {
-                                return Ok(());
+                                continue;
                             }
                         }
                         let mut pe = PairEval::default();
@@ -332,8 +340,7 @@ impl Micro {
                         inside += 1;
                         self.meet::<C, I>(&pe, a, b, dn2, (pos, vel, prev, task), rng, fire);
                     }
-                    Ok(())
-                })?;
+                }
             }
         }
         counters.pairs_inside += inside;
