@@ -142,7 +142,15 @@ pub struct RateCurve {
     guide: Vec<u32>,
     /// `1 / dk`.
     inv_dk: f64,
+    /// Lower bounds of the rate over squared distance (see
+    /// [`RateCurve::rate_floor_sq`]), `FLOOR_BINS + 1` entries.
+    floor_sq: Vec<f64>,
+    /// `FLOOR_BINS / r_cap^2`.
+    inv_w2: f64,
 }
+
+/// Bins of squared distance in [`RateCurve::rate_floor_sq`]'s table (8 KiB).
+const FLOOR_BINS: usize = 1024;
 
 impl RateCurve {
     /// Number of node intervals.
@@ -194,12 +202,35 @@ impl RateCurve {
             }
             guide.push(node as u32);
         }
-        Ok(RateCurve {
+        let mut curve = RateCurve {
             h,
             kappa,
             guide,
             inv_dk: 1.0 / dk,
-        })
+            floor_sq: Vec::new(),
+            inv_w2: 0.0,
+        };
+        // Bin k of the squared distance holds the rate one bin lower (room
+        // for the rounding of the bin's index), less a relative 1e-12 (far
+        // above the few ulps by which the interpolated curve may fall
+        // between two close radii).
+        let rc = curve.r_cap();
+        let w2 = rc * rc / FLOOR_BINS as f64;
+        curve.inv_w2 = 1.0 / w2;
+        curve.floor_sq = (0..=FLOOR_BINS)
+            .map(|k| curve.rate((k.saturating_sub(1) as f64 * w2).sqrt()) * (1.0 - 1e-12))
+            .collect();
+        Ok(curve)
+    }
+
+    /// A lower bound of [`RateCurve::rate`] at `d2.sqrt()`, from a table over
+    /// squared distance (no root, no division): a caller that rejects a pair
+    /// when the rate exceeds some value can reject it when this does, and
+    /// test the others exactly. 0 for a NaN.
+    #[inline]
+    pub fn rate_floor_sq(&self, d2: f64) -> f64 {
+        let k = ((d2 * self.inv_w2) as usize).min(FLOOR_BINS);
+        self.floor_sq[k]
     }
 
     /// The largest radius of the curve (the cap, or where the curve stopped
@@ -256,6 +287,39 @@ impl RateCurve {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The table's floor never exceeds the rate at the root, for squared
+    /// distances on and between its bins, beyond the cap and at 0, and it is
+    /// within two bins of it (so that it rejects most pairs).
+    #[test]
+    fn the_rate_floor_is_below_the_rate_and_close_to_it() {
+        let (l, v) = (18.0, 1.0);
+        let rc = r_peak(l, l);
+        let curve = RateCurve::new(|r| crossing_rate(r, l, l, v), rc, "test").expect("curve");
+        let rc = curve.r_cap();
+        let w2 = rc * rc / FLOOR_BINS as f64;
+        let (mut within, mut close) = (0, 0);
+        // Squared distances to a third beyond the cap, a third of a bin apart.
+        for k in 0..=4 * FLOOR_BINS {
+            for frac in [0.0, 1e-15, 0.3, 0.999_999_999, 1.0 - 1e-16] {
+                let d2 = (k as f64 / 3.0 + frac) * w2;
+                let (floor, rate) = (curve.rate_floor_sq(d2), curve.rate(d2.sqrt()));
+                assert!(
+                    floor <= rate,
+                    "d2 {d2}: floor {floor} above the rate {rate}"
+                );
+                if d2 < rc * rc {
+                    within += 1;
+                    let lower = curve.rate((d2 - 2.0 * w2).max(0.0).sqrt());
+                    close += usize::from(floor >= lower * (1.0 - 1e-9));
+                }
+            }
+        }
+        assert!(within > 10_000, "{within} squared distances within the cap");
+        assert_eq!(close, within, "the floor is within two bins");
+        assert_eq!(curve.rate_floor_sq(f64::NAN), 0.0);
+        assert_eq!(curve.rate_floor_sq(0.0), 0.0);
+    }
 
     #[test]
     fn closed_forms_of_the_square() {

@@ -305,8 +305,12 @@ impl Micro {
                             if !(ktot > 0.0) {
                                 continue;
                             }
+                            // The table's floor first (no root): the
+                            // pairs it rejects, the exact rate rejects too.
+                            let above = ktot * (1.0 + 1e-9);
                             if ktot < self.curve.kappa_cap()
-                                && self.curve.rate(dn2.sqrt()) > ktot * (1.0 + 1e-9)
+                                && (self.curve.rate_floor_sq(dn2) > above
+                                    || self.curve.rate(dn2.sqrt()) > above)
                             {
                                 continue;
                             }
