@@ -539,7 +539,6 @@ mod tests {
             listed.start_robots(true, &mut rng, &mut sc);
             for step in 0..(3 * every + 5) {
                 listed.move_scatter::<NoObserver>(step + 1, &mut rng, &mut sc);
-                // Tasks change under the list.
                 // Tasks change under the list (and in the next layout's
                 // bin counts, as a switch does).
                 for a in 0..listed.n_total {
