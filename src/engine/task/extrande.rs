@@ -27,6 +27,112 @@ pub(super) struct ExtrandeTable {
     /// `N lo` and `N hi`: the bounds in robots.
     nlo: Vec<f64>,
     nhi: Vec<f64>,
+    /// Finer bounds of `N Y*` for the acceptance of a candidate (they never
+    /// enter B): see [`Fine`].
+    fine: Fine,
+}
+
+/// Bounds of `N Y*` on equal parts of each piece of an [`ExtrandeTable`],
+/// in robots, so that a candidate's acceptance is settled without
+/// evaluating Y* unless `N Y*_i - n_i` may be within about 1/8 of a robot
+/// of zero or of the value that decides it. They are rigorous (the
+/// reference's own bounds over each part, widened on both sides by 1/1024
+/// of a part against the rounding of the part's index), so every decision
+/// they settle is the one the evaluation would give: the same trajectories.
+#[derive(Debug, Default)]
+struct Fine {
+    /// Per piece: the first part's row, the number of parts (a power of 2),
+    /// the piece's start and parts per unit of simulation time.
+    first: Vec<u32>,
+    parts: Vec<u32>,
+    start: Vec<f64>,
+    per_time: Vec<f64>,
+    /// `N lo` and `N hi` of each part, side by side for each task (one
+    /// cache line serves a lookup), `2 M` per row.
+    bounds: Vec<f64>,
+}
+
+impl Fine {
+    /// The most parts of one piece (the table of a cell stays within the
+    /// processor's second-level cache: a trial's candidates are too sparse
+    /// in time to reuse a line).
+    const MAX_PARTS: usize = 16;
+    /// The widest part aimed at, in robots.
+    const WIDTH: f64 = 1.0 / 8.0;
+
+    /// The parts of the pieces of `tab` (its `ends`, `nlo` and `nhi` set).
+    fn of(tab: &ExtrandeTable, ctl: &Control, s: f64, nf: f64) -> Fine {
+        let m = ctl.reference.m();
+        let mut f = Fine::default();
+        let (mut lo, mut hi) = (vec![0.0; m], vec![0.0; m]);
+        let np = tab.ends.len();
+        for k in 0..np {
+            let a = if k == 0 { 0.0 } else { tab.ends[k - 1] };
+            let e = tab.ends[k];
+            let wide = |lo: &[f64], hi: &[f64]| {
+                lo.iter()
+                    .zip(hi)
+                    .map(|(l, h)| nf * h - nf * l)
+                    .fold(0.0, f64::max)
+            };
+            let (plo, phi) = (&tab.nlo[k * m..(k + 1) * m], &tab.nhi[k * m..(k + 1) * m]);
+            // A part's index is computed in floating point: its error,
+            // relative to a part, is a few ulps of e / (e - a) times the
+            // parts, far below the widening while this holds.
+            let len = e - a;
+            let resolvable = |p: usize| {
+                e.is_finite() && len > 0.0 && (p as f64) * e.abs().max(a.abs()) / len < 1e9
+            };
+            let mut p = 1usize;
+            if phi.iter().zip(plo).any(|(h, l)| h - l > Self::WIDTH) {
+                while p < Self::MAX_PARTS && resolvable(2 * p) {
+                    p *= 2;
+                    let w = len / p as f64;
+                    let worst = (0..p)
+                        .map(|q| {
+                            let (ta, tb) = (a + q as f64 * w, a + (q + 1) as f64 * w);
+                            ctl.reference.bounds(s * ta, s * tb, &mut lo, &mut hi);
+                            wide(&lo, &hi)
+                        })
+                        .fold(0.0, f64::max);
+                    if worst <= Self::WIDTH {
+                        break;
+                    }
+                }
+            }
+            f.first
+                .push(u32::try_from(f.bounds.len() / (2 * m).max(1)).expect("parts fit in u32"));
+            f.parts.push(p as u32);
+            f.start.push(a);
+            if p == 1 {
+                // The piece's own bounds.
+                f.per_time.push(0.0);
+                f.bounds
+                    .extend(plo.iter().zip(phi).flat_map(|(&l, &h)| [l, h]));
+                continue;
+            }
+            let w = len / p as f64;
+            f.per_time.push(p as f64 / len);
+            for q in 0..p {
+                let ta = (a + (q as f64 - 1.0 / 1024.0) * w).max(a);
+                let tb = (a + (q as f64 + 1.0 + 1.0 / 1024.0) * w).min(e);
+                ctl.reference.bounds(s * ta, s * tb, &mut lo, &mut hi);
+                f.bounds
+                    .extend(lo.iter().zip(&hi).flat_map(|(&l, &h)| [nf * l, nf * h]));
+            }
+        }
+        f
+    }
+
+    /// The bounds of `N Y*_i` at simulation time `t` in piece `k`.
+    #[inline(always)]
+    fn robots(&self, k: usize, t: f64, i: usize, m: usize) -> (f64, f64) {
+        let p = self.parts[k] as usize;
+        // `as` saturates (a time before the start, or NaN, gives part 0).
+        let q = (((t - self.start[k]) * self.per_time[k]) as usize).min(p - 1);
+        let at = ((self.first[k] as usize + q) * m + i) * 2;
+        (self.bounds[at], self.bounds[at + 1])
+    }
 }
 
 /// The channels of a controlled pairwise network as
@@ -114,6 +220,7 @@ impl ExtrandeTable {
             cursor: Vec::new(),
             nlo: Vec::new(),
             nhi: Vec::new(),
+            fine: Fine::default(),
         };
         // Consecutive pieces merge while the union of their bounds stays
         // within `width`: the integration steps are far shorter than the
@@ -161,6 +268,7 @@ impl ExtrandeTable {
             .collect();
         tab.nlo = tab.lo.iter().map(|v| nf * v).collect();
         tab.nhi = tab.hi.iter().map(|v| nf * v).collect();
+        tab.fine = Fine::of(&tab, ctl, s, nf);
         Some(Arc::new(tab))
     }
 }
@@ -231,6 +339,13 @@ impl ExtrandeTable {
         Some((*t + *e / *b).min(cap))
     }
 
+    /// The finer bounds of `N Y*_i` at simulation time `t` in piece `k`
+    /// ([`Fine`]).
+    #[inline(always)]
+    pub(super) fn fine_robots(&self, k: usize, t: f64, i: usize, m: usize) -> (f64, f64) {
+        self.fine.robots(k, t, i, m)
+    }
+
     /// The bounds of `N Y*` in piece `k`.
     #[inline]
     pub(super) fn robots(&self, k: usize, m: usize) -> (&[f64], &[f64]) {
@@ -292,6 +407,40 @@ fn bounds_of<const SAT: bool>(
         *out = acc;
     }
     acc
+}
+
+/// A controlled candidate's fate from the finer bounds `(lo, hi)` of
+/// `N Y*_i` ([`Fine`]), with counts `ni`, `nj`, gain `gn`, cap `cap` and
+/// the remainder `r` of the draw in its slot: `Some(Some(up))` fires in the
+/// direction `up` (the sign of `N Y*_i - n_i`), `Some(None)` is thinned,
+/// and `None` is left to the evaluation of Y*. The propensity is monotone
+/// in `|N Y*_i - n_i|`, so a remainder below its least value over the
+/// bounds fires and one at or above its largest is thinned.
+#[inline(always)]
+pub(super) fn fine_settled(
+    (lo, hi): (f64, f64),
+    ni: f64,
+    nj: f64,
+    gn: f64,
+    cap: f64,
+    r: f64,
+) -> Option<Option<bool>> {
+    let (dlo, dhi) = (lo - ni, hi - ni);
+    let (up, near, far) = if dlo > 0.0 {
+        (true, dlo, dhi)
+    } else if dhi < 0.0 {
+        (false, -dhi, -dlo)
+    } else {
+        // Either sign: thinned if above the largest value.
+        return (r >= (gn * (-dlo).max(dhi)).min(cap) * nj).then_some(None);
+    };
+    if r < (gn * near).min(cap) * nj {
+        Some(Some(up))
+    } else if r >= (gn * far).min(cap) * nj {
+        Some(None)
+    } else {
+        None
+    }
 }
 
 impl TaskSsa {
@@ -383,16 +532,19 @@ impl TaskSsa {
                 };
                 let up = match settled {
                     Some((up, least)) if r < least => Some(up),
-                    _ => {
-                        *hint = (*hint).max(tab.cursor[k]);
-                        let d = nf * ctl.reference.eval_one(s * tn, i, hint) - ni;
-                        let a = (gn * d.abs()).min(cap) * nj;
-                        debug_assert!(
-                            a <= bq * (1.0 + 1e-9) + 1e-12,
-                            "Extrande bound violated: a = {a} > b = {bq} in channel {q}"
-                        );
-                        (r < a).then_some(d >= 0.0)
-                    }
+                    _ => match fine_settled(tab.fine_robots(k, tn, i, m), ni, nj, gn, cap, r) {
+                        Some(decided) => decided,
+                        None => {
+                            *hint = (*hint).max(tab.cursor[k]);
+                            let d = nf * ctl.reference.eval_one(s * tn, i, hint) - ni;
+                            let a = (gn * d.abs()).min(cap) * nj;
+                            debug_assert!(
+                                a <= bq * (1.0 + 1e-9) + 1e-12,
+                                "Extrande bound violated: a = {a} > b = {bq} in channel {q}"
+                            );
+                            (r < a).then_some(d >= 0.0)
+                        }
+                    },
                 };
                 up.map(|up| if up != flip { (i, j) } else { (j, i) })
             };

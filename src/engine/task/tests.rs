@@ -439,6 +439,13 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
                     ctl.reference.eval_one(ssa.s * t, i, &mut h2).to_bits(),
                     y.to_bits()
                 );
+                // The finer bounds that settle a candidate hold N Y*_i too.
+                let (lo, hi) = tab.fine_robots(k, t, i, m);
+                let ny = ssa.n_total as f64 * y;
+                assert!(
+                    lo <= ny && ny <= hi,
+                    "{spec} {extra:?} t = {t}: N Y*_{i} = {ny} outside its finer bounds [{lo}, {hi}]"
+                );
             }
             for (p, &c) in order.iter().enumerate() {
                 let ch = &ssa.chans[c];
@@ -469,6 +476,53 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
         );
         assert!(checked >= 1_000_000 / cases.len() as u64);
     }
+}
+
+/// A candidate settled by the finer bounds of `N Y*_i` gets the fate the
+/// evaluation of Y* would give: at 10^6 random bounds, values of `N Y*_i`
+/// in them (their ends and the counts themselves included), counts, gains,
+/// caps and remainders, every settled fate is the exact one, and most
+/// candidates are settled.
+#[test]
+fn finer_bounds_settle_only_what_the_evaluation_decides() {
+    use super::extrande::fine_settled;
+    use rand::Rng;
+    let mut rng = trial_rng(11);
+    let (mut settled, draws) = (0u64, 1_000_000u64);
+    for q in 0..draws {
+        let ni = rng.random_range(0..60) as f64;
+        let nj = rng.random_range(0..60) as f64;
+        let gn = rng.random::<f64>() * 0.2;
+        let cap = if q % 3 == 0 {
+            f64::INFINITY * ni
+        } else {
+            rng.random::<f64>() * 2.0 * ni
+        };
+        // Bounds around the count, narrow or wide, sometimes straddling it.
+        let lo = ni + (rng.random::<f64>() - 0.5) * 8.0;
+        let hi = lo + rng.random::<f64>() * [0.01, 0.125, 2.0][q as usize % 3];
+        let ny = match q % 7 {
+            0 => lo,
+            1 => hi,
+            2 if lo <= ni && ni <= hi => ni,
+            _ => lo + (hi - lo) * rng.random::<f64>(),
+        };
+        let d = ny - ni;
+        let a = (gn * d.abs()).min(cap) * nj;
+        let r = rng.random::<f64>() * 1.5 * (gn * 8.0).min(cap.max(0.0)) * nj;
+        let exact = (r < a).then_some(d >= 0.0);
+        if let Some(fate) = fine_settled((lo, hi), ni, nj, gn, cap, r) {
+            settled += 1;
+            assert_eq!(
+                fate, exact,
+                "N Y*_i = {ny} in [{lo}, {hi}], n_i = {ni}, n_j = {nj}, gn = {gn}, cap = {cap}, r = {r}: a = {a}"
+            );
+        }
+    }
+    assert!(
+        settled > draws / 2,
+        "{settled} of {draws} candidates settled by the bounds"
+    );
 }
 
 /// The channel-by-channel Extrande loop of a pairwise network and the loop
