@@ -455,7 +455,9 @@ impl TaskSsa {
     /// propensity is. Only the chosen channel's propensity is wanted, and
     /// only when the piece's bounds do not settle the comparison: where
     /// `N Y*_i - n_i` keeps one sign over the piece, a remainder below the
-    /// smallest propensity there fires without evaluating Y*. Windows, the
+    /// smallest propensity there fires without evaluating Y*; otherwise the
+    /// finer bounds of the part of the piece holding the candidate
+    /// ([`Fine`]) fire it, thin it, or (rarely) leave it to Y*. Windows, the
     /// Exp(1) budget and B as in [`TaskSsa::run_extrande`]; a B
     /// that is not finite ends the trial as `non_finite`.
     pub(super) fn run_extrande_pair(

@@ -13,7 +13,12 @@
 //! controlled trials, as the open-loop network does, took 7% longer. That
 //! loop is bound by its random branches (an empty window, a thinned or fired
 //! candidate, the sign of `N Y*_i - n_i` settled by the bounds or not), not
-//! by bounds checks or by one trial's chain of dependent operations.
+//! by bounds checks or by one trial's chain of dependent operations. Tried
+//! again once the loop settled its candidates by finer bounds of `N Y*`
+//! (fixed-size arrays, the bounds recomputed at every candidate, the
+//! generator in a local copy): 20,000 trials of `sweeps/ssa1c.toml` took
+//! 0.97-1.08 s against 0.92-0.96 s on the loop (best 3 of 9 interleaved
+//! rounds), and it was left out again.
 
 use super::pair::pair_kernel;
 use super::{dwell_moved, not_finite, Control, TaskSsa};
