@@ -195,7 +195,7 @@ impl Dense {
             a0 += ar;
             *c = a0;
         }
-        if !(a0 > 0.0) || a0 == f64::INFINITY {
+        if !positive_finite(a0) {
             if !(a0 <= 0.0) {
                 return Some(StopReason::NonFinite);
             }
@@ -313,6 +313,16 @@ impl Dense {
     }
 }
 
+/// Whether `x` is positive and finite (`x > 0.0 && x < inf`): the bits of
+/// such an f64 run from 1 to those of `f64::MAX`, so one integer comparison
+/// tells. Written with floating-point comparisons, the compiler tested the
+/// bits of the number's class in about two dozen instructions, at every
+/// event of the kernel.
+#[inline(always)]
+fn positive_finite(x: f64) -> bool {
+    x.to_bits().wrapping_sub(1) < f64::MAX.to_bits()
+}
+
 /// One trial in flight on the kernel.
 #[derive(Clone)]
 struct Lane<const S: usize, const R: usize> {
@@ -348,5 +358,46 @@ impl<const S: usize, const R: usize> Lane<S, R> {
             },
             self.rng,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::positive_finite;
+
+    /// The one comparison is the two of floating point, at the edges (zeros,
+    /// subnormals, the largest, infinities, NaNs) and at 10^6 random bit
+    /// patterns.
+    #[test]
+    fn positive_finite_is_the_floating_point_test() {
+        let plain = |x: f64| x > 0.0 && x < f64::INFINITY;
+        let edges = [
+            0.0,
+            -0.0,
+            f64::from_bits(1),
+            -f64::from_bits(1),
+            f64::MIN_POSITIVE,
+            f64::MAX,
+            -f64::MAX,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            -f64::NAN,
+            f64::from_bits(0x7ff0_0000_0000_0001),
+            1.0,
+            -1.0,
+        ];
+        for x in edges {
+            assert_eq!(positive_finite(x), plain(x), "{x:e} ({:#x})", x.to_bits());
+        }
+        let mut bits = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..1_000_000 {
+            // A 64-bit xorshift: every pattern, NaNs and subnormals included.
+            bits ^= bits << 13;
+            bits ^= bits >> 7;
+            bits ^= bits << 17;
+            let x = f64::from_bits(bits);
+            assert_eq!(positive_finite(x), plain(x), "{:#x}", bits);
+        }
     }
 }
