@@ -409,15 +409,16 @@ fn bounds_of<const SAT: bool>(
     acc
 }
 
-/// A controlled candidate's fate from the finer bounds `(lo, hi)` of
-/// `N Y*_i` ([`Fine`]), with counts `ni`, `nj`, gain `gn`, cap `cap` and
+/// A controlled candidate's fate from bounds `(lo, hi)` of `N Y*_i` (its
+/// piece's or the finer ones of [`Fine`]), with counts `ni`, `nj`, gain
+/// `gn`, cap `cap` and
 /// the remainder `r` of the draw in its slot: `Some(Some(up))` fires in the
 /// direction `up` (the sign of `N Y*_i - n_i`), `Some(None)` is thinned,
 /// and `None` is left to the evaluation of Y*. The propensity is monotone
 /// in `|N Y*_i - n_i|`, so a remainder below its least value over the
 /// bounds fires and one at or above its largest is thinned.
 #[inline(always)]
-pub(super) fn fine_settled(
+pub(super) fn settled(
     (lo, hi): (f64, f64),
     ni: f64,
     nj: f64,
@@ -453,11 +454,10 @@ impl TaskSsa {
     /// (the remainder of `u B` in `c`'s slot is uniform on `[0, b_c)`), so
     /// channel `c` fires at rate `a_c(t)`: exact, as the loop over every
     /// propensity is. Only the chosen channel's propensity is wanted, and
-    /// only when the piece's bounds do not settle the comparison: where
-    /// `N Y*_i - n_i` keeps one sign over the piece, a remainder below the
-    /// smallest propensity there fires without evaluating Y*; otherwise the
-    /// finer bounds of the part of the piece holding the candidate
-    /// ([`Fine`]) fire it, thin it, or (rarely) leave it to Y*. Windows, the
+    /// only when the bounds of `N Y*_i` do not settle the comparison (see
+    /// [`settled`]): first the piece's, then the finer ones of the part of
+    /// the piece holding the candidate ([`Fine`]), which leave few
+    /// candidates to the evaluation of Y*. Windows, the
     /// Exp(1) budget and B as in [`TaskSsa::run_extrande`]; a B
     /// that is not finite ends the trial as `non_finite`.
     pub(super) fn run_extrande_pair(
@@ -521,32 +521,23 @@ impl TaskSsa {
                 let CtrlChan { i, j, gn, cn, flip } = chans.ctrl[q];
                 let ni = st.n[i] as f64;
                 let nj = st.n[j] as f64;
-                let (dlo, dhi) = (nlo[i] - ni, nhi[i] - ni);
-                // The sign of N Y*_i - n_i where the bounds settle it, and the
-                // smallest propensity over the piece.
                 let cap = cn * ni;
-                let settled = if dlo > 0.0 {
-                    Some((true, (gn * dlo).min(cap) * nj))
-                } else if dhi < 0.0 {
-                    Some((false, (gn * -dhi).min(cap) * nj))
-                } else {
-                    None
-                };
-                let up = match settled {
-                    Some((up, least)) if r < least => Some(up),
-                    _ => match fine_settled(tab.fine_robots(k, tn, i, m), ni, nj, gn, cap, r) {
-                        Some(decided) => decided,
-                        None => {
-                            *hint = (*hint).max(tab.cursor[k]);
-                            let d = nf * ctl.reference.eval_one(s * tn, i, hint) - ni;
-                            let a = (gn * d.abs()).min(cap) * nj;
-                            debug_assert!(
-                                a <= bq * (1.0 + 1e-9) + 1e-12,
-                                "Extrande bound violated: a = {a} > b = {bq} in channel {q}"
-                            );
-                            (r < a).then_some(d >= 0.0)
-                        }
-                    },
+                // Settled by the piece's bounds, else by its part's, else
+                // by Y* itself.
+                let up = match settled((nlo[i], nhi[i]), ni, nj, gn, cap, r)
+                    .or_else(|| settled(tab.fine_robots(k, tn, i, m), ni, nj, gn, cap, r))
+                {
+                    Some(decided) => decided,
+                    None => {
+                        *hint = (*hint).max(tab.cursor[k]);
+                        let d = nf * ctl.reference.eval_one(s * tn, i, hint) - ni;
+                        let a = (gn * d.abs()).min(cap) * nj;
+                        debug_assert!(
+                            a <= bq * (1.0 + 1e-9) + 1e-12,
+                            "Extrande bound violated: a = {a} > b = {bq} in channel {q}"
+                        );
+                        (r < a).then_some(d >= 0.0)
+                    }
                 };
                 up.map(|up| if up != flip { (i, j) } else { (j, i) })
             };

@@ -485,10 +485,10 @@ fn extrande_channel_bounds_hold_at_a_million_candidates() {
 /// candidates are settled.
 #[test]
 fn finer_bounds_settle_only_what_the_evaluation_decides() {
-    use super::extrande::fine_settled;
+    use super::extrande::settled;
     use rand::Rng;
     let mut rng = trial_rng(11);
-    let (mut settled, draws) = (0u64, 1_000_000u64);
+    let (mut decided, draws) = (0u64, 1_000_000u64);
     for q in 0..draws {
         let ni = rng.random_range(0..60) as f64;
         let nj = rng.random_range(0..60) as f64;
@@ -511,8 +511,8 @@ fn finer_bounds_settle_only_what_the_evaluation_decides() {
         let a = (gn * d.abs()).min(cap) * nj;
         let r = rng.random::<f64>() * 1.5 * (gn * 8.0).min(cap.max(0.0)) * nj;
         let exact = (r < a).then_some(d >= 0.0);
-        if let Some(fate) = fine_settled((lo, hi), ni, nj, gn, cap, r) {
-            settled += 1;
+        if let Some(fate) = settled((lo, hi), ni, nj, gn, cap, r) {
+            decided += 1;
             assert_eq!(
                 fate, exact,
                 "N Y*_i = {ny} in [{lo}, {hi}], n_i = {ni}, n_j = {nj}, gn = {gn}, cap = {cap}, r = {r}: a = {a}"
@@ -520,8 +520,8 @@ fn finer_bounds_settle_only_what_the_evaluation_decides() {
         }
     }
     assert!(
-        settled > draws / 2,
-        "{settled} of {draws} candidates settled by the bounds"
+        decided > draws / 2,
+        "{decided} of {draws} candidates settled by the bounds"
     );
 }
 
