@@ -137,6 +137,18 @@ impl Dense {
         self.rate[r] * n[p as usize] as f64 * n[q as usize] as f64
     }
 
+    /// The two species of each reaction's pair product ([`Dense::pair`]),
+    /// reduced mod `S`: they are below `S`, so the reduction changes
+    /// nothing, and it shows the compiler that they index the counts in
+    /// bounds (no check per factor in the kernel's loop).
+    #[inline(always)]
+    fn pair_indices<const S: usize, const R: usize>(&self) -> [[usize; 2]; R] {
+        std::array::from_fn(|r| {
+            let [(p, _), (q, _), _] = self.fac[r];
+            [usize::from(p) % S, usize::from(q) % S]
+        })
+    }
+
     /// Whether firing `r` would empty a species it takes from.
     #[inline(always)]
     fn would_empty<const S: usize>(&self, r: usize, n: &[i64; S]) -> bool {
@@ -183,6 +195,7 @@ impl Dense {
     #[inline(always)]
     fn step<const S: usize, const R: usize>(
         &self,
+        ix: &[[usize; 2]; R],
         l: &mut Lane<S, R>,
         rec: &mut Recorder,
         t_end: f64,
@@ -236,7 +249,8 @@ impl Dense {
             // ends at a different count after each channel).
             if self.all_pairs {
                 for (r, ar) in l.a.iter_mut().enumerate() {
-                    *ar = self.pair(r, &l.n).max(0.0);
+                    let [p, q] = ix[r];
+                    *ar = (self.rate[r] * l.n[p] as f64 * l.n[q] as f64).max(0.0);
                 }
             } else {
                 for (r, ar) in l.a.iter_mut().enumerate() {
@@ -258,9 +272,10 @@ impl Dense {
         rng: &mut TrialRng,
         rec: &mut Recorder,
     ) -> Outcome {
+        let ix = self.pair_indices::<S, R>();
         let mut l = self.lane::<S, R>(initial, rng.clone(), rec, budget);
         let stop = loop {
-            if let Some(stop) = self.step(&mut l, rec, t_end) {
+            if let Some(stop) = self.step(&ix, &mut l, rec, t_end) {
                 break stop;
             }
         };
@@ -286,6 +301,7 @@ impl Dense {
         done: &mut dyn FnMut(usize, Outcome, TrialRng, &Recorder),
     ) {
         let recs = &mut recs[..L];
+        let ix = self.pair_indices::<S, R>();
         let mut lanes: [Option<(usize, Lane<S, R>)>; L] = std::array::from_fn(|_| None);
         let mut active = 0usize;
         for (slot, rec) in lanes.iter_mut().zip(recs.iter_mut()) {
@@ -297,7 +313,7 @@ impl Dense {
         while active > 0 {
             for (slot, rec) in lanes.iter_mut().zip(recs.iter_mut()) {
                 let Some((id, l)) = slot else { continue };
-                let Some(stop) = self.step(l, rec, t_end) else {
+                let Some(stop) = self.step(&ix, l, rec, t_end) else {
                     continue;
                 };
                 let id = *id;
