@@ -134,7 +134,14 @@ impl Dense {
     #[inline(always)]
     fn pair<const S: usize>(&self, r: usize, n: &[i64; S]) -> f64 {
         let [(p, _), (q, _), _] = self.fac[r];
-        self.rate[r] * n[p as usize] as f64 * n[q as usize] as f64
+        self.pair_of(r, [usize::from(p), usize::from(q)], n)
+    }
+
+    /// [`Dense::pair`] with the species `[p, q]` given (those of
+    /// [`Dense::pair_indices`] in the kernel's loop).
+    #[inline(always)]
+    fn pair_of<const S: usize>(&self, r: usize, [p, q]: [usize; 2], n: &[i64; S]) -> f64 {
+        self.rate[r] * n[p] as f64 * n[q] as f64
     }
 
     /// The two species of each reaction's pair product ([`Dense::pair`]),
@@ -249,8 +256,7 @@ impl Dense {
             // ends at a different count after each channel).
             if self.all_pairs {
                 for (r, ar) in l.a.iter_mut().enumerate() {
-                    let [p, q] = ix[r];
-                    *ar = (self.rate[r] * l.n[p] as f64 * l.n[q] as f64).max(0.0);
+                    *ar = self.pair_of(r, ix[r], &l.n).max(0.0);
                 }
             } else {
                 for (r, ar) in l.a.iter_mut().enumerate() {
@@ -408,7 +414,8 @@ mod tests {
         }
         let mut bits = 0x9e37_79b9_7f4a_7c15u64;
         for _ in 0..1_000_000 {
-            // A 64-bit xorshift: every pattern, NaNs and subnormals included.
+            // A 64-bit xorshift: patterns over the whole range, NaNs and
+            // subnormals included.
             bits ^= bits << 13;
             bits ^= bits >> 7;
             bits ^= bits << 17;
