@@ -1,5 +1,28 @@
 //! The pair search of a step under global and local estimation (MODEL.md
 //! §7.2, §7.4): which pairs are evaluated and tested with the rule.
+//!
+//! Where local estimation's time goes (Example 1 under feedback at
+//! N = 1,000 and the paper's density, R = 5, `micro.interactions = false`,
+//! one perf profile of 4 trials of 4,000 steps on a loaded machine): about
+//! 130 ns per robot-step, of which 26 moving, 37 the neighbourhoods and 62
+//! [`Micro::search_local`], against about 32 ns for a whole step under
+//! global estimation. Running the weights' pass twice added 0.2-0.3 s to a
+//! run of 0.84-1.03 s, so that pass is about a quarter of the whole; the
+//! rest of `search_local` is the pair search within the bound, which is the
+//! cap radius whenever one robot's estimate saturates its channel.
+//! Measured and left out (best 3 of 5 to 7 interleaved rounds of two such
+//! trials):
+//! * the weights kept per (channel, neighbourhood size, count) within a
+//!   step, evaluated once each: 0.69-0.69 s against 0.69-0.72 s, no faster;
+//! * the weights evaluated for every robot and task and kept by selects,
+//!   so that whether a robot senses a rare task is not a branch: slower,
+//!   0.78-0.89 s against 0.72-0.76 s (twice the divisions);
+//! * the partners gathered in blocks of 8 (or 4) robots per row, those
+//!   past the row's end masked, so that the row's loop is not left at a
+//!   count of its own: slower, 0.74-0.76 s (0.68 s) against 0.66-0.67 s of
+//!   user time. Callgrind's model counted a third fewer mispredicted
+//!   branches and an eighth more instructions; the processor's predictor
+//!   does better than that model on the rows' loops.
 
 use super::radii::{Est, PairEval, RadiusRule, Sub};
 use super::rules::Interact;

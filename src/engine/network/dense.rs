@@ -12,6 +12,18 @@
 //! draws, so its trials are those of [`Network::simulate_general`] bit for
 //! bit (a test runs both on several networks, floors and seeds, alone and
 //! interleaved).
+//!
+//! On Example 1's chain (callgrind over 5,000 trials) an event takes about
+//! 188 instructions, 55 of them the generator's two draws; the kernel is
+//! bound by that count rather than by one trial's chain of dependent
+//! operations. Measured and left out: converting each count to f64 once per
+//! event rather than once per factor (3 instructions fewer per event, and
+//! slower in each of three rounds of `benches/ssa.rs` run in turn, 1.10,
+//! 1.19 and 0.87 against 1.17, 1.24 and 0.90 times rebop); 2 or 8 lanes
+//! instead of 4 (100,000 trials: 0.64-0.70 and 0.67-0.70 s of user time
+//! against 0.63-0.74 s, the same within the noise); counts padded to 8
+//! species (slower); no count-limit check for networks that keep their
+//! total (no faster).
 
 use super::{combinations, Network, MAX_COUNT};
 use crate::engine::{Budget, Floor, Outcome, Recorder, StopReason, Watch};
