@@ -17,6 +17,9 @@
 //! * the weights evaluated for every robot and task and kept by selects,
 //!   so that whether a robot senses a rare task is not a branch: slower,
 //!   0.78-0.89 s against 0.72-0.76 s (twice the divisions);
+//! * the (robot, task) pairs to evaluate gathered first without that
+//!   branch, then evaluated in the same order: slower, 0.70-0.78 s against
+//!   0.66-0.68 s of user time;
 //! * the partners gathered in blocks of 8 (or 4) robots per row, those
 //!   past the row's end masked, so that the row's loop is not left at a
 //!   count of its own: slower, 0.74-0.76 s (0.68 s) against 0.66-0.67 s of
