@@ -10,8 +10,8 @@
 //! run of 0.84-1.03 s, so that pass is about a quarter of the whole; the
 //! rest of `search_local` is the pair search within the bound, which is the
 //! cap radius whenever one robot's estimate saturates its channel.
-//! Measured and left out (best 3 of 5 to 7 interleaved rounds of two such
-//! trials):
+//! Measured and left out (best 3 of 5 to 9 interleaved rounds of two such
+//! trials, wall time unless said):
 //! * the weights kept per (channel, neighbourhood size, count) within a
 //!   step, evaluated once each: 0.69-0.69 s against 0.69-0.72 s, no faster;
 //! * the weights evaluated for every robot and task and kept by selects,
