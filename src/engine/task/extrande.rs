@@ -60,21 +60,18 @@ impl Fine {
     /// The widest part aimed at, in robots.
     const WIDTH: f64 = 1.0 / 8.0;
 
-    /// The parts of the pieces of `tab` (its `ends`, `nlo` and `nhi` set).
+    /// The parts of the pieces of `tab` (its `ends`, `nlo` and `nhi` set):
+    /// a piece wider than [`Fine::WIDTH`] is halved until its parts' bounds
+    /// are that narrow, or until [`Fine::MAX_PARTS`].
     fn of(tab: &ExtrandeTable, ctl: &Control, s: f64, nf: f64) -> Fine {
         let m = ctl.reference.m();
         let mut f = Fine::default();
         let (mut lo, mut hi) = (vec![0.0; m], vec![0.0; m]);
-        let np = tab.ends.len();
-        for k in 0..np {
+        // The rows of one candidate number of parts (`N lo`, `N hi` per task).
+        let mut rows: Vec<f64> = Vec::new();
+        for k in 0..tab.ends.len() {
             let a = if k == 0 { 0.0 } else { tab.ends[k - 1] };
             let e = tab.ends[k];
-            let wide = |lo: &[f64], hi: &[f64]| {
-                lo.iter()
-                    .zip(hi)
-                    .map(|(l, h)| nf * h - nf * l)
-                    .fold(0.0, f64::max)
-            };
             let (plo, phi) = (&tab.nlo[k * m..(k + 1) * m], &tab.nhi[k * m..(k + 1) * m]);
             // A part's index is computed in floating point: its error,
             // relative to a part, is a few ulps of e / (e - a) times the
@@ -88,12 +85,16 @@ impl Fine {
                 while p < Self::MAX_PARTS && resolvable(2 * p) {
                     p *= 2;
                     let w = len / p as f64;
-                    let worst = (0..p)
-                        .map(|q| {
-                            let (ta, tb) = (a + q as f64 * w, a + (q + 1) as f64 * w);
-                            ctl.reference.bounds(s * ta, s * tb, &mut lo, &mut hi);
-                            wide(&lo, &hi)
-                        })
+                    rows.clear();
+                    for q in 0..p {
+                        let ta = (a + (q as f64 - 1.0 / 1024.0) * w).max(a);
+                        let tb = (a + (q as f64 + 1.0 + 1.0 / 1024.0) * w).min(e);
+                        ctl.reference.bounds(s * ta, s * tb, &mut lo, &mut hi);
+                        rows.extend(lo.iter().zip(&hi).flat_map(|(&l, &h)| [nf * l, nf * h]));
+                    }
+                    let worst = rows
+                        .chunks_exact(2)
+                        .map(|b| b[1] - b[0])
                         .fold(0.0, f64::max);
                     if worst <= Self::WIDTH {
                         break;
@@ -109,16 +110,9 @@ impl Fine {
                 f.per_time.push(0.0);
                 f.bounds
                     .extend(plo.iter().zip(phi).flat_map(|(&l, &h)| [l, h]));
-                continue;
-            }
-            let w = len / p as f64;
-            f.per_time.push(p as f64 / len);
-            for q in 0..p {
-                let ta = (a + (q as f64 - 1.0 / 1024.0) * w).max(a);
-                let tb = (a + (q as f64 + 1.0 + 1.0 / 1024.0) * w).min(e);
-                ctl.reference.bounds(s * ta, s * tb, &mut lo, &mut hi);
-                f.bounds
-                    .extend(lo.iter().zip(&hi).flat_map(|(&l, &h)| [nf * l, nf * h]));
+            } else {
+                f.per_time.push(p as f64 / len);
+                f.bounds.extend_from_slice(&rows);
             }
         }
         f
