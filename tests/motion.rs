@@ -272,3 +272,81 @@ fn elastic_robots_do_not_overlap() {
         }
     }
 }
+
+/// The largest distance a robot (by identity) moved in one step.
+#[derive(Default)]
+struct Farthest {
+    last: Vec<[f64; 2]>,
+    max_step: f64,
+    steps: u64,
+}
+
+impl MicroObserver for Farthest {
+    fn start(&mut self, f: &MicroFrame<'_>) {
+        self.last = vec![[0.0; 2]; f.positions.len()];
+        for (p, &id) in f.positions.iter().zip(f.ids) {
+            self.last[id as usize] = *p;
+        }
+    }
+
+    fn step(&mut self, f: &MicroFrame<'_>) {
+        self.steps += 1;
+        for (p, &id) in f.positions.iter().zip(f.ids) {
+            let q = &mut self.last[id as usize];
+            self.max_step = self.max_step.max((p[0] - q[0]).hypot(p[1] - q[1]));
+            *q = *p;
+        }
+    }
+}
+
+/// The searches of a step (the stencils of the pair search, the Verlet
+/// lists of local estimation) hold only if no robot moves more than the
+/// engine's margin in a step, `2 v dt` (its move and its collision
+/// correction) plus 1e-6 of it for the speed's single precision. Crowds of
+/// large bodies (340 robots of radius 0.3 in 18 x 18, 30% of the floor
+/// covered) against the walls, elastic and repulsive, ballistic and
+/// waypoint motion, 10 trials of 1,000 steps each: the largest step stays
+/// within it.
+#[test]
+fn no_robot_moves_more_than_twice_its_speed_in_a_step() {
+    let (v, dt) = (1.0, 0.01);
+    let mut seen = 0.0f64;
+    for collisions in [Collisions::Elastic, Collisions::Repulsive] {
+        for motion in [None, Some(Motion::Waypoint)] {
+            let spec = MicroSpec {
+                collisions,
+                body_radius: Some(0.3),
+                motion,
+                interactions: Some(false),
+                ..MicroSpec::default()
+            };
+            let mi = cell(&spec, vec![60, 60, 220]);
+            let mut rec = Recorder::new(Arc::new(vec![0.0, 10.0]), 3);
+            let mut sc = MicroScratch::default();
+            let mut obs = Farthest::default();
+            for seed in 0..10 {
+                let mut rng = trial_rng(seed);
+                mi.simulate_observed(10.0, budget(), &mut rng, &mut rec, &mut sc, &mut obs);
+            }
+            let what = format!("{collisions:?} {motion:?}");
+            assert_eq!(obs.steps, 10_000, "{what}");
+            let margin = 2.0 * v * dt * (1.0 + 1e-6);
+            assert!(
+                obs.max_step <= margin,
+                "{what}: a robot moved {} in one step, beyond the margin {margin}",
+                obs.max_step
+            );
+            println!(
+                "{what}: largest step {:.6} (v dt = {})",
+                obs.max_step,
+                v * dt
+            );
+            seen = seen.max(obs.max_step);
+        }
+    }
+    // The crowd pushes robots further than their move (the test can fail).
+    assert!(
+        seen > 1.5 * v * dt,
+        "largest step {seen}: no correction was tested"
+    );
+}

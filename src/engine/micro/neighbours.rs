@@ -433,7 +433,7 @@ const IN_CAP: u8 = 2;
 #[cfg(test)]
 mod tests {
     use super::super::observer::NoObserver;
-    use super::super::spec::{Estimation, MicroSpec, Walls};
+    use super::super::spec::{Collisions, Estimation, MicroSpec, Walls};
     use super::*;
     use crate::rng::{trial_rng, unit01};
 
@@ -503,20 +503,40 @@ mod tests {
     /// both wall rules), tasks changing under them, with and without the
     /// robot itself, for radii from below a step's reach to beyond the arena,
     /// for a step so long that the list is made every step and for robots
-    /// so slow that it lasts the longest.
+    /// so slow that it lasts the longest, and for robots with bodies whose
+    /// collisions push them (elastic and repulsive, into the walls too).
     #[test]
     fn the_list_counts_what_the_direct_count_counts() {
-        let cases: [(f64, f64, Walls, f64, bool, f64); 6] = [
-            // (R, dt, walls, rotational noise, exclude_self, speed)
-            (5.0, 0.01, Walls::Specular, 0.0, false, 1.0),
-            (5.0, 0.01, Walls::PaperRot90, 0.5, true, 1.0),
-            (0.3, 0.01, Walls::Specular, 0.2, false, 1.0),
-            (2.0, 0.2, Walls::PaperRot90, 0.0, false, 2.0),
-            (30.0, 0.05, Walls::Specular, 0.0, false, 1.0),
-            (3.0, 0.01, Walls::Specular, 0.0, true, 0.001),
+        type Case = (f64, f64, Walls, f64, bool, f64, Option<(Collisions, f64)>);
+        let cases: [Case; 8] = [
+            // (R, dt, walls, rotational noise, exclude_self, speed, bodies)
+            (5.0, 0.01, Walls::Specular, 0.0, false, 1.0, None),
+            (5.0, 0.01, Walls::PaperRot90, 0.5, true, 1.0, None),
+            (0.3, 0.01, Walls::Specular, 0.2, false, 1.0, None),
+            (2.0, 0.2, Walls::PaperRot90, 0.0, false, 2.0, None),
+            (30.0, 0.05, Walls::Specular, 0.0, false, 1.0, None),
+            (3.0, 0.01, Walls::Specular, 0.0, true, 0.001, None),
+            (
+                1.0,
+                0.01,
+                Walls::PaperRot90,
+                0.0,
+                false,
+                1.0,
+                Some((Collisions::Elastic, 0.3)),
+            ),
+            (
+                0.7,
+                0.02,
+                Walls::Specular,
+                0.3,
+                false,
+                1.0,
+                Some((Collisions::Repulsive, 0.3)),
+            ),
         ];
         let mut steps_listed = 0u64;
-        for (c, &(r, dt, walls, noise, exclude, speed)) in cases.iter().enumerate() {
+        for (c, &(r, dt, walls, noise, exclude, speed, bodies)) in cases.iter().enumerate() {
             let spec = MicroSpec {
                 estimation: Estimation::Local,
                 sensing_radius: Some(r),
@@ -526,6 +546,8 @@ mod tests {
                 rotational_noise: Some(noise),
                 exclude_self: Some(exclude),
                 speed: Some(speed),
+                collisions: bodies.map_or(Collisions::None, |b| b.0),
+                body_radius: bodies.map(|b| b.1),
                 ..MicroSpec::default()
             };
             let listed = super::super::example1_open(&spec, vec![40, 60, 50]);
@@ -539,6 +561,7 @@ mod tests {
             listed.start_robots(true, &mut rng, &mut sc);
             for step in 0..(3 * every + 5) {
                 listed.move_scatter::<NoObserver>(step + 1, &mut rng, &mut sc);
+                listed.collide(&mut sc);
                 // Tasks change under the list (and in the next layout's
                 // bin counts, as a switch does).
                 for a in 0..listed.n_total {

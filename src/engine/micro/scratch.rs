@@ -81,8 +81,8 @@ pub struct MicroScratch {
     /// left; the waypoint.
     pub(super) walk_left: Vec<f64>,
     pub(super) walk_to: Vec<[f64; 2]>,
-    /// Collisions: each robot's correction in the step.
-    pub(super) coll_shift: Vec<[f64; 2]>,
+    /// Collisions: each robot's position before the step's corrections.
+    pub(super) coll_origin: Vec<[f64; 2]>,
 }
 
 /// A channel weight computed from one robot's estimate.
