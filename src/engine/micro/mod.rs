@@ -94,7 +94,8 @@
 //!   within R), evaluated at the per-channel maxima over the robots'
 //!   estimates (each robot's own estimate under `mean`), or with an evaluated
 //!   pair above the cap. With R beyond the arena's diagonal every robot's
-//!   estimate is the global one, so both count the same.
+//!   estimate is the global one (a robot counting itself, without memory or
+//!   communication), so both count the same.
 //! * `floor = mask` acts like `reject` (no propensities to mask here): a pair
 //!   whose losing task has count 1 is skipped, counted in `skipped_floor` and
 //!   in `Outcome::blocked_events`.

@@ -112,7 +112,11 @@ impl Micro {
     ///
     /// The pairs meet in the order of global estimation's search and draw
     /// the same random numbers, so with R beyond the arena's diagonal (every
-    /// estimate is `n / N`) the trial is that of global estimation.
+    /// estimate is `n / N`) the trial is that of global estimation. That
+    /// holds for a robot that counts itself, without memory or
+    /// communication: `exclude_self` makes the estimates `(n_i - [i = own]) /
+    /// (N - 1)`, which differ by robot, and the averaging of communication
+    /// can change their last bit.
     pub(super) fn search_local<C: RadiusRule, I: Interact>(
         &self,
         rng: &mut TrialRng,
