@@ -63,6 +63,10 @@ impl CheckReport {
     }
 }
 
+/// The suffix of a metric's test of its missing values: the fraction of a
+/// cell's trials without a finite value of it.
+pub const MISSING_SUFFIX: &str = "_missing";
+
 /// Columns that identify a trial or describe the run, never tested.
 const ID_COLUMNS: [&str; 5] = [
     trials::CELL_ID,
@@ -131,29 +135,46 @@ fn load(dir: &Path) -> Result<(Sample, Vec<String>)> {
     Ok((Sample { groups, df }, axes))
 }
 
+/// The mean of `x` (not empty), taken from its first value: a column of one
+/// value has exactly that value as its mean, whatever its length (`sum / n`
+/// rounds, differently for different lengths, and Welch's test would then
+/// see two identical constant columns as different).
+fn mean(x: &[f64]) -> f64 {
+    let x0 = x[0];
+    x0 + x.iter().map(|v| v - x0).sum::<f64>() / x.len() as f64
+}
+
 /// Welch's two-sample t test: (diff, 95% CI, p).
 pub fn welch(a: &[f64], b: &[f64]) -> (f64, (f64, f64), f64) {
     let n1 = a.len() as f64;
     let n2 = b.len() as f64;
-    let m1 = a.iter().sum::<f64>() / n1;
-    let m2 = b.iter().sum::<f64>() / n2;
+    let m1 = mean(a);
+    let m2 = mean(b);
     let v1 = a.iter().map(|x| (x - m1).powi(2)).sum::<f64>() / (n1 - 1.0);
     let v2 = b.iter().map(|x| (x - m2).powi(2)).sum::<f64>() / (n2 - 1.0);
     let diff = m2 - m1;
-    let se2 = v1 / n1 + v2 / n2;
+    let (a1, a2) = (v1 / n1, v2 / n2);
+    let se2 = a1 + a2;
     if !(se2 > 0.0) {
         let p = if diff == 0.0 { 1.0 } else { 0.0 };
         return (diff, (diff, diff), p);
     }
     let se = se2.sqrt();
-    let df = se2 * se2 / ((v1 / n1).powi(2) / (n1 - 1.0) + (v2 / n2).powi(2) / (n2 - 1.0));
-    let t = StudentsT::new(0.0, 1.0, df).expect("df > 0");
+    // Welch-Satterthwaite, with each side's share of se2 (the squares of
+    // the plain form underflow for variances below about 1e-154). The
+    // degrees of freedom lie between min(n1, n2) - 1 and n1 + n2 - 2.
+    let (w1, w2) = (a1 / se2, a2 / se2);
+    let df = 1.0 / (w1 * w1 / (n1 - 1.0) + w2 * w2 / (n2 - 1.0));
+    let t = StudentsT::new(0.0, 1.0, df.max(1.0)).expect("finite degrees of freedom >= 1");
     let p = 2.0 * t.sf((diff / se).abs());
     let q = t.inverse_cdf(0.975);
     (diff, (diff - q * se, diff + q * se), p.clamp(0.0, 1.0))
 }
 
-/// Fisher's exact test (two-sided) for k1 of n1 against k2 of n2.
+/// Fisher's exact test (two-sided) for k1 of n1 against k2 of n2: the sum
+/// of the hypergeometric probabilities at most the observed one. They are
+/// taken in logarithms: as plain floats, the binomial coefficients of about
+/// 1,030 trials or more overflow, and every probability came out NaN.
 pub fn fisher(k1: u64, n1: u64, k2: u64, n2: u64) -> f64 {
     let total = n1 + n2;
     let succ = k1 + k2;
@@ -163,14 +184,15 @@ pub fn fisher(k1: u64, n1: u64, k2: u64, n2: u64) -> f64 {
     let Ok(h) = Hypergeometric::new(total, succ, n1) else {
         return 1.0;
     };
-    let p_obs = h.pmf(k1);
+    let ln_obs = h.ln_pmf(k1);
     let lo = succ.saturating_sub(n2);
     let hi = succ.min(n1);
     let mut p = 0.0;
     for k in lo..=hi {
-        let pk = h.pmf(k);
-        if pk <= p_obs * (1.0 + 1e-7) {
-            p += pk;
+        let ln_pk = h.ln_pmf(k);
+        // A relative tolerance of 1e-7 on the probabilities, for ties.
+        if ln_pk <= ln_obs + 1e-7 {
+            p += ln_pk.exp();
         }
     }
     p.min(1.0)
@@ -256,22 +278,39 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
         for (m, b, c) in &cols {
             let x: Vec<f64> = bi.iter().map(|&q| b[q]).filter(|v| v.is_finite()).collect();
             let y: Vec<f64> = ci.iter().map(|&q| c[q]).filter(|v| v.is_finite()).collect();
-            if x.len() < 2 || y.len() < 2 {
-                continue;
+            if x.len() >= 2 && y.len() >= 2 {
+                let (d, int, p) = welch(&x, &y);
+                let mb = mean(&x);
+                tests.push(TestRow {
+                    cell: cell.clone(),
+                    metric: m.clone(),
+                    test: "welch",
+                    baseline: mb,
+                    candidate: mb + d,
+                    ci: int,
+                    p,
+                    rejected: false,
+                    n: (x.len(), y.len()),
+                });
             }
-            let (d, int, p) = welch(&x, &y);
-            let mb = x.iter().sum::<f64>() / x.len() as f64;
-            tests.push(TestRow {
-                cell: cell.clone(),
-                metric: m.clone(),
-                test: "welch",
-                baseline: mb,
-                candidate: mb + d,
-                ci: int,
-                p,
-                rejected: false,
-                n: (x.len(), y.len()),
-            });
+            // The trials without a finite value (stopped early, or not
+            // finite), as counts: a candidate whose trials fail would
+            // otherwise pass on the values that are left, or untested.
+            let (n1, n2) = (bi.len() as u64, ci.len() as u64);
+            let (k1, k2) = (n1 - x.len() as u64, n2 - y.len() as u64);
+            if k1 + k2 > 0 && (k1, k2) != (n1, n2) {
+                tests.push(TestRow {
+                    cell: cell.clone(),
+                    metric: format!("{m}{}", MISSING_SUFFIX),
+                    test: "fisher",
+                    baseline: k1 as f64 / n1 as f64,
+                    candidate: k2 as f64 / n2 as f64,
+                    ci: (f64::NAN, f64::NAN),
+                    p: fisher(k1, n1, k2, n2),
+                    rejected: false,
+                    n: (bi.len(), ci.len()),
+                });
+            }
         }
         if let (Some(be), Some(ce)) = (&be, &ce) {
             let k1 = bi.iter().filter(|&&q| be[q]).count() as u64;
@@ -356,6 +395,7 @@ pub fn compare_exact(baseline: &Path, candidate: &Path) -> Result<Vec<String>> {
         }
     }
     tables.extend(per_log);
+    let mut compared = 0usize;
     for t in &tables {
         let t = t.as_str();
         let (bp, cp) = (baseline.join(t), candidate.join(t));
@@ -367,7 +407,19 @@ pub fn compare_exact(baseline: &Path, candidate: &Path) -> Result<Vec<String>> {
             }
             _ => {}
         }
+        compared += 1;
         diffs.extend(table_diffs(t, &bp, &cp)?);
+    }
+    if compared == 0 && diffs.is_empty() {
+        // Two wrong paths are not two identical sweeps.
+        return Err(Error::table(
+            baseline,
+            format!(
+                "neither this folder nor {} holds a table of a sweep or a replay ({})",
+                candidate.display(),
+                schema::files::ALL.join(", ")
+            ),
+        ));
     }
     Ok(diffs)
 }
@@ -390,6 +442,52 @@ mod tests {
         let p = fisher(3, 4, 1, 4);
         assert!((p - 0.485714).abs() < 1e-5, "{p}");
         assert_eq!(fisher(0, 10, 0, 10), 1.0);
+    }
+
+    /// Past about 1,030 trials the binomial coefficients overflow as plain
+    /// floats (every probability was NaN and p came out 0). Reference values
+    /// by exact rational arithmetic (Python's `math.comb` and `Fraction`,
+    /// the same tie tolerance).
+    #[test]
+    fn fisher_holds_for_large_samples() {
+        let cases = [
+            ((3, 600, 3, 600), 1.0),
+            ((2, 600, 12, 600), 0.012443762111842106),
+            ((30, 5000, 55, 5000), 0.008553087706692416),
+            ((3, 4, 1, 4), 0.4857142857142857),
+        ];
+        for ((k1, n1, k2, n2), want) in cases {
+            let p = fisher(k1, n1, k2, n2);
+            assert!(
+                (p - want).abs() <= 1e-9 * want,
+                "fisher({k1}, {n1}, {k2}, {n2}) = {p}, exact {want}"
+            );
+        }
+    }
+
+    /// Two columns of one constant value are the same sample whatever their
+    /// lengths (sum / n put their means 2e-16 apart, and p was 1e-14); tiny
+    /// variances give a p-value, not a panic.
+    #[test]
+    fn welch_of_constant_and_tiny_columns() {
+        let (d, _, p) = welch(&[0.1; 10], &[0.1; 100]);
+        assert_eq!((d, p), (0.0, 1.0));
+        let (d, _, p) = welch(&[0.0, 1e-100], &[0.0, 1e-100]);
+        assert_eq!(d, 0.0);
+        assert!((p - 1.0).abs() < 1e-12, "{p}");
+        let (_, _, p) = welch(&[0.0, 1e-100, 2e-100], &[1e-99, 1.1e-99, 1.2e-99]);
+        assert!(p.is_finite() && p < 0.01, "{p}");
+    }
+
+    /// Two folders without a table are not two identical sweeps.
+    #[test]
+    fn exact_on_two_empty_folders_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        std::fs::create_dir_all(&a).unwrap();
+        let e = compare_exact(&a, &b).unwrap_err();
+        assert_eq!(e.exit_code(), crate::error::exit::IO, "{e}");
+        assert!(e.to_string().contains("trials.parquet"), "{e}");
     }
 
     #[test]

@@ -248,3 +248,59 @@ fn false_alarms_under_reseeding() {
         "{fails} of 100 reseeded candidates failed (expected about 1 or fewer)"
     );
 }
+
+/// A candidate whose trials fail is a regression, though the values its
+/// remaining trials leave pass: SSA1c with an event budget a little below
+/// its mean (about 324 events), so that most trials stop early with no
+/// tracking metrics. Its missing values are tested as counts.
+#[test]
+fn failed_trials_are_caught() {
+    let dir = tempfile::tempdir().unwrap();
+    let ssa1c = spec("ssa1c");
+    let base = dir.path().join("base");
+    sweep(&ssa1c, &base, &["--replicates", "60", "--seed", "81"]);
+    let short = dir.path().join("short");
+    // Exit 1: some trials failed (their rows are written).
+    bin()
+        .args([
+            "sweep",
+            &ssa1c,
+            "--quiet",
+            "--replicates",
+            "60",
+            "--seed",
+            "82",
+        ])
+        .args(["--set", "max_events=320", "--out"])
+        .arg(&short)
+        .assert()
+        .code(1);
+    let opts = CheckOptions {
+        alpha: 0.01,
+        metrics: Vec::new(),
+        ks: false,
+    };
+    let report = compare(&base, &short, &opts).unwrap();
+    let missing: Vec<_> = report
+        .tests
+        .iter()
+        .filter(|t| t.metric == format!("rmse{}", ensemble::check::MISSING_SUFFIX))
+        .collect();
+    assert_eq!(missing.len(), 1, "{:?}", report.tests);
+    let t = missing[0];
+    assert!(
+        t.rejected && t.baseline == 0.0 && t.candidate > 0.3,
+        "missing rmse: {} against {}, p = {}",
+        t.baseline,
+        t.candidate,
+        t.p
+    );
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&base)
+        .arg("--candidate")
+        .arg(&short)
+        .assert()
+        .code(1)
+        .stdout(predicate::str::contains("rmse_missing"));
+}
