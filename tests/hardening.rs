@@ -665,3 +665,46 @@ fn a_fifo_is_refused_without_waiting_for_a_writer() {
         .code(3)
         .stderr(predicate::str::contains("not a regular file"));
 }
+
+/// A task that starts with no robot is extinct at time 0 (MODEL.md §8: the
+/// first time some n_i = 0), in the SSA (open loop, controlled, either
+/// floor) and in the micro engine; it was reported as never extinct, and
+/// `p_extinct` as 0.
+#[test]
+fn a_task_that_starts_empty_is_extinct_at_time_zero() {
+    use ensemble::output::read::Table;
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        (
+            "ssa1",
+            vec![
+                "--set",
+                "init.counts=[51, 0, 51]",
+                "--set",
+                "ssa.floor=\"off\"",
+            ],
+        ),
+        ("ssa1c", vec!["--set", "init.counts=[51, 0, 51]"]),
+        (
+            "smoke_micro",
+            vec!["--set", "init.counts=[26, 0, 26]", "--set", "t_end=2.0"],
+        ),
+    ];
+    for (name, sets) in cases {
+        let out = dir.path().join(name);
+        let mut args = vec!["--quiet", "--replicates", "4"];
+        args.extend(sets.iter().copied());
+        sweep(common::spec(name), &out, &args).assert().success();
+        let t = Table::read(&out.join("trials.parquet")).unwrap();
+        let rows = t.rows();
+        assert!(rows >= 4, "{name}: {rows} trials");
+        assert_eq!(t.bools("extinct").unwrap(), vec![true; rows], "{name}");
+        assert_eq!(t.f64("t_extinct").unwrap(), vec![0.0; rows], "{name}");
+        assert_eq!(t.u64("extinct_task").unwrap(), vec![1; rows], "{name}");
+        let s = Table::read(&out.join("summary.parquet")).unwrap();
+        assert!(
+            s.f64("p_extinct").unwrap().iter().all(|&p| p == 1.0),
+            "{name}"
+        );
+    }
+}

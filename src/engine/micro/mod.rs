@@ -577,11 +577,14 @@ impl Micro {
         } else {
             0
         };
+        // A task that starts empty is extinct at time 0 (MODEL.md §8), under
+        // any floor.
+        let empty = sc.counts[..m].iter().position(|&c| c == 0);
         let mut st = RunState {
             events: 0,
             blocked: 0,
-            t_extinct: None,
-            extinct_task: None,
+            t_extinct: empty.map(|_| 0.0),
+            extinct_task: empty,
             t_first: None,
             hint: 0,
             counts_changed: true,

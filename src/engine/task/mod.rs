@@ -568,6 +568,9 @@ impl TaskSsa {
     /// The state of a trial at time 0.
     fn fresh_state(&self) -> State {
         let m = self.m;
+        // A task that starts empty is extinct at time 0 (MODEL.md §8: the
+        // first time some n_i = 0), under any floor.
+        let empty = self.initial.iter().position(|&c| c == 0);
         State {
             n: self.initial.clone(),
             t: 0.0,
@@ -575,8 +578,8 @@ impl TaskSsa {
             blocked: 0,
             thinned: 0,
             selections: 0,
-            t_extinct: None,
-            extinct_task: None,
+            t_extinct: empty.map(|_| 0.0),
+            extinct_task: empty,
             at_one: vec![0.0; m],
             enter: vec![0.0; m],
             t_first: None,
