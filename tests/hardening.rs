@@ -708,3 +708,21 @@ fn a_task_that_starts_empty_is_extinct_at_time_zero() {
         );
     }
 }
+
+/// `late_from = t_end` keeps the last output time when the grid falls
+/// within its tolerance of t_end (dt_out = 0.3333333333 for t_end = 1: the
+/// last time is 0.9999999999), so `rmse_late` is the error there, not NaN.
+#[test]
+fn late_from_at_t_end_keeps_the_last_output_time() {
+    use ensemble::output::read::Table;
+    let dir = tempfile::tempdir().unwrap();
+    let text = SMALL
+        .replace("t_end = 20.0", "t_end = 1.0\nlate_from = 1.0")
+        .replace("dt_out = 0.5", "dt_out = 0.3333333333");
+    let path = write(dir.path(), "late.toml", &text);
+    let out = dir.path().join("out");
+    sweep(&path, &out, &["--quiet"]).assert().success();
+    let t = Table::read(&out.join("trials.parquet")).unwrap();
+    let late = t.f64("rmse_late").unwrap();
+    assert!(late.iter().all(|v| v.is_finite() && *v >= 0.0), "{late:?}");
+}

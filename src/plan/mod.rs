@@ -140,7 +140,9 @@ impl CellPlan {
                 format!("must be in [0, t_end = {t_end}], got {late_at}"),
             ));
         }
-        let late_from = t_grid.partition_point(|&t| t < late_at - 1e-12 * t_end);
+        // The grid's tolerance: its times may fall 1e-9 t_end short of the
+        // multiples of dt_out (a late_from at t_end keeps the last time).
+        let late_from = t_grid.partition_point(|&t| t < late_at - 1e-9 * t_end);
         match (&spec.network, &spec.model) {
             (Some(_), Some(_)) => Err(Error::invalid(
                 "network",
