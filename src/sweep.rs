@@ -336,7 +336,8 @@ impl Sweep {
     }
 
     /// A key that changes whenever the tables would: spec, overrides,
-    /// replicates, seed, timeseries, block size, shard count and the build.
+    /// replicates, seed, timeseries, block size, shard count and the build
+    /// (its version, revision and sources).
     pub fn run_key(&self, shards: u64) -> String {
         let mut text = format!(
             "{}\u{1f}{}\u{1f}{}\u{1f}{}\u{1f}{}\u{1f}{}\u{1f}{}\u{1f}{}\u{1f}{}",
@@ -350,6 +351,10 @@ impl Sweep {
             env!("CARGO_PKG_VERSION"),
             env!("ENSEMBLE_GIT_REV"),
         );
+        // The sources too: a binary rebuilt from edits not committed (or
+        // outside a checkout) has the same revision.
+        text.push('\u{1f}');
+        text.push_str(env!("ENSEMBLE_SOURCE_HASH"));
         // A reference read from a file: its bytes are part of the run.
         for r in self.references() {
             text.push('\u{1f}');

@@ -726,3 +726,38 @@ fn late_from_at_t_end_keeps_the_last_output_time() {
     let late = t.f64("rmse_late").unwrap();
     assert!(late.iter().all(|v| v.is_finite() && *v >= 0.0), "{late:?}");
 }
+
+/// The manifest names the build's sources, and a folder finished by
+/// another build (here: another source hash and run key written into its
+/// manifest, as a binary rebuilt from uncommitted edits leaves) is refused
+/// by `--resume` with both builds named.
+#[test]
+fn resume_names_the_build_of_the_sources() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), "s.toml", SMALL);
+    let out = dir.path().join("out");
+    sweep(&path, &out, &["--quiet"]).assert().success();
+    let mpath = out.join("manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&mpath).unwrap()).unwrap();
+    let hash = m["source_hash"].as_str().unwrap().to_string();
+    assert!(
+        hash.len() == 32 && hash.chars().all(|c| c.is_ascii_hexdigit()),
+        "source_hash {hash}"
+    );
+    // The same build resumes a finished folder to nothing.
+    sweep(&path, &out, &["--quiet", "--resume"])
+        .assert()
+        .success();
+    m["source_hash"] = "0123456789abcdef0123456789abcdef".into();
+    m["run_key"] = "another".into();
+    std::fs::write(&mpath, serde_json::to_string(&m).unwrap()).unwrap();
+    sweep(&path, &out, &["--quiet", "--resume"])
+        .assert()
+        .code(2)
+        .stderr(
+            predicate::str::contains("sources 0123456789ab) in the folder").and(
+                predicate::str::contains(format!("sources {}) now", &hash[..12])),
+            ),
+        );
+}

@@ -57,6 +57,9 @@ impl Provenance {
     pub const VERSION: &'static str = env!("CARGO_PKG_VERSION");
     /// The git revision of the build (`unknown` outside a checkout).
     pub const GIT_REV: &'static str = env!("ENSEMBLE_GIT_REV");
+    /// A hash of the sources the build was made from (see `build.rs`): two
+    /// builds of one revision with different edits differ here.
+    pub const SOURCE_HASH: &'static str = env!("ENSEMBLE_SOURCE_HASH");
 
     /// The Parquet key-value metadata of every table. A sweep writes its
     /// spec as `ensemble.spec` (with `spec_sha256`, `spec_path`, `seed` and
@@ -110,7 +113,7 @@ impl Provenance {
     }
 
     /// The provenance keys of `manifest.json`: `kind`, `engine`, `version`,
-    /// `git_rev`, `sets` and `axes`, and for a sweep `spec`, `spec_path`,
+    /// `git_rev`, `source_hash`, `sets` and `axes`, and for a sweep `spec`, `spec_path`,
     /// `spec_sha256`, `seed` and `replicates` (a replay names its specs per
     /// log).
     pub fn manifest_fields(&self) -> serde_json::Map<String, serde_json::Value> {
@@ -124,6 +127,7 @@ impl Provenance {
         m.insert("engine".into(), json!(self.engine));
         m.insert("version".into(), json!(Self::VERSION));
         m.insert("git_rev".into(), json!(Self::GIT_REV));
+        m.insert("source_hash".into(), json!(Self::SOURCE_HASH));
         m.insert("sets".into(), json!(self.sets));
         m.insert("axes".into(), json!(self.axes));
         if !self.references.is_empty() {

@@ -140,6 +140,13 @@ pub(super) struct RunIdentity {
     pub(super) build: String,
 }
 
+/// A build as the refusals name it: version, revision and the first 12
+/// digits of the source hash.
+fn build_name(version: &str, rev: &str, sources: &str) -> String {
+    let short: String = sources.chars().take(12).collect();
+    format!("{version} ({rev}, sources {short})")
+}
+
 impl RunIdentity {
     pub(super) fn of(sw: &Sweep, shards: u64) -> RunIdentity {
         RunIdentity {
@@ -149,10 +156,10 @@ impl RunIdentity {
             seed: sw.seed,
             timeseries: sw.request.timeseries,
             shards,
-            build: format!(
-                "{} ({})",
+            build: build_name(
                 env!("CARGO_PKG_VERSION"),
-                env!("ENSEMBLE_GIT_REV")
+                env!("ENSEMBLE_GIT_REV"),
+                env!("ENSEMBLE_SOURCE_HASH"),
             ),
         }
     }
@@ -182,7 +189,12 @@ impl RunIdentity {
             seed: u("seed")?,
             timeseries: v.get("timeseries")?.as_bool()?,
             shards: u("shards")?,
-            build: format!("{} ({})", s("version")?, s("git_rev")?),
+            // A manifest of a build before the source hash has none.
+            build: build_name(
+                &s("version")?,
+                &s("git_rev")?,
+                &s("source_hash").unwrap_or_else(|| "unknown".into()),
+            ),
         })
     }
 
