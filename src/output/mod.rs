@@ -43,15 +43,46 @@ pub fn enum_column(name: &str, values: Vec<&str>, categories: &[&str]) -> Result
     Ok(s.into_column())
 }
 
-/// The temporary sibling of a final path (unique per process, so concurrent
-/// shards never share one).
+/// The temporary sibling of a final path, `<name>.<pid>-<token>-<k>.tmp`:
+/// unique per call and per process, where the process id alone is not
+/// (shards on two nodes of a cluster, or in two containers, can have the
+/// same one and write into one shared folder). The token is drawn once per
+/// process from the standard library's random hash keys.
 pub fn tmp_path(path: &Path) -> PathBuf {
+    use std::hash::{BuildHasher, Hasher};
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::OnceLock;
+    static TOKEN: OnceLock<u64> = OnceLock::new();
+    static CALLS: AtomicU64 = AtomicU64::new(0);
+    let token = *TOKEN.get_or_init(|| {
+        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+        h.write_u32(std::process::id());
+        h.finish()
+    });
+    let k = CALLS.fetch_add(1, Ordering::Relaxed);
     let mut name = path
         .file_name()
         .map(|n| n.to_os_string())
         .unwrap_or_default();
-    name.push(format!(".{}.tmp", std::process::id()));
+    name.push(format!(".{}-{token:016x}-{k}.tmp", std::process::id()));
     path.with_file_name(name)
+}
+
+/// Whether `tag` is the part of a temporary name between the final name
+/// and `.tmp` ([`tmp_path`]'s `<pid>-<token>-<k>`, or an older `<pid>`).
+fn is_tmp_tag(tag: &str) -> bool {
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    let mut parts = tag.split('-');
+    match (parts.next(), parts.next(), parts.next(), parts.next()) {
+        (Some(pid), None, None, None) => digits(pid),
+        (Some(pid), Some(token), Some(k), None) => {
+            digits(pid)
+                && token.len() == 16
+                && token.bytes().all(|b| b.is_ascii_hexdigit())
+                && digits(k)
+        }
+        _ => false,
+    }
 }
 
 /// Write bytes atomically (temporary file, fsync, rename).
@@ -343,7 +374,7 @@ pub fn read_parquet_here(path: &Path) -> Result<DataFrame> {
 
 /// Remove the temporary files that writers of this module left in `dir` for
 /// the final tables `names` (a process killed while writing leaves its
-/// `<name>.<pid>.tmp`). Returns how many were removed.
+/// [`tmp_path`]). Returns how many were removed.
 ///
 /// # Errors
 /// The folder cannot be listed or a file cannot be removed.
@@ -362,7 +393,7 @@ pub fn remove_stale_tmp(dir: &Path, names: &[&str]) -> Result<usize> {
             name.strip_prefix(n)
                 .and_then(|r| r.strip_prefix('.'))
                 .and_then(|r| r.strip_suffix(".tmp"))
-                .is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
+                .is_some_and(is_tmp_tag)
         });
         if stale {
             std::fs::remove_file(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
@@ -445,7 +476,7 @@ pub fn take_rows(df: &DataFrame, order: &[usize]) -> Result<DataFrame> {
 
 #[cfg(test)]
 mod tests {
-    use super::TableFile;
+    use super::{remove_stale_tmp, tmp_path, TableFile};
     use std::io::Write;
     use std::path::Path;
 
@@ -472,5 +503,37 @@ mod tests {
             text.contains("t.parquet") && text.contains(&enospc),
             "{text}"
         );
+    }
+
+    /// Temporary names differ from call to call within one process (not
+    /// only between processes), and the stale ones of either form are
+    /// removed, nothing else.
+    #[test]
+    fn temporary_names_are_unique_and_found_again() {
+        let dir = tempfile::tempdir().unwrap();
+        let final_path = dir.path().join("trials.parquet");
+        let (a, b) = (tmp_path(&final_path), tmp_path(&final_path));
+        assert_ne!(a, b);
+        for p in [&a, &b] {
+            std::fs::write(p, b"x").unwrap();
+        }
+        let pid = std::process::id();
+        let keep = [
+            "trials.parquet".to_string(),
+            "trials.parquet.backup".to_string(),
+            format!("trials.parquet.{pid}-zz.tmp"),
+            format!("other.parquet.{pid}.tmp"),
+        ];
+        for n in &keep {
+            std::fs::write(dir.path().join(n), b"x").unwrap();
+        }
+        std::fs::write(dir.path().join(format!("trials.parquet.{pid}.tmp")), b"x").unwrap();
+        assert_eq!(
+            remove_stale_tmp(dir.path(), &["trials.parquet"]).unwrap(),
+            3
+        );
+        for n in &keep {
+            assert!(dir.path().join(n).exists(), "{n} was removed");
+        }
     }
 }

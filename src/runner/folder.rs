@@ -10,20 +10,27 @@ use std::path::Path;
 
 /// Write the run file unless one is there, atomically: shards of two
 /// different sweeps that start together in one folder cannot both claim it
-/// (the second finds the first's and compares keys). A file system without
-/// hard links falls back to a plain atomic write.
+/// (the second finds the first's and compares keys). The file is written
+/// whole beside it and hard-linked into place, which fails if it exists; a
+/// file system without hard links creates it exclusively instead
+/// (`create_new`) and writes it there. Neither ever replaces a run file.
 pub(super) fn claim_run_file(path: &Path, rf: &RunFile, out: &Path) -> Result<()> {
     let tmp = output::tmp_path(path);
     let bytes = serde_json::to_string_pretty(rf).unwrap_or_default();
     std::fs::write(&tmp, bytes.as_bytes())
         .and_then(|()| std::fs::File::open(&tmp)?.sync_all())
         .map_err(|e| Error::io(&tmp, e))?;
-    let linked = std::fs::hard_link(&tmp, path);
-    let result = match linked {
+    let claimed = match std::fs::hard_link(&tmp, path) {
+        Err(e) if e.kind() != std::io::ErrorKind::AlreadyExists => {
+            create_new(path, bytes.as_bytes())
+        }
+        other => other,
+    };
+    let _ = std::fs::remove_file(&tmp);
+    match claimed {
         Ok(()) => Ok(()),
         Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-            let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-            let theirs: RunFile = serde_json::from_str(&text).map_err(|e| Error::table(path, e))?;
+            let theirs = read_claimed(path)?;
             if theirs.key == rf.key {
                 Ok(())
             } else {
@@ -36,10 +43,37 @@ pub(super) fn claim_run_file(path: &Path, rf: &RunFile, out: &Path) -> Result<()
                 ))
             }
         }
-        Err(_) => std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)),
-    };
-    let _ = std::fs::remove_file(&tmp);
-    result
+        Err(e) => Err(Error::io(path, e)),
+    }
+}
+
+/// Create `path` only if it does not exist, and write `bytes` into it.
+fn create_new(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(path)?;
+    f.write_all(bytes)?;
+    f.sync_all()
+}
+
+/// The run file another run claimed. Created exclusively (without hard
+/// links) it may still be being written: a file that does not parse is
+/// read again for up to about a second before it counts as malformed.
+fn read_claimed(path: &Path) -> Result<RunFile> {
+    let mut tries = 0;
+    loop {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        match serde_json::from_str::<RunFile>(&text) {
+            Ok(rf) => return Ok(rf),
+            Err(_) if tries < 20 => {
+                tries += 1;
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+            Err(e) => return Err(Error::table(path, e)),
+        }
+    }
 }
 
 /// Remove a folder and what it holds (the parts of a finished run, a
