@@ -22,17 +22,23 @@ pub struct Tracking {
 /// The tracking errors of a finished trial from its recorder; a trial that
 /// reached t_end with a non-finite tracking error becomes a `NonFinite`
 /// failure (one rule for sweeps, recordings and anything else that scores).
+/// A failed trial is not scored, even where its engine recorded every
+/// output time before the budget ran out (the micro engine's last step).
 pub fn score(plan: &CellPlan, outcome: &mut Outcome, rec: &Recorder) -> Option<Tracking> {
     score_summing(plan, outcome, rec, None)
 }
 
-/// [`score`] with the sums of [`tracking_summing`].
+/// [`score`] with the sums of [`tracking_summing`] (a failed trial adds
+/// nothing to them).
 pub fn score_summing(
     plan: &CellPlan,
     outcome: &mut Outcome,
     rec: &Recorder,
     sums: Option<(&mut [i64], &mut [i64])>,
 ) -> Option<Tracking> {
+    if outcome.stop.failed() {
+        return None;
+    }
     let tracking = tracking_summing(plan, &rec.counts, rec.recorded(), sums);
     if let Some(tr) = &tracking {
         if !tr.rmse.is_finite() && outcome.stop == StopReason::TEnd {

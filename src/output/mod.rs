@@ -85,6 +85,21 @@ fn is_tmp_tag(tag: &str) -> bool {
     }
 }
 
+/// Flush the entries of folder `dir` (the renames into it) to disk. A file
+/// system that cannot sync a folder (it answers that the operation is
+/// invalid or unsupported) is left as it is.
+///
+/// # Errors
+/// Any other I/O failure, with the path.
+pub fn sync_dir(dir: &Path) -> Result<()> {
+    use std::io::ErrorKind;
+    match File::open(dir).and_then(|f| f.sync_all()) {
+        Ok(()) => Ok(()),
+        Err(e) if matches!(e.kind(), ErrorKind::InvalidInput | ErrorKind::Unsupported) => Ok(()),
+        Err(e) => Err(Error::io(dir, e)),
+    }
+}
+
 /// Write bytes atomically (temporary file, fsync, rename).
 ///
 /// # Errors

@@ -243,6 +243,9 @@ impl Finalizer {
                 .unwrap_or_default()
                 .as_bytes(),
         )?;
+        // The renames of the tables and the manifest reach the disk before
+        // the parts they were made from go.
+        output::sync_dir(out)?;
         std::fs::remove_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
         for w in warnings.iter().take(MAX_WARNINGS) {
             eprintln!("warning: {w}");
