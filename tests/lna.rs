@@ -189,6 +189,8 @@ fn lna_refuses_what_section_13_does_not_cover() {
     for (top, extra, key) in [
         ("engine = \"micro\"\n", "[model]\npreset = \"example1\"\n[micro]\ntime_scale = 0.1\ndt = 0.05\n", "engine"),
         ("", "[model]\npreset = \"example1\"\n[ssa]\nnetwork = \"triadic\"\n[control]\ngains = { \"10\" = 2.0 }\n", "ssa.network"),
+        // Dwell times (§14.1) run busy robots the LNA does not have.
+        ("", "[model]\npreset = \"example1\"\n[ssa]\ndwell = { dist = \"exponential\", mean = 1.0 }\n", "ssa.dwell"),
     ] {
         let e = ensemble::sweep::Sweep::resolve(ensemble::sweep::Request {
             origin: "x.toml".into(),

@@ -18,6 +18,15 @@ impl TaskSsa {
     /// A controlled triadic network or a formula law, which the LNA of §13
     /// does not cover.
     pub fn lna_system(&self) -> Result<LnaSystem> {
+        if self.has_dwell() {
+            // The trials run the busy and active robots of §14.1, whose
+            // mean field is not §13's: an LNA of the network without the
+            // dwell would be the wrong process's.
+            return Err(Error::invalid(
+                "ssa.dwell",
+                "the LNA (MODEL.md §13) covers networks without dwell times; a cell with ssa.dwell runs busy and active robots (§14.1), which it does not approximate",
+            ));
+        }
         let s = self.s;
         let nf = self.n_total as f64;
         let mut channels = Vec::with_capacity(self.chans.len());
