@@ -298,11 +298,35 @@ fn bad_logs_exit_3_with_the_file_named() {
 /// A recorded micro trial replays to the simulation's counts and metrics.
 #[test]
 fn a_recorded_micro_trial_replays_to_its_own_metrics() {
-    let tmp = tempfile::tempdir().unwrap();
-    let spec = common::write(
-        tmp.path(),
-        "rec.toml",
-        r#"
+    const CONTROLLED: &str = SPEC_REC;
+    // Open loop, the simulation clock at s = 2: the log is on the reference
+    // clock, so output time k is at s t_k (it was read at t_k).
+    let simulation_clock = SPEC_REC
+        .replace(
+            "[control]\ngains = { \"10\" = 2.0, \"12\" = 0.2, \"20\" = 1.5, \"21\" = 0.4 }\n",
+            "",
+        )
+        .replace("[model]\n", "compare_clock = \"simulation\"\n[model]\n")
+        .replace("[micro]\n", "[micro]\ntime_scale = 2.0\n");
+    assert!(simulation_clock.contains("time_scale = 2.0") && !simulation_clock.contains("gains"));
+    let cases: [(&str, &str, &[&str]); 3] = [
+        ("as written", CONTROLLED, &[]),
+        // The sweep's own --set reaches the replay (it was dropped: N did
+        // not match the log's).
+        (
+            "with --set",
+            CONTROLLED,
+            &["--set", "init.counts=[3, 12, 12]"],
+        ),
+        ("simulation clock", &simulation_clock, &[]),
+    ];
+    for (name, text, sets) in cases {
+        roundtrip(name, text, sets);
+    }
+}
+
+/// A micro spec recorded by `--record` and replayed in the tests.
+const SPEC_REC: &str = r#"
 name = "rec"
 engine = "micro"
 replicates = 3
@@ -320,8 +344,13 @@ lx = 10.0
 ly = 10.0
 estimation = "local"
 sensing_radius = 3.0
-"#,
-    );
+"#;
+
+/// Sweep `text` with `sets`, record replicates 0-2, replay each log: the
+/// same metrics, final counts and counts on the grid as the sweep's rows.
+fn roundtrip(name: &str, text: &str, sets: &[&str]) {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = common::write(tmp.path(), "rec.toml", text);
     let run = tmp.path().join("run");
     let rec = tmp.path().join("logs");
     bin()
@@ -334,6 +363,7 @@ sensing_radius = 3.0
         .arg(&rec)
         .arg("--record-replicates")
         .arg("0-2")
+        .args(sets)
         .arg("--quiet")
         .assert()
         .success();
@@ -354,7 +384,10 @@ sensing_radius = 3.0
         for m in ["rmse", "rmse_late", "mae", "max_abs_err", "rmse_task_0"] {
             let a = f64_col(&sim, m).unwrap()[r as usize];
             let b = f64_col(&tr, m).unwrap()[0];
-            assert_eq!(a, b, "replicate {r}: {m} simulated {a}, replayed {b}");
+            assert_eq!(
+                a, b,
+                "{name}, replicate {r}: {m} simulated {a}, replayed {b}"
+            );
         }
         for m in ["final_0", "final_1", "final_2"] {
             let name = sim
@@ -376,7 +409,7 @@ sensing_radius = 3.0
         assert_eq!(
             sim_counts,
             i64s(&ts, "count"),
-            "replicate {r}: counts on the grid"
+            "{name}, replicate {r}: counts on the grid"
         );
     }
 }

@@ -214,6 +214,31 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
     let (spec_text, recorded) = spec_text_for(&log, opts.dt_out)?;
     let mut sets = Vec::new();
     if recorded {
+        // The recording sweep's own overrides first (`ensemble sweep
+        // --set`): without them the log is scored against another cell's
+        // reference and counts. Then the replay's.
+        if let Some(v) = log
+            .experiment
+            .json
+            .get("ensemble")
+            .and_then(|e| e.get("sets"))
+        {
+            let given = v.as_array().and_then(|a| {
+                a.iter()
+                    .map(|x| x.as_str().map(String::from))
+                    .collect::<Option<Vec<_>>>()
+            });
+            match given {
+                Some(g) => sets.extend(g),
+                None if v.is_null() => {}
+                None => {
+                    return Err(err(
+                        path,
+                        "the experiment document's ensemble.sets is not a list of strings",
+                    ))
+                }
+            }
+        }
         if let Some(d) = opts.dt_out {
             sets.push(format!("dt_out={d:?}"));
         }
@@ -260,7 +285,15 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
         ));
     }
     let last_s = log.t_s(log.last_log_time_ns);
-    let t_end = plan.t_grid.last().copied().unwrap_or(0.0);
+    // The log is on the reference clock: output time k is at s tau_k
+    // (the recorder's contract), which is t_k on the reference clock and
+    // s t_k under compare_clock = "simulation" (where tau_k = t_k).
+    let g_grid: Vec<f64> = if plan.tau_grid[..] == plan.t_grid[..] {
+        plan.t_grid.iter().map(|&t| plan.s * t).collect()
+    } else {
+        plan.t_grid.clone()
+    };
+    let t_end = g_grid.last().copied().unwrap_or(0.0);
     if t_end > last_s + 1e-9 && log.partial.is_none() {
         return Err(Error::invalid(
             "t_end",
@@ -270,7 +303,7 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
             ),
         ));
     }
-    let counts = counts_on_grid(&log, &plan.t_grid);
+    let counts = counts_on_grid(&log, &g_grid);
     let outcome = outcome_of(&log, t_end, &counts);
     let tracking = metrics::tracking(plan, &counts, plan.t_grid.len());
     let seed = log
