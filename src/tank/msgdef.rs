@@ -203,6 +203,19 @@ const MAX_VISITS: usize = 4096;
 /// The deepest nesting accepted (definitions are checked for cycles too).
 const MAX_DEPTH: usize = 32;
 
+/// The fields a payload's skipping has visited, and the most it may.
+struct Work {
+    done: u64,
+    limit: u64,
+}
+
+impl Work {
+    /// Visits allowed per payload byte: far above any definition whose
+    /// elements take a byte or more (a visit per field per element), far
+    /// below the powers that nested arrays of empty elements reach.
+    const PER_BYTE: u64 = 1024;
+}
+
 impl FieldReader {
     /// Compiles the reader of `path` (dot-separated) in `type_name`, whose
     /// `ros2msg` definition text is `text`.
@@ -341,11 +354,18 @@ impl FieldReader {
     /// Reads the field from one payload.
     pub fn read(&self, payload: &[u8]) -> Result<Value, String> {
         let mut b = cdr::body(payload, "custom message", 0)?;
+        // Fields skipped, against a bound in the payload's size: elements
+        // of zero bytes (`uint8[0]`, or messages of only such) consume
+        // nothing, and nested arrays of them would otherwise multiply.
+        let mut work = Work {
+            done: 0,
+            limit: (payload.len() as u64 + 1).saturating_mul(Work::PER_BYTE),
+        };
         let mut ty = self.type_name.as_str();
         for (k, step) in self.path.iter().enumerate() {
             for f in self.fields(ty)? {
                 if &f.name != step {
-                    self.skip(&mut b, f, 0)?;
+                    self.skip(&mut b, f, 0, &mut work)?;
                     continue;
                 }
                 if k + 1 < self.path.len() {
@@ -372,7 +392,20 @@ impl FieldReader {
         Err(format!("no field `{}`", self.path.join(".")))
     }
 
-    fn skip(&self, b: &mut Body<'_>, f: &Field, depth: usize) -> Result<(), String> {
+    fn skip(
+        &self,
+        b: &mut Body<'_>,
+        f: &Field,
+        depth: usize,
+        work: &mut Work,
+    ) -> Result<(), String> {
+        work.done += 1;
+        if work.done > work.limit {
+            return Err(format!(
+                "skipping field `{}` takes over {} steps for a payload this size: the definition nests arrays of elements of zero bytes",
+                f.name, work.limit
+            ));
+        }
         let n = match f.shape {
             Shape::One => 1,
             Shape::Array(n) => n,
@@ -439,7 +472,7 @@ impl FieldReader {
                 }
                 for _ in 0..n {
                     for g in inner {
-                        self.skip(b, g, depth + 1)?;
+                        self.skip(b, g, depth + 1, work)?;
                     }
                 }
                 Ok(())
@@ -554,6 +587,29 @@ string name
                     MSG: std_msgs/Empty\n";
         let r = FieldReader::new("lab_msgs/msg/S", huge, "task").unwrap();
         assert!(r.read(&[0, 1, 0, 0, 0, 0, 2]).is_err());
+    }
+
+    /// Arrays of elements of zero bytes, nested ten deep (60^10 elements
+    /// of a 60-byte payload's prefix): an error at once, not a loop of
+    /// years. A plain message is read as before.
+    #[test]
+    fn nested_arrays_of_empty_elements_are_bounded() {
+        let mut def = String::from("Z0[60] z\nuint8 task\n");
+        for k in 0..10 {
+            let next = if k == 9 {
+                "uint8[0] nothing\n".to_string()
+            } else {
+                format!("Z{}[60] z\n", k + 1)
+            };
+            def.push_str(&format!("=====\nMSG: p/Z{k}\n{next}"));
+        }
+        let r = FieldReader::new("p/msg/Top", &def, "task").unwrap();
+        let mut bytes = vec![0u8, 1, 0, 0];
+        bytes.extend_from_slice(&[7; 60]);
+        let e = r.read(&bytes).unwrap_err();
+        assert!(e.contains("zero bytes"), "{e}");
+        let r = FieldReader::new("lab_msgs/msg/RobotState", DEF, "status.task").unwrap();
+        assert_eq!(r.read(&payload()).unwrap(), Value::Int(-2));
     }
 
     #[test]
