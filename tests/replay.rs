@@ -309,19 +309,23 @@ fn a_recorded_micro_trial_replays_to_its_own_metrics() {
         .replace("[model]\n", "compare_clock = \"simulation\"\n[model]\n")
         .replace("[micro]\n", "[micro]\ntime_scale = 2.0\n");
     assert!(simulation_clock.contains("time_scale = 2.0") && !simulation_clock.contains("gains"));
-    let cases: [(&str, &str, &[&str]); 3] = [
-        ("as written", CONTROLLED, &[]),
+    // A grid: the log of its second cell is scored as that cell.
+    let grid = format!("{SPEC_REC}[grid]\n\"micro.sensing_radius\" = [2.0, 3.0]\n");
+    let cases: [(&str, &str, &[&str], u32); 4] = [
+        ("as written", CONTROLLED, &[], 0),
         // The sweep's own --set reaches the replay (it was dropped: N did
         // not match the log's).
         (
             "with --set",
             CONTROLLED,
             &["--set", "init.counts=[3, 12, 12]"],
+            0,
         ),
-        ("simulation clock", &simulation_clock, &[]),
+        ("simulation clock", &simulation_clock, &[], 0),
+        ("grid", &grid, &[], 1),
     ];
-    for (name, text, sets) in cases {
-        roundtrip(name, text, sets);
+    for (name, text, sets, cell) in cases {
+        roundtrip(name, text, sets, cell);
     }
 }
 
@@ -346,9 +350,10 @@ estimation = "local"
 sensing_radius = 3.0
 "#;
 
-/// Sweep `text` with `sets`, record replicates 0-2, replay each log: the
-/// same metrics, final counts and counts on the grid as the sweep's rows.
-fn roundtrip(name: &str, text: &str, sets: &[&str]) {
+/// Sweep `text` with `sets`, record replicates 0-2, replay each log of
+/// cell `cell`: the same metrics, final counts and counts on the grid as
+/// the sweep's rows.
+fn roundtrip(name: &str, text: &str, sets: &[&str], cell: u32) {
     let tmp = tempfile::tempdir().unwrap();
     let spec = common::write(tmp.path(), "rec.toml", text);
     let run = tmp.path().join("run");
@@ -369,8 +374,13 @@ fn roundtrip(name: &str, text: &str, sets: &[&str]) {
         .success();
     let sim = read_parquet(&run.join("trials.parquet")).unwrap();
     let sim_ts = read_parquet(&run.join("timeseries.parquet")).unwrap();
+    let (sim_cell, sim_rep) = (i64s(&sim, "cell_id"), i64s(&sim, "replicate"));
+    let (ts_cell, ts_rep) = (i64s(&sim_ts, "cell_id"), i64s(&sim_ts, "replicate"));
     for r in 0..3u32 {
-        let log = rec.join(format!("cell0_rep{r}.mcap"));
+        let log = rec.join(format!("cell{cell}_rep{r}.mcap"));
+        let row = (0..sim_cell.len())
+            .find(|&q| sim_cell[q] == cell as i64 && sim_rep[q] == r as i64)
+            .expect("the sweep's row");
         let out = tmp.path().join(format!("replay{r}"));
         bin()
             .arg("replay")
@@ -382,7 +392,7 @@ fn roundtrip(name: &str, text: &str, sets: &[&str]) {
             .success();
         let tr = read_parquet(&out.join("trials.parquet")).unwrap();
         for m in ["rmse", "rmse_late", "mae", "max_abs_err", "rmse_task_0"] {
-            let a = f64_col(&sim, m).unwrap()[r as usize];
+            let a = f64_col(&sim, m).unwrap()[row];
             let b = f64_col(&tr, m).unwrap()[0];
             assert_eq!(
                 a, b,
@@ -396,15 +406,14 @@ fn roundtrip(name: &str, text: &str, sets: &[&str]) {
                 .find(|c| c.starts_with("final_") && c.ends_with(&m[6..]))
                 .map(|c| c.to_string())
                 .unwrap();
-            assert_eq!(i64s(&sim, &name)[r as usize], i64s(&tr, &name)[0], "{name}");
+            assert_eq!(i64s(&sim, &name)[row], i64s(&tr, &name)[0], "{name}");
         }
         let ts = read_parquet(&out.join("timeseries.parquet")).unwrap();
-        let rep = i64s(&sim_ts, "replicate");
         let sim_counts: Vec<i64> = i64s(&sim_ts, "count")
             .into_iter()
-            .zip(&rep)
-            .filter(|(_, &q)| q == r as i64)
-            .map(|(c, _)| c)
+            .enumerate()
+            .filter(|&(q, _)| ts_cell[q] == cell as i64 && ts_rep[q] == r as i64)
+            .map(|(_, c)| c)
             .collect();
         assert_eq!(
             sim_counts,

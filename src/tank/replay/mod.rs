@@ -252,6 +252,28 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
         seed: None,
         timeseries: true,
     })?;
+    if recorded && sw.cells.len() > 1 {
+        // A recording from a sweep with a grid names its cell.
+        let key = log
+            .experiment
+            .json
+            .get("ensemble")
+            .and_then(|e| e.get("cell_key"))
+            .and_then(|k| k.as_str());
+        if let Some(pos) = key.and_then(|k| sw.cells.iter().position(|c| c.key == k)) {
+            let mut cell = sw.cells.swap_remove(pos);
+            cell.id = 0;
+            sw.cells = vec![cell];
+            sw.lna = sw
+                .lna
+                .take()
+                .and_then(|v| v.into_iter().nth(pos))
+                .map(|mut l| {
+                    l.cell_id = 0;
+                    vec![l]
+                });
+        }
+    }
     if sw.cells.len() != 1 {
         return Err(Error::invalid(
             "--set",
