@@ -4,6 +4,7 @@
 use crate::common;
 
 use common::{bin, sweep, write, SMALL};
+use ensemble::output::read::Table;
 use ensemble::output::{f64_col, read_parquet};
 use polars::prelude::*;
 use predicates::prelude::*;
@@ -672,7 +673,6 @@ fn a_fifo_is_refused_without_waiting_for_a_writer() {
 /// `p_extinct` as 0.
 #[test]
 fn a_task_that_starts_empty_is_extinct_at_time_zero() {
-    use ensemble::output::read::Table;
     let dir = tempfile::tempdir().unwrap();
     let cases = [
         (
@@ -714,7 +714,6 @@ fn a_task_that_starts_empty_is_extinct_at_time_zero() {
 /// last time is 0.9999999999), so `rmse_late` is the error there, not NaN.
 #[test]
 fn late_from_at_t_end_keeps_the_last_output_time() {
-    use ensemble::output::read::Table;
     let dir = tempfile::tempdir().unwrap();
     let text = SMALL
         .replace("t_end = 20.0", "t_end = 1.0\nlate_from = 1.0")

@@ -298,7 +298,6 @@ fn bad_logs_exit_3_with_the_file_named() {
 /// A recorded micro trial replays to the simulation's counts and metrics.
 #[test]
 fn a_recorded_micro_trial_replays_to_its_own_metrics() {
-    const CONTROLLED: &str = SPEC_REC;
     // Open loop, the simulation clock at s = 2: the log is on the reference
     // clock, so output time k is at s t_k (it was read at t_k).
     let simulation_clock = SPEC_REC
@@ -312,12 +311,12 @@ fn a_recorded_micro_trial_replays_to_its_own_metrics() {
     // A grid: the log of its second cell is scored as that cell.
     let grid = format!("{SPEC_REC}[grid]\n\"micro.sensing_radius\" = [2.0, 3.0]\n");
     let cases: [(&str, &str, &[&str], u32); 4] = [
-        ("as written", CONTROLLED, &[], 0),
+        ("as written", SPEC_REC, &[], 0),
         // The sweep's own --set reaches the replay (it was dropped: N did
         // not match the log's).
         (
             "with --set",
-            CONTROLLED,
+            SPEC_REC,
             &["--set", "init.counts=[3, 12, 12]"],
             0,
         ),

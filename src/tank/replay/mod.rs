@@ -80,16 +80,16 @@ fn err(path: &Path, msg: impl std::fmt::Display) -> Error {
     Error::log(path, msg)
 }
 
+/// Entry `key` of the recorder's `ensemble` object in the experiment
+/// document (absent in a tank's own log).
+fn recorder_entry<'a>(log: &'a TankLog, key: &str) -> Option<&'a serde_json::Value> {
+    log.experiment.json.get("ensemble").and_then(|e| e.get(key))
+}
+
 /// The spec a log is scored with: the recorder's (if any) or one generated
 /// from the experiment document. The flag says which.
 fn spec_text_for(log: &TankLog, dt_out: Option<f64>) -> Result<(String, bool)> {
-    if let Some(s) = log
-        .experiment
-        .json
-        .get("ensemble")
-        .and_then(|e| e.get("spec"))
-        .and_then(|s| s.as_str())
-    {
+    if let Some(s) = recorder_entry(log, "spec").and_then(|s| s.as_str()) {
         return Ok((s.to_string(), true));
     }
     let e = &log.experiment;
@@ -217,12 +217,7 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
         // The recording sweep's own overrides first (`ensemble sweep
         // --set`): without them the log is scored against another cell's
         // reference and counts. Then the replay's.
-        if let Some(v) = log
-            .experiment
-            .json
-            .get("ensemble")
-            .and_then(|e| e.get("sets"))
-        {
+        if let Some(v) = recorder_entry(&log, "sets") {
             let given = v.as_array().and_then(|a| {
                 a.iter()
                     .map(|x| x.as_str().map(String::from))
@@ -254,12 +249,7 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
     })?;
     if recorded && sw.cells.len() > 1 {
         // A recording from a sweep with a grid names its cell.
-        let key = log
-            .experiment
-            .json
-            .get("ensemble")
-            .and_then(|e| e.get("cell_key"))
-            .and_then(|k| k.as_str());
+        let key = recorder_entry(&log, "cell_key").and_then(|k| k.as_str());
         if let Some(pos) = key.and_then(|k| sw.cells.iter().position(|c| c.key == k)) {
             let mut cell = sw.cells.swap_remove(pos);
             cell.id = 0;
@@ -328,11 +318,7 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
     let counts = counts_on_grid(&log, &g_grid);
     let outcome = outcome_of(&log, t_end, &counts);
     let tracking = metrics::tracking(plan, &counts, plan.t_grid.len());
-    let seed = log
-        .experiment
-        .json
-        .get("ensemble")
-        .and_then(|e| e.get("seed"))
+    let seed = recorder_entry(&log, "seed")
         .and_then(|s| s.as_u64())
         .unwrap_or(0);
     let mut radii = vec![log.experiment.sensing_radius];
