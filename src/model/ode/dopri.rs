@@ -322,7 +322,12 @@ where
                 msg: format!("more than {max_steps} steps before t = {t_end}"),
             });
         }
-        if t + h > t_end || t_end - (t + h) < 1e-12 * t_end.abs().max(1.0) {
+        // The step that ends the integration: `t + (t_end - t)` may round
+        // below `t_end` when the step covers more than half of the span (a
+        // start at an equilibrium, where h grows tenfold per step), so an
+        // accepted last step sets `t_end` itself.
+        let last = t + h > t_end || t_end - (t + h) < 1e-12 * t_end.abs().max(1.0);
+        if last {
             h = t_end - t;
         }
         for q in 0..d {
@@ -388,7 +393,7 @@ where
                     * (D1 * k1[q] + D3 * k3[q] + D4 * k4[q] + D5 * k5[q] + D6 * k6[q] + D7 * k7[q]);
             }
             sol.accepted += 1;
-            t += h;
+            t = if last { t_end } else { t + h };
             std::mem::swap(&mut x, &mut x1);
             std::mem::swap(&mut k1, &mut k7);
             // PI step-size control (Gustafsson), as in dopri5.
@@ -399,7 +404,7 @@ where
             sol.rejected += 1;
             h *= (0.9 * err.powf(-0.2)).max(0.2);
         }
-        if h < 1e-14 * t.abs().max(1.0) {
+        if t < t_end && h < 1e-14 * t.abs().max(1.0) {
             return Err(Error::Numerical {
                 topic: "ode".into(),
                 msg: format!("step size underflow at t = {t}"),

@@ -650,6 +650,25 @@ mod tests {
     }
 
     #[test]
+    fn a_start_at_an_equilibrium_integrates_to_any_end() {
+        // Rock-paper-scissors from its interior equilibrium: the error is 0,
+        // the step grows tenfold per step, and the last step covers more
+        // than half the span, where `t + (t_end - t)` may round below
+        // `t_end` (651.6 and 901.4 did, and were refused as an underflow).
+        let k = [0.0, 1.0, -1.0, -1.0, 0.0, 1.0, 1.0, -1.0, 0.0];
+        let y0 = [1.0 / 3.0; 3];
+        for t_end in [651.6, 901.4, 100.0, 333.3, 777.7, 1e-3, 5e4] {
+            let tr = solve_replicator(&k, 3, &y0, t_end, Tolerances::default())
+                .unwrap_or_else(|e| panic!("t_end {t_end}: {e}"));
+            let mut y = [0.0; 3];
+            tr.eval(t_end, &mut y);
+            for v in y {
+                assert!((v - 1.0 / 3.0).abs() < 1e-12, "t_end {t_end}: {y:?}");
+            }
+        }
+    }
+
+    #[test]
     fn hint_and_search_agree() {
         let sol = integrate(
             |t, _x, dx| dx[0] = t.cos(),
