@@ -342,14 +342,19 @@ impl Micro {
                 break;
             }
             // Later steps are halved (in the logarithm): a window's ratio
-            // also answers to the factors of the windows before it.
+            // also answers to the factors of the windows before it. Each
+            // bin's ratio was measured under the factors of this iteration,
+            // so its new factor corrects those, not ones already updated in
+            // this pass (a bin new to the table falls back on its
+            // neighbours').
+            let measured = corr.clone();
             for (id, bins) in obs.bins.iter().enumerate() {
                 for (&(w, b), &(s, t)) in bins {
                     let (ratio, se) = (s as f64 / t, (s as f64).sqrt() / t);
                     if t < MIN_TARGET || miss(ratio, se, 2.0) <= 1.0 {
                         continue;
                     }
-                    let cur = corr.factor(id, w, 2f64.powf(b as f64 / 4.0));
+                    let cur = measured.factor(id, w, 2f64.powf(b as f64 / 4.0));
                     let step = if it == 0 { 1.0 } else { 0.5 };
                     corr.slots[id][w].insert(b, cur / ratio.clamp(0.5, 2.0).powf(step));
                 }
