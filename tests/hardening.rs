@@ -337,6 +337,31 @@ fn huge_grids_are_refused_at_once() {
         .code(2)
         .stderr(predicate::str::contains("more than 1000000 cells"));
     assert!(t0.elapsed().as_secs() < 20);
+    // A long range behind a short first key of a zip group, or behind an
+    // empty axis (a product of 0): refused from the headers, naming the
+    // axis, before anything is expanded (they aborted on the allocation).
+    let huge = "{ linspace = [0.0, 1.0, 4000000000000000000] }";
+    for (name, axes, needle) in [
+        (
+            "zip",
+            format!("[[zip]]\n\"init.N\" = [10, 20]\n\"control.gains.10\" = {huge}\n[grid]\n"),
+            "zip[0].control.gains.10: has 4000000000000000000 values but init.N has 2",
+        ),
+        (
+            "empty",
+            format!("[grid]\n\"init.N\" = []\n\"control.gains.10\" = {huge}\n"),
+            "grid.init.N: empty list",
+        ),
+    ] {
+        let text = SMALL.replace("[grid]\n", &axes);
+        let spec = write(dir.path(), &format!("{name}.toml"), &text);
+        bin()
+            .arg("sweep")
+            .arg(&spec)
+            .assert()
+            .code(2)
+            .stderr(predicate::str::contains(needle));
+    }
 }
 
 #[test]

@@ -16,7 +16,7 @@ use crate::engine::{Budget, Outcome, Recorder};
 use crate::error::{Error, Result};
 use crate::model::Model;
 use crate::rng::TrialRng;
-use crate::spec::Spec;
+use crate::spec::{EngineName, ReferenceSpec, Spec};
 use std::sync::Arc;
 
 /// Default end time (reference clock), MODEL.md §8.
@@ -157,6 +157,8 @@ impl CellPlan {
                     (spec.init.is_some(), "init"),
                     (spec.ssa.is_some(), "ssa"),
                     (spec.control.is_some(), "control"),
+                    (spec.micro.is_some(), "micro"),
+                    (spec.reference != ReferenceSpec::default(), "reference"),
                 ] {
                     if present {
                         return Err(Error::invalid(
@@ -164,6 +166,12 @@ impl CellPlan {
                             format!("[{name}] applies to task models, not to a [network]"),
                         ));
                     }
+                }
+                if spec.engine != EngineName::Ssa {
+                    return Err(Error::invalid(
+                        "engine",
+                        "a [network] runs on the SSA (engine = \"ssa\"); the micro engine runs task models",
+                    ));
                 }
                 let network = Network::from_spec(net)?;
                 Ok(CellPlan {

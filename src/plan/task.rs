@@ -332,6 +332,14 @@ pub(super) fn task_plan(
                         format!("the implied time scales N c_ij / |K_ij| differ ({implied:?}); set ssa.time_scale"),
                     ));
                 }
+                if !(s0.is_finite() && s0 > 0.0) {
+                    return Err(Error::invalid(
+                        "ssa.pair_rates",
+                        format!(
+                            "the implied time scale N c / |K| is {s0}, and it must be positive and finite (rates of 0 on every edge imply none); set ssa.time_scale"
+                        ),
+                    ));
+                }
                 notes.push(format!("implied time scale s = N c / |K| = {s0:.6}"));
                 s0
             }

@@ -278,18 +278,39 @@ fn header_counts(t: &toml::Table, out: &mut Vec<(String, u64)>) {
 fn check_size(table: &toml::Table) -> Result<()> {
     let mut lens: Vec<(String, u64)> = Vec::new();
     if let Some(toml::Value::Table(g)) = table.get("grid") {
-        header_counts(g, &mut lens);
+        let mut flat = Vec::new();
+        header_counts(g, &mut flat);
+        lens.extend(flat.into_iter().map(|(k, n)| (format!("grid.{k}"), n)));
     }
     if let Some(toml::Value::Array(z)) = table.get("zip") {
         for (q, group) in z.iter().enumerate() {
             if let toml::Value::Table(group) = group {
                 let mut flat = Vec::new();
                 header_counts(group, &mut flat);
+                // Zipped axes move together: the group has as many values
+                // as each of its keys, so every key's count is checked
+                // (the first's alone let a longer one be expanded).
+                if let Some((k0, n0)) = flat.first() {
+                    if let Some((k, n)) = flat.iter().find(|(_, n)| n != n0) {
+                        return Err(Error::invalid(
+                            format!("zip[{q}].{k}"),
+                            format!("has {n} values but {k0} has {n0}; zipped axes move together"),
+                        ));
+                    }
+                }
                 if let Some((k, n)) = flat.into_iter().next() {
                     lens.push((format!("zip[{q}].{k}"), n));
                 }
             }
         }
+    }
+    // An empty axis makes the product 0, which would let any other axis
+    // through to be expanded.
+    if let Some((k, _)) = lens.iter().find(|(_, n)| *n == 0) {
+        return Err(Error::invalid(
+            k.clone(),
+            "empty list: an axis needs at least one value",
+        ));
     }
     let product = lens.iter().try_fold(1u64, |acc, (_, n)| {
         acc.checked_mul(*n).filter(|&p| p <= MAX_CELLS)
