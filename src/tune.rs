@@ -558,7 +558,7 @@ fn plan_at(req: &TuneRequest, sets: &[String], replicates: u64) -> Result<CellPl
         return Err(Error::invalid(
             &req.origin,
             format!(
-                "tune explores one cell at a time, and the spec has {} (remove [grid] and [[zip]], or --set the axes to one value)",
+                "tune explores one cell at a time, and the spec has {} (remove [grid] and [[zip]], or --set each axis to one value that is not a tuned key)",
                 sw.cells.len()
             ),
         ));
@@ -718,9 +718,17 @@ impl CostFunction for Cost<'_, '_> {
                 }
             })
             .sum();
+        // Inside the cube no penalty is added: `0 * inf` would make a failed
+        // candidate's +infinity NaN, which the simplex cannot order.
         self.0
             .evaluate(x)
-            .map(|e| e.score.0 + out * e.score.0.abs().max(1e-12))
+            .map(|e| {
+                if out > 0.0 {
+                    e.score.0 + out * e.score.0.abs().max(1e-12)
+                } else {
+                    e.score.0
+                }
+            })
             .map_err(|e| argmin::core::Error::msg(e.to_string()))
     }
 }
@@ -806,8 +814,16 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
             format!("must be a finite number >= 0, got {}", req.effort_weight),
         ));
     }
-    if req.budget == 0 {
-        return Err(Error::invalid("--budget", "must be at least 1 evaluation"));
+    let vertices = req.params.len() as u64 + 1;
+    if req.budget < vertices {
+        return Err(Error::invalid(
+            "--budget",
+            format!(
+                "must be at least {vertices} evaluations (the starting simplex of {} parameters), got {}",
+                req.params.len(),
+                req.budget
+            ),
+        ));
     }
     // The spec at its starting point: every key must exist and take a number.
     let start = start_values(req)?;
@@ -819,6 +835,19 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         seed: req.seed,
         timeseries: false,
     })?;
+    // A grid value wins over the tuned one in every cell: every candidate
+    // would run the axis's value.
+    let covers = |a: &str, b: &str| a == b || b.strip_prefix(a).is_some_and(|r| r.starts_with('.'));
+    for p in &req.params {
+        for k in base.grid.axes.iter().flat_map(|a| &a.keys) {
+            if covers(k, &p.key) || covers(&p.key, k) {
+                return Err(Error::invalid(
+                    format!("--param {}", p.key),
+                    format!("is also the grid axis `{k}`, whose value wins in every cell, so no candidate would differ: remove the axis to tune the key"),
+                ));
+            }
+        }
+    }
     let (master, replicates) = (base.seed, base.replicates);
     if replicates < 2 {
         return Err(Error::invalid(
@@ -937,6 +966,12 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         };
         simplex.push(x);
     }
+    // The simplex's vertices first, in its order, so that a value the spec
+    // rejects is an error here (the solver's start unwraps their costs, and
+    // finds them in the log).
+    for x in &simplex[1..] {
+        tuner.evaluate(x)?;
+    }
     // The simplex's own test only ends a search whose vertices have
     // collapsed onto one point (a corner of the box, say): a spread of
     // scores about the SE is no reason to stop, since with common seeds
@@ -984,15 +1019,31 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
     let es = tuner.summarise(start.clone(), &ts);
     let w = req.effort_weight;
     let mut d = Moments::default();
+    let mut unpaired = 0u64;
     for (b, s) in tb.iter().zip(&ts) {
-        d.push(tuner.score(b) - tuner.score(s));
+        let v = tuner.score(b) - tuner.score(s);
+        if v.is_finite() {
+            d.push(v);
+        } else {
+            unpaired += 1;
+        }
     }
     let h = t95_half_width(d.sd(), d.n);
+    let difference = if unpaired == 0 {
+        (d.mean(), d.se(), d.mean() - h, d.mean() + h)
+    } else {
+        // A failed trial scores +infinity, and so does its point: the
+        // difference is the points' (minus infinity where only the start
+        // failed, NaN where both did), with no interval. The pairs left
+        // would describe only the seeds on which both finished.
+        let nan = f64::NAN;
+        (eb.score.0 - es.score.0, nan, nan, nan)
+    };
     let confirmation = Confirmation {
         replicates,
         best: eb.score,
         start: es.score,
-        difference: (d.mean(), d.se(), d.mean() - h, d.mean() + h),
+        difference,
     };
 
     // best.toml: the spec, the sets and the best parameters in one table.
@@ -1041,6 +1092,8 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         "best_score_se": json_num(eb.score.1),
         "start_score_mean": json_num(es.score.0),
         "start_score_se": json_num(es.score.1),
+        "best_failed": eb.failed,
+        "start_failed": es.failed,
         "difference_mean": json_num(confirmation.difference.0),
         "difference_se": json_num(confirmation.difference.1),
         "difference_ci95": [json_num(confirmation.difference.2), json_num(confirmation.difference.3)],
@@ -1079,6 +1132,14 @@ pub fn pareto(req: &TuneRequest, k: usize) -> Result<Vec<FrontPoint>> {
         return Err(Error::invalid(
             "--pareto",
             format!("needs at least 2 weights, got {k}"),
+        ));
+    }
+    // Checked here too: the first tune runs at weight 0, and 0 (or less)
+    // would otherwise stand for "derive the largest weight".
+    if !(req.effort_weight.is_finite() && req.effort_weight >= 0.0) {
+        return Err(Error::invalid(
+            "--effort-weight",
+            format!("must be a finite number >= 0, got {}", req.effort_weight),
         ));
     }
     let sub = |q: usize, w: f64| TuneRequest {

@@ -259,7 +259,7 @@ fn bad_tune_requests_exit_2_naming_the_problem() {
     let dir = tempfile::tempdir().unwrap();
     let spec = write(dir.path(), "problem.toml", PROBLEM);
     let s = spec.display().to_string();
-    let cases: [(&[&str], &str); 8] = [
+    let cases: [(&[&str], &str); 11] = [
         (&["--param", "control.gains.10=-1:1"], "lower end"),
         (&["--param", "control.gainz.10=0:1"], "gainz"),
         (&["--param", "control.gains.10=1:1"], "empty range"),
@@ -270,6 +270,30 @@ fn bad_tune_requests_exit_2_naming_the_problem() {
             "--budget",
         ),
         (&["--param", "control.gains.10=0:x"], "not a finite number"),
+        // The starting simplex of one parameter is two points.
+        (
+            &["--param", "control.gains.10=0:1", "--budget", "1"],
+            "--budget: must be at least 2 evaluations",
+        ),
+        (
+            &[
+                "--param",
+                "control.gains.10=0:1",
+                "--set",
+                "grid={\"control.gains.10\" = [0.5]}",
+            ],
+            "is also the grid axis `control.gains.10`",
+        ),
+        (
+            &[
+                "--param",
+                "control.gains.10=0:1",
+                "--pareto",
+                "3",
+                "--effort-weight=-5",
+            ],
+            "--effort-weight",
+        ),
         (
             &["--param", "control.gains.10=0:1", "--objective", "rmse_lat"],
             "rmse_late",

@@ -29,6 +29,27 @@ fn span(v: &[f64]) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// Student's t quantile for 95% intervals over the replicates a tune's
+/// manifest in `dir` records at `pointer` (a JSON pointer): the intervals
+/// of every table and figure use n - 1 degrees of freedom.
+fn t95_of(dir: &Path, pointer: &str) -> Result<f64> {
+    let path = dir.join(files::MANIFEST);
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let man: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| Error::table(&path, e.to_string()))?;
+    let n = man
+        .pointer(pointer)
+        .and_then(serde_json::Value::as_u64)
+        .filter(|&n| n >= 2)
+        .ok_or_else(|| {
+            Error::table(
+                &path,
+                format!("no replicate count of 2 or more at {pointer}"),
+            )
+        })?;
+    Ok(t_quantile(0.975, (n - 1) as f64))
+}
+
 /// The figure of a tune's folder (see the module docs).
 ///
 /// # Errors
@@ -74,7 +95,7 @@ pub fn tune(dir: &Path) -> Result<Figure> {
     let name = dir
         .file_name()
         .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-    let z = t_quantile(0.975, 1e6);
+    let z = t95_of(dir, "/request/replicates")?;
     match params.len() {
         2 => {
             let x = f64_col(&df, &params[0])?;
@@ -167,7 +188,8 @@ fn front_figure(dir: &Path, path: &Path) -> Result<Figure> {
         f64_col(&df, "objective_se")?,
     );
     let (em, es) = (f64_col(&df, "effort_mean")?, f64_col(&df, "effort_se")?);
-    let z = t_quantile(0.975, 1e6);
+    // The front's points are the confirmations, on the first tune's count.
+    let z = t95_of(&dir.join("w0"), "/confirmation/replicates")?;
     let pts: Vec<Point> = (0..w.len())
         .map(|q| Point::span(em[q], om[q], om[q] - z * os[q], om[q] + z * os[q]))
         .collect();
