@@ -137,6 +137,36 @@ impl Correction {
         }
     }
 
+    /// The factors after one iteration's measurement: per task pair, the
+    /// (window, rate bin) bins with their switches and targets; the bins
+    /// that `off(switches, target)` marks are corrected by their ratio
+    /// (clamped to [1/2, 2]), wholly in the `first` iteration and by half of
+    /// it (in the logarithm) after, since a window's ratio also answers to
+    /// the factors of the windows before it. Every ratio was measured under
+    /// `self`, so each new factor corrects `self`'s, never one already
+    /// updated in this pass (a bin new to the table falls back on its
+    /// neighbours').
+    fn updated(
+        &self,
+        bins: &[BTreeMap<(usize, i32), (u64, f64)>],
+        first: bool,
+        off: impl Fn(u64, f64) -> bool,
+    ) -> Correction {
+        let mut next = self.clone();
+        let step = if first { 1.0 } else { 0.5 };
+        for (id, bins) in bins.iter().enumerate() {
+            for (&(w, b), &(s, t)) in bins {
+                if !off(s, t) {
+                    continue;
+                }
+                let ratio = s as f64 / t;
+                let cur = self.factor(id, w, 2f64.powf(b as f64 / 4.0));
+                next.slots[id][w].insert(b, cur / ratio.clamp(0.5, 2.0).powf(step));
+            }
+        }
+        next
+    }
+
     /// Whether every factor is 1.
     pub fn is_identity(&self) -> bool {
         self.slots
@@ -341,24 +371,10 @@ impl Micro {
                 report.converged = true;
                 break;
             }
-            // Later steps are halved (in the logarithm): a window's ratio
-            // also answers to the factors of the windows before it. Each
-            // bin's ratio was measured under the factors of this iteration,
-            // so its new factor corrects those, not ones already updated in
-            // this pass (a bin new to the table falls back on its
-            // neighbours').
-            let measured = corr.clone();
-            for (id, bins) in obs.bins.iter().enumerate() {
-                for (&(w, b), &(s, t)) in bins {
-                    let (ratio, se) = (s as f64 / t, (s as f64).sqrt() / t);
-                    if t < MIN_TARGET || miss(ratio, se, 2.0) <= 1.0 {
-                        continue;
-                    }
-                    let cur = measured.factor(id, w, 2f64.powf(b as f64 / 4.0));
-                    let step = if it == 0 { 1.0 } else { 0.5 };
-                    corr.slots[id][w].insert(b, cur / ratio.clamp(0.5, 2.0).powf(step));
-                }
-            }
+            corr = corr.updated(&obs.bins, it == 0, |s, t| {
+                let (ratio, se) = (s as f64 / t, (s as f64).sqrt() / t);
+                t >= MIN_TARGET && miss(ratio, se, 2.0) > 1.0
+            });
         }
         // The trials run with measured factors: those that passed, or else
         // those of the iteration that came closest.
@@ -472,6 +488,26 @@ mod tests {
                 .collect()],
             width: 2.0,
         }
+    }
+
+    #[test]
+    fn an_update_corrects_the_factors_its_ratios_were_measured_under() {
+        // Two windows, one rate bin each, measured with no factors: window 0
+        // realised 0.8 of its target and window 1 0.6. Each is corrected by
+        // its own ratio; window 1 must not also take window 0's new factor
+        // (its fallback while it had none).
+        let empty = table(vec![vec![], vec![]]);
+        let bins = vec![[((0, 0), (80, 100.0)), ((1, 0), (60, 100.0))]
+            .into_iter()
+            .collect::<BTreeMap<_, _>>()];
+        let c = empty.updated(&bins, true, |_, _| true);
+        assert_eq!(c.factor(0, 0, 1.0), 1.0 / 0.8);
+        assert_eq!(c.factor(0, 1, 1.0), 1.0 / 0.6);
+        // Later iterations take half the step, from the factors in force;
+        // a bin that passed keeps its factor.
+        let d = c.updated(&bins, false, |s, _| s == 60);
+        assert_eq!(d.factor(0, 0, 1.0), 1.0 / 0.8);
+        assert_eq!(d.factor(0, 1, 1.0), (1.0 / 0.6) / 0.6f64.sqrt());
     }
 
     #[test]
