@@ -613,7 +613,7 @@ fn the_suggested_mapping_replays_once_the_experiment_is_filled_in() {
 fn wrong_mappings_exit_2_naming_the_key() {
     let tmp = tempfile::tempdir().unwrap();
     let good = std::fs::read_to_string(lab_mapping()).unwrap();
-    let cases: [(&str, String, &[&str]); 7] = [
+    let cases: [(&str, String, &[&str]); 8] = [
         (
             "a topic that does not exist",
             good.replace("topic = \"/tf\"", "topic = \"/tf_mocap\"\nagent = \"masv1\"").replace("child_frame = \"{agent}\"", "child_frame = \"masv1\""),
@@ -652,6 +652,11 @@ fn wrong_mappings_exit_2_naming_the_key() {
             "a child frame pattern that matches no transform",
             good.replace("child_frame = \"{agent}\"", "child_frame = \"mocap/{agent}\""),
             &["`pose[0].child_frame`", "child frames seen: masv1, masv2, masv3, masv4"],
+        ),
+        (
+            "an agent both listed and ignored",
+            good.replace("agents = {", "ignore = [\"sim1\"]\nagents = {"),
+            &["`experiment.ignore`", "agent sim1 is both listed in experiment.agents and ignored"],
         ),
     ];
     for (what, text, wants) in cases {
@@ -1142,6 +1147,58 @@ type = "std_msgs/msg/Int32"
             assert_eq!(p.log_time_ns, lt);
             assert_eq!(p.stamp_ns, lt as i64, "Pose2D is stamped with its log time");
             assert_eq!((p.x, p.y, p.yaw), (x - 1.0, y - 2.0, th));
+        }
+    }
+}
+
+#[test]
+fn a_names_table_on_a_numeric_custom_field_is_refused() {
+    // A custom message whose task field is an integer: the number is the
+    // task's index, and a names table (for strings) was silently ignored.
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .create(Cursor::new(Vec::new()))
+        .unwrap();
+    let sid = w
+        .add_schema("lab_msgs/msg/State", "ros2msg", b"int32 task\n")
+        .unwrap();
+    let cid = w
+        .add_channel(sid, "/r/a/state", "cdr", &BTreeMap::new())
+        .unwrap();
+    let h = mcap::records::MessageHeader {
+        channel_id: cid,
+        sequence: 0,
+        log_time: 1,
+        publish_time: 1,
+    };
+    w.write_to_known_channel(&h, &[0, 1, 0, 0, 1, 0, 0, 0])
+        .unwrap();
+    w.finish().unwrap();
+    let bag = mem_bag(vec![("one.mcap".into(), w.into_inner().into_inner())]);
+    for (names, want) in [
+        (
+            "names = { \"0\" = 1, \"1\" = 0 }\n",
+            Some("`task[0].names`: topic /r/a/state: field `task` of lab_msgs/msg/State carries numbers"),
+        ),
+        ("", None),
+    ] {
+        let text = format!(
+            "[[task]]\ntopic = \"/r/{{agent}}/state\"\ntype = \"lab_msgs/msg/State\"\nfield = \"task\"\n{names}\n{TWO_TASKS}"
+        );
+        let map = ensemble::tank::mapping::parse_mapping(Path::new("m.toml"), &text).unwrap();
+        let got = ensemble::tank::mapped::read_mapped(&bag, &map, false);
+        match want {
+            Some(want) => {
+                let err = got.unwrap_err().to_string();
+                assert!(err.contains(want), "{err}");
+            }
+            // Without the table the log reads past the binding (it has
+            // one agent and no experiment t0, whatever it says then).
+            None => {
+                if let Err(e) = got {
+                    assert!(!e.to_string().contains("names"), "{e}");
+                }
+            }
         }
     }
 }

@@ -1395,6 +1395,20 @@ fn bad_payloads() {
         &["frame_id", "1000"],
     );
     edit("/tank/sim5/pose", 3, &|d| d[1] = 0, &["big-endian"]);
+    // A stamp on another clock (simulation time from 0), or with
+    // nanoseconds past a second: the poses are placed by their stamps.
+    edit(
+        "/tank/sim5/pose",
+        3,
+        &|d| d[4..8].copy_from_slice(&0i32.to_le_bytes()),
+        &["/tank/sim5/pose", "header.stamp is 0 s", "another clock"],
+    );
+    edit(
+        "/tank/sim5/pose",
+        3,
+        &|d| d[8..12].copy_from_slice(&1_500_000_000u32.to_le_bytes()),
+        &["/tank/sim5/pose", "1500000000 ns"],
+    );
     edit("/tank/sim6/task", 0, &|d| d[1] = 0, &["big-endian"]);
     edit(
         "/tank/sim6/task",

@@ -17,6 +17,7 @@ use std::path::{Path, PathBuf};
 pub use super::experiment::{parse_experiment, Agent, Experiment, ReferenceModel};
 
 use super::cdr;
+use super::mapped::MAX_STAMP_SKEW_NS;
 use super::mcap_read::{self, Item, McapError, Record, ScanOptions};
 use crate::error::{Error, Result};
 
@@ -385,6 +386,15 @@ impl Collect {
                     Kind::Experiment if blocked => experiment_text = Some(None),
                     _ if blocked => {}
                     Kind::Pose(_) => match cdr::decode_pose_stamped(m.data) {
+                        Ok(p) if p.frame_id == b"tank" && !stamp_on_log_clock(&p, m.log_time) => {
+                            ch.decode_error = Some(format!(
+                                "{}: header.stamp is {} s {} ns, {:.3} s from the log time: the stamps are on another clock (simulated time, a device clock) or malformed, and the poses are placed by them; a topic mapping with stamp = \"log\" reads such a log",
+                                msg_place(item, &ch.topic, m.log_time),
+                                p.stamp_sec,
+                                p.stamp_nanosec,
+                                (i128::from(p.stamp_ns()) - i128::from(m.log_time)) as f64 / 1e9
+                            ))
+                        }
                         Ok(p) if p.frame_id == b"tank" => ch.poses.push((
                             seq,
                             PoseSample {
@@ -684,4 +694,13 @@ pub(crate) fn tally_fits(tally: &[i64], initial_counts: &[i64], silent_in_partia
     } else {
         tally == initial_counts
     }
+}
+
+/// Whether a pose's `header.stamp` is a time on the log's clock: nanoseconds
+/// below 1e9 and within [`MAX_STAMP_SKEW_NS`] of the message's log time
+/// (the format has `header.stamp <= publish_time <= log_time`, the stamp
+/// being the measurement's time).
+fn stamp_on_log_clock(p: &cdr::PoseStamped<'_>, log_time: u64) -> bool {
+    let skew = i128::from(p.stamp_ns()) - i128::from(log_time);
+    p.stamp_nanosec < 1_000_000_000 && skew.unsigned_abs() <= MAX_STAMP_SKEW_NS
 }

@@ -38,7 +38,7 @@ enum Src {
 /// One binding of a channel to a mapping entry.
 /// The largest gap accepted between a pose's `header.stamp` and its log
 /// time (10 s): beyond it the stamps are on another clock.
-const MAX_STAMP_SKEW_NS: u128 = 10_000_000_000;
+pub(crate) const MAX_STAMP_SKEW_NS: u128 = 10_000_000_000;
 
 struct Bound {
     src: Src,
@@ -223,12 +223,24 @@ impl<'m> Collect<'m> {
                         ));
                     }
                     let text = String::from_utf8_lossy(&def.data);
-                    b.reader = Some(FieldReader::new(name, &text, &t.field).map_err(|m| {
+                    let reader = FieldReader::new(name, &text, &t.field).map_err(|m| {
                         self.map.err(
                             &format!("{}.field", t.key),
                             format!("topic {}: {m}", ch.topic),
                         )
-                    })?);
+                    })?;
+                    // As for the std_msgs integers: a names table maps
+                    // strings, and a number is the task's index itself.
+                    if t.names.is_some() && !reader.carries_text() {
+                        return Err(self.map.err(
+                            &format!("{}.names", t.key),
+                            format!(
+                                "topic {}: field `{}` of {name} carries numbers: a names table is for strings",
+                                ch.topic, t.field
+                            ),
+                        ));
+                    }
+                    b.reader = Some(reader);
                 }
             }
         }
@@ -581,6 +593,12 @@ pub fn read_mapped(bag: &Bag, map: &Mapping, allow_partial: bool) -> Result<Tank
             }
             let kept: Vec<&String> = col.agents.keys().filter(|a| !ignore.contains(a)).collect();
             if let Some(listed) = agents {
+                if let Some(id) = ignore.iter().find(|id| listed.contains_key(id.as_str())) {
+                    return Err(map.err(
+                        "experiment.ignore",
+                        format!("agent {id} is both listed in experiment.agents and ignored: an agent is one or the other"),
+                    ));
+                }
                 for id in listed.keys() {
                     if !col.agents.contains_key(id) {
                         return Err(map.err(

@@ -90,6 +90,11 @@ pub struct PoseReading<'a> {
 fn header<'a>(b: &mut Body<'a>) -> Result<(i64, &'a [u8]), String> {
     let sec = b.i32("header.stamp.sec")?;
     let nanosec = b.u32("header.stamp.nanosec")?;
+    if nanosec >= 1_000_000_000 {
+        return Err(format!(
+            "header.stamp.nanosec is {nanosec}, and a time's nanoseconds are below 1e9"
+        ));
+    }
     let frame = b.string("header.frame_id")?;
     Ok((cdr::stamp_ns(sec, nanosec), frame))
 }

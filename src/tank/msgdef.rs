@@ -67,6 +67,8 @@ pub struct FieldReader {
     type_name: String,
     defs: HashMap<String, Vec<Field>>,
     path: Vec<String>,
+    /// The field is a string (else an integer or a bool).
+    text: bool,
 }
 
 /// Canonical `pkg/msg/Type` of a type reference in package `pkg`.
@@ -224,10 +226,17 @@ impl FieldReader {
             type_name: type_name.to_string(),
             defs: parse_defs(type_name, text)?,
             path: path.split('.').map(str::to_string).collect(),
+            text: false,
         };
         reader.check_defs(type_name, &mut Vec::new(), &mut HashSet::new())?;
-        reader.check_path()?;
-        Ok(reader)
+        let text = reader.check_path()?;
+        Ok(FieldReader { text, ..reader })
+    }
+
+    /// Whether the field is a string (it reads [`Value::Text`]); else an
+    /// integer or a bool ([`Value::Int`]).
+    pub fn carries_text(&self) -> bool {
+        self.text
     }
 
     /// The fields of `type_name` a reader can take as a task (integers,
@@ -242,6 +251,7 @@ impl FieldReader {
             type_name: type_name.to_string(),
             defs: parse_defs(type_name, text)?,
             path: Vec::new(),
+            text: false,
         };
         reader.check_defs(type_name, &mut Vec::new(), &mut HashSet::new())?;
         let mut out = Vec::new();
@@ -320,8 +330,10 @@ impl FieldReader {
         Ok(())
     }
 
-    fn check_path(&self) -> Result<(), String> {
+    /// The path leads to one integer, bool or string: whether a string.
+    fn check_path(&self) -> Result<bool, String> {
         let mut ty = self.type_name.clone();
+        let mut text = false;
         for (k, step) in self.path.iter().enumerate() {
             let Some(f) = self.fields(&ty)?.iter().find(|f| &f.name == step) else {
                 let names: Vec<&str> = self.fields(&ty)?.iter().map(|f| f.name.as_str()).collect();
@@ -338,7 +350,8 @@ impl FieldReader {
             let last = k + 1 == self.path.len();
             match (&f.base, last) {
                 (Base::Msg(m), false) => ty = m.clone(),
-                (Base::Prim(Prim::Int(..) | Prim::Bool) | Base::String, true) => {}
+                (Base::Prim(Prim::Int(..) | Prim::Bool), true) => {}
+                (Base::String, true) => text = true,
                 (Base::Msg(m), true) => {
                     return Err(format!("field `{step}` is a message (`{m}`), not a value"))
                 }
@@ -348,7 +361,7 @@ impl FieldReader {
                 (_, false) => return Err(format!("field `{step}` has no fields")),
             }
         }
-        Ok(())
+        Ok(text)
     }
 
     /// Reads the field from one payload.
