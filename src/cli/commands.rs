@@ -89,10 +89,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             }
             let field = Field::of_model(&m, mean_field.is_some())?;
             let traj = field.solve(&y0, t_end, Tolerances::default())?;
-            if t_end / dt_out > 1e7 {
-                return Err(usage("--dt-out", "more than 10^7 output times"));
-            }
-            let n = (t_end / dt_out + 1e-9).floor() as usize + 1;
+            let n = output_times(t_end, dt_out)?;
             let rows = traj.sample(dt_out, n);
             write_ode(m.m, dt_out, n, &rows, format, out)?;
             Ok(exit::OK)
@@ -582,10 +579,26 @@ fn spec_reference(
         Some((tr, _)) => tr,
         None => ensemble::plan::model_reference(&m, typed.reference.kind, t_end)?,
     };
-    let n = (t_end / dt_out + 1e-9).floor() as usize + 1;
+    let n = output_times(t_end, dt_out)?;
     let rows = traj.sample(dt_out, n);
     write_ode(m.m, dt_out, n, &rows, format, out)?;
     Ok(exit::OK)
+}
+
+/// The output times `0, dt, ..., t_end` of `ensemble ode`: `t_end` must be
+/// a multiple of `dt` (as in a sweep), so that the last row is `t_end`.
+fn output_times(t_end: f64, dt_out: f64) -> anyhow::Result<usize> {
+    let k = (t_end / dt_out).round();
+    if k > 1e7 {
+        return Err(usage("--dt-out", "more than 10^7 output times"));
+    }
+    if (k * dt_out - t_end).abs() > 1e-9 * t_end {
+        return Err(usage(
+            "--dt-out",
+            &format!("--t-end {t_end} is not a multiple of --dt-out {dt_out}"),
+        ));
+    }
+    Ok(k as usize + 1)
 }
 
 /// `ensemble analyze --scan KEY=FROM:TO:COUNT`.
