@@ -59,6 +59,10 @@ impl Fine {
     const MAX_PARTS: usize = 16;
     /// The widest part aimed at, in robots.
     const WIDTH: f64 = 1.0 / 8.0;
+    /// The most parts of a table (2^20 rows of `2 M` bounds): a table of very
+    /// many pieces (a tiny look-ahead) keeps its later pieces whole, which
+    /// only leaves more candidates to the evaluation of Y*.
+    const MAX_ROWS: usize = 1 << 20;
 
     /// The parts of the pieces of `tab` (its `ends`, `nlo` and `nhi` set):
     /// a piece wider than [`Fine::WIDTH`] is halved until its parts' bounds
@@ -81,7 +85,8 @@ impl Fine {
                 e.is_finite() && len > 0.0 && (p as f64) * e.abs().max(a.abs()) / len < 1e9
             };
             let mut p = 1usize;
-            if phi.iter().zip(plo).any(|(h, l)| h - l > Self::WIDTH) {
+            let room = f.bounds.len() < Self::MAX_ROWS * 2 * m;
+            if room && phi.iter().zip(plo).any(|(h, l)| h - l > Self::WIDTH) {
                 while p < Self::MAX_PARTS && resolvable(2 * p) {
                     p *= 2;
                     let w = len / p as f64;

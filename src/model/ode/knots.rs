@@ -165,6 +165,7 @@ impl Knots {
             out.hi.extend_from_slice(hi);
         };
         let n = self.t.len();
+        let min_len = min_len.max((self.t[n - 1] - self.t[0]) / super::PIECES_PER_SPAN);
         if self.t[0] > 0.0 {
             push(&mut out, self.t[0], self.row(0), self.row(0));
         }

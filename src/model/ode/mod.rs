@@ -17,6 +17,10 @@ use crate::error::{Error, Result};
 pub use dopri::{integrate, DenseSolution, Tolerances};
 pub use knots::{Interp, Knots};
 
+/// The shortest piece of [`Trajectory::bound_pieces`] is the span over
+/// this (2^19): at most about a million pieces, whatever the look-ahead.
+pub const PIECES_PER_SPAN: f64 = 524_288.0;
+
 /// Piecewise-constant bounds of a [`Trajectory`] ([`Trajectory::bound_pieces`]):
 /// piece `k` covers `[ends[k-1], ends[k])` (from 0; the last piece ends at
 /// infinity), with M lower and M upper bounds.
@@ -197,11 +201,18 @@ impl Trajectory {
     /// step is halved until the bounds of each of its pieces are at most
     /// `width` wide in every task, or a piece is shorter than `min_len`
     /// (knots: [`Knots::bound_pieces`], exact on half-open pieces).
+    ///
+    /// A piece is never shorter than the span over [`PIECES_PER_SPAN`]
+    /// either, so a tiny `min_len` (a look-ahead of 1e-8) cannot fill the
+    /// memory: there are then fewer than `2 PIECES_PER_SPAN` pieces plus one
+    /// per step, their bounds as rigorous and only wider than `width`.
     pub fn bound_pieces(&self, width: f64, min_len: f64) -> BoundPieces {
         let sol = match &self.repr {
             Repr::Ode { sol, .. } => sol,
             Repr::Knots(k) => return k.bound_pieces(width, min_len),
         };
+        let span = sol.t_end - sol.starts.first().copied().unwrap_or(sol.t_end);
+        let min_len = min_len.max(span / PIECES_PER_SPAN);
         let m = self.m;
         let mut out = BoundPieces {
             ends: Vec::new(),
