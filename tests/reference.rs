@@ -365,6 +365,11 @@ fn bad_tables_and_laws_are_named() {
         ),
         ("empty", String::new(), vec!["has no columns"]),
         (
+            "duplicate",
+            good.replace("t,0,1,2", "t,0,1,2,0").replace("\n", ",0.5\n").replace("t,0,1,2,0,0.5", "t,0,1,2,0"),
+            vec!["the column `0` appears twice"],
+        ),
+        (
             "not_a_number",
             good.replace("50,0.3", "50,abc"),
             vec!["row 2", "column `0`", "`abc` is not a number"],

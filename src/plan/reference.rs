@@ -144,6 +144,15 @@ fn load_table(
             ))
         }
     };
+    // A name given twice would be read from its first column alone.
+    for (q, name) in cols.names.iter().enumerate() {
+        if cols.names[..q].contains(name) {
+            return Err(bad(format!(
+                "the column `{name}` appears twice (columns: {})",
+                cols.names.join(", ")
+            )));
+        }
+    }
     let time_name = spec.time_column.clone().unwrap_or_else(|| "t".into());
     let col_of = |name: &str| cols.names.iter().position(|c| c == name);
     let tc = col_of(&time_name).ok_or_else(|| {

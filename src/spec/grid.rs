@@ -218,6 +218,12 @@ fn expand_range(t: &toml::Table, topic: &str) -> Result<Vec<toml::Value>> {
         } else {
             x
         };
+        if round && !(x.round().abs() < 9.2e18) {
+            return Err(Error::invalid(
+                format!("{topic}.{kind}"),
+                format!("with round = true the value {x} is not an integer TOML can hold"),
+            ));
+        }
         out.push(if round {
             toml::Value::Integer(x.round() as i64)
         } else {
@@ -238,7 +244,11 @@ fn axes_of<'t>(prefix: &str, t: &'t toml::Table, out: &mut Vec<(String, &'t toml
             format!("{prefix}.{k}")
         };
         match v {
-            toml::Value::Table(inner) if !is_range(inner) => axes_of(&key, inner, out),
+            // An empty table holds no axis: it is one, and refused as such
+            // (it was dropped without a word).
+            toml::Value::Table(inner) if !is_range(inner) && !inner.is_empty() => {
+                axes_of(&key, inner, out)
+            }
             _ => out.push((key, v)),
         }
     }
