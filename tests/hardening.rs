@@ -785,3 +785,41 @@ fn resume_names_the_build_of_the_sources() {
             ),
         );
 }
+
+#[test]
+fn zero_estimates_are_counted_under_the_saturated_law() {
+    // Local estimation at R = 2 without the robot itself: a robot of task 1
+    // or 2 that senses a robot of task 0 but no other of its own task has
+    // the estimate 0 of its task, and the zero-estimate rule (§7.4) sets
+    // the channel. With k_max so small that s k_max / N is below the cap,
+    // the rule was applied but not counted.
+    let dir = tempfile::tempdir().unwrap();
+    let text = r#"engine = "micro"
+replicates = 2
+seed = 3
+t_end = 2.0
+dt_out = 1.0
+[model]
+preset = "example1"
+[init]
+counts = [2, 25, 25]
+[control]
+gains = { "10" = 2.0, "12" = 0.2, "20" = 1.5, "21" = 0.4 }
+law = "saturated"
+k_max = 0.01
+[micro]
+lx = 18.0
+ly = 18.0
+speed = 1.0
+dt = 0.01
+estimation = "local"
+sensing_radius = 2.0
+exclude_self = true
+"#;
+    let spec = write(dir.path(), "zero.toml", text);
+    let out = dir.path().join("out");
+    sweep(&spec, &out, &["--quiet"]).assert().success();
+    let t = ensemble::output::read_parquet(&out.join("trials.parquet")).unwrap();
+    let z = ensemble::output::u64_col(&t, "micro_zero_estimate").unwrap();
+    assert!(z.iter().all(|&v| v > 0), "micro_zero_estimate {z:?}");
+}

@@ -101,12 +101,7 @@ impl RadiusRule for Consistent {
                     // Zero estimate: the cap, recruiting into task i (at
                     // most the saturated rate).
                     let sat = m.s * k_max / nf;
-                    return (
-                        m.curve.kappa_cap().min(sat),
-                        i,
-                        j,
-                        sat >= m.curve.kappa_cap(),
-                    );
+                    return (m.curve.kappa_cap().min(sat), i, j, true);
                 }
                 let err = ystar[i] - e.yi;
                 let mag = if k_max.is_finite() {
