@@ -165,6 +165,47 @@ fn example1_equilibrium_moves_with_epsilon_and_stays_a_zero_of_the_field() {
     assert_eq!(a.classification, "stable focus");
 }
 
+fn model_of(text: &str) -> Model {
+    let spec: ensemble::model::ModelSpec = toml::from_str::<toml::Table>(text).unwrap()["model"]
+        .clone()
+        .try_into()
+        .unwrap();
+    Model::from_spec(&spec).unwrap()
+}
+
+#[test]
+fn a_line_of_equilibria_is_not_reported_as_one_and_large_rates_converge() {
+    // Example 2's pairwise mean field (K − Kᵀ) with the one rate m_02: its
+    // equilibria satisfy Y0 = Y2 and Y3 = Y1 + m_02, a line, so the
+    // reduced Jacobian is singular there and no point is "the" equilibrium.
+    let md = model_of(
+        "[model]\npreset = \"example2\"\nexploration = { rates = { \"02\" = 0.1 } }\n",
+    );
+    let a = analyze_model(&md, true).unwrap();
+    assert!(
+        !a.isolated && a.null_space_dim == 1 && a.classification == "non-isolated",
+        "isolated {} null {} {}",
+        a.isolated,
+        a.null_space_dim,
+        a.classification
+    );
+    // With the replicator of K itself the same rate leaves an isolated one.
+    let b = analyze_model(&md, false).unwrap();
+    assert!(b.isolated && b.null_space_dim == 0, "{}", b.classification);
+    // Exploration far faster than the payoff: Newton's residual is judged
+    // against the rates too (it was against max |K| alone, and every start
+    // was refused above about 1e6 times max |K|). Near the uniform point.
+    let c = analyze_model(
+        &model_of("[model]\npreset = \"example1\"\nexploration = { epsilon = 1e7 }\n"),
+        false,
+    )
+    .unwrap();
+    assert!(c.isolated, "{}", c.classification);
+    for v in &c.equilibrium {
+        assert!((v - 1.0 / 3.0).abs() < 1e-5, "{:?}", c.equilibrium);
+    }
+}
+
 #[test]
 fn eigen_mutator_keeps_the_uniform_point_and_has_a_hopf_point() {
     // §11.3: with Example 2's K shifted by mu on every column (so that f >= 0)

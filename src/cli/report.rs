@@ -26,7 +26,7 @@ pub(super) fn print_analysis(title: &str, a: &Analysis) -> anyhow::Result<()> {
     outln!("{title}");
     if !a.isolated {
         outln!(
-            "  no isolated equilibrium (null space of the bordered system has dimension {})",
+            "  no isolated equilibrium (the equilibrium conditions have a null space of dimension {})",
             a.null_space_dim
         );
         outln!("  classification: {}", a.classification);

@@ -478,7 +478,7 @@ impl Field {
         let r = m - 1;
         let mut y = start.to_vec();
         let mut dy = vec![0.0; m];
-        let scale = self.k.iter().fold(1e-300f64, |a, &b| a.max(b.abs()));
+        let scale = self.scale();
         for _ in 0..100 {
             self.rhs(&y, &mut dy);
             let res = dy[..r].iter().fold(0.0f64, |a, &b| a.max(b.abs()));
@@ -603,7 +603,26 @@ impl Field {
         Some(y)
     }
 
-    /// Analyse the equilibrium `y` (MODEL.md §3 with this field).
+    /// The size of the field's rates: the largest |K| entry plus the
+    /// largest total exploration rate out of a task (for Eigen, the largest
+    /// shifted fitness), the unit of its residuals and eigenvalues.
+    fn scale(&self) -> f64 {
+        let m = self.m;
+        let k = self.k.iter().fold(0.0f64, |a, &b| a.max(b.abs()));
+        let out = match &self.kind {
+            FieldKind::Replicator { rates } if !rates.is_empty() => (0..m)
+                .map(|j| (0..m).map(|i| rates[i * m + j].abs()).sum::<f64>())
+                .fold(0.0f64, f64::max),
+            _ => 0.0,
+        };
+        (k + out).max(1e-300)
+    }
+
+    /// Analyse the equilibrium `y` (MODEL.md §3 with this field). Where the
+    /// reduced Jacobian is singular (a singular value at most 1e-10 of the
+    /// field's scale), the equilibrium is reported as not isolated, with
+    /// the nullity as `null_space_dim` (a line of equilibria, as the
+    /// pairwise mean field of Example 2 with one exploration rate has).
     ///
     /// # Errors
     /// Only if the eigenvalue solver fails.
@@ -611,18 +630,28 @@ impl Field {
         let m = self.m;
         let j = self.jacobian(y);
         let full = eig(&j, m, "analysis.full")?;
-        let simplex = eig(&self.reduced(&j), m - 1, "analysis.simplex")?;
+        let jr = self.reduced(&j);
+        let simplex = eig(&jr, m - 1, "analysis.simplex")?;
         let k = &self.k;
         let phi: f64 = (0..m)
             .map(|i| y[i] * (0..m).map(|q| k[i * m + q] * y[q]).sum::<f64>())
             .sum();
-        let scale = k.iter().fold(0.0f64, |a, &b| a.max(b.abs())).max(1e-300);
+        let scale = self.scale();
+        let r = m - 1;
+        let null = Mat::<f64>::from_fn(r, r, |i, q| jr[i * r + q])
+            .singular_values()
+            .map_or(0, |sv| sv.iter().filter(|&&v| v <= 1e-10 * scale).count());
+        let classification = if null > 0 {
+            "non-isolated".to_string()
+        } else {
+            classify(&simplex, 1e-9 * scale)
+        };
         Ok(Analysis {
             m,
             jacobian: (0..m).map(|i| j[i * m..(i + 1) * m].to_vec()).collect(),
             equilibrium: y.to_vec(),
-            isolated: true,
-            null_space_dim: 0,
+            isolated: null == 0,
+            null_space_dim: null,
             interior: y.iter().all(|&v| v > 0.0),
             mean_fitness: phi,
             eigenvalues: Spectra {
@@ -630,7 +659,7 @@ impl Field {
                 transverse: [-phi, 0.0],
                 full,
             },
-            classification: classify(&simplex, 1e-9 * scale),
+            classification,
             exploration: None,
         })
     }
