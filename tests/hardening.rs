@@ -823,3 +823,42 @@ exclude_self = true
     let z = ensemble::output::u64_col(&t, "micro_zero_estimate").unwrap();
     assert!(z.iter().all(|&v| v > 0), "micro_zero_estimate {z:?}");
 }
+
+#[test]
+fn per_pair_gains_are_per_unit_of_simulation_time() {
+    // MODEL.md §0: per_pair = s G / N. At s = 0.5 the per-pair gains α of
+    // SMALL's first cell (N = 42) are the ODE gains G = N α / s: the two
+    // specs run the same trials, bit for bit (G was N α, half as strong on
+    // the reference clock).
+    let dir = tempfile::tempdir().unwrap();
+    let base = "replicates = 6\nseed = 5\nt_end = 20.0\ndt_out = 0.5\n[model]\npreset = \"example1\"\n[init]\ncounts = [2, 20, 20]\n[ssa]\ntime_scale = 0.5\n";
+    let alphas = [("10", 0.03), ("12", 0.003), ("20", 0.0225), ("21", 0.006)];
+    let entries = |f: &dyn Fn(f64) -> f64| {
+        alphas
+            .iter()
+            .map(|(k, a)| format!("\"{k}\" = {:?}", f(*a)))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let pp = format!(
+        "{base}[control]\ngains = {{ {} }}\ngain_units = \"per_pair\"\n",
+        entries(&|a| a)
+    );
+    let ode = format!(
+        "{base}[control]\ngains = {{ {} }}\ngain_units = \"ode\"\n",
+        entries(&|a| 42.0 * a / 0.5)
+    );
+    for (name, text) in [("pp", &pp), ("ode", &ode)] {
+        let spec = write(dir.path(), &format!("{name}.toml"), text);
+        sweep(&spec, dir.path().join(name), &["--quiet", "--timeseries"])
+            .assert()
+            .success();
+    }
+    bin()
+        .args(["check", "--exact", "--baseline"])
+        .arg(dir.path().join("ode"))
+        .arg("--candidate")
+        .arg(dir.path().join("pp"))
+        .assert()
+        .success();
+}

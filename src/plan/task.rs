@@ -169,6 +169,8 @@ pub(super) fn task_plan(
     // Gains (checked even when the controller is switched off).
     let mut controlled = vec![false; m * m];
     let mut g = vec![0.0; m * m];
+    // The entries whose gain was given per pair (divided by s below).
+    let mut per_pair = Vec::new();
     if let Some(c) = &spec.control {
         for (i, j, v, key) in entries(&c.gains, m, &edges, "control.gains")? {
             if v < 0.0 {
@@ -178,6 +180,7 @@ pub(super) fn task_plan(
                 ));
             }
             let mut gv = if c.gain_units == GainUnits::PerPair {
+                per_pair.push((i * m + j, key.clone(), v));
                 nf * v
             } else {
                 v
@@ -346,6 +349,18 @@ pub(super) fn task_plan(
         }
         None => 1.0,
     };
+    // A per-pair gain acts on counts per unit of simulation time, like an
+    // explicit rate: per_pair = s G / N (MODEL.md §0), so G = N alpha / s
+    // (N alpha at s = 1, as the captions' conversion of §6.1).
+    for (q, key, v) in &per_pair {
+        g[*q] /= s;
+        if !g[*q].is_finite() {
+            return Err(Error::invalid(
+                format!("control.gains.{key}"),
+                format!("N = {nf} times the per-pair gain {v:e} over s = {s} overflows"),
+            ));
+        }
+    }
     if spec.compare_clock == CompareClock::Simulation
         && control.is_some()
         && (s - 1.0).abs() > 1e-12
