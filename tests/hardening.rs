@@ -862,3 +862,41 @@ fn per_pair_gains_are_per_unit_of_simulation_time() {
         .assert()
         .success();
 }
+
+#[test]
+fn the_frozen_method_honours_the_wall_budget_while_every_rate_is_0() {
+    // Task 0 is empty, so both controlled channels are 0 at every time and
+    // the frozen method steps by its look-ahead until t_end: 1e8 steps at
+    // 1e-7, which ignored wall_budget_s; at 1e-300 the clock never moved.
+    let dir = tempfile::tempdir().unwrap();
+    let text = r#"replicates = 1
+seed = 1
+t_end = 10.0
+dt_out = 1.0
+wall_budget_s = 0.3
+[model]
+payoff = [[0.0, 1.0], [-1.0, 0.0]]
+y0 = [0.5, 0.5]
+[init]
+counts = [0, 100]
+[ssa]
+floor = "off"
+[control]
+gains = { "01" = 1.0, "10" = 1.0 }
+method = "frozen"
+"#;
+    let spec = write(dir.path(), "idle.toml", text);
+    sweep(&spec, dir.path().join("tiny"), &["--set", "control.lookahead=1e-300"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("control.lookahead: 1e-300 is the frozen method's step"));
+    let t0 = std::time::Instant::now();
+    let out = dir.path().join("slow");
+    sweep(&spec, &out, &["--quiet", "--set", "control.lookahead=1e-7"])
+        .assert()
+        .code(1);
+    assert!(t0.elapsed().as_secs_f64() < 30.0, "{:?}", t0.elapsed());
+    let t = read_parquet(&out.join("trials.parquet")).unwrap();
+    let reason = t.column("stop_reason").unwrap().cast(&DataType::String).unwrap();
+    assert_eq!(reason.str().unwrap().get(0), Some("wall_budget"));
+}

@@ -420,6 +420,19 @@ pub(super) fn task_plan(
                 format!("must be positive, got {h}"),
             ));
         }
+        // The frozen method steps by h while every rate is 0: a trial can
+        // take t_end / (s h) such steps (and none past the float spacing).
+        let idle_steps = t_end / s / h;
+        if c.method == MethodName::Frozen && !(idle_steps <= 1e9) {
+            return Err(Error::invalid(
+                "control.lookahead",
+                format!("{h:e} is the frozen method's step while every rate is 0, and a trial to t_end = {t_end} could take {idle_steps:.3e} of them (at most 1e9): use a longer look-ahead"),
+            ));
+        }
+        if micro_spec.is_some() && (c.lookahead.is_some() || c.method != MethodName::default())
+        {
+            notes.push("control.method and control.lookahead are checked but not used by the micro engine (only by its micro.ssa_peer cells)".into());
+        }
         let reference = match &data_ref {
             Some((tr, _)) => tr.clone(),
             None => Arc::new(model_reference(&model, ReferenceKind::Replicator, t_end)?),

@@ -57,6 +57,7 @@ impl TaskSsa {
         let hint = &mut 0usize;
         let s = self.s;
         let mut ystar = std::mem::take(&mut sc.ystar);
+        let mut idle = 0u64;
         let reason = loop {
             if st.t >= tau_end {
                 rec.fill(&st.n);
@@ -68,8 +69,13 @@ impl TaskSsa {
                 break not_finite(a0);
             }
             if a0 <= 0.0 {
-                // Every rate is 0 while Y* moves on: step ahead and re-evaluate.
+                // Every rate is 0 while Y* moves on: step ahead and re-evaluate
+                // (the wall budget is read here too: no event may come).
                 st.t = (st.t + h).min(tau_end);
+                idle += 1;
+                if let Some(r) = watch.wall(idle, crate::engine::Watch::SSA_WALL_EVERY) {
+                    break r;
+                }
                 continue;
             }
             let tn = st.t + exp_rate(rng, a0);

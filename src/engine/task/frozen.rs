@@ -164,6 +164,7 @@ impl TaskSsa {
         let mut cum = [0.0f64; C];
         let mut dir = [(0usize, 0usize); C];
         let mut next_rec = rec.next_time();
+        let mut idle = 0u64;
         let counts = |n: &[f64; M]| n.map(|v| v as i64);
         let reason = loop {
             if tt >= tau_end {
@@ -177,8 +178,13 @@ impl TaskSsa {
                 break not_finite(a0);
             }
             if a0 <= 0.0 {
-                // Every rate is 0 while Y* moves on: step ahead and re-evaluate.
+                // Every rate is 0 while Y* moves on: step ahead and re-evaluate
+                // (the wall budget is read here too: no event may come).
                 tt = (tt + h).min(tau_end);
+                idle += 1;
+                if let Some(r) = watch.wall(idle, crate::engine::Watch::SSA_WALL_EVERY) {
+                    break r;
+                }
                 continue;
             }
             let tn = tt + exp1(&mut rng) / a0;
