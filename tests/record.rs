@@ -517,6 +517,22 @@ fn models_the_format_cannot_express_are_refused() {
     let e = record_trial(&sw.cells[0].plan, 1, &path, &RecordOptions::default()).unwrap_err();
     assert!(e.to_string().starts_with("model.exploration:"), "{e}");
     assert!(!path.exists());
+    // The document says Y* is the replicator of k and y0: a cell scored
+    // against another reference would be misdescribed.
+    let expression = format!(
+        "reference = {{ kind = \"expression\", formulas = [\"0.3\", \"0.3\", \"0.4\"] }}\n{OPEN}"
+    );
+    let sw = resolve(&expression, &[]);
+    let e = record_trial(&sw.cells[0].plan, 1, &path, &RecordOptions::default()).unwrap_err();
+    assert!(e.to_string().starts_with("reference:"), "{e}");
+    // A step that ends 20 ns past each output time (dt = 0.01666667, which
+    // the engine accepts within 1e-6): its switches would be read one
+    // output late.
+    let off_grid = OPEN.replace("time_scale = 0.5", "time_scale = 0.5\ndt = 0.01666667");
+    let sw = resolve(&off_grid, &[]);
+    let e = record_trial(&sw.cells[0].plan, 1, &path, &RecordOptions::default()).unwrap_err();
+    assert!(e.to_string().starts_with("micro.dt:") && e.to_string().contains("ns from it"), "{e}");
+    assert!(!path.exists());
     // The SSA has no robots to log.
     let ssa = r#"
 engine = "ssa"

@@ -310,8 +310,20 @@ fn a_recorded_micro_trial_replays_to_its_own_metrics() {
     assert!(simulation_clock.contains("time_scale = 2.0") && !simulation_clock.contains("gains"));
     // A grid: the log of its second cell is scored as that cell.
     let grid = format!("{SPEC_REC}[grid]\n\"micro.sensing_radius\" = [2.0, 3.0]\n");
-    let cases: [(&str, &str, &[&str], u32); 4] = [
+    // Open loop with the floor off in a small arena: the trials absorb,
+    // after which no step wrote a message, and the log ended before t_end
+    // (its replay was refused).
+    let absorbing = SPEC_REC
+        .replace(
+            "[control]\ngains = { \"10\" = 2.0, \"12\" = 0.2, \"20\" = 1.5, \"21\" = 0.4 }\n",
+            "",
+        )
+        .replace("counts = [2, 12, 12]", "counts = [1, 2, 2]")
+        .replace("lx = 10.0\nly = 10.0", "lx = 2.0\nly = 2.0\nfloor = \"off\"");
+    assert!(absorbing.contains("floor = \"off\"") && !absorbing.contains("gains"));
+    let cases: [(&str, &str, &[&str], u32); 5] = [
         ("as written", SPEC_REC, &[], 0),
+        ("absorbing", &absorbing, &[], 0),
         // The sweep's own --set reaches the replay (it was dropped: N did
         // not match the log's).
         (
@@ -372,6 +384,14 @@ fn roundtrip(name: &str, text: &str, sets: &[&str], cell: u32) {
         .assert()
         .success();
     let sim = read_parquet(&run.join("trials.parquet")).unwrap();
+    if name == "absorbing" {
+        let reasons = sim.column("stop_reason").unwrap().cast(&DataType::String).unwrap();
+        let reasons = reasons.str().unwrap();
+        let absorbed = (0..reasons.len())
+            .filter(|&q| reasons.get(q) == Some("absorbing"))
+            .count();
+        assert!(absorbed > 0, "{name}: no trial absorbed");
+    }
     let sim_ts = read_parquet(&run.join("timeseries.parquet")).unwrap();
     let (sim_cell, sim_rep) = (i64s(&sim, "cell_id"), i64s(&sim, "replicate"));
     let (ts_cell, ts_rep) = (i64s(&sim_ts, "cell_id"), i64s(&sim_ts, "replicate"));

@@ -46,8 +46,11 @@
 //!
 //! This needs the reference-clock step `s dt` to be at least `2 N + 16` ns
 //! and `N <= 10,000`; other cells are refused with an error.
-//! After an absorbing stop the repeats go on to the end time; after a failed
-//! trial (budget, non-finite) the log ends at the last step.
+//! After an absorbing stop the repeats go on to the end time; a log that
+//! ends at t_end has a task message there (robot 0's state, unless a repeat
+//! falls there), so a replay reaches t_end after an absorbing stop and with
+//! a pose period that does not divide t_end; after a failed trial (budget,
+//! non-finite) the log ends at the last step.
 //!
 //! The wall-clock budget is the one input of a trial that is not a function
 //! of its seed; a recording runs without it (a trial the sweep stopped on the
@@ -233,6 +236,7 @@ pub fn record_trial(
         .as_ref()
         .ok_or_else(|| Error::invalid("model", "a tank log needs a task model"))?;
     let (model_name, reference) = tank_model(model)?;
+    check_replicator_reference(plan, model)?;
     let n = mi.n_total();
     if n > MAX_AGENTS {
         return Err(Error::invalid(
@@ -249,6 +253,30 @@ pub fn record_trial(
                 2 * n + 16
             ),
         ));
+    }
+    // The replay contract puts step j's switches just before T(s j dt): the
+    // step ending at an output time must end there to the nanosecond (the
+    // engine accepts output times within 1e-6 of a step; a dt of 0.01666667
+    // with dt_out = 0.1 ends 20 k ns after t_k, and its switches were read
+    // one output late).
+    let (s, dt) = (mi.time_scale(), mi.dt());
+    let ns = |t: f64| (t * NS).round();
+    // The replay reads output time k at s t_k under the simulation clock
+    // (where tau_k = t_k), else at t_k.
+    let simulation_clock = plan.tau_grid[..] == plan.t_grid[..];
+    for (&tau, &t) in plan.tau_grid.iter().zip(&plan.t_grid) {
+        let j = (tau / dt).round();
+        let step = ns(s * (j * dt));
+        let g = if simulation_clock { s * t } else { t };
+        let off = (step - ns(s * tau)).abs().max((step - ns(g)).abs());
+        if !(off <= 1.0) {
+            return Err(Error::invalid(
+                "micro.dt",
+                format!(
+                    "the step that ends at output time {g} ends {off} ns from it on the log's clock (dt = {dt}): a tank log needs output times that are whole steps to the nanosecond; choose a dt that divides dt_out exactly in decimal (0.01, 0.02, 0.025, ...)"
+                ),
+            ));
+        }
     }
     if !(opts.pose_hz > 0.0 && opts.pose_hz.is_finite()) {
         return Err(Error::invalid("pose_hz", "must be positive"));
@@ -371,6 +399,33 @@ fn tank_model(model: &Model) -> Result<(&'static str, Value)> {
             model.origin, model.m
         ),
     ))
+}
+
+/// The log's document defines Y* as the replicator of its `k` and `y0`
+/// (format v1): a cell that tracks or scores another reference (a table, an
+/// expression, the pairwise mean field) would be misdescribed to every
+/// reader but this one's replay, which reads the spec.
+fn check_replicator_reference(plan: &CellPlan, model: &Model) -> Result<()> {
+    let Some(ys) = &plan.reference else {
+        return Ok(());
+    };
+    let t_end = plan.t_grid.last().copied().unwrap_or(0.0);
+    let rep = crate::plan::model_reference(model, crate::spec::ReferenceKind::Replicator, t_end)?;
+    let m = model.m;
+    let mut y = vec![0.0; m];
+    for (k, &t) in plan.t_grid.iter().enumerate() {
+        rep.eval(t, &mut y);
+        let row = &ys[k * m..(k + 1) * m];
+        if row.iter().zip(&y).any(|(a, b)| (a - b).abs() > 1e-9) {
+            return Err(Error::invalid(
+                "reference",
+                format!(
+                    "tank log format v1 defines Y* as the replicator of the model's k and y0, and this cell's reference differs from it (at t = {t}: {row:?} against {y:?}); record a cell with reference = \"replicator\""
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Agent ids `sim00`, `sim01`, ... (at least two digits).

@@ -280,6 +280,13 @@ impl<'w, W: Write + Seek> TankWriter<'w, W> {
     pub(super) fn finish(&mut self, end: Option<u64>) -> std::result::Result<(), WriteError> {
         if let Some(end) = end {
             self.repeats_before(end.max(self.last_ns) + 1);
+            // The log reaches the end time, so that a replay's grid does:
+            // after an absorbing stop no step writes poses, and a pose
+            // period that does not divide t_end writes none at the end.
+            // A repeat of robot 0's state at T(t_end) (unless one is there).
+            if !self.task_times.contains(&end) {
+                self.task_msg(0, end, self.cur[0]);
+            }
         }
         self.take_err()?;
         let mut t = std::mem::take(&mut self.task_times);
