@@ -119,8 +119,12 @@ pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Ve
                     let Some(within) = near(a, b) else { continue };
                     let w = &mut was_within[(ri * n + a) * n + b];
                     let (ta, tb) = (task_now[a], task_now[b]);
+                    // Sample k stands for ((k - 1) h, k h], as a micro step
+                    // for the one it ends: the sample at 0 adds an
+                    // encounter but no time (the contact time covered
+                    // [0, t_end + h), and could exceed the exposure).
                     if within && ta != tb && ta < m && tb < m {
-                        tally.within(ta, tb, !*w, h);
+                        tally.within(ta, tb, !*w, if k == 0 { 0.0 } else { h });
                     }
                     *w = within;
                 }
