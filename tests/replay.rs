@@ -480,6 +480,19 @@ fn replay_tables_carry_the_same_provenance_as_a_sweep() {
 /// The replay's tables have exactly the columns `output::schema` names, so
 /// readers that use the schema find them.
 #[test]
+fn a_replay_without_events_leaves_no_earlier_events_table() {
+    // The folder of a replay with --events, replayed into again without:
+    // the old events table described another run beside the new tables.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = replay(tmp.path(), LOGS[0], &["--events"]);
+    assert!(out.join("events.parquet").is_file());
+    let again = replay(tmp.path(), LOGS[0], &[]);
+    assert_eq!(again, out);
+    assert!(!out.join("events.parquet").exists());
+    assert!(out.join("trials.parquet").is_file());
+}
+
+#[test]
 fn replay_columns_are_the_ones_the_schema_names() {
     use ensemble::output::schema;
     let tmp = tempfile::tempdir().unwrap();

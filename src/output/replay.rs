@@ -219,6 +219,10 @@ pub(crate) fn write_tables(
     put(schema::files::TRIALS, trials)?;
     put(schema::files::TIMESERIES, timeseries)?;
     put(schema::files::INTERACTIONS, interactions)?;
+    // An earlier replay's events into this folder would sit beside these
+    // tables as if they were theirs: the replay overwrites its tables, and
+    // the events are among them.
+    clear_events(out)?;
     if events {
         if let [one] = logs {
             put(schema::files::EVENTS, events_table(&one.log)?)?;
@@ -244,4 +248,25 @@ pub(crate) fn write_tables(
         }
     }
     Ok((files, provenance))
+}
+
+/// Remove `events.parquet` and the `.parquet` files of `events/` in `out`
+/// (the folder itself if it is left empty).
+fn clear_events(out: &Path) -> Result<()> {
+    let one = out.join(schema::files::EVENTS);
+    if one.is_file() {
+        std::fs::remove_file(&one).map_err(|e| Error::io(&one, e))?;
+    }
+    let dir = out.join("events");
+    if dir.is_dir() {
+        for entry in std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
+            let p = entry.map_err(|e| Error::io(&dir, e))?.path();
+            if p.extension().is_some_and(|x| x == "parquet") && p.is_file() {
+                std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
+            }
+        }
+        // Whatever else is there stays, and so does the folder then.
+        let _ = std::fs::remove_dir(&dir);
+    }
+    Ok(())
 }
