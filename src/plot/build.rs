@@ -89,7 +89,7 @@ pub fn trajectories(dir: &Path, cell: u32, trials: usize) -> Result<Figure> {
     let cs = read_cell(&run.timeseries()?, cell)?;
     let mut series = Vec::new();
     if cs.has_reference() {
-        let label = run.reference_label();
+        let label = run.reference_label(cell);
         for i in 0..cs.m {
             series.push(reference_series(&cs, i, &label));
         }
@@ -147,6 +147,8 @@ fn band_series(cs: &CellSeries, method: BandMethod, prefix: &str) -> Vec<Series>
     for i in 0..cs.m {
         let mut band = Vec::new();
         let mut mean_pts = Vec::new();
+        // The fewest trials behind a point (failed trials stop recording).
+        let mut fewest = n_runs;
         for (k, &t) in cs.times.iter().enumerate() {
             let mut v: Vec<f64> = cs
                 .runs
@@ -157,17 +159,17 @@ fn band_series(cs: &CellSeries, method: BandMethod, prefix: &str) -> Vec<Series>
             if v.is_empty() {
                 continue;
             }
+            fewest = fewest.min(v.len());
             let mut mom = Moments::default();
             v.iter().for_each(|&x| mom.push(x));
             let mean = mom.mean();
+            mean_pts.push(Point::xy(t, mean));
             let (lo, hi) = match method {
+                // One trial has no interval: no band there (not one of
+                // width 0, which would look exact).
+                BandMethod::Se if mom.n < 2 => continue,
                 BandMethod::Se => {
-                    // One trial: no interval, the band is the line.
-                    let half = if mom.n > 1 {
-                        t95_half_width(mom.sd(), mom.n)
-                    } else {
-                        0.0
-                    };
+                    let half = t95_half_width(mom.sd(), mom.n);
                     (mean - half, mean + half)
                 }
                 BandMethod::Quantile => {
@@ -176,11 +178,15 @@ fn band_series(cs: &CellSeries, method: BandMethod, prefix: &str) -> Vec<Series>
                 }
             };
             band.push(Point::span(t, mean, lo, hi));
-            mean_pts.push(Point::xy(t, mean));
         }
+        let fewer = if fewest < n_runs {
+            format!(", as few as {fewest} where trials failed")
+        } else {
+            String::new()
+        };
         out.push(Series::new(
             format!(
-                "task {i}: {prefix}95% band ({}, {n_runs} trials)",
+                "task {i}: {prefix}95% band ({}, {n_runs} trials{fewer})",
                 method.describe()
             ),
             Mark::Band,
@@ -252,7 +258,7 @@ pub fn band_with(dir: &Path, cell: u32, method: BandMethod, lna: bool) -> Result
         }
         notes.push("dashed: LNA y(t) ± 1.96 sqrt(C_ii(t)/N) (MODEL.md §13)".to_string());
     } else if cs.has_reference() {
-        let label = run.reference_label();
+        let label = run.reference_label(cell);
         for i in 0..cs.m {
             series.push(reference_series(&cs, i, &label).dashed());
         }

@@ -153,7 +153,7 @@ pub fn axis_label(key: &str) -> String {
     let unit = match key {
         "init.N" | "N" => Some("robots"),
         "micro.sensing_radius" | "micro.lx" | "micro.ly" => Some("arena length units"),
-        "t_end" | "dt_out" | "late_from" => Some("s"),
+        "t_end" | "dt_out" | "late_from" => Some("model time units"),
         _ => None,
     };
     match unit {
@@ -168,7 +168,10 @@ fn metric_label(metric: &str) -> String {
         format!("{metric} (fraction of robots)")
     } else if metric.starts_with("p_extinct") || metric.starts_with("frac_time") {
         format!("{metric} (dimensionless)")
-    } else if metric.starts_with(trials::T_EXTINCT) || metric.starts_with(trials::WALL_S) {
+    } else if metric.starts_with(trials::T_EXTINCT) {
+        // The reference clock, like every time of the tables.
+        format!("{metric} (model time units)")
+    } else if metric.starts_with(trials::WALL_S) {
         format!("{metric} (s)")
     } else {
         metric.to_string()
@@ -377,6 +380,30 @@ pub fn heatmap(
     };
     let others = grid.other_axes(&[xi, yi]);
     let mut notes = vec![format!("mean of {metric} over the {source} of each pair")];
+    // A mean over what is left of a cell (failed trials, a t_extinct of a
+    // trial that never went extinct) is another quantity: say where.
+    let mut all = vec![0usize; xc.len() * yc.len()];
+    for &r in &grid.rows {
+        let a = xc.iter().position(|c| *c == xa.labels[r]).expect("category");
+        let b = yc.iter().position(|c| *c == ya.labels[r]).expect("category");
+        all[b * xc.len() + a] += 1;
+    }
+    let partial: Vec<String> = (0..all.len())
+        .filter(|&q| seen[q] && cnt[q] < all[q])
+        .map(|q| {
+            let (a, b) = (q % xc.len(), q / xc.len());
+            format!("{} = {}, {} = {}: {} of {}", xa.key, xc[a], ya.key, yc[b], cnt[q], all[q])
+        })
+        .collect();
+    if !partial.is_empty() {
+        let shown = partial.len().min(4);
+        notes.push(format!(
+            "{} cell(s) average only their finite values ({}{})",
+            partial.len(),
+            partial[..shown].join("; "),
+            if partial.len() > shown { "; ..." } else { "" }
+        ));
+    }
     if !others.is_empty() {
         notes.push(format!(
             "averaged over {}",

@@ -20,39 +20,75 @@ pub struct RunDir {
 }
 
 impl RunDir {
-    /// The legend label of Y*(t): `reference Y*(t)`, naming the table file
-    /// or `formulas` when the run's one reference was given as data
-    /// (manifest `reference`).
-    pub fn reference_label(&self) -> String {
+    /// The legend label of Y*(t) of `cell`: `reference Y*(t)` and what it
+    /// is (the replicator, the pairwise mean field, the table file or
+    /// `formulas`), from the manifest's spec and `--set` overrides, or from
+    /// the trials table's `reference` column where it is a grid axis.
+    pub fn reference_label(&self, cell: u32) -> String {
         let base = "reference Y*(t)";
-        let refs = self
+        let data = self
             .manifest
             .as_ref()
             .and_then(|m| m.get("reference"))
             .and_then(|r| r.as_array());
-        match refs.map(|r| r.as_slice()) {
-            Some([r]) => match (
+        if let Some([r]) = data.map(|r| r.as_slice()) {
+            match (
                 r.get("kind").and_then(|k| k.as_str()),
                 r.get("path").and_then(|p| p.as_str()),
             ) {
-                (Some("table"), Some(p)) => format!("{base}, table {p}"),
-                (Some("expression"), _) => format!("{base}, formulas"),
-                _ => base.to_string(),
-            },
+                (Some("table"), Some(p)) => return format!("{base}, table {p}"),
+                (Some("expression"), _) => return format!("{base}, formulas"),
+                _ => {}
+            }
+        }
+        let kind = self.cell_reference_kind(cell).or_else(|| {
+            let table = self.effective_spec()?;
+            match table.get("reference") {
+                None => Some("replicator".to_string()),
+                Some(toml::Value::String(k)) => Some(k.clone()),
+                Some(toml::Value::Table(t)) => Some(
+                    t.get("kind")
+                        .and_then(|k| k.as_str())
+                        .unwrap_or("replicator")
+                        .to_string(),
+                ),
+                Some(_) => None,
+            }
+        });
+        match kind.as_deref() {
+            Some("replicator") => format!("{base}: replicator of K"),
+            Some("pairwise_mean_field") => format!("{base}: pairwise mean field (K - K^T)"),
             _ => base.to_string(),
         }
     }
 
-    /// The extinction floor every trial ran with, from the manifest's spec and
-    /// `--set` overrides: `None` when it is "off", varies over the grid, or the
-    /// folder has no spec (a replay).
-    pub fn floor(&self) -> Option<String> {
+    /// A cell's `reference` where it is a grid axis (a column of the trials
+    /// table).
+    fn cell_reference_kind(&self, cell: u32) -> Option<String> {
+        let path = self.dir.join("trials.parquet");
+        let df = read_columns(&path, &["cell_id", "reference"], &[]).ok()?;
+        let ids = col_u64(&df, "cell_id", &path).ok()?;
+        let q = ids.iter().position(|&c| c == u64::from(cell))?;
+        let col = df.column("reference").ok()?.cast(&DataType::String).ok()?;
+        col.str().ok()?.get(q).map(str::to_string)
+    }
+
+    /// The manifest's spec with its `--set` overrides applied.
+    fn effective_spec(&self) -> Option<toml::Table> {
         let m = self.manifest.as_ref()?;
         let mut table = crate::spec::parse_table(m.get("spec")?.as_str()?, "manifest").ok()?;
         for s in m.get("sets")?.as_array()? {
             let (k, v) = crate::spec::parse_set(s.as_str()?).ok()?;
             crate::spec::set_dotted(&mut table, &k, v).ok()?;
         }
+        Some(table)
+    }
+
+    /// The extinction floor every trial ran with, from the manifest's spec and
+    /// `--set` overrides: `None` when it is "off", varies over the grid, or the
+    /// folder has no spec (a replay).
+    pub fn floor(&self) -> Option<String> {
+        let table = self.effective_spec()?;
         if table.get("network").is_some() {
             return None;
         }
