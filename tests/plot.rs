@@ -611,3 +611,38 @@ fn errors_name_the_problem() {
     assert!(e.contains(".jpg") && e.contains(".png or .svg"), "{e}");
     assert!(!tmp.path().join("x.jpg").exists());
 }
+
+#[test]
+fn failed_trials_are_named_in_the_band_and_the_heatmap() {
+    // max_events = 30 fails most trials part way (their timeseries stop):
+    // the heatmap's mean of the survivors and the band's late points say
+    // how few trials they stand on.
+    let spec = r#"replicates = 8
+seed = 5
+t_end = 20.0
+dt_out = 0.5
+max_events = 30
+[model]
+preset = "example1"
+[init]
+N = 42
+[control]
+gains = { "10" = 0.03, "12" = 0.003, "20" = 0.0225, "21" = 0.006 }
+gain_units = "per_pair"
+[grid]
+"control.method" = ["extrande", "frozen"]
+"init.N" = [42, 44]
+"#;
+    let dir = out_dir();
+    let out = sweep(spec, &dir.path().join("failed"), true);
+    let fig = plot::band(&out, 0, BandMethod::Se).unwrap();
+    let b = fig.series_with(Mark::Band).next().unwrap();
+    let legend = b.legend.as_ref().unwrap();
+    assert!(legend.contains("as few as"), "{legend}");
+    let h = plot::heatmap(&out, None, None, "rmse", &[]).unwrap();
+    assert!(
+        h.notes.iter().any(|n| n.contains("average only their finite values")),
+        "{:?}",
+        h.notes
+    );
+}
