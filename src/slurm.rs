@@ -51,10 +51,30 @@ fn header(job: &SlurmJob, what: &str, log: &str) -> String {
         h.push_str(&format!("#SBATCH --time={}\n", shell_safe(t)));
     }
     h.push_str(&format!(
-        "#SBATCH --output={}\n",
-        job.out.join("slurm").join(log).display()
+        "#SBATCH --output={}{log}\n",
+        directive_path(&job.out.join("slurm").display().to_string())
     ));
     h
+}
+
+/// A path as one argument of an `#SBATCH` line, which sbatch reads with
+/// rules of its own (not the shell's): a space ends the argument, quotes
+/// open quoting and `#` starts a comment unless escaped by a backslash, and
+/// `%` starts a file-name pattern unless doubled. Ends with `/`.
+fn directive_path(dir: &str) -> String {
+    let mut out = String::with_capacity(dir.len() + 1);
+    for c in dir.chars() {
+        match c {
+            '%' => out.push_str("%%"),
+            ' ' | '\t' | '\'' | '"' | '\\' | '#' => {
+                out.push('\\');
+                out.push(c);
+            }
+            _ => out.push(c),
+        }
+    }
+    out.push('/');
+    out
 }
 
 fn shell_safe(s: &str) -> String {
@@ -186,5 +206,30 @@ mod tests {
         assert!(a.contains("--resume"));
         assert!(a.contains("#SBATCH --partition=short\n#SBATCH --time=0:30:00\n"));
         assert!(m.contains("merge '/scratch/out'"));
+        assert!(a.contains("#SBATCH --output=/scratch/out/slurm/shard-%A_%a.out\n"));
+    }
+
+    /// sbatch's own reading of a directive's argument: a backslash copies
+    /// the next character, quotes (unescaped) open quoting, `#` ends the
+    /// line, space ends the argument; then `%%` is one `%`.
+    fn sbatch_reads(arg: &str) -> String {
+        let mut out = String::new();
+        let mut chars = arg.chars();
+        while let Some(c) = chars.next() {
+            match c {
+                '\\' => out.extend(chars.next()),
+                ' ' | '#' | '\'' | '"' => panic!("unescaped {c:?} in {arg}"),
+                _ => out.push(c),
+            }
+        }
+        out.replace("%%", "%")
+    }
+
+    #[test]
+    fn the_output_directive_survives_spaces_quotes_hashes_and_percents() {
+        for dir in ["/scratch/my runs/o'ut", "/a/#1/b\"c", "/p/100%/q", "/plain"] {
+            let arg = directive_path(dir);
+            assert_eq!(sbatch_reads(&arg), format!("{dir}/"), "{arg}");
+        }
     }
 }
