@@ -203,3 +203,46 @@ fn lna_refuses_what_section_13_does_not_cover() {
         assert!(e.contains(key) && e.contains("lna"), "`{e}` does not name {key}");
     }
 }
+
+#[test]
+fn an_lna_table_of_another_run_is_not_drawn_over_the_trials() {
+    // `ensemble lna` into a sweep's folder without the sweep's --set (N =
+    // 102 against 1,020): the band was drawn over the trials, exit 0.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let spec = concat!(env!("CARGO_MANIFEST_DIR"), "/sweeps/ssa1.toml");
+    let sets = ["--set", "t_end=5", "--set", "dt_out=0.5"];
+    let bin = common::bin;
+    bin()
+        .args(["sweep", spec, "--timeseries", "--quiet", "--replicates", "4"])
+        .args(sets)
+        .args(["--set", "init.counts=[20,500,500]", "--out"])
+        .arg(&out)
+        .assert()
+        .success();
+    let lna = |extra: &[&str]| {
+        bin()
+            .args(["lna", spec])
+            .args(sets)
+            .args(extra)
+            .arg("--out")
+            .arg(&out)
+            .assert()
+            .success();
+    };
+    let plot = || {
+        bin()
+            .args(["plot"])
+            .arg(&out)
+            .args(["--kind", "band", "--lna", "--out"])
+            .arg(dir.path().join("b.svg"))
+            .output()
+            .unwrap()
+    };
+    lna(&[]);
+    let o = plot();
+    assert_eq!(o.status.code(), Some(3));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("was solved for another run"));
+    lna(&["--set", "init.counts=[20,500,500]"]);
+    assert!(plot().status.success());
+}

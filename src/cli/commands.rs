@@ -852,7 +852,7 @@ fn lna_command(
     let m = sw.species.len();
     let dir = out.unwrap_or_else(|| PathBuf::from("results").join(format!("lna-{}", sw.name)));
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-    let path = ensemble::output::lna::write(&dir, &cells, m, None)?;
+    let path = ensemble::output::lna::write(&dir, &cells, m, Some(&sw.table_meta()))?;
     let rows: Vec<serde_json::Value> = cells
         .iter()
         .zip(&sw.cells)

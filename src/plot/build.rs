@@ -230,6 +230,7 @@ pub fn band_with(dir: &Path, cell: u32, method: BandMethod, lna: bool) -> Result
             crate::output::schema::files::LNA,
             "the LNA band needs lna.parquet: run the sweep with `lna = true`, or `ensemble lna SPEC --out DIR` into this folder",
         )?;
+        same_run(&path, &run.timeseries()?)?;
         let (mu, sd) = super::tables::read_lna(&path, cell, cs.m)?;
         if mu.len() != cs.times.len() * cs.m {
             return Err(Error::table(
@@ -378,4 +379,28 @@ pub fn tank(tank_dir: &Path, ensemble: &Path, cell: u32, method: BandMethod) -> 
             "tank: step line of n_i/N".into(),
         ],
     })
+}
+
+/// The LNA table `lna` was solved for the spec and `--set` overrides that
+/// the trials of `timeseries` ran (their `ensemble.spec_sha256` and
+/// `ensemble.sets`), where both carry them: an `ensemble lna` run without
+/// the sweep's `--set` (another N, say) would be drawn over the trials.
+fn same_run(lna: &Path, timeseries: &Path) -> Result<()> {
+    let meta = |p: &Path| -> Result<std::collections::BTreeMap<String, String>> {
+        Ok(crate::output::read_metadata(p)?.into_iter().collect())
+    };
+    let (a, b) = (meta(lna)?, meta(timeseries)?);
+    for key in ["ensemble.spec_sha256", "ensemble.sets"] {
+        if let (Some(x), Some(y)) = (a.get(key), b.get(key)) {
+            if x != y {
+                return Err(Error::table(
+                    lna,
+                    format!(
+                        "was solved for another run than the trials beside it ({key}: {x} against {y}): rerun `ensemble lna SPEC --out DIR` with the sweep's --set"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
