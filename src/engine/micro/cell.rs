@@ -482,10 +482,23 @@ impl Micro {
                             100.0 * self.curve.kappa_cap() / kap
                         ));
                     } else {
+                        let r = self.curve.radius(kap);
                         notes.push(format!(
-                            "micro: task pair ({p},{q}): target per-pair rate {kap:.6}, radius {:.4}",
-                            self.curve.radius(kap)
+                            "micro: task pair ({p},{q}): target per-pair rate {kap:.6}, radius {r:.4}"
                         ));
+                        // The crossing rule sees distances at step ends: a
+                        // pair that passes through the disc within one step
+                        // (a chord shorter than the relative step, up to
+                        // 2 v dt) is missed, which the calibration of
+                        // continuous encounters does not know (about 7% of
+                        // the encounters at r = 1.3 v dt, 2% at 2.5 v dt).
+                        let step = self.v * self.dt;
+                        if self.interaction == Interaction::Crossing && r > 0.0 && r < 5.0 * step {
+                            notes.push(format!(
+                                "micro: task pair ({p},{q}): its radius {r:.4} is only {:.1} times the step v dt = {step:.4}: the crossing rule misses pairs that pass through each other's radius within one step, so the realised rate falls short of the target (about 7% at 1.3 v dt, 2% at 2.5 v dt, 0.5% at 5 v dt); use a smaller micro.dt",
+                                r / step
+                            ));
+                        }
                     }
                 }
                 if self.any_dynamic {
