@@ -178,9 +178,8 @@ fn a_line_of_equilibria_is_not_reported_as_one_and_large_rates_converge() {
     // Example 2's pairwise mean field (K − Kᵀ) with the one rate m_02: its
     // equilibria satisfy Y0 = Y2 and Y3 = Y1 + m_02, a line, so the
     // reduced Jacobian is singular there and no point is "the" equilibrium.
-    let md = model_of(
-        "[model]\npreset = \"example2\"\nexploration = { rates = { \"02\" = 0.1 } }\n",
-    );
+    let md =
+        model_of("[model]\npreset = \"example2\"\nexploration = { rates = { \"02\" = 0.1 } }\n");
     let a = analyze_model(&md, true).unwrap();
     assert!(
         !a.isolated && a.null_space_dim == 1 && a.classification == "non-isolated",

@@ -886,10 +886,16 @@ gains = { "01" = 1.0, "10" = 1.0 }
 method = "frozen"
 "#;
     let spec = write(dir.path(), "idle.toml", text);
-    sweep(&spec, dir.path().join("tiny"), &["--set", "control.lookahead=1e-300"])
-        .assert()
-        .code(2)
-        .stderr(predicate::str::contains("control.lookahead: 1e-300 is the frozen method's step"));
+    sweep(
+        &spec,
+        dir.path().join("tiny"),
+        &["--set", "control.lookahead=1e-300"],
+    )
+    .assert()
+    .code(2)
+    .stderr(predicate::str::contains(
+        "control.lookahead: 1e-300 is the frozen method's step",
+    ));
     let t0 = std::time::Instant::now();
     let out = dir.path().join("slow");
     sweep(&spec, &out, &["--quiet", "--set", "control.lookahead=1e-7"])
@@ -897,6 +903,10 @@ method = "frozen"
         .code(1);
     assert!(t0.elapsed().as_secs_f64() < 30.0, "{:?}", t0.elapsed());
     let t = read_parquet(&out.join("trials.parquet")).unwrap();
-    let reason = t.column("stop_reason").unwrap().cast(&DataType::String).unwrap();
+    let reason = t
+        .column("stop_reason")
+        .unwrap()
+        .cast(&DataType::String)
+        .unwrap();
     assert_eq!(reason.str().unwrap().get(0), Some("wall_budget"));
 }

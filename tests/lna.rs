@@ -214,7 +214,14 @@ fn an_lna_table_of_another_run_is_not_drawn_over_the_trials() {
     let sets = ["--set", "t_end=5", "--set", "dt_out=0.5"];
     let bin = common::bin;
     bin()
-        .args(["sweep", spec, "--timeseries", "--quiet", "--replicates", "4"])
+        .args([
+            "sweep",
+            spec,
+            "--timeseries",
+            "--quiet",
+            "--replicates",
+            "4",
+        ])
         .args(sets)
         .args(["--set", "init.counts=[20,500,500]", "--out"])
         .arg(&out)

@@ -641,7 +641,9 @@ gain_units = "per_pair"
     assert!(legend.contains("as few as"), "{legend}");
     let h = plot::heatmap(&out, None, None, "rmse", &[]).unwrap();
     assert!(
-        h.notes.iter().any(|n| n.contains("average only their finite values")),
+        h.notes
+            .iter()
+            .any(|n| n.contains("average only their finite values")),
         "{:?}",
         h.notes
     );

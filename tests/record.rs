@@ -531,7 +531,10 @@ fn models_the_format_cannot_express_are_refused() {
     let off_grid = OPEN.replace("time_scale = 0.5", "time_scale = 0.5\ndt = 0.01666667");
     let sw = resolve(&off_grid, &[]);
     let e = record_trial(&sw.cells[0].plan, 1, &path, &RecordOptions::default()).unwrap_err();
-    assert!(e.to_string().starts_with("micro.dt:") && e.to_string().contains("ns from it"), "{e}");
+    assert!(
+        e.to_string().starts_with("micro.dt:") && e.to_string().contains("ns from it"),
+        "{e}"
+    );
     assert!(!path.exists());
     // The SSA has no robots to log.
     let ssa = r#"

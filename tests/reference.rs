@@ -366,7 +366,9 @@ fn bad_tables_and_laws_are_named() {
         ("empty", String::new(), vec!["has no columns"]),
         (
             "duplicate",
-            good.replace("t,0,1,2", "t,0,1,2,0").replace("\n", ",0.5\n").replace("t,0,1,2,0,0.5", "t,0,1,2,0"),
+            good.replace("t,0,1,2", "t,0,1,2,0")
+                .replace("\n", ",0.5\n")
+                .replace("t,0,1,2,0,0.5", "t,0,1,2,0"),
             vec!["the column `0` appears twice"],
         ),
         (

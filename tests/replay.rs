@@ -319,7 +319,10 @@ fn a_recorded_micro_trial_replays_to_its_own_metrics() {
             "",
         )
         .replace("counts = [2, 12, 12]", "counts = [1, 2, 2]")
-        .replace("lx = 10.0\nly = 10.0", "lx = 2.0\nly = 2.0\nfloor = \"off\"");
+        .replace(
+            "lx = 10.0\nly = 10.0",
+            "lx = 2.0\nly = 2.0\nfloor = \"off\"",
+        );
     assert!(absorbing.contains("floor = \"off\"") && !absorbing.contains("gains"));
     let cases: [(&str, &str, &[&str], u32); 5] = [
         ("as written", SPEC_REC, &[], 0),
@@ -385,7 +388,11 @@ fn roundtrip(name: &str, text: &str, sets: &[&str], cell: u32) {
         .success();
     let sim = read_parquet(&run.join("trials.parquet")).unwrap();
     if name == "absorbing" {
-        let reasons = sim.column("stop_reason").unwrap().cast(&DataType::String).unwrap();
+        let reasons = sim
+            .column("stop_reason")
+            .unwrap()
+            .cast(&DataType::String)
+            .unwrap();
         let reasons = reasons.str().unwrap();
         let absorbed = (0..reasons.len())
             .filter(|&q| reasons.get(q) == Some("absorbing"))

@@ -595,7 +595,7 @@ fn output_times(t_end: f64, dt_out: f64) -> anyhow::Result<usize> {
     if (k * dt_out - t_end).abs() > 1e-9 * t_end {
         return Err(usage(
             "--dt-out",
-            &format!("--t-end {t_end} is not a multiple of --dt-out {dt_out}"),
+            format!("--t-end {t_end} is not a multiple of --dt-out {dt_out}"),
         ));
     }
     Ok(k as usize + 1)

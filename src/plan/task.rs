@@ -429,8 +429,7 @@ pub(super) fn task_plan(
                 format!("{h:e} is the frozen method's step while every rate is 0, and a trial to t_end = {t_end} could take {idle_steps:.3e} of them (at most 1e9): use a longer look-ahead"),
             ));
         }
-        if micro_spec.is_some() && (c.lookahead.is_some() || c.method != MethodName::default())
-        {
+        if micro_spec.is_some() && (c.lookahead.is_some() || c.method != MethodName::default()) {
             notes.push("control.method and control.lookahead are checked but not used by the micro engine (only by its micro.ssa_peer cells)".into());
         }
         let reference = match &data_ref {

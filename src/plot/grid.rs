@@ -384,15 +384,24 @@ pub fn heatmap(
     // trial that never went extinct) is another quantity: say where.
     let mut all = vec![0usize; xc.len() * yc.len()];
     for &r in &grid.rows {
-        let a = xc.iter().position(|c| *c == xa.labels[r]).expect("category");
-        let b = yc.iter().position(|c| *c == ya.labels[r]).expect("category");
+        let a = xc
+            .iter()
+            .position(|c| *c == xa.labels[r])
+            .expect("category");
+        let b = yc
+            .iter()
+            .position(|c| *c == ya.labels[r])
+            .expect("category");
         all[b * xc.len() + a] += 1;
     }
     let partial: Vec<String> = (0..all.len())
         .filter(|&q| seen[q] && cnt[q] < all[q])
         .map(|q| {
             let (a, b) = (q % xc.len(), q / xc.len());
-            format!("{} = {}, {} = {}: {} of {}", xa.key, xc[a], ya.key, yc[b], cnt[q], all[q])
+            format!(
+                "{} = {}, {} = {}: {} of {}",
+                xa.key, xc[a], ya.key, yc[b], cnt[q], all[q]
+            )
         })
         .collect();
     if !partial.is_empty() {

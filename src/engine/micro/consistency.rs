@@ -146,12 +146,7 @@ impl Correction {
     /// `self`, so each new factor corrects `self`'s, never one already
     /// updated in this pass (a bin new to the table falls back on its
     /// neighbours').
-    fn updated(
-        &self,
-        bins: &[BTreeMap<(usize, i32), (u64, f64)>],
-        first: bool,
-        off: impl Fn(u64, f64) -> bool,
-    ) -> Correction {
+    fn updated(&self, bins: &[Bins], first: bool, off: impl Fn(u64, f64) -> bool) -> Correction {
         let mut next = self.clone();
         let step = if first { 1.0 } else { 0.5 };
         for (id, bins) in bins.iter().enumerate() {
@@ -401,12 +396,15 @@ impl Micro {
     }
 }
 
+/// Per (window, rate bin) of one task pair: the switches and the target.
+type Bins = BTreeMap<(usize, i32), (u64, f64)>;
+
 /// Per task pair, time window and bin of its target rate: (realised,
 /// target) switches.
 struct BinObserver<'a> {
     micro: &'a Micro,
     corr: &'a Correction,
-    bins: Vec<BTreeMap<(usize, i32), (u64, f64)>>,
+    bins: Vec<Bins>,
     /// The step's (window, bin) per task pair (`None`: inactive).
     now: Vec<Option<(usize, i32)>>,
     counts: Vec<i64>,
