@@ -337,6 +337,8 @@ pub fn heatmap(
     let mut sum = vec![0.0; xc.len() * yc.len()];
     let mut cnt = vec![0usize; xc.len() * yc.len()];
     let mut seen = vec![false; xc.len() * yc.len()];
+    // Every value of a cell, finite or not.
+    let mut all = vec![0usize; xc.len() * yc.len()];
     for &r in &grid.rows {
         let a = xc
             .iter()
@@ -347,6 +349,7 @@ pub fn heatmap(
             .position(|c| *c == ya.labels[r])
             .expect("category");
         seen[b * xc.len() + a] = true;
+        all[b * xc.len() + a] += 1;
         if values[r].is_finite() {
             sum[b * xc.len() + a] += values[r];
             cnt[b * xc.len() + a] += 1;
@@ -382,18 +385,6 @@ pub fn heatmap(
     let mut notes = vec![format!("mean of {metric} over the {source} of each pair")];
     // A mean over what is left of a cell (failed trials, a t_extinct of a
     // trial that never went extinct) is another quantity: say where.
-    let mut all = vec![0usize; xc.len() * yc.len()];
-    for &r in &grid.rows {
-        let a = xc
-            .iter()
-            .position(|c| *c == xa.labels[r])
-            .expect("category");
-        let b = yc
-            .iter()
-            .position(|c| *c == ya.labels[r])
-            .expect("category");
-        all[b * xc.len() + a] += 1;
-    }
     let partial: Vec<String> = (0..all.len())
         .filter(|&q| seen[q] && cnt[q] < all[q])
         .map(|q| {
