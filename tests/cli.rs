@@ -175,6 +175,15 @@ fn ode_writes_columns_and_rejects_bad_y0() {
         .assert()
         .code(2)
         .stderr(predicate::str::contains("non-negative"));
+    // The last row is t_end: a spacing that does not divide it is refused
+    // (the output stopped at 0.9 of 1).
+    bin()
+        .args(["ode", "example1", "--t-end", "1", "--dt-out", "0.3"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains(
+            "--t-end 1 is not a multiple of --dt-out 0.3",
+        ));
     bin()
         .args(["analyze", "--payoff", "[[0,1],[1]]"])
         .assert()

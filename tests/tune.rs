@@ -406,3 +406,40 @@ fn tune_runs_the_micro_engine() {
     let best = std::fs::read_to_string(out.join("best.toml")).unwrap();
     assert!(best.contains("engine = \"micro\""), "{best}");
 }
+
+#[test]
+fn failed_candidates_score_infinity_and_the_search_goes_on() {
+    // max_events = 30 fails every trial: each candidate scores +infinity
+    // (inside the box 0 x inf made it NaN, and the simplex aborted with
+    // "Reached unreachable point"), and the confirmation reports the failed
+    // trials instead of a difference over the seeds where both finished.
+    let dir = tempfile::tempdir().unwrap();
+    let spec = write(
+        dir.path(),
+        "failing.toml",
+        &PROBLEM.replace("late_from = 5.0", "late_from = 5.0\nmax_events = 30"),
+    );
+    let out = dir.path().join("out");
+    let o = bin()
+        .args(tune_args(
+            &spec,
+            &out,
+            &["--budget", "8", "--replicates", "4"],
+        ))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = manifest(&out);
+    let c = &m["confirmation"];
+    assert_eq!(c["start_failed"], 4, "{c}");
+    assert!(
+        c["difference_mean"].is_null() && c["difference_se"].is_null(),
+        "{c}"
+    );
+    let ev = read_parquet(&out.join("evaluations.parquet")).unwrap();
+    let score = f64_col(&ev, "score_mean").unwrap();
+    assert!(
+        score.len() >= 3 && score.iter().all(|s| *s == f64::INFINITY),
+        "{score:?}"
+    );
+}
