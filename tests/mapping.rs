@@ -1151,19 +1151,22 @@ type = "std_msgs/msg/Int32"
     }
 }
 
-#[test]
-fn a_names_table_on_a_numeric_custom_field_is_refused() {
-    // A custom message whose task field is an integer: the number is the
-    // task's index, and a names table (for strings) was silently ignored.
+/// An MCAP file in memory with one message, the int32 1 in CDR, on
+/// `topic` (message encoding `encoding`), under a schema `(name, ros2msg
+/// definition)` and the Header profile `profile`.
+fn one_message_file(
+    profile: &str,
+    (schema, def): (&str, &[u8]),
+    topic: &str,
+    encoding: &str,
+) -> Vec<u8> {
     let mut w = mcap::WriteOptions::new()
-        .profile("ros2")
+        .profile(profile)
         .create(Cursor::new(Vec::new()))
         .unwrap();
-    let sid = w
-        .add_schema("lab_msgs/msg/State", "ros2msg", b"int32 task\n")
-        .unwrap();
+    let sid = w.add_schema(schema, "ros2msg", def).unwrap();
     let cid = w
-        .add_channel(sid, "/r/a/state", "cdr", &BTreeMap::new())
+        .add_channel(sid, topic, encoding, &BTreeMap::new())
         .unwrap();
     let h = mcap::records::MessageHeader {
         channel_id: cid,
@@ -1174,7 +1177,20 @@ fn a_names_table_on_a_numeric_custom_field_is_refused() {
     w.write_to_known_channel(&h, &[0, 1, 0, 0, 1, 0, 0, 0])
         .unwrap();
     w.finish().unwrap();
-    let bag = mem_bag(vec![("one.mcap".into(), w.into_inner().into_inner())]);
+    w.into_inner().into_inner()
+}
+
+#[test]
+fn a_names_table_on_a_numeric_custom_field_is_refused() {
+    // A custom message whose task field is an integer: the number is the
+    // task's index, and a names table (for strings) was silently ignored.
+    let file = one_message_file(
+        "ros2",
+        ("lab_msgs/msg/State", b"int32 task\n"),
+        "/r/a/state",
+        "cdr",
+    );
+    let bag = mem_bag(vec![("one.mcap".into(), file)]);
     for (names, want) in [
         (
             "names = { \"0\" = 1, \"1\" = 0 }\n",
@@ -1207,27 +1223,13 @@ fn a_names_table_on_a_numeric_custom_field_is_refused() {
 fn ros1_bags_and_channels_are_refused_by_name() {
     // A ROS 1 bag (Header profile "ros1"), and a ROS 2 bag with one mapped
     // channel in ROS 1 serialization: both are refused, saying so.
-    let file = |profile: &str, encoding: &str| -> Vec<u8> {
-        let mut w = mcap::WriteOptions::new()
-            .profile(profile)
-            .create(Cursor::new(Vec::new()))
-            .unwrap();
-        let sid = w
-            .add_schema("std_msgs/msg/Int32", "ros2msg", b"int32 data\n")
-            .unwrap();
-        let cid = w
-            .add_channel(sid, "/r/a/task", encoding, &BTreeMap::new())
-            .unwrap();
-        let h = mcap::records::MessageHeader {
-            channel_id: cid,
-            sequence: 0,
-            log_time: 1,
-            publish_time: 1,
-        };
-        w.write_to_known_channel(&h, &[0, 1, 0, 0, 1, 0, 0, 0])
-            .unwrap();
-        w.finish().unwrap();
-        w.into_inner().into_inner()
+    let file = |profile: &str, encoding: &str| {
+        one_message_file(
+            profile,
+            ("std_msgs/msg/Int32", b"int32 data\n"),
+            "/r/a/task",
+            encoding,
+        )
     };
     let text = format!(
         "[[task]]\ntopic = \"/r/{{agent}}/task\"\ntype = \"std_msgs/msg/Int32\"\n\n{TWO_TASKS}"
