@@ -344,3 +344,82 @@ impl Recorder {
         self.grid.clone()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Recorder;
+    use rand::{Rng, SeedableRng};
+    use std::sync::Arc;
+
+    /// The recorder's rows are those of a scan of the grid (the state at
+    /// every grid time before the event's), through `before` and
+    /// `before_fixed` alike, on even grids (with and without a start at 0,
+    /// of one point) and uneven ones, at event times on grid points, either
+    /// side of them, between them, past the grid and NaN.
+    #[test]
+    fn rows_are_those_of_a_scan_of_the_grid() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        let grids: Vec<Vec<f64>> = vec![
+            (0..1001).map(|k| k as f64 * 0.1).collect(),
+            (0..37).map(|k| 2.5 + k as f64 / 3.0).collect(),
+            (0..5).map(|k| k as f64).collect(),
+            vec![0.0],
+            vec![0.0, 0.1, 0.5, 0.6, 3.0, 3.1, 9.0],
+            (0..200).map(|k| (k as f64 * 0.01).powi(2)).collect(),
+        ];
+        for grid in grids {
+            let (lo, hi) = (grid[0] - 1.0, grid[grid.len() - 1] + 1.0);
+            let mut rec = Recorder::new(Arc::new(grid.clone()), 3);
+            for trial in 0..200 {
+                rec.reset();
+                // The last event time that is a number.
+                let mut last = lo;
+                let mut want: Vec<[i64; 3]> = Vec::new();
+                let mut state = [trial, 0, 0];
+                let fill = |want: &mut Vec<[i64; 3]>, t: f64, s: [i64; 3]| {
+                    while want.len() < grid.len() && grid[want.len()] < t {
+                        want.push(s);
+                    }
+                };
+                loop {
+                    let x = match rng.random_range(0..8) {
+                        0 => grid[rng.random_range(0..grid.len())],
+                        1 => grid[rng.random_range(0..grid.len())].next_up(),
+                        2 => grid[rng.random_range(0..grid.len())].next_down(),
+                        3 => f64::NAN,
+                        _ => last + rng.random::<f64>() * (hi - lo) / 20.0,
+                    };
+                    // Ascending, as an engine's events are (NaN aside).
+                    let t = if x.is_nan() { x } else { x.max(last) };
+                    if t >= hi {
+                        break;
+                    }
+                    let next = if rng.random_range(0..2) == 0 {
+                        rec.before(t, &state);
+                        rec.next_time()
+                    } else if rec.next_time() < t {
+                        rec.before_fixed(t, &state)
+                    } else {
+                        rec.next_time()
+                    };
+                    fill(&mut want, t, state);
+                    assert_eq!(rec.recorded(), want.len(), "grid {grid:?} t {t}");
+                    assert_eq!(next.to_bits(), rec.next_time().to_bits());
+                    state[1] += 1;
+                    state[2] = state[1] * 7;
+                    if !t.is_nan() {
+                        last = t;
+                    }
+                }
+                if trial % 2 == 0 {
+                    rec.fill_fixed(&state);
+                } else {
+                    rec.fill(&state);
+                }
+                fill(&mut want, f64::INFINITY, state);
+                assert_eq!(rec.recorded(), grid.len());
+                assert_eq!(rec.counts, want.concat(), "grid {grid:?} trial {trial}");
+            }
+        }
+    }
+}

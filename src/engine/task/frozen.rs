@@ -18,7 +18,19 @@
 //! (fixed-size arrays, the bounds recomputed at every candidate, the
 //! generator in a local copy): 20,000 trials of `sweeps/ssa1c.toml` took
 //! 0.97-1.08 s against 0.92-0.96 s on the loop (best 3 of 9 interleaved
-//! rounds), and it was left out again.
+//! rounds), and it was left out again. A third time, leaner (the bounds
+//! into cumulative sums with a leading 0, so that a slot's bottom is a
+//! load, and the cap as a plain comparison), on a 2-vCPU AMD EPYC: the
+//! same tables bit for bit and 12% fewer instructions by callgrind (644
+//! against 734 million for 2,000 trials of `sweeps/ssa1c.toml`, the tables
+//! included), yet 93-96 ns per fired event against 85-86 on the loop (the
+//! trials' `wall_s`, 20,000 trials, four interleaved rounds). Writing the
+//! output rows between two events as one block of fixed size, their end
+//! found from the grid's spacing (no branch on their number): with blocks
+//! of 8 rows, 86-95 ns per fired event on this loop against 97-101, but
+//! 9.8-12.1 us per paper-size open-loop trial (`sweeps/ssa1.toml --set
+//! ssa.floor=off`) against 9.3-10.0; with blocks of 4, within the noise on
+//! both (97.7 against 97.2 ns best; 8.72 against 8.67 us best). Left out.
 
 use super::pair::pair_kernel;
 use super::{dwell_moved, not_finite, Control, TaskSsa};
