@@ -648,3 +648,51 @@ gain_units = "per_pair"
         h.notes
     );
 }
+
+#[test]
+fn lna_intervals_count_only_the_trials_that_did_not_fail() {
+    // max_events = 455 fails about half the trials of N = 500 (409 to 498
+    // events to t_end) and none of N = 20: the variance at t_end is over
+    // the trials that reached it, and so is its interval.
+    let spec = r#"replicates = 30
+seed = 9
+t_end = 1.0
+dt_out = 0.25
+lna = true
+max_events = 455
+[model]
+preset = "example1"
+exploration = { epsilon = 0.5 }
+[init]
+N = 20
+[ssa]
+floor = "off"
+[grid]
+"init.N" = [20, 500]
+"#;
+    let dir = out_dir();
+    let out = sweep(spec, &dir.path().join("lna_failed"), false);
+    let summary = read_parquet(&out.join("summary.parquet")).unwrap();
+    let n = f64_col(&summary, "n").unwrap();
+    let failed = f64_col(&summary, "n_failed").unwrap();
+    assert!(
+        failed.iter().any(|&f| f > 0.0) && failed.iter().zip(&n).all(|(f, n)| f + 2.0 <= *n),
+        "some trials fail, at least two of each cell do not: {failed:?} of {n:?}"
+    );
+    let fig = plot::grid::lna_variance(&out, Some("init.N"), &[]).unwrap();
+    let sim = fig
+        .series
+        .iter()
+        .find(|s| s.name == "task 1: simulated")
+        .unwrap();
+    for p in &sim.points {
+        let cell = p.x as usize;
+        let ok = n[cell] - failed[cell];
+        let half = p.hi.unwrap() - p.y;
+        let want = 1.96 * p.y * (2.0 / (ok - 1.0)).sqrt();
+        assert!(
+            (half - want).abs() <= 1e-9 * want.max(1.0),
+            "cell {cell}: half-width {half}, want {want} from {ok} trials that did not fail"
+        );
+    }
+}

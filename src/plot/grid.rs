@@ -607,7 +607,7 @@ pub fn lna_variance(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<F
         .cloned()
         .collect();
     let axis_names = schema::table_axes(&path, &names, true)?;
-    let mut extra: Vec<String> = vec![summary::N.to_string()];
+    let mut extra: Vec<String> = vec![summary::N.to_string(), summary::N_FAILED.to_string()];
     for i in 0..m {
         extra.push(format!("lna_var_task_{i}"));
         extra.push(format!("var_task_{i}"));
@@ -637,7 +637,13 @@ pub fn lna_variance(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<F
     // Categories in order: fleet sizes from tens to thousands on one axis.
     let cats = xa.categories(&grid.rows);
     let col = |c: &str| f64_col(&df, c).map_err(|e| Error::table(&path, e));
-    let trials_n = col(summary::N)?;
+    // The variance is over the trials that reached the last output time: a
+    // failed trial stops recording where it failed.
+    let trials_n: Vec<f64> = col(summary::N)?
+        .iter()
+        .zip(col(summary::N_FAILED)?)
+        .map(|(n, f)| n - f)
+        .collect();
     // N per cell: the final counts' means add up to the fleet.
     let mut fleet = vec![0.0; df.height()];
     for f in &finals {
@@ -697,7 +703,8 @@ pub fn lna_variance(dir: &Path, x: Option<&str>, filters: &[String]) -> Result<F
         colour_bar: None,
         notes: vec![
             "dots: N x the trials' sample variance at the last output time".into(),
-            "bars: 95% interval, var (1 ± 1.96 sqrt(2/(n-1)))".into(),
+            "bars: 95% interval, var (1 ± 1.96 sqrt(2/(n-1))), n the trials that did not fail"
+                .into(),
             "dashed: LNA C_ii(t_end) (MODEL.md §13)".into(),
         ],
     })
