@@ -910,3 +910,38 @@ method = "frozen"
         .unwrap();
     assert_eq!(reason.str().unwrap().get(0), Some("wall_budget"));
 }
+
+#[test]
+fn a_constant_model_reference_runs_at_a_small_time_scale() {
+    // Equal payoffs keep Y* where it starts; its Lipschitz bound is at its
+    // floor, and the default look-ahead 0.02 / (s Λ) overflowed at s = 1e-3
+    // ("control.lookahead: must be positive, got inf", a key nobody set).
+    let dir = tempfile::tempdir().unwrap();
+    let text = r#"replicates = 4
+seed = 1
+t_end = 10.0
+dt_out = 1.0
+[model]
+payoff = [[1.0, 1.0], [1.0, 1.0]]
+y0 = [0.5, 0.5]
+[init]
+counts = [10, 30]
+[ssa]
+time_scale = 1e-3
+[control]
+gains = { "01" = 0.5, "10" = 0.5 }
+"#;
+    let spec = write(dir.path(), "constant.toml", text);
+    let out = dir.path().join("out");
+    sweep(&spec, &out, &["--quiet"]).assert().success();
+    let t = read_parquet(&out.join("trials.parquet")).unwrap();
+    let reason = t
+        .column("stop_reason")
+        .unwrap()
+        .cast(&DataType::String)
+        .unwrap();
+    assert!(
+        reason.str().unwrap().iter().all(|r| r == Some("t_end")),
+        "{reason:?}"
+    );
+}

@@ -408,11 +408,20 @@ pub(super) fn task_plan(
             Some((tr, _)) => tr.knots().map_or(0.0, |k| k.slope_bound()),
             None => model.lipschitz_bound(),
         };
-        // A constant reference moves by nothing in any window.
-        let h = c.lookahead.unwrap_or(if lambda > 0.0 {
-            0.02 / (s * lambda)
-        } else {
-            t_end / s
+        // A constant reference moves by nothing in any window; nor, over the
+        // whole trial, does a model reference whose payoffs are all equal
+        // (Λ at its floor, where the default overflows at a small s).
+        let h = c.lookahead.unwrap_or_else(|| {
+            let h = if lambda > 0.0 {
+                0.02 / (s * lambda)
+            } else {
+                t_end / s
+            };
+            if h.is_finite() {
+                h
+            } else {
+                t_end / s
+            }
         });
         if !(h.is_finite() && h > 0.0) {
             return Err(Error::invalid(
