@@ -1109,6 +1109,14 @@ fn bad_fields_are_named() {
         ..MicroSpec::default()
     })
     .starts_with("micro.rotational_noise"));
+    // A turn sqrt(2 D dt) that overflows made every position NaN.
+    assert!(err(MicroSpec {
+        rotational_noise: Some(1e308),
+        dt: Some(1.0),
+        speed: Some(0.1),
+        ..MicroSpec::default()
+    })
+    .starts_with("micro.rotational_noise"));
     assert!(err(MicroSpec {
         doi_rate: Some(0.0),
         ..MicroSpec::default()

@@ -162,6 +162,14 @@ impl Micro {
                 format!("must be non-negative and finite, got {d_theta}"),
             ));
         }
+        // A step turns the heading by sqrt(2 D dt) z: it must be a number
+        // (past about 1e308 / dt it overflows, and every position is NaN).
+        if !(2.0 * d_theta * dt).is_finite() {
+            return Err(Error::invalid(
+                "micro.rotational_noise",
+                format!("{d_theta:e} gives a turn of sqrt(2 D dt) that overflows at dt = {dt}: use a smaller rotational diffusion"),
+            ));
+        }
         let lambda_d = positive(spec.doi_rate, 1.0, "micro.doi_rate")?;
         let area = lx * ly;
         let rp = calibration::r_peak(lx, ly);
