@@ -6,7 +6,7 @@ use super::{run, RunFile, RunOptions, RunReport, PARTS};
 use crate::error::{Error, Result};
 use crate::output;
 use crate::sweep::Sweep;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Write the run file unless one is there, atomically: shards of two
 /// different sweeps that start together in one folder cannot both claim it
@@ -155,11 +155,33 @@ pub(super) fn run_replacing(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> 
             ..plain
         },
     )?;
-    std::fs::rename(out, &old).map_err(|e| Error::io(out, e))?;
-    std::fs::rename(&staging, out).map_err(|e| Error::io(out, e))?;
+    let replaced = swap_in(&staging, out, &old)?;
     drop(lock);
-    remove_dir_if_present(&old)?;
+    remove_dir_if_present(&replaced)?;
     Ok(report)
+}
+
+/// Put the folder `staging` in the place of `out`, and return where the old
+/// `out` went. On Linux the two are exchanged in one step (renameat2 with
+/// RENAME_EXCHANGE), so that a kill leaves at `out` either the old results
+/// or the new ones; where the system or the file system has no exchange,
+/// `out` is renamed to `old` and `staging` to `out`, and a kill between the
+/// two leaves both in the hidden siblings.
+fn swap_in(staging: &Path, out: &Path, old: &Path) -> Result<PathBuf> {
+    #[cfg(target_os = "linux")]
+    {
+        use rustix::fs::{renameat_with, RenameFlags, CWD};
+        use rustix::io::Errno;
+        match renameat_with(CWD, staging, CWD, out, RenameFlags::EXCHANGE) {
+            Ok(()) => return Ok(staging.to_path_buf()),
+            // No exchange here: the two renames below.
+            Err(e) if [Errno::INVAL, Errno::NOSYS, Errno::NOTSUP].contains(&e) => {}
+            Err(e) => return Err(Error::io(out, std::io::Error::from(e))),
+        }
+    }
+    std::fs::rename(out, old).map_err(|e| Error::io(out, e))?;
+    std::fs::rename(staging, out).map_err(|e| Error::io(out, e))?;
+    Ok(old.to_path_buf())
 }
 
 /// What a run of a sweep is, for saying how two runs differ.
