@@ -934,14 +934,6 @@ gains = { "01" = 0.5, "10" = 0.5 }
     let spec = write(dir.path(), "constant.toml", text);
     let out = dir.path().join("out");
     sweep(&spec, &out, &["--quiet"]).assert().success();
-    let t = read_parquet(&out.join("trials.parquet")).unwrap();
-    let reason = t
-        .column("stop_reason")
-        .unwrap()
-        .cast(&DataType::String)
-        .unwrap();
-    assert!(
-        reason.str().unwrap().iter().all(|r| r == Some("t_end")),
-        "{reason:?}"
-    );
+    let reasons = stop_reasons(&out);
+    assert!(reasons.iter().all(|r| r == "t_end"), "{reasons:?}");
 }
