@@ -412,12 +412,8 @@ pub(super) fn task_plan(
         // whole trial, does a model reference whose payoffs are all equal
         // (Λ at its floor, where the default overflows at a small s).
         let h = c.lookahead.unwrap_or_else(|| {
-            let h = if lambda > 0.0 {
-                0.02 / (s * lambda)
-            } else {
-                t_end / s
-            };
-            if h.is_finite() {
+            let h = 0.02 / (s * lambda);
+            if lambda > 0.0 && h.is_finite() {
                 h
             } else {
                 t_end / s

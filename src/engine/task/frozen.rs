@@ -24,7 +24,9 @@
 //! same tables bit for bit and 12% fewer instructions by callgrind (644
 //! against 734 million for 2,000 trials of `sweeps/ssa1c.toml`, the tables
 //! included), yet 93-96 ns per fired event against 85-86 on the loop (the
-//! trials' `wall_s`, 20,000 trials, four interleaved rounds). Writing the
+//! trials' `wall_s`, 20,000 trials, four interleaved rounds); with only B
+//! from fixed-size arrays (the loop otherwise as it is), 102-112 against
+//! 90-105, slower still. Writing the
 //! output rows between two events as one block of fixed size, their end
 //! found from the grid's spacing (no branch on their number): with blocks
 //! of 8 rows, 86-95 ns per fired event on this loop against 97-101, but
