@@ -3,26 +3,11 @@
 
 use crate::common;
 
-use common::{bin, sweep, write, SMALL};
+use common::{bin, stop_reasons, sweep, write, SMALL};
 use ensemble::output::read::Table;
 use ensemble::output::{f64_col, read_parquet};
-use polars::prelude::*;
 use predicates::prelude::*;
 use std::path::Path;
-
-fn stop_reasons(out: &Path) -> Vec<String> {
-    let df = read_parquet(&out.join("trials.parquet")).unwrap();
-    let c = df
-        .column("stop_reason")
-        .unwrap()
-        .cast(&DataType::String)
-        .unwrap();
-    c.str()
-        .unwrap()
-        .iter()
-        .map(|s| s.unwrap_or("").to_string())
-        .collect()
-}
 
 fn network(reaction: &str, initial: &str) -> String {
     format!(
@@ -902,13 +887,7 @@ method = "frozen"
         .assert()
         .code(1);
     assert!(t0.elapsed().as_secs_f64() < 30.0, "{:?}", t0.elapsed());
-    let t = read_parquet(&out.join("trials.parquet")).unwrap();
-    let reason = t
-        .column("stop_reason")
-        .unwrap()
-        .cast(&DataType::String)
-        .unwrap();
-    assert_eq!(reason.str().unwrap().get(0), Some("wall_budget"));
+    assert_eq!(stop_reasons(&out)[0], "wall_budget");
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! References from data and feedback laws (MODEL.md §12): tables and
 //! formulas as Y*(t), the saturated law, their checks and their provenance.
 
-use crate::common::{bin, resolve, spec, sweep, write};
+use crate::common::{bin, resolve, spec, stop_reasons, sweep, text_column, write};
 use ensemble::engine::StopReason;
 use ensemble::model::ode::{
     solve_closed_loop, solve_closed_loop_law, solve_replicator, ClosedLoop, Tolerances, Trajectory,
@@ -1108,25 +1108,5 @@ fn a_rate_bound_stands_in_where_intervals_give_none() {
 /// A text column of a folder's trials table.
 fn string_column(dir: &std::path::Path, name: &str) -> Vec<Option<String>> {
     let df = ensemble::output::read_parquet(&dir.join("trials.parquet")).unwrap();
-    let c = df.column(name).unwrap_or_else(|e| panic!("{name}: {e}"));
-    c.str()
-        .unwrap()
-        .iter()
-        .map(|v| v.map(str::to_owned))
-        .collect()
-}
-
-/// The `stop_reason` column of a folder's trials table, as text.
-fn stop_reasons(dir: &Path) -> Vec<String> {
-    let df = ensemble::output::read_parquet(&dir.join("trials.parquet")).unwrap();
-    let col = df
-        .column("stop_reason")
-        .unwrap()
-        .cast(&polars::prelude::DataType::String)
-        .unwrap();
-    col.str()
-        .unwrap()
-        .iter()
-        .map(|v| v.unwrap_or("").to_string())
-        .collect()
+    text_column(&df, name)
 }

@@ -388,14 +388,9 @@ fn roundtrip(name: &str, text: &str, sets: &[&str], cell: u32) {
         .success();
     let sim = read_parquet(&run.join("trials.parquet")).unwrap();
     if name == "absorbing" {
-        let reasons = sim
-            .column("stop_reason")
-            .unwrap()
-            .cast(&DataType::String)
-            .unwrap();
-        let reasons = reasons.str().unwrap();
-        let absorbed = (0..reasons.len())
-            .filter(|&q| reasons.get(q) == Some("absorbing"))
+        let absorbed = common::text_column(&sim, "stop_reason")
+            .iter()
+            .filter(|r| r.as_deref() == Some("absorbing"))
             .count();
         assert!(absorbed > 0, "{name}: no trial absorbed");
     }

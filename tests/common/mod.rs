@@ -6,6 +6,29 @@ use assert_cmd::Command;
 use ensemble::sweep::{Request, Sweep};
 use std::path::{Path, PathBuf};
 
+/// A column of `df` as text (string or categorical), one entry per row.
+pub fn text_column(df: &polars::prelude::DataFrame, name: &str) -> Vec<Option<String>> {
+    let c = df
+        .column(name)
+        .unwrap_or_else(|e| panic!("{name}: {e}"))
+        .cast(&polars::prelude::DataType::String)
+        .unwrap();
+    c.str()
+        .unwrap()
+        .iter()
+        .map(|v| v.map(str::to_owned))
+        .collect()
+}
+
+/// The `stop_reason` of every trial of the sweep in `dir`, as text.
+pub fn stop_reasons(dir: &Path) -> Vec<String> {
+    let df = ensemble::output::read_parquet(&dir.join("trials.parquet")).unwrap();
+    text_column(&df, "stop_reason")
+        .into_iter()
+        .map(Option::unwrap_or_default)
+        .collect()
+}
+
 /// The `ensemble` binary of this build.
 pub fn bin() -> Command {
     Command::cargo_bin("ensemble").unwrap()
