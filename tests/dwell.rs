@@ -183,7 +183,8 @@ fn micro_with_dwell_follows_the_ssa_with_busy_robots() {
 
 /// The mean field of §14.1 in reference time, Example 1: for each channel
 /// "a loser becomes winner" at `|K| a_w a_l`, `a_l -> b_w`; release `b_i /
-/// d`. RK4 with a small step; returns (n_i, b_i) fractions at `times`.
+/// d` (`d = 0`: no busy robots, `a_l -> a_w`, the replicator with K − Kᵀ).
+/// RK4 with a small step; returns (n_i, b_i) fractions at `times`.
 fn mean_field(y0: [f64; 3], d: f64, times: &[f64]) -> Vec<([f64; 3], [f64; 3])> {
     let chans: Vec<(f64, usize, usize)> = (0..3)
         .flat_map(|i| (0..3).map(move |j| (i, j)))
@@ -202,9 +203,9 @@ fn mean_field(y0: [f64; 3], d: f64, times: &[f64]) -> Vec<([f64; 3], [f64; 3])> 
         for &(k, w, l) in &chans {
             let r = k * x[w] * x[l];
             dx[l] -= r;
-            dx[3 + w] += r;
+            dx[if d > 0.0 { 3 + w } else { w }] += r;
         }
-        for i in 0..3 {
+        for i in (0..3).filter(|_| d > 0.0) {
             let r = x[3 + i] / d;
             dx[3 + i] -= r;
             dx[i] += r;
@@ -286,6 +287,73 @@ fn ssa_with_busy_robots_follows_its_mean_field() {
             mf[6].1.iter().sum::<f64>()
         );
     }
+}
+
+/// `reference = "pairwise_mean_field"` with dwell times is the mean field of
+/// §14.1, which the SSA with busy robots follows (above): the `ystar`
+/// column at t = 1, ..., 6 is this file's RK4 integration of it within
+/// 1e-6, for a short and a long dwell, and the replicator with K − Kᵀ
+/// without dwell (before, every cell had that one). At d = 2 the two
+/// differ by more than 0.05, so the test tells them apart.
+#[test]
+fn the_pairwise_mean_field_reference_has_the_busy_robots() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = r#"
+name = "mean_field_dwell"
+engine = "ssa"
+replicates = 1
+seed = 3
+t_end = 6.0
+dt_out = 1.0
+reference = "pairwise_mean_field"
+
+[model]
+preset = "example1"
+
+[init]
+counts = [11, 10, 31]
+
+[ssa]
+time_scale = 0.1
+dwell = { dist = "exponential", mean = 0.2 }
+
+[grid]
+"ssa.dwell.mean" = [0.0, 0.2, 2.0]
+"#;
+    let path = write(dir.path(), "mf.toml", spec);
+    let out = dir.path().join("out");
+    sweep(&path, &out, &["--timeseries", "--quiet"])
+        .assert()
+        .success();
+    let ts = Table::read(&out.join("timeseries.parquet")).unwrap();
+    let (cell, t, task, ystar) = (
+        ts.f64("cell_id").unwrap(),
+        ts.f64("t").unwrap(),
+        ts.f64("task").unwrap(),
+        ts.f64("ystar").unwrap(),
+    );
+    let times: Vec<f64> = (0..=6).map(|k| k as f64).collect();
+    let mut seen = 0;
+    let mut gap: f64 = 0.0;
+    for (c, d) in [0.0, 0.2, 2.0].into_iter().enumerate() {
+        let mf = mean_field([0.2, 0.2, 0.6], d, &times);
+        let plain = mean_field([0.2, 0.2, 0.6], 0.0, &times);
+        for r in (0..cell.len()).filter(|&r| cell[r] == c as f64) {
+            let (k, i) = (t[r].round() as usize, task[r] as usize);
+            let want = mf[k].0[i];
+            assert!(
+                (ystar[r] - want).abs() < 1e-6,
+                "d = {d}, t = {k}, task {i}: ystar {} against the mean field {want}",
+                ystar[r]
+            );
+            if d == 2.0 {
+                gap = gap.max((want - plain[k].0[i]).abs());
+            }
+            seen += 1;
+        }
+    }
+    assert_eq!(seen, 3 * 7 * 3, "every cell, time and task");
+    assert!(gap > 0.05, "the dwell's mean field differs from K - K^T by {gap}");
 }
 
 /// Dwell -> 0 is today's engines. A fixed dwell below one step never makes
@@ -596,7 +664,7 @@ fn a_sweep_with_dwell_has_busy_columns() {
 #[test]
 fn dwell_errors_name_their_field() {
     let dir = tempfile::tempdir().unwrap();
-    let cases: [(&str, &str, &str); 6] = [
+    let cases: [(&str, &str, &str); 7] = [
         (
             "ssa_fixed",
             "engine = \"ssa\"\n@[ssa]\ndwell = { dist = \"fixed\", mean = 1.0 }",
@@ -621,6 +689,11 @@ fn dwell_errors_name_their_field() {
             "micro_negative",
             "engine = \"micro\"\n@[micro]\ndwell = { dist = \"fixed\", mean = -1.0 }",
             "micro.dwell.mean",
+        ),
+        (
+            "micro_fixed_mean_field",
+            "engine = \"micro\"\nreference = \"pairwise_mean_field\"\n@[micro]\ndwell = { dist = \"fixed\", mean = 1.0 }",
+            "reference",
         ),
         (
             "micro_unknown",

@@ -577,7 +577,10 @@ fn spec_reference(
         .map_err(named)?
     {
         Some((tr, _)) => tr,
-        None => ensemble::plan::model_reference(&m, typed.reference.kind, t_end)?,
+        None => {
+            let dwell = ensemble::plan::reference_dwell(&typed, typed.reference.kind).map_err(named)?;
+            ensemble::plan::model_reference(&m, typed.reference.kind, dwell, t_end)?
+        }
     };
     let n = output_times(t_end, dt_out)?;
     let rows = traj.sample(dt_out, n);

@@ -316,6 +316,77 @@ impl Model {
         }
     }
 
+    /// The mean field of the pairwise network with exponential dwell times
+    /// of mean `d` (reference time units; MODEL.md §14.1), integrated from
+    /// `y0` (every robot active) on `[0, t_end]`: Y_i = a_i + b_i, with the
+    /// active fractions `a` and the busy ones `b` following
+    /// * for each reaction "a j-robot becomes i" of [`Model::pair_reactions`],
+    ///   `|K_ij| a_i a_j` from `a_j` to `b_i`;
+    /// * for each exploration rate `m_ij`, `m_ij a_j` from `a_j` to `b_i`;
+    /// * the release `b_i / d` from `b_i` to `a_i`.
+    ///
+    /// As `d -> 0` this is the replicator with K − Kᵀ plus the exploration.
+    ///
+    /// # Errors
+    /// A `d` that is not positive and finite, the Eigen form (no robot
+    /// mechanism), or an integration failure.
+    pub fn dwell_mean_field(
+        &self,
+        d: f64,
+        t_end: f64,
+        tol: ode::Tolerances,
+    ) -> Result<ode::Trajectory> {
+        let m = self.m;
+        if !(d.is_finite() && d > 0.0) {
+            return Err(Error::invalid(
+                "dwell.mean",
+                format!("the mean field with dwell times needs a positive, finite mean, got {d}"),
+            ));
+        }
+        let explore: &[f64] = match &self.exploration {
+            None => &[],
+            Some(explore::Exploration::Parallel { rates }) => rates,
+            Some(explore::Exploration::Eigen { .. }) => {
+                return Err(Error::invalid(
+                    "model.exploration.form",
+                    "the eigen replicator-mutator has no robot mechanism and no mean field with dwell times; use form = \"parallel\"",
+                ))
+            }
+        };
+        let reactions: Vec<(usize, usize, f64)> = self
+            .pair_reactions()
+            .iter()
+            .map(|r| (r.winner, r.loser, r.magnitude))
+            .collect();
+        let release = 1.0 / d;
+        let rhs = |_t: f64, x: &[f64], dx: &mut [f64]| {
+            let (a, b) = x.split_at(m);
+            dx.iter_mut().for_each(|v| *v = 0.0);
+            for &(w, l, c) in &reactions {
+                let flux = c * a[w] * a[l];
+                dx[l] -= flux;
+                dx[m + w] += flux;
+            }
+            if !explore.is_empty() {
+                for i in 0..m {
+                    for j in 0..m {
+                        let flux = explore[i * m + j] * a[j];
+                        dx[j] -= flux;
+                        dx[m + i] += flux;
+                    }
+                }
+            }
+            for i in 0..m {
+                let flux = release * b[i];
+                dx[m + i] -= flux;
+                dx[i] += flux;
+            }
+        };
+        let x0: Vec<f64> = self.y0.iter().copied().chain(std::iter::repeat_n(0.0, m)).collect();
+        let sol = ode::integrate(rhs, 0.0, &x0, t_end, tol)?;
+        Ok(ode::Trajectory::from_dense(sol.summed_halves(), m))
+    }
+
     /// The Lipschitz bound of the reference replicator, max K - min K (§6.4).
     pub fn lipschitz_bound(&self) -> f64 {
         let mx = self.k.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
@@ -449,6 +520,44 @@ mod tests {
         s.params.insert("k99".into(), 1.0);
         let e = Model::from_spec(&s).unwrap_err().to_string();
         assert!(e.contains("model.params.k99"), "{e}");
+    }
+
+    /// The mean field with dwell times (§14.1) keeps the fractions on the
+    /// simplex (a conserved quantity of the channels), and tends to the
+    /// replicator with K − Kᵀ (plus the exploration) as the mean dwell goes
+    /// to 0: within 2e-3 at d = 1e-3 over t in [0, 5] (the busy fraction is
+    /// of order d times the switching rate), and clearly apart at d = 1.
+    #[test]
+    fn the_mean_field_with_dwell_tends_to_the_pairwise_one() {
+        let mut model = Model::from_spec(&spec("example1")).unwrap();
+        for explore in [None, Some(explore::Exploration::uniform(0.3, 3))] {
+            model.exploration = explore;
+            let plain = explore::Field::of_model(&model, true)
+                .unwrap()
+                .solve(&model.y0, 5.0, ode::Tolerances::default())
+                .unwrap();
+            let (mut y, mut z) = (vec![0.0; 3], vec![0.0; 3]);
+            for (d, near) in [(1e-3, true), (1.0, false)] {
+                let busy = model
+                    .dwell_mean_field(d, 5.0, ode::Tolerances::default())
+                    .unwrap();
+                let mut gap: f64 = 0.0;
+                for k in 0..=50 {
+                    let t = 0.1 * k as f64;
+                    busy.eval(t, &mut y);
+                    plain.eval(t, &mut z);
+                    let sum: f64 = y.iter().sum();
+                    assert!((sum - 1.0).abs() < 1e-9, "d = {d}, t = {t}: sum {sum}");
+                    gap = gap.max(y.iter().zip(&z).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max));
+                }
+                if near {
+                    assert!(gap < 2e-3, "d = {d}: {gap} from the pairwise mean field");
+                } else {
+                    assert!(gap > 0.02, "d = {d}: only {gap} from the pairwise mean field");
+                }
+            }
+        }
+        assert!(model.dwell_mean_field(0.0, 5.0, ode::Tolerances::default()).is_err());
     }
 
     #[test]

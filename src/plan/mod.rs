@@ -7,7 +7,7 @@ pub mod reference;
 mod task;
 
 use task::task_plan;
-pub use task::{counts_from_fractions, initial_counts, model_reference};
+pub use task::{counts_from_fractions, initial_counts, model_reference, reference_dwell};
 
 use crate::engine::micro::{Micro, MicroObserver, MicroScratch};
 use crate::engine::network::Network;

@@ -439,7 +439,12 @@ pub(super) fn task_plan(
         }
         let reference = match &data_ref {
             Some((tr, _)) => tr.clone(),
-            None => Arc::new(model_reference(&model, ReferenceKind::Replicator, t_end)?),
+            None => Arc::new(model_reference(
+                &model,
+                ReferenceKind::Replicator,
+                None,
+                t_end,
+            )?),
         };
         let method = match c.method {
             MethodName::Extrande => Method::Extrande { h },
@@ -557,7 +562,12 @@ pub(super) fn task_plan(
     };
     let ref_traj: Arc<Trajectory> = match (&data_ref, spec.reference.kind) {
         (Some((tr, _)), _) => tr.clone(),
-        (None, kind) => Arc::new(model_reference(&model, kind, t_end)?),
+        (None, kind) => Arc::new(model_reference(
+            &model,
+            kind,
+            reference_dwell(spec, kind)?,
+            t_end,
+        )?),
     };
     let mut reference = vec![0.0; t_grid.len() * m];
     let mut hint = 0;
@@ -664,18 +674,69 @@ fn law_k_max(
     }
 }
 
+/// The mean dwell time (reference time units) that the reference of kind
+/// `kind` accounts for in the cell `spec`: under `"pairwise_mean_field"`,
+/// that of `ssa.dwell` or `micro.dwell` (MODEL.md §14.1); `None` for the
+/// other kinds and without dwell times.
+///
+/// # Errors
+/// An invalid dwell table, or `"pairwise_mean_field"` with dwell times that
+/// are not exponential (§14.1 gives the macro counterpart of exponential
+/// ones only).
+pub fn reference_dwell(spec: &Spec, kind: ReferenceKind) -> Result<Option<f64>> {
+    if kind != ReferenceKind::PairwiseMeanField {
+        return Ok(None);
+    }
+    let (table, topic) = match spec.engine {
+        EngineName::Ssa => (spec.ssa.as_ref().and_then(|s| s.dwell.as_ref()), "ssa.dwell"),
+        EngineName::Micro => (
+            spec.micro.as_ref().and_then(|m| m.dwell.as_ref()),
+            "micro.dwell",
+        ),
+    };
+    let Some(table) = table else {
+        return Ok(None);
+    };
+    let Some(dwell) = Dwell::new(table, topic)? else {
+        return Ok(None);
+    };
+    if table.dist != DwellDist::Exponential {
+        return Err(Error::invalid(
+            "reference",
+            format!(
+                "\"pairwise_mean_field\" with {topic}.dist = \"{}\": the mean field with busy robots (MODEL.md §14.1) is that of exponential dwell times; use dist = \"exponential\" or reference = \"replicator\"",
+                table.dist.name()
+            ),
+        ));
+    }
+    Ok(Some(dwell.mean()))
+}
+
 /// The reference of a model-defined kind on `[0, t_end]` from `model.y0`:
 /// the replicator with K (the controller's reference: exploration is the
 /// robots' behaviour, not part of the target), or the pairwise mean field
 /// K − Kᵀ with the model's exploration (what the open-loop pairwise SSA
-/// follows). The kinds from data are loaded by [`super::reference::load`].
+/// follows), with busy robots when `dwell` holds a mean dwell time
+/// ([`Model::dwell_mean_field`], MODEL.md §14.1; see [`reference_dwell`]).
+/// The kinds from data are loaded by [`super::reference::load`].
 ///
 /// # Errors
 /// An ODE that cannot be integrated, named as an error of the model.
-pub fn model_reference(model: &Model, kind: ReferenceKind, t_end: f64) -> Result<Trajectory> {
+pub fn model_reference(
+    model: &Model,
+    kind: ReferenceKind,
+    dwell: Option<f64>,
+    t_end: f64,
+) -> Result<Trajectory> {
     let m = model.m;
-    match kind {
-        ReferenceKind::PairwiseMeanField => {
+    match (kind, dwell) {
+        (ReferenceKind::PairwiseMeanField, Some(d)) => {
+            let mf = model.pairwise_mean_field();
+            model
+                .dwell_mean_field(d, t_end, Tolerances::default())
+                .map_err(|e| reference_failed(e, "the pairwise mean field with dwell times", &mf.k, m))
+        }
+        (ReferenceKind::PairwiseMeanField, None) => {
             let mf = model.pairwise_mean_field();
             crate::model::explore::Field::of_model(model, true)?
                 .solve(&model.y0, t_end, Tolerances::default())

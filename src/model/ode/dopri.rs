@@ -85,6 +85,34 @@ impl DenseSolution {
     pub fn dim(&self) -> usize {
         self.dim
     }
+
+    /// The solution of the sums `x_k + x_{k + d/2}` of a state made of two
+    /// halves (a task's active and busy robots, MODEL.md §14.1): each
+    /// step's dense output is linear in its coefficients, so the same steps
+    /// with the halves' coefficients added. Its bounds are those of the sum.
+    ///
+    /// # Panics
+    /// An odd dimension (a caller's error).
+    pub fn summed_halves(&self) -> DenseSolution {
+        assert!(self.dim % 2 == 0, "two halves need an even dimension");
+        let (d, h) = (self.dim, self.dim / 2);
+        let coef = self
+            .coef
+            .chunks_exact(d)
+            .flat_map(|row| (0..h).map(move |k| row[k] + row[h + k]))
+            .collect();
+        DenseSolution {
+            dim: h,
+            starts: self.starts.clone(),
+            steps: self.steps.clone(),
+            coef,
+            t0: self.t0,
+            t_end: self.t_end,
+            x0: (0..h).map(|k| self.x0[k] + self.x0[h + k]).collect(),
+            accepted: self.accepted,
+            rejected: self.rejected,
+        }
+    }
     /// End time.
     pub fn t_end(&self) -> f64 {
         self.t_end
