@@ -428,6 +428,23 @@ fn bad_tables_and_laws_are_named() {
             "reference.formulas[0]",
         ),
         (
+            // exmex would read it as exp(+(t - 0.5)^2): refused, not run.
+            "minus_before_power",
+            vec![
+                "reference.kind=\"expression\"",
+                "reference.formulas=[\"exp(-(t - 0.5)^2)\", \"1\", \"1\"]",
+            ],
+            "reference.formulas[0]: `exp(-(t - 0.5)^2)`: the minus at character 5",
+        ),
+        (
+            "minus_before_power_in_a_law",
+            vec![
+                "control.law=\"expression\"",
+                "control.formula=\"G * (Ystar_i / Y_i - 1) * exp(-(Ystar_i - Y_i)^2)\"",
+            ],
+            "control.formula",
+        ),
+        (
             "unknown_key",
             vec!["reference.kind=\"table\"", "reference.pth=\"x.csv\""],
             "unknown field `pth`",

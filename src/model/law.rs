@@ -260,6 +260,127 @@ impl State<'_> {
 /// At most this many variables in a formula.
 const MAX_VARS: usize = 256;
 
+/// Where a formula's unary minus applies before a `^`: exmex gives its
+/// unary operators a higher priority than every binary one, so it reads
+/// `-x^2` as `(-x)^2` and `exp(-(t - a)^2)` as `exp((t - a)^2)`, silently
+/// not the written mathematics. The byte offset of the first such minus
+/// (the operand after it, a number, a name, a call or a bracket, is
+/// followed by `^`), or `None`. A minus after `(`, `,`, an operator or at
+/// the start is unary; a number's exponent (`1e-3`) is part of the number.
+pub fn unary_minus_before_power(text: &str) -> Option<usize> {
+    let b = text.as_bytes();
+    let n = b.len();
+    let skip_ws = |mut i: usize| {
+        while i < n && b[i].is_ascii_whitespace() {
+            i += 1;
+        }
+        i
+    };
+    let number = |mut i: usize| {
+        while i < n && (b[i].is_ascii_digit() || b[i] == b'.') {
+            i += 1;
+        }
+        if i < n && (b[i] == b'e' || b[i] == b'E') {
+            let mut j = i + 1;
+            if j < n && (b[j] == b'+' || b[j] == b'-') {
+                j += 1;
+            }
+            if j < n && b[j].is_ascii_digit() {
+                i = j;
+                while i < n && b[i].is_ascii_digit() {
+                    i += 1;
+                }
+            }
+        }
+        i
+    };
+    let name = |mut i: usize| {
+        while i < n && (b[i].is_ascii_alphanumeric() || b[i] == b'_') {
+            i += 1;
+        }
+        i
+    };
+    // The end of the bracket opening at `i` (past its `)`), or the text's end.
+    let group = |mut i: usize| {
+        let mut depth = 0usize;
+        while i < n {
+            match b[i] {
+                b'(' => depth += 1,
+                b')' => {
+                    depth -= 1;
+                    if depth == 0 {
+                        return i + 1;
+                    }
+                }
+                _ => {}
+            }
+            i += 1;
+        }
+        n
+    };
+    // The end of the operand starting at `i` (after unary signs), if any.
+    let operand = |i: usize| -> Option<usize> {
+        let mut i = skip_ws(i);
+        while i < n && (b[i] == b'-' || b[i] == b'+') {
+            i = skip_ws(i + 1);
+        }
+        match b.get(i)? {
+            b'(' => Some(group(i)),
+            c if c.is_ascii_digit() || *c == b'.' => Some(number(i)),
+            c if c.is_ascii_alphabetic() || *c == b'_' => {
+                let j = skip_ws(name(i));
+                Some(if b.get(j) == Some(&b'(') { group(j) } else { j })
+            }
+            _ => None,
+        }
+    };
+    let mut after_operand = false;
+    let mut i = 0;
+    while i < n {
+        let c = b[i];
+        if c.is_ascii_whitespace() {
+            i += 1;
+        } else if c.is_ascii_digit() || c == b'.' {
+            i = number(i);
+            after_operand = true;
+        } else if c.is_ascii_alphabetic() || c == b'_' {
+            i = name(i);
+            after_operand = true;
+        } else if c == b')' {
+            i += 1;
+            after_operand = true;
+        } else {
+            if c == b'-' && !after_operand {
+                if let Some(end) = operand(i + 1) {
+                    if b.get(skip_ws(end)) == Some(&b'^') {
+                        return Some(i);
+                    }
+                }
+            }
+            i += 1;
+            after_operand = false;
+        }
+    }
+    None
+}
+
+/// [`unary_minus_before_power`] as the error of the key `topic`.
+///
+/// # Errors
+/// A unary minus that exmex would apply before a `^`.
+pub fn refuse_unary_minus_before_power(text: &str, topic: &str) -> Result<()> {
+    match unary_minus_before_power(text) {
+        None => Ok(()),
+        Some(at) => Err(Error::invalid(
+            topic,
+            format!(
+                "`{text}`: the minus at character {} comes before a `^`, and the formula parser applies it first (`-x^2` would be (-x)^2 = x^2): write -(x^2) for the negative of a power, or (-x)^2 for the power of a negative",
+                text[..at].chars().count() + 1
+            ),
+        )),
+    }
+}
+
 /// `K^c_ij` given as a formula (`control.formula`).
 #[derive(Debug, Clone)]
 pub struct ExprLaw {
@@ -278,6 +399,7 @@ impl ExprLaw {
     /// `pi`, `N`, `G`, `Y_i`, `Y_j`, `Ystar_i`, `Ystar_j`, `n_i`, `n_j`,
     /// `Y_<k>`, `Ystar_<k>`, `n_<k>` (k < M).
     pub fn parse(text: &str, m: usize, topic: &str) -> Result<ExprLaw> {
+        refuse_unary_minus_before_power(text, topic)?;
         let f = exmex::parse::<f64>(text)
             .map_err(|e| Error::invalid(topic, format!("`{text}` does not parse: {e}")))?;
         let names = f.var_names().to_vec();
@@ -426,6 +548,51 @@ mod tests {
     use super::*;
 
     use crate::rng::test_unit as lcg;
+
+    /// exmex applies a unary minus before `^` (`-2^2` is 4), so a formula
+    /// whose minus would be read so is refused, naming the key and the
+    /// character; the minus of a difference, of a bracketed power, of a
+    /// number's exponent or of an exponent itself is left alone.
+    #[test]
+    fn a_minus_before_a_power_is_refused() {
+        let eval = |f: &str| exmex::eval_str::<f64>(f).unwrap();
+        assert_eq!(eval("-2^2"), 4.0, "exmex's reading, which the check guards");
+        assert_eq!(eval("-(2^2)"), -4.0);
+        for (f, at) in [
+            ("-x^2", 0),
+            ("exp(-(t - 0.5)^2 / 0.1)", 4),
+            ("- 3 ^ 2", 0),
+            ("-sin(t)^2", 0),
+            ("x*-y^2", 2),
+            ("2^-x^2", 2),
+            ("1 + (-t)^2 - (-t^2)", 14),
+            ("G * exp(-(Ystar_i - Y_i)^2 / 0.1)", 8),
+            ("--x^2", 0),
+            ("-1.5e-3^2", 0),
+        ] {
+            assert_eq!(unary_minus_before_power(f), Some(at), "{f}");
+        }
+        for f in [
+            "-(x^2)",
+            "(-x)^2",
+            "a - x^2",
+            "-x*y^2",
+            "2^-x",
+            "1e-3^2",
+            "t^2 - 1",
+            "exp(-t) * 2^3",
+            "min(-0.3, 2)^2",
+            "-sin(t^2)",
+            "0.45 + 0.3*sin(2*pi*t/12.42)",
+        ] {
+            assert_eq!(unary_minus_before_power(f), None, "{f}");
+        }
+        let e = ExprLaw::parse("G * exp(-(Ystar_i - Y_i)^2)", 3, "control.formula")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("control.formula") && e.contains("character 9"), "{e}");
+        assert!(ExprLaw::parse("G * exp(-((Ystar_i - Y_i)^2))", 3, "control.formula").is_ok());
+    }
 
     #[test]
     fn the_papers_law_as_a_formula_is_the_papers_law() {
