@@ -94,6 +94,60 @@ pub fn acquire(dir: &Path, name: &str, mode: Mode) -> Result<FolderLock> {
     Ok(FolderLock { _file: file, path })
 }
 
+/// The command whose results `dir` holds, by its files: `"sweep"` (a
+/// `.parts/run.json` of a sweep under way, or a manifest of kind `sweep`,
+/// or one with a `run_key` from before manifests had a kind), `"tune"`
+/// (its manifest, or the `evaluations.parquet` of a tune under way),
+/// `"replay"`, the `kind` of some other manifest, or `"unknown"` for a
+/// `manifest.json` that is none of these; `None` for a folder with none of
+/// these files (empty, or missing). A command writes only into a folder
+/// that holds nothing or its own kind of results, so that one never
+/// replaces the tables of another.
+pub fn held_by(dir: &Path) -> Option<String> {
+    if dir.join(".parts").join("run.json").is_file() {
+        return Some("sweep".into());
+    }
+    if let Ok(text) = std::fs::read_to_string(dir.join("manifest.json")) {
+        let v: Option<serde_json::Value> = serde_json::from_str(&text).ok();
+        let field = |k: &str| v.as_ref().and_then(|v| v.get(k));
+        return Some(match field("kind").and_then(|k| k.as_str()) {
+            Some(kind) => kind.to_string(),
+            None if field("run_key").is_some() => "sweep".into(),
+            None => "unknown".into(),
+        });
+    }
+    if dir.join("evaluations.parquet").is_file() {
+        return Some("tune".into());
+    }
+    None
+}
+
+/// Refuse `dir` for a command of kind `kind` when it holds another
+/// command's results ([`held_by`]).
+///
+/// # Errors
+/// The folder holds the results of another kind of command (exit 2,
+/// naming `--out`).
+pub fn refuse_foreign(dir: &Path, kind: &str) -> Result<()> {
+    match held_by(dir) {
+        Some(k) if k != kind => {
+            let what = if k == "unknown" {
+                "a manifest.json of no ensemble command".to_string()
+            } else {
+                format!("the results of `ensemble {k}`")
+            };
+            Err(Error::invalid(
+                "--out",
+                format!(
+                    "{} holds {what}, not of `ensemble {kind}`: choose another --out",
+                    dir.display()
+                ),
+            ))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// The locks a run of shard `(i, n)` into `dir` holds.
 ///
 /// # Errors

@@ -146,8 +146,9 @@ pub mod files {
     pub const MANIFEST: &str = "manifest.json";
     /// A Pareto run's front: one row per effort weight.
     pub const FRONT: &str = "front.parquet";
-    /// The folder's lock.
-    pub const LOCK: &str = ".tune.lock";
+    /// The folder's lock: the one every command writing a results folder
+    /// takes, so that a tune and a sweep never write one folder.
+    pub const LOCK: &str = crate::lock::LOCK_FILE;
 }
 
 /// One tuned key and its range.
@@ -893,6 +894,7 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
     }
 
     let _lock = crate::lock::acquire(&req.out, files::LOCK, crate::lock::Mode::Exclusive)?;
+    crate::lock::refuse_foreign(&req.out, "tune")?;
     let man_path = req.out.join(files::MANIFEST);
     let ev_path = req.out.join(files::EVALUATIONS);
     let print = fingerprint(req, master, replicates);

@@ -443,3 +443,76 @@ fn failed_candidates_score_infinity_and_the_search_goes_on() {
         "{score:?}"
     );
 }
+
+/// A tune and the other commands never write one folder. The tune holds the
+/// folder's `.lock` (a held lock refuses it, naming the holder). A sweep, a
+/// `--force` sweep and a replay refuse a tune's folder and leave it whole
+/// (before, `--force` deleted the tune's tables and a sweep wrote its own
+/// beside them); a tune and a replay refuse a sweep's folder.
+#[test]
+fn a_tune_and_a_sweep_never_share_a_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = PROBLEM
+        .replace("replicates = 40", "replicates = 4")
+        .replace("t_end = 20.0", "t_end = 4.0")
+        .replace("late_from = 5.0", "late_from = 2.0");
+    let spec = write(dir.path(), "p.toml", &text);
+    let small = ["--budget", "3", "--replicates", "4", "--threads", "1"];
+    let tuned = dir.path().join("tuned");
+    bin()
+        .args(tune_args(&spec, &tuned, &small))
+        .assert()
+        .success();
+    let tune_files = ["evaluations.parquet", "best.toml", "manifest.json"];
+    let bytes = |d: &Path| -> Vec<Vec<u8>> {
+        tune_files
+            .iter()
+            .map(|f| std::fs::read(d.join(f)).unwrap())
+            .collect()
+    };
+    let before = bytes(&tuned);
+    let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tank/ex1_centralized_s101.mcap");
+    let refused = |args: Vec<String>, want: &str| {
+        let out = bin().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: the error says {want}: {err}");
+    };
+    let s = |v: &[&str]| v.iter().map(|a| a.to_string()).collect::<Vec<String>>();
+    let (spec_s, tuned_s) = (spec.display().to_string(), tuned.display().to_string());
+    let log_s = log.display().to_string();
+    refused(
+        s(&["sweep", &spec_s, "--out", &tuned_s, "--quiet"]),
+        "holds the results of `ensemble tune`",
+    );
+    refused(
+        s(&["sweep", &spec_s, "--out", &tuned_s, "--force", "--quiet"]),
+        "holds the results of `ensemble tune`: --force replaces only a sweep's results",
+    );
+    refused(
+        s(&["replay", &log_s, "--out", &tuned_s, "--quiet"]),
+        "holds the results of `ensemble tune`",
+    );
+    assert_eq!(bytes(&tuned), before, "the tune's folder is whole");
+    // A sweep's folder, finished: neither a tune nor a replay writes there.
+    let swept = dir.path().join("swept");
+    common::sweep(&spec, &swept, &["--quiet"]).assert().success();
+    refused(
+        tune_args(&spec, &swept, &small),
+        "holds the results of `ensemble sweep`",
+    );
+    let swept_s = swept.display().to_string();
+    refused(
+        s(&["replay", &log_s, "--out", &swept_s, "--quiet"]),
+        "holds the results of `ensemble sweep`",
+    );
+    assert!(!swept.join("evaluations.parquet").exists());
+    // A folder whose lock another run holds.
+    let busy = dir.path().join("busy");
+    let _held = ensemble::lock::acquire(&busy, ensemble::lock::LOCK_FILE, ensemble::lock::Mode::Exclusive)
+        .unwrap();
+    refused(
+        tune_args(&spec, &busy, &small),
+        &format!("pid {}", std::process::id()),
+    );
+}

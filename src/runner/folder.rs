@@ -2,7 +2,7 @@
 //! of the sweep in it (for refusals that say what differs), and `--force`,
 //! which builds the new tables beside the old and swaps them in.
 
-use super::{run, RunFile, RunOptions, RunReport, PARTS};
+use super::{run, RunFile, RunOptions, RunReport};
 use crate::error::{Error, Result};
 use crate::output;
 use crate::sweep::Sweep;
@@ -126,15 +126,24 @@ pub(super) fn run_replacing(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> 
     if empty {
         return run(sw, &plain);
     }
-    // Only the results of a sweep are replaced, never some other folder.
-    if !out.join("manifest.json").is_file() && !out.join(PARTS).join("run.json").is_file() {
-        return Err(Error::invalid(
-            "--force",
-            format!(
-                "{} holds no sweep (no manifest.json, no .parts/run.json): --force replaces only a sweep's results; choose another --out",
-                out.display()
-            ),
-        ));
+    // Only the results of a sweep are replaced, never some other folder
+    // (a tune's or a replay's included).
+    match crate::lock::held_by(out).as_deref() {
+        Some("sweep") => {}
+        other => {
+            let what = match other {
+                None => "no sweep (no manifest.json, no .parts/run.json)".to_string(),
+                Some("unknown") => "a manifest.json of no ensemble command".to_string(),
+                Some(k) => format!("the results of `ensemble {k}`"),
+            };
+            return Err(Error::invalid(
+                "--force",
+                format!(
+                    "{} holds {what}: --force replaces only a sweep's results; choose another --out",
+                    out.display()
+                ),
+            ));
+        }
     }
     // Nobody else may be writing the folder we replace.
     let lock = crate::lock::acquire(out, crate::lock::LOCK_FILE, crate::lock::Mode::Exclusive)?;

@@ -94,6 +94,7 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
     let out = &opts.out;
     // Held until this function returns: no other run writes `out` meanwhile.
     let _lock = crate::lock::for_run(out, opts.shard)?;
+    crate::lock::refuse_foreign(out, "sweep")?;
     let parts = out.join(PARTS);
     let key = sw.run_key(sn);
     let manifest = out.join("manifest.json");

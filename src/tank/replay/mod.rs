@@ -469,6 +469,11 @@ pub fn replay(paths: &[PathBuf], opts: &ReplayOptions) -> Result<ReplayReport> {
         logs.push(replay_one(p, opts)?);
     }
     let out = &opts.out;
+    // Held while the tables are written: no other run writes `out`, and
+    // the results of another command are never replaced (a replay's are:
+    // it is deterministic).
+    let _lock = crate::lock::acquire(out, crate::lock::LOCK_FILE, crate::lock::Mode::Exclusive)?;
+    crate::lock::refuse_foreign(out, "replay")?;
     let (mut files, provenance) = write_tables(&logs, out, &opts.sets, opts.events)?;
     let mut manifest = serde_json::json!({
         "logs": logs.iter().map(|r| serde_json::json!({
