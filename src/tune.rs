@@ -302,6 +302,11 @@ struct Tuner<'a> {
     progress: TuneProgress,
     /// The simplex's iteration, counted by [`Iterations`].
     iteration: Rc<Cell<u64>>,
+    /// The starting point and its unit-cube point: [`Tuner::values`] gives
+    /// the spec's value itself there, not its round trip through the
+    /// logarithm (which can differ in the last bit).
+    start: Vec<f64>,
+    start_unit: Vec<f64>,
 }
 
 /// Counts the simplex's iterations for [`Evaluation::iteration`]: 0 while
@@ -346,7 +351,11 @@ impl Tuner<'_> {
             .params
             .iter()
             .zip(x)
-            .map(|(p, &u)| {
+            .enumerate()
+            .map(|(q, (p, &u))| {
+                if self.start_unit.get(q).is_some_and(|s| s.to_bits() == u.to_bits()) {
+                    return self.start[q];
+                }
                 let u = if u.is_nan() { 0.5 } else { u.clamp(0.0, 1.0) };
                 if self.req.log_scale {
                     (p.lo.ln() + u * (p.hi.ln() - p.lo.ln()))
@@ -737,7 +746,13 @@ impl CostFunction for Cost<'_, '_> {
 /// The request's identity in the manifest: a resumed run must be asked the
 /// same.
 fn fingerprint(req: &TuneRequest, master: u64, replicates: u64) -> serde_json::Value {
+    use crate::output::provenance::Provenance;
     serde_json::json!({
+        // The build, as a sweep's run key has it: a rebuilt binary does
+        // not finish another build's tune.
+        "version": Provenance::VERSION,
+        "git_rev": Provenance::GIT_REV,
+        "source_hash": Provenance::SOURCE_HASH,
         "spec": req.spec_text,
         "sets": req.sets,
         "params": req.params.iter().map(|p| serde_json::json!({"key": p.key, "lo": p.lo, "hi": p.hi})).collect::<Vec<_>>(),
@@ -874,6 +889,14 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         log: RefCell::new(Log::default()),
         progress: TuneProgress::new(req.budget, req.quiet),
         iteration: Rc::new(Cell::new(0)),
+        start: Vec::new(),
+        start_unit: Vec::new(),
+    };
+    let start_unit = tuner.unit(&start);
+    let tuner = Tuner {
+        start: start.clone(),
+        start_unit,
+        ..tuner
     };
     // Every key is checked before anything is written: unknown keys, values
     // that are not numbers, a grid, and both ends of every range (a range
@@ -916,7 +939,7 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
             return Err(Error::invalid(
                 "--resume",
                 format!(
-                    "{} was written by a different request (spec, sets, parameters, objective, budget, replicates or seed); rerun it as it was, or choose another --out",
+                    "{} was written by a different request (spec, sets, parameters, objective, budget, replicates, seed or build); rerun it as it was, or choose another --out",
                     req.out.display()
                 ),
             ));

@@ -516,3 +516,46 @@ fn a_tune_and_a_sweep_never_share_a_folder() {
         &format!("pid {}", std::process::id()),
     );
 }
+
+/// With `--log-scale` the first evaluation is the spec's own value, bit for
+/// bit: 0.03 in [0.003, 0.031] comes back from its logarithm as
+/// 0.029999999999999995, which ran before as the "start" beside a
+/// confirmation at 0.03. The request the manifest keeps for `--resume`
+/// names the build.
+#[test]
+fn a_log_scale_tune_starts_at_the_specs_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = PROBLEM
+        .replace("replicates = 40", "replicates = 4")
+        .replace("t_end = 20.0", "t_end = 4.0")
+        .replace("late_from = 5.0", "late_from = 2.0")
+        .replace("\"10\" = 0.5", "\"10\" = 0.03");
+    let spec = write(dir.path(), "p.toml", &text);
+    let out = dir.path().join("log");
+    let args = [
+        "tune",
+        spec.to_str().unwrap(),
+        "--param",
+        "control.gains.10=0.003:0.031",
+        "--log-scale",
+        "--budget",
+        "2",
+        "--replicates",
+        "4",
+        "--threads",
+        "1",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = bin().args(args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let ev = read_parquet(&out.join("evaluations.parquet")).unwrap();
+    let first = f64_col(&ev, "control.gains.10").unwrap()[0];
+    assert_eq!(first.to_bits(), 0.03f64.to_bits(), "the start ran at {first:?}");
+    let man = manifest(&out);
+    assert_eq!(man["start"]["params"]["control.gains.10"].as_f64(), Some(0.03), "{}", man["start"]);
+    for key in ["version", "git_rev", "source_hash"] {
+        assert!(man["request"][key].is_string(), "the request names the build's {key}: {}", man["request"]);
+    }
+}
