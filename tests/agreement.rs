@@ -257,6 +257,71 @@ fn self_consistent_at_small_radii_is_consistent() {
     assert!(rep.factors.iter().all(|f| f.2.is_empty()), "{}", rep.note());
 }
 
+/// Where radii are small (Example 2 at s = 0.1, N = 50, the realised rates
+/// are the targets' within their SE) the calibration leaves c = 1 in almost
+/// every cell: six task pairs are accepted at the Bonferroni level of 5%
+/// over them (z = 2.64), not at 2 SE each, which failed about one cell in
+/// four by chance and then fitted the noise. Over 40 calibrations with
+/// their own seeds at most 6 change a factor (5% expected, 2 at that rate;
+/// 10 expected at the old rate, P(<= 6) = 0.07 there); and the cell a
+/// review found (seed 22 of a sweep, whose first iteration measured pair
+/// (1, 3) at 2.03 SE and then set factors of 0.92 that left its trials 10%
+/// slow, z = -4) now converges at once with c = 1 (its manifest's note).
+#[test]
+fn small_radii_keep_the_consistent_radii() {
+    let k2 = example2_k(0.05);
+    let init = [5i64, 10, 20, 15];
+    let mut changed = Vec::new();
+    for cell in 0..40u64 {
+        let mut micro = open_loop(&k2, 4, &init, 0.1, &MicroSpec::default());
+        let rep = micro.calibrate(SelfConsistent::default(), 10.0, budget(), |q| {
+            1_000_003 * (cell + 1) + q
+        });
+        if !rep.factors.iter().all(|f| f.2.is_empty()) {
+            changed.push((cell, rep.note()));
+        }
+    }
+    assert!(
+        changed.len() <= 6,
+        "{} of 40 calibrations without shortfall changed a factor (expected about 2):\n{}",
+        changed.len(),
+        changed.iter().map(|(c, n)| format!("{c}: {n}")).collect::<Vec<_>>().join("\n")
+    );
+    println!("{} of 40 changed a factor", changed.len());
+    // The review's cell, through a sweep.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let spec = common::write(
+        dir.path(),
+        "ag1.toml",
+        r#"
+name = "ag1"
+engine = "micro"
+replicates = 1
+seed = 22
+t_end = 5.0
+dt_out = 0.25
+[model]
+preset = "example2"
+params = { mu = 0.05 }
+[init]
+N = 50
+fractions = [0.1, 0.2, 0.4, 0.3]
+[micro]
+floor = "off"
+time_scale = 0.1
+calibration = "self_consistent"
+"#,
+    );
+    let out = dir.path().join("out");
+    let st = common::sweep(&spec, &out, &["--quiet"]).output().expect("runs");
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let man = std::fs::read_to_string(out.join("manifest.json")).unwrap();
+    assert!(
+        man.contains("converged after 1 iteration(s)") && man.contains("factors: none (1)"),
+        "{man}"
+    );
+}
+
 /// The sweep's tables: interactions.parquet has a row per trial and moved
 /// task pair with `realised_over_target = switches / target_switches`; the
 /// summary flags the s = 0.5 cell and not the s = 0.1 cell; and the trials

@@ -22,10 +22,13 @@
 //! trials; per task pair, window and bin, pool the realised switches and the
 //! target switches ([`RateObserver`](super::RateObserver)'s: what the pairwise SSA expects of the
 //! same states) and take their ratio. Stop when every task pair's pooled
-//! ratio is within `max(tolerance, 2 SE)` of 1 and each of its windows'
-//! within `max(tolerance, 4 SE)` (many windows are tested at once); else
+//! ratio is within `max(tolerance, z SE)` of 1, z the Bonferroni level of
+//! 5% over the scored task pairs ([`pair_z`], at least 2: 2.64 for six
+//! pairs), and each of its windows' within `max(tolerance, 4 SE)` (many
+//! windows are tested at once); else, in the task pairs that failed only
+//! (a pair that passed keeps its factors, so its noise is not fitted),
 //! divide the factor of each bin whose ratio is outside `max(tolerance,
-//! 2 SE)` of 1 by that ratio (bins with at least [`MIN_TARGET`] target
+//! z SE)` of 1 by that ratio (bins with at least [`MIN_TARGET`] target
 //! switches; the ratio held to [1/2, 2]; from the second iteration on by its
 //! square root, since a window's ratio also answers to the factors of the
 //! windows before it) and repeat, at most `iterations` times. Without
@@ -65,7 +68,8 @@ pub struct SelfConsistent {
     pub trials: u64,
     /// Most iterations.
     pub iterations: u32,
-    /// Accepted |realised / target - 1| (or 2 SE if larger).
+    /// Accepted |realised / target - 1| (or z SE if larger, z from
+    /// [`pair_z`]).
     pub tolerance: f64,
     /// Windows of the horizon (simulation time) with factors of their own.
     pub windows: u32,
@@ -146,12 +150,17 @@ impl Correction {
     /// `self`, so each new factor corrects `self`'s, never one already
     /// updated in this pass (a bin new to the table falls back on its
     /// neighbours').
-    fn updated(&self, bins: &[Bins], first: bool, off: impl Fn(u64, f64) -> bool) -> Correction {
+    fn updated(
+        &self,
+        bins: &[Bins],
+        first: bool,
+        off: impl Fn(usize, u64, f64) -> bool,
+    ) -> Correction {
         let mut next = self.clone();
         let step = if first { 1.0 } else { 0.5 };
         for (id, bins) in bins.iter().enumerate() {
             for (&(w, b), &(s, t)) in bins {
-                if !off(s, t) {
+                if !off(id, s, t) {
                     continue;
                 }
                 let ratio = s as f64 / t;
@@ -346,18 +355,24 @@ impl Micro {
                 })
                 .collect();
             // The worst miss in units of what is accepted: 1 or less passes.
-            let score = pairs
-                .iter()
-                .filter(|r| r.target >= MIN_TARGET)
-                .flat_map(|r| {
-                    let windows = r
-                        .windows
-                        .iter()
-                        .filter(|w| w.1 >= MIN_TARGET)
-                        .map(|&(s, t)| miss(s as f64 / t, (s as f64).sqrt() / t, 4.0));
-                    std::iter::once(miss(r.ratio(), r.se(), 2.0)).chain(windows)
-                })
-                .fold(0.0, f64::max);
+            // Every scored task pair is tested at once, so a pair's z is the
+            // Bonferroni level of 5% over them (at least 2).
+            let z = pair_z(pairs.iter().filter(|r| r.target >= MIN_TARGET).count());
+            let pair_miss = |r: &PairRatio| -> f64 {
+                if r.target < MIN_TARGET {
+                    return 0.0;
+                }
+                let windows = r
+                    .windows
+                    .iter()
+                    .filter(|w| w.1 >= MIN_TARGET)
+                    .map(|&(s, t)| miss(s as f64 / t, (s as f64).sqrt() / t, 4.0));
+                std::iter::once(miss(r.ratio(), r.se(), z))
+                    .chain(windows)
+                    .fold(0.0, f64::max)
+            };
+            let misses: Vec<f64> = pairs.iter().map(pair_miss).collect();
+            let score = misses.iter().copied().fold(0.0, f64::max);
             report.iterations.push(pairs);
             if best.as_ref().is_none_or(|b| score < b.0) {
                 best = Some((score, corr.clone(), it as usize));
@@ -366,9 +381,11 @@ impl Micro {
                 report.converged = true;
                 break;
             }
-            corr = corr.updated(&obs.bins, it == 0, |s, t| {
+            // Only the task pairs that failed are corrected: a pair that
+            // passed keeps its factors, so noise in its bins is not fitted.
+            corr = corr.updated(&obs.bins, it == 0, |id, s, t| {
                 let (ratio, se) = (s as f64 / t, (s as f64).sqrt() / t);
-                t >= MIN_TARGET && miss(ratio, se, 2.0) > 1.0
+                misses[id] > 1.0 && t >= MIN_TARGET && miss(ratio, se, z) > 1.0
             });
         }
         // The trials run with measured factors: those that passed, or else
@@ -393,6 +410,21 @@ impl Micro {
             })
             .collect();
         report
+    }
+}
+
+/// The z at which the pooled ratios of `scored` task pairs are accepted:
+/// the two-sided Bonferroni level of 5% over them, at least 2 (6 pairs:
+/// 2.64). At 2 for each, one of 6 pairs with no shortfall fails by chance
+/// in a quarter of the cells, and its noise was then fitted.
+pub fn pair_z(scored: usize) -> f64 {
+    use statrs::distribution::{ContinuousCDF, Normal};
+    let k = scored.max(1) as f64;
+    let z = Normal::standard().inverse_cdf(1.0 - 0.05 / (2.0 * k));
+    if z.is_finite() {
+        z.max(2.0)
+    } else {
+        2.0
     }
 }
 
