@@ -66,6 +66,19 @@ fn example2_hopf_point_is_three_mu_over_sixteen() {
                 );
             }
         }
+        // The replicator's uniform point: below ε* its complex pair grows
+        // while the third direction decays (a saddle-focus, the unstable
+        // focus of §11.2 within a stable direction), above it a stable focus.
+        for p in &sc.points {
+            let want = if p.value < want - 1e-9 {
+                "saddle-focus"
+            } else if p.value > want + 1e-9 {
+                "stable focus"
+            } else {
+                continue;
+            };
+            assert_eq!(p.classification, want, "ε = {}: {:?}", p.value, p.simplex);
+        }
         // The pairwise mean field (K − Kᵀ): a stable focus for every ε > 0,
         // no Hopf point.
         let pw = scan(&md, ScanKey::Epsilon, &values, true, 1000.0).unwrap();

@@ -31,6 +31,7 @@ pub struct Analysis {
     /// The full Jacobian at the equilibrium, row-major.
     pub jacobian: Vec<Vec<f64>>,
     /// center, stable focus, stable node, unstable focus, unstable node, saddle,
+    /// saddle-focus (mixed signs with a complex pair),
     /// non-isolated, non-hyperbolic.
     pub classification: String,
     /// With an exploration term: how the equilibrium was found and the
@@ -177,7 +178,17 @@ pub fn classify(ev: &[[f64; 2]], tol: f64) -> String {
     let zero = ev.iter().any(|e| e[0].abs() <= tol);
     let complex = ev.iter().any(|e| e[1].abs() > tol);
     let s = match (pos, neg, zero) {
-        (true, true, _) => "saddle",
+        // Mixed signs with a complex pair: the oscillation grows or decays
+        // while another direction does the opposite (Example 2's uniform
+        // point below its Hopf point: an unstable focus within a stable
+        // direction, MODEL.md §11.2).
+        (true, true, _) => {
+            if complex {
+                "saddle-focus"
+            } else {
+                "saddle"
+            }
+        }
         (false, false, true) => "center",
         (false, true, false) => {
             if complex {
