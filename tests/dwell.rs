@@ -709,8 +709,27 @@ fn dwell_errors_name_their_field() {
         );
         assert_spec_error(dir.path(), name, &text, want);
     }
+    // A fixed dwell of mean 0 is no dwell: the SSA peer runs (it was
+    // refused for its law); of mean 0.5 the peer has no counterpart.
+    let no_grid = MICRO_SPEC.replace("\n[grid]\n\"micro.dwell.mean\" = [0.0, 0.5]\n", "\n");
+    for (mean, ok) in [("0.0", true), ("0.5", false)] {
+        let spec = no_grid.replace(
+            "ssa_peer = 40",
+            &format!("ssa_peer = 40\ndwell = {{ dist = \"fixed\", mean = {mean} }}"),
+        );
+        let path = write(dir.path(), &format!("fixed_{mean}.toml"), &spec);
+        let out = dir.path().join(format!("fixed_{mean}"));
+        let o = sweep(&path, &out, &["--quiet"]).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        if ok {
+            assert!(o.status.success(), "fixed dwell of mean 0 with a peer: {err}");
+        } else {
+            assert_eq!(o.status.code(), Some(2), "{err}");
+            assert!(err.contains("micro.ssa_peer"), "{err}");
+        }
+    }
     // Without dwell: no busy column.
-    let spec = MICRO_SPEC.replace("\n[grid]\n\"micro.dwell.mean\" = [0.0, 0.5]\n", "\n");
+    let spec = no_grid.clone();
     let path = write(dir.path(), "plain.toml", &spec);
     let out = dir.path().join("plain");
     sweep(&path, &out, &["--timeseries", "--quiet"])

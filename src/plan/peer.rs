@@ -67,7 +67,13 @@ pub fn peer_table(cell: &toml::Table) -> Result<toml::Table> {
     }
     // Dwell times: the SSA with busy robots (MODEL.md §14.1), the macro
     // counterpart of the exponential law only.
-    if let Some(d) = micro.get("dwell") {
+    // A mean of 0 is no dwell (as in the micro engine), whatever the law.
+    let no_dwell = |d: &toml::Value| {
+        d.get("mean")
+            .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+            == Some(0.0)
+    };
+    if let Some(d) = micro.get("dwell").filter(|d| !no_dwell(d)) {
         let exponential = d
             .get("dist")
             .and_then(|v| v.as_str())
