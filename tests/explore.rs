@@ -525,3 +525,21 @@ fn exploration_spec_errors_name_the_key() {
         assert!(e.contains(key), "{table}: `{e}` does not name {key}");
     }
 }
+
+/// A step coarse for the micro engine's exploration (s m_j dt above 0.05:
+/// at most one exploration per robot and step errs by about half of it)
+/// is named in the cell's notes; a fine one is not.
+#[test]
+fn a_coarse_step_for_exploration_is_noted() {
+    for (eps, noted) in [(10.0, true), (0.5, false)] {
+        let text = format!(
+            "engine = \"micro\"\nt_end = 1.0\ndt_out = 0.5\n[model]\npreset = \"example1\"\nexploration = {{ epsilon = {eps} }}\n[init]\ncounts = [11, 10, 31]\n[micro]\ntime_scale = 1.0\ndt = 0.01\n"
+        );
+        let sw = sweep(&text, &[]);
+        let notes = &sw.cells[0].plan.notes;
+        let found = notes
+            .iter()
+            .any(|n| n.contains("explores with probability") && n.contains("s m_j dt = 0.100"));
+        assert_eq!(found, noted, "epsilon = {eps}: {notes:?}");
+    }
+}

@@ -215,6 +215,10 @@ struct Slot {
 
 const NO_SLOT: u32 = u32::MAX;
 
+/// Above this per-step exploration probability scale `s m_j dt` a cell's
+/// notes say that the step is coarse for its exploration.
+pub const EXPLORE_STEP_NOTE: f64 = 0.05;
+
 /// The microscopic engine of one cell, prepared once and shared read-only by
 /// the cell's trials (MODEL.md §7).
 #[derive(Debug, Clone)]
@@ -341,6 +345,23 @@ impl Micro {
         assert_eq!(rates.len(), self.m * self.m, "exploration rates are M x M");
         self.explore = explore::MicroExplore::new(rates, self.m, self.s, self.dt);
         self.explored_column |= self.explore.is_some();
+        // One exploration per robot and step: the law's error grows as
+        // (s m_j dt)^2, so say where a step is coarse for it.
+        let m = self.m;
+        let per_step = |j: usize| -> f64 {
+            let total: f64 = (0..m).filter(|&i| i != j).map(|i| rates[i * m + j]).sum();
+            self.s * total * self.dt
+        };
+        if let Some((j, x)) = (0..m)
+            .map(|j| (j, per_step(j)))
+            .filter(|&(_, x)| x > EXPLORE_STEP_NOTE)
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+        {
+            self.notes.push(format!(
+                "micro: a robot of task {j} explores with probability 1 - exp(-s m_j dt) per step, s m_j dt = {x:.3} (above {EXPLORE_STEP_NOTE}); at most one exploration per step (MODEL.md §11.1) errs by a fraction of order s m_j dt / 2 = {:.3} of the exploration rate: a smaller micro.dt reduces it",
+                x / 2.0
+            ));
+        }
     }
 
     /// Report the `explored` counter (0 without exploration), so that the
