@@ -353,7 +353,11 @@ impl Tuner<'_> {
             .zip(x)
             .enumerate()
             .map(|(q, (p, &u))| {
-                if self.start_unit.get(q).is_some_and(|s| s.to_bits() == u.to_bits()) {
+                if self
+                    .start_unit
+                    .get(q)
+                    .is_some_and(|s| s.to_bits() == u.to_bits())
+                {
                     return self.start[q];
                 }
                 let u = if u.is_nan() { 0.5 } else { u.clamp(0.0, 1.0) };

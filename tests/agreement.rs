@@ -285,7 +285,11 @@ fn small_radii_keep_the_consistent_radii() {
         changed.len() <= 6,
         "{} of 40 calibrations without shortfall changed a factor (expected about 2):\n{}",
         changed.len(),
-        changed.iter().map(|(c, n)| format!("{c}: {n}")).collect::<Vec<_>>().join("\n")
+        changed
+            .iter()
+            .map(|(c, n)| format!("{c}: {n}"))
+            .collect::<Vec<_>>()
+            .join("\n")
     );
     println!("{} of 40 changed a factor", changed.len());
     // The review's cell, through a sweep.
@@ -313,8 +317,14 @@ calibration = "self_consistent"
 "#,
     );
     let out = dir.path().join("out");
-    let st = common::sweep(&spec, &out, &["--quiet"]).output().expect("runs");
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let st = common::sweep(&spec, &out, &["--quiet"])
+        .output()
+        .expect("runs");
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
     let man = std::fs::read_to_string(out.join("manifest.json")).unwrap();
     assert!(
         man.contains("converged after 1 iteration(s)") && man.contains("factors: none (1)"),

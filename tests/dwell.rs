@@ -353,7 +353,10 @@ dwell = { dist = "exponential", mean = 0.2 }
         }
     }
     assert_eq!(seen, 3 * 7 * 3, "every cell, time and task");
-    assert!(gap > 0.05, "the dwell's mean field differs from K - K^T by {gap}");
+    assert!(
+        gap > 0.05,
+        "the dwell's mean field differs from K - K^T by {gap}"
+    );
 }
 
 /// Dwell -> 0 is today's engines. A fixed dwell below one step never makes
@@ -722,7 +725,10 @@ fn dwell_errors_name_their_field() {
         let o = sweep(&path, &out, &["--quiet"]).output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         if ok {
-            assert!(o.status.success(), "fixed dwell of mean 0 with a peer: {err}");
+            assert!(
+                o.status.success(),
+                "fixed dwell of mean 0 with a peer: {err}"
+            );
         } else {
             assert_eq!(o.status.code(), Some(2), "{err}");
             assert!(err.contains("micro.ssa_peer"), "{err}");

@@ -471,7 +471,8 @@ fn a_tune_and_a_sweep_never_share_a_folder() {
             .collect()
     };
     let before = bytes(&tuned);
-    let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tank/ex1_centralized_s101.mcap");
+    let log =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tank/ex1_centralized_s101.mcap");
     let refused = |args: Vec<String>, want: &str| {
         let out = bin().args(&args).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
@@ -496,7 +497,9 @@ fn a_tune_and_a_sweep_never_share_a_folder() {
     assert_eq!(bytes(&tuned), before, "the tune's folder is whole");
     // A sweep's folder, finished: neither a tune nor a replay writes there.
     let swept = dir.path().join("swept");
-    common::sweep(&spec, &swept, &["--quiet"]).assert().success();
+    common::sweep(&spec, &swept, &["--quiet"])
+        .assert()
+        .success();
     refused(
         tune_args(&spec, &swept, &small),
         "holds the results of `ensemble sweep`",
@@ -509,8 +512,12 @@ fn a_tune_and_a_sweep_never_share_a_folder() {
     assert!(!swept.join("evaluations.parquet").exists());
     // A folder whose lock another run holds.
     let busy = dir.path().join("busy");
-    let _held = ensemble::lock::acquire(&busy, ensemble::lock::LOCK_FILE, ensemble::lock::Mode::Exclusive)
-        .unwrap();
+    let _held = ensemble::lock::acquire(
+        &busy,
+        ensemble::lock::LOCK_FILE,
+        ensemble::lock::Mode::Exclusive,
+    )
+    .unwrap();
     refused(
         tune_args(&spec, &busy, &small),
         &format!("pid {}", std::process::id()),
@@ -552,10 +559,23 @@ fn a_log_scale_tune_starts_at_the_specs_value() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let ev = read_parquet(&out.join("evaluations.parquet")).unwrap();
     let first = f64_col(&ev, "control.gains.10").unwrap()[0];
-    assert_eq!(first.to_bits(), 0.03f64.to_bits(), "the start ran at {first:?}");
+    assert_eq!(
+        first.to_bits(),
+        0.03f64.to_bits(),
+        "the start ran at {first:?}"
+    );
     let man = manifest(&out);
-    assert_eq!(man["start"]["params"]["control.gains.10"].as_f64(), Some(0.03), "{}", man["start"]);
+    assert_eq!(
+        man["start"]["params"]["control.gains.10"].as_f64(),
+        Some(0.03),
+        "{}",
+        man["start"]
+    );
     for key in ["version", "git_rev", "source_hash"] {
-        assert!(man["request"][key].is_string(), "the request names the build's {key}: {}", man["request"]);
+        assert!(
+            man["request"][key].is_string(),
+            "the request names the build's {key}: {}",
+            man["request"]
+        );
     }
 }

@@ -578,7 +578,8 @@ fn spec_reference(
     {
         Some((tr, _)) => tr,
         None => {
-            let dwell = ensemble::plan::reference_dwell(&typed, typed.reference.kind).map_err(named)?;
+            let dwell =
+                ensemble::plan::reference_dwell(&typed, typed.reference.kind).map_err(named)?;
             ensemble::plan::model_reference(&m, typed.reference.kind, dwell, t_end)?
         }
     };

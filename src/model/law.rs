@@ -590,7 +590,10 @@ mod tests {
         let e = ExprLaw::parse("G * exp(-(Ystar_i - Y_i)^2)", 3, "control.formula")
             .unwrap_err()
             .to_string();
-        assert!(e.contains("control.formula") && e.contains("character 9"), "{e}");
+        assert!(
+            e.contains("control.formula") && e.contains("character 9"),
+            "{e}"
+        );
         assert!(ExprLaw::parse("G * exp(-((Ystar_i - Y_i)^2))", 3, "control.formula").is_ok());
     }
 

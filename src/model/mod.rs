@@ -382,7 +382,12 @@ impl Model {
                 dx[i] += flux;
             }
         };
-        let x0: Vec<f64> = self.y0.iter().copied().chain(std::iter::repeat_n(0.0, m)).collect();
+        let x0: Vec<f64> = self
+            .y0
+            .iter()
+            .copied()
+            .chain(std::iter::repeat_n(0.0, m))
+            .collect();
         let sol = ode::integrate(rhs, 0.0, &x0, t_end, tol)?;
         Ok(ode::Trajectory::from_dense(sol.summed_halves(), m))
     }
@@ -548,16 +553,26 @@ mod tests {
                     plain.eval(t, &mut z);
                     let sum: f64 = y.iter().sum();
                     assert!((sum - 1.0).abs() < 1e-9, "d = {d}, t = {t}: sum {sum}");
-                    gap = gap.max(y.iter().zip(&z).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max));
+                    gap = gap.max(
+                        y.iter()
+                            .zip(&z)
+                            .map(|(a, b)| (a - b).abs())
+                            .fold(0.0, f64::max),
+                    );
                 }
                 if near {
                     assert!(gap < 2e-3, "d = {d}: {gap} from the pairwise mean field");
                 } else {
-                    assert!(gap > 0.02, "d = {d}: only {gap} from the pairwise mean field");
+                    assert!(
+                        gap > 0.02,
+                        "d = {d}: only {gap} from the pairwise mean field"
+                    );
                 }
             }
         }
-        assert!(model.dwell_mean_field(0.0, 5.0, ode::Tolerances::default()).is_err());
+        assert!(model
+            .dwell_mean_field(0.0, 5.0, ode::Tolerances::default())
+            .is_err());
     }
 
     #[test]

@@ -688,7 +688,10 @@ pub fn reference_dwell(spec: &Spec, kind: ReferenceKind) -> Result<Option<f64>> 
         return Ok(None);
     }
     let (table, topic) = match spec.engine {
-        EngineName::Ssa => (spec.ssa.as_ref().and_then(|s| s.dwell.as_ref()), "ssa.dwell"),
+        EngineName::Ssa => (
+            spec.ssa.as_ref().and_then(|s| s.dwell.as_ref()),
+            "ssa.dwell",
+        ),
         EngineName::Micro => (
             spec.micro.as_ref().and_then(|m| m.dwell.as_ref()),
             "micro.dwell",
@@ -734,7 +737,9 @@ pub fn model_reference(
             let mf = model.pairwise_mean_field();
             model
                 .dwell_mean_field(d, t_end, Tolerances::default())
-                .map_err(|e| reference_failed(e, "the pairwise mean field with dwell times", &mf.k, m))
+                .map_err(|e| {
+                    reference_failed(e, "the pairwise mean field with dwell times", &mf.k, m)
+                })
         }
         (ReferenceKind::PairwiseMeanField, None) => {
             let mf = model.pairwise_mean_field();

@@ -530,12 +530,12 @@ mod tests {
         let bins = vec![[((0, 0), (80, 100.0)), ((1, 0), (60, 100.0))]
             .into_iter()
             .collect::<BTreeMap<_, _>>()];
-        let c = empty.updated(&bins, true, |_, _| true);
+        let c = empty.updated(&bins, true, |_, _, _| true);
         assert_eq!(c.factor(0, 0, 1.0), 1.0 / 0.8);
         assert_eq!(c.factor(0, 1, 1.0), 1.0 / 0.6);
         // Later iterations take half the step, from the factors in force;
         // a bin that passed keeps its factor.
-        let d = c.updated(&bins, false, |s, _| s == 60);
+        let d = c.updated(&bins, false, |_, s, _| s == 60);
         assert_eq!(d.factor(0, 0, 1.0), 1.0 / 0.8);
         assert_eq!(d.factor(0, 1, 1.0), (1.0 / 0.6) / 0.6f64.sqrt());
     }

@@ -410,7 +410,8 @@ fn check_replicator_reference(plan: &CellPlan, model: &Model) -> Result<()> {
         return Ok(());
     };
     let t_end = plan.t_grid.last().copied().unwrap_or(0.0);
-    let rep = crate::plan::model_reference(model, crate::spec::ReferenceKind::Replicator, None, t_end)?;
+    let rep =
+        crate::plan::model_reference(model, crate::spec::ReferenceKind::Replicator, None, t_end)?;
     let m = model.m;
     let mut y = vec![0.0; m];
     for (k, &t) in plan.t_grid.iter().enumerate() {
