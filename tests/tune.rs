@@ -444,6 +444,15 @@ fn failed_candidates_score_infinity_and_the_search_goes_on() {
     );
 }
 
+/// [`PROBLEM`] cut down to 4 replicates to t = 4, for the tests of a
+/// tune's bookkeeping.
+fn small_problem() -> String {
+    PROBLEM
+        .replace("replicates = 40", "replicates = 4")
+        .replace("t_end = 20.0", "t_end = 4.0")
+        .replace("late_from = 5.0", "late_from = 2.0")
+}
+
 /// A tune and the other commands never write one folder. The tune holds the
 /// folder's `.lock` (a held lock refuses it, naming the holder). A sweep, a
 /// `--force` sweep and a replay refuse a tune's folder and leave it whole
@@ -452,11 +461,7 @@ fn failed_candidates_score_infinity_and_the_search_goes_on() {
 #[test]
 fn a_tune_and_a_sweep_never_share_a_folder() {
     let dir = tempfile::tempdir().unwrap();
-    let text = PROBLEM
-        .replace("replicates = 40", "replicates = 4")
-        .replace("t_end = 20.0", "t_end = 4.0")
-        .replace("late_from = 5.0", "late_from = 2.0");
-    let spec = write(dir.path(), "p.toml", &text);
+    let spec = write(dir.path(), "p.toml", &small_problem());
     let small = ["--budget", "3", "--replicates", "4", "--threads", "1"];
     let tuned = dir.path().join("tuned");
     bin()
@@ -532,11 +537,7 @@ fn a_tune_and_a_sweep_never_share_a_folder() {
 #[test]
 fn a_log_scale_tune_starts_at_the_specs_value() {
     let dir = tempfile::tempdir().unwrap();
-    let text = PROBLEM
-        .replace("replicates = 40", "replicates = 4")
-        .replace("t_end = 20.0", "t_end = 4.0")
-        .replace("late_from = 5.0", "late_from = 2.0")
-        .replace("\"10\" = 0.5", "\"10\" = 0.03");
+    let text = small_problem().replace("\"10\" = 0.5", "\"10\" = 0.03");
     let spec = write(dir.path(), "p.toml", &text);
     let out = dir.path().join("log");
     let args = [

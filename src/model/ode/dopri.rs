@@ -94,7 +94,10 @@ impl DenseSolution {
     /// # Panics
     /// An odd dimension (a caller's error).
     pub fn summed_halves(&self) -> DenseSolution {
-        assert!(self.dim.is_multiple_of(2), "two halves need an even dimension");
+        assert!(
+            self.dim.is_multiple_of(2),
+            "two halves need an even dimension"
+        );
         let (d, h) = (self.dim, self.dim / 2);
         let coef = self
             .coef
