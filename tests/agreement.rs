@@ -198,10 +198,11 @@ fn realised_rates_against_targets() {
 /// The self-consistent calibration at s = 0.5 (Example 2) and s = 0.25
 /// (Example 1): the realised / target ratio of the trials comes within 3%
 /// of 1 (the calibration's own noise, 200 trials per iteration accepted at
-/// 2 SE, exceeds the trials' SE), and the largest |z| of the mean counts
-/// against the pairwise SSA (400 micro trials, 4,000 SSA trials) falls by at
-/// least half for Example 2 (measured 14.9 to 3.0) and by at least 40% for
-/// Example 1 (measured 17.3 to 8.8): what remains of Example 1's lag is not
+/// the Bonferroni level of its task pairs, exceeds the trials' SE), and the
+/// largest |z| of the mean counts against the pairwise SSA (400 micro
+/// trials, 4,000 SSA trials) falls by at least half for Example 2 (measured
+/// 14.9 to 3.2) and by at least 40% for Example 1 (measured 17.3 to 8.3):
+/// what remains of Example 1's lag is not
 /// a rate effect, since its pooled rate matches (0.3%).
 #[test]
 fn self_consistent_calibration_removes_the_rate_shortfall() {
