@@ -445,6 +445,16 @@ fn bad_tables_and_laws_are_named() {
             "control.formula",
         ),
         (
+            // exmex's f64 parser takes `e` for Euler's number, its interval
+            // form does not: the error says to write E.
+            "bare_e_in_a_law",
+            vec![
+                "control.law=\"expression\"",
+                "control.formula=\"G * (Ystar_i / Y_i - 1) * e\"",
+            ],
+            "(`e`: write `E` for Euler's number)",
+        ),
+        (
             "unknown_key",
             vec!["reference.kind=\"table\"", "reference.pth=\"x.csv\""],
             "unknown field `pth`",

@@ -228,9 +228,19 @@ pub(super) fn task_plan(
                 let parsed = crate::model::law::ExprLaw::parse(f, m, "control.formula")?;
                 if law == LawName::Expression {
                     if !parsed.has_interval_form() {
+                        // The f64 parser knows Euler's number as `e` too,
+                        // the interval one only as `E`.
+                        let bare_e = f
+                            .split(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+                            .any(|tok| tok == "e");
+                        let hint = if bare_e {
+                            " (`e`: write `E` for Euler's number)"
+                        } else {
+                            ""
+                        };
                         return Err(Error::invalid(
                             "control.formula",
-                            format!("`{f}` uses an operator without an interval form (the supported ones: + - * / ^, min, max, abs, sqrt, exp, ln, sin, cos, tanh), so Extrande cannot bound it"),
+                            format!("`{f}` uses an operator without an interval form{hint} (the supported ones: + - * / ^, min, max, abs, sqrt, exp, ln, sin, cos, tanh, and the constants PI, E, TAU), so Extrande cannot bound it"),
                         ));
                     }
                     formula = Some(Arc::new(parsed));
