@@ -104,7 +104,7 @@ pub fn acquire(dir: &Path, name: &str, mode: Mode) -> Result<FolderLock> {
 /// that holds nothing or its own kind of results, so that one never
 /// replaces the tables of another.
 pub fn held_by(dir: &Path) -> Option<String> {
-    if dir.join(".parts").join("run.json").is_file() {
+    if dir.join(crate::runner::PARTS).join("run.json").is_file() {
         return Some("sweep".into());
     }
     if let Ok(text) = std::fs::read_to_string(dir.join("manifest.json")) {
@@ -116,10 +116,19 @@ pub fn held_by(dir: &Path) -> Option<String> {
             None => "unknown".into(),
         });
     }
-    if dir.join("evaluations.parquet").is_file() {
+    if dir.join(crate::tune::files::EVALUATIONS).is_file() {
         return Some("tune".into());
     }
     None
+}
+
+/// What a folder held by `kind` ([`held_by`]) holds, for an error.
+pub fn holding(kind: &str) -> String {
+    if kind == "unknown" {
+        "a manifest.json of no ensemble command".to_string()
+    } else {
+        format!("the results of `ensemble {kind}`")
+    }
 }
 
 /// Refuse `dir` for a command of kind `kind` when it holds another
@@ -130,20 +139,14 @@ pub fn held_by(dir: &Path) -> Option<String> {
 /// naming `--out`).
 pub fn refuse_foreign(dir: &Path, kind: &str) -> Result<()> {
     match held_by(dir) {
-        Some(k) if k != kind => {
-            let what = if k == "unknown" {
-                "a manifest.json of no ensemble command".to_string()
-            } else {
-                format!("the results of `ensemble {k}`")
-            };
-            Err(Error::invalid(
-                "--out",
-                format!(
-                    "{} holds {what}, not of `ensemble {kind}`: choose another --out",
-                    dir.display()
-                ),
-            ))
-        }
+        Some(k) if k != kind => Err(Error::invalid(
+            "--out",
+            format!(
+                "{} holds {}, not of `ensemble {kind}`: choose another --out",
+                dir.display(),
+                holding(&k)
+            ),
+        )),
         _ => Ok(()),
     }
 }

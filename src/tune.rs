@@ -374,18 +374,7 @@ impl Tuner<'_> {
 
     /// The unit-cube point of parameters `v`.
     fn unit(&self, v: &[f64]) -> Vec<f64> {
-        self.req
-            .params
-            .iter()
-            .zip(v)
-            .map(|(p, &x)| {
-                if self.req.log_scale {
-                    (x.ln() - p.lo.ln()) / (p.hi.ln() - p.lo.ln())
-                } else {
-                    (x - p.lo) / (p.hi - p.lo)
-                }
-            })
-            .collect()
+        unit_point(self.req, v)
     }
 
     /// The `--set` arguments of a candidate.
@@ -747,6 +736,21 @@ impl CostFunction for Cost<'_, '_> {
     }
 }
 
+/// The unit-cube point of parameters `v` under `req`'s ranges and scale.
+fn unit_point(req: &TuneRequest, v: &[f64]) -> Vec<f64> {
+    req.params
+        .iter()
+        .zip(v)
+        .map(|(p, &x)| {
+            if req.log_scale {
+                (x.ln() - p.lo.ln()) / (p.hi.ln() - p.lo.ln())
+            } else {
+                (x - p.lo) / (p.hi - p.lo)
+            }
+        })
+        .collect()
+}
+
 /// The request's identity in the manifest: a resumed run must be asked the
 /// same.
 fn fingerprint(req: &TuneRequest, master: u64, replicates: u64) -> serde_json::Value {
@@ -893,14 +897,8 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         log: RefCell::new(Log::default()),
         progress: TuneProgress::new(req.budget, req.quiet),
         iteration: Rc::new(Cell::new(0)),
-        start: Vec::new(),
-        start_unit: Vec::new(),
-    };
-    let start_unit = tuner.unit(&start);
-    let tuner = Tuner {
         start: start.clone(),
-        start_unit,
-        ..tuner
+        start_unit: unit_point(req, &start),
     };
     // Every key is checked before anything is written: unknown keys, values
     // that are not numbers, a grid, and both ends of every range (a range

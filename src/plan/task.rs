@@ -697,16 +697,12 @@ pub fn reference_dwell(spec: &Spec, kind: ReferenceKind) -> Result<Option<f64>> 
     if kind != ReferenceKind::PairwiseMeanField {
         return Ok(None);
     }
-    let (table, topic) = match spec.engine {
-        EngineName::Ssa => (
-            spec.ssa.as_ref().and_then(|s| s.dwell.as_ref()),
-            "ssa.dwell",
-        ),
-        EngineName::Micro => (
-            spec.micro.as_ref().and_then(|m| m.dwell.as_ref()),
-            "micro.dwell",
-        ),
+    let table = match spec.engine {
+        // The SSA's busy robots are exponential already (its own check).
+        EngineName::Ssa => return spec.ssa.as_ref().map_or(Ok(None), ssa_dwell),
+        EngineName::Micro => spec.micro.as_ref().and_then(|m| m.dwell.as_ref()),
     };
+    let topic = "micro.dwell";
     let Some(table) = table else {
         return Ok(None);
     };

@@ -131,11 +131,10 @@ pub(super) fn run_replacing(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> 
     match crate::lock::held_by(out).as_deref() {
         Some("sweep") => {}
         other => {
-            let what = match other {
-                None => "no sweep (no manifest.json, no .parts/run.json)".to_string(),
-                Some("unknown") => "a manifest.json of no ensemble command".to_string(),
-                Some(k) => format!("the results of `ensemble {k}`"),
-            };
+            let what = other.map_or_else(
+                || "no sweep (no manifest.json, no .parts/run.json)".to_string(),
+                crate::lock::holding,
+            );
             return Err(Error::invalid(
                 "--force",
                 format!(

@@ -75,7 +75,7 @@ pub struct RunFile {
     pub block: u64,
 }
 
-const PARTS: &str = ".parts";
+pub(crate) const PARTS: &str = ".parts";
 
 fn part_name(block: u64, shard: (u64, u64), what: &str) -> String {
     format!("b{block:07}.s{}of{}.{what}.parquet", shard.0, shard.1)

@@ -16,6 +16,8 @@ pub(super) struct MicroExplore {
     /// `1 − exp(−s m_j dt)`: the probability that a j-robot explores in a
     /// step.
     p: Vec<f64>,
+    /// `s m_j dt`, per task of origin.
+    per_step: Vec<f64>,
     /// `cum[j * m + i]`: `Σ_{i' <= i} m_i'j / m_j`, the last exactly 1.
     cum: Vec<f64>,
 }
@@ -25,10 +27,12 @@ impl MicroExplore {
     /// step; `None` when every rate is 0.
     pub(super) fn new(rates: &[f64], m: usize, s: f64, dt: f64) -> Option<MicroExplore> {
         let mut p = vec![0.0; m];
+        let mut per_step = vec![0.0; m];
         let mut cum = vec![0.0; m * m];
         for j in 0..m {
             let total: f64 = (0..m).filter(|&i| i != j).map(|i| rates[i * m + j]).sum();
             if total > 0.0 {
+                per_step[j] = s * total * dt;
                 p[j] = -(-s * total * dt).exp_m1();
                 let mut acc = 0.0;
                 for i in 0..m {
@@ -42,7 +46,17 @@ impl MicroExplore {
         }
         p.iter()
             .any(|&v| v > 0.0)
-            .then_some(MicroExplore { p, cum })
+            .then_some(MicroExplore { p, per_step, cum })
+    }
+
+    /// The task whose robots explore most per step, with its `s m_j dt`.
+    pub(super) fn coarsest(&self) -> (usize, f64) {
+        self.per_step
+            .iter()
+            .copied()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or((0, 0.0))
     }
 }
 

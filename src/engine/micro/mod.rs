@@ -347,15 +347,11 @@ impl Micro {
         self.explored_column |= self.explore.is_some();
         // One exploration per robot and step: the law's error grows as
         // (s m_j dt)^2, so say where a step is coarse for it.
-        let m = self.m;
-        let per_step = |j: usize| -> f64 {
-            let total: f64 = (0..m).filter(|&i| i != j).map(|i| rates[i * m + j]).sum();
-            self.s * total * self.dt
-        };
-        if let Some((j, x)) = (0..m)
-            .map(|j| (j, per_step(j)))
+        if let Some((j, x)) = self
+            .explore
+            .as_ref()
+            .map(explore::MicroExplore::coarsest)
             .filter(|&(_, x)| x > EXPLORE_STEP_NOTE)
-            .max_by(|a, b| a.1.total_cmp(&b.1))
         {
             self.notes.push(format!(
                 "micro: a robot of task {j} explores with probability 1 - exp(-s m_j dt) per step, s m_j dt = {x:.3} (above {EXPLORE_STEP_NOTE}); at most one exploration per step (MODEL.md §11.1) errs by a fraction of order s m_j dt / 2 = {:.3} of the exploration rate: a smaller micro.dt reduces it",
