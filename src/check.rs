@@ -67,6 +67,11 @@ impl CheckReport {
 /// cell's trials without a finite value of it.
 pub const MISSING_SUFFIX: &str = "_missing";
 
+/// The test of the fraction of a cell's trials that failed (their
+/// `stop_reason` is a failure: max_events, wall_budget, non_finite,
+/// count_overflow, rate_bound).
+pub const FAILED_METRIC: &str = "failed";
+
 /// Columns that identify a trial or describe the run, never tested.
 const ID_COLUMNS: [&str; 5] = [
     trials::CELL_ID,
@@ -144,8 +149,21 @@ fn mean(x: &[f64]) -> f64 {
     x0 + x.iter().map(|v| v - x0).sum::<f64>() / x.len() as f64
 }
 
+/// Values beyond this size are scaled by the largest before [`welch`]
+/// squares them.
+const WELCH_SCALE_ABOVE: f64 = 1e100;
+
 /// Welch's two-sample t test: (diff, 95% CI, p).
 pub fn welch(a: &[f64], b: &[f64]) -> (f64, (f64, f64), f64) {
+    // The test is the same on scaled values; scaled down, the squared
+    // deviations of very large values (beyond about 1e150) cannot overflow
+    // (an infinite variance made every such test pass with p = 1).
+    let big = a.iter().chain(b).fold(0.0f64, |m, v| m.max(v.abs()));
+    if big > WELCH_SCALE_ABOVE && big.is_finite() {
+        let scaled = |x: &[f64]| x.iter().map(|v| v / big).collect::<Vec<f64>>();
+        let (d, (lo, hi), p) = welch(&scaled(a), &scaled(b));
+        return (d * big, (lo * big, hi * big), p);
+    }
     let n1 = a.len() as f64;
     let n2 = b.len() as f64;
     let m1 = mean(a);
@@ -266,12 +284,90 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
         })?;
         cols.push((m.clone(), b, c));
     }
-    let (be, ce) = (
-        base.df.bools(trials::EXTINCT),
-        cand.df.bools(trials::EXTINCT),
-    );
-    let b_rmse = base.df.f64(trials::RMSE).ok();
-    let c_rmse = cand.df.f64(trials::RMSE).ok();
+    // A column one table has and the other lacks is not a test to skip:
+    // the candidate says nothing where the baseline says something.
+    let both = |name: &str, b: bool, c: bool| -> Result<bool> {
+        match (b, c) {
+            (true, false) | (false, true) => Err(Error::invalid(
+                "--candidate",
+                format!(
+                    "the {} trials table has no `{name}` column and the {} has one: \
+                     the tables were written by different versions or edited",
+                    if b { "candidate" } else { "baseline" },
+                    if b { "baseline" } else { "candidate" },
+                ),
+            )),
+            (has, _) => Ok(has),
+        }
+    };
+    let has = |df: &Table, name: &str| df.names().iter().any(|n| n == name);
+    let (be, ce) = if both(
+        trials::EXTINCT,
+        has(&base.df, trials::EXTINCT),
+        has(&cand.df, trials::EXTINCT),
+    )? {
+        let bools = |df: &Table, dir: &Path| {
+            df.bools(trials::EXTINCT).ok_or_else(|| {
+                Error::table(
+                    dir.join(schema::files::TRIALS),
+                    "extinct: not a Boolean column",
+                )
+            })
+        };
+        (
+            Some(bools(&base.df, baseline)?),
+            Some(bools(&cand.df, candidate)?),
+        )
+    } else {
+        (None, None)
+    };
+    let (b_rmse, c_rmse) = if opts.ks {
+        if !both(
+            trials::RMSE,
+            has(&base.df, trials::RMSE),
+            has(&cand.df, trials::RMSE),
+        )? {
+            return Err(Error::invalid(
+                "--ks",
+                "the trials tables have no `rmse` column (not a task model under tracking)",
+            ));
+        }
+        (
+            base.df.f64(trials::RMSE).ok(),
+            cand.df.f64(trials::RMSE).ok(),
+        )
+    } else {
+        (None, None)
+    };
+    // Every trial's stop reason: failed trials are tested on their own,
+    // whatever the metrics (a network's final counts stay finite in a trial
+    // stopped early, so their missing values would not show the failures).
+    let failed = |s: &Sample, dir: &Path| -> Result<Vec<bool>> {
+        if !has(&s.df, trials::STOP_REASON) {
+            return Ok(vec![false; s.df.rows()]);
+        }
+        let col = s.df.text(trials::STOP_REASON)?;
+        col.iter()
+            .map(
+                |r| match r.as_deref().and_then(crate::engine::StopReason::parse) {
+                    Some(r) => Ok(r.failed()),
+                    None => Err(Error::table(
+                        dir.join(schema::files::TRIALS),
+                        format!(
+                            "stop_reason: `{}` is not a stop reason",
+                            r.as_deref().unwrap_or("null")
+                        ),
+                    )),
+                },
+            )
+            .collect()
+    };
+    both(
+        trials::STOP_REASON,
+        has(&base.df, trials::STOP_REASON),
+        has(&cand.df, trials::STOP_REASON),
+    )?;
+    let (bf, cf) = (failed(&base, baseline)?, failed(&cand, candidate)?);
     let mut tests = Vec::new();
     for (cell, bi) in &base.groups {
         let ci = &cand.groups[cell];
@@ -309,6 +405,24 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
                     p: fisher(k1, n1, k2, n2),
                     rejected: false,
                     n: (bi.len(), ci.len()),
+                });
+            }
+        }
+        {
+            let k1 = bi.iter().filter(|&&q| bf[q]).count() as u64;
+            let k2 = ci.iter().filter(|&&q| cf[q]).count() as u64;
+            if k1 + k2 > 0 {
+                let (n1, n2) = (bi.len() as u64, ci.len() as u64);
+                tests.push(TestRow {
+                    cell: cell.clone(),
+                    metric: FAILED_METRIC.into(),
+                    test: "fisher",
+                    baseline: k1 as f64 / n1 as f64,
+                    candidate: k2 as f64 / n2 as f64,
+                    ci: (f64::NAN, f64::NAN),
+                    p: fisher(k1, n1, k2, n2),
+                    rejected: false,
+                    n: (n1 as usize, n2 as usize),
                 });
             }
         }
@@ -477,6 +591,26 @@ mod tests {
         assert!((p - 1.0).abs() < 1e-12, "{p}");
         let (_, _, p) = welch(&[0.0, 1e-100, 2e-100], &[1e-99, 1.1e-99, 1.2e-99]);
         assert!(p.is_finite() && p < 0.01, "{p}");
+    }
+
+    /// The squared deviations of values near 1e160 overflow: the variance
+    /// was infinite and the test passed with p = 1. Scaled, it is the test
+    /// of the same values at unit size.
+    #[test]
+    fn welch_of_huge_values_is_the_scaled_test() {
+        let a: Vec<f64> = (0..20).map(|k| 1.0 + k as f64 / 20.0).collect();
+        let b: Vec<f64> = (0..20).map(|k| 10.0 + k as f64 / 20.0).collect();
+        let (d, (lo, hi), p) = welch(&a, &b);
+        let big = |x: &[f64]| x.iter().map(|v| v * 1e160).collect::<Vec<f64>>();
+        let (dh, (loh, hih), ph) = welch(&big(&a), &big(&b));
+        assert!(p < 1e-20, "{p}");
+        assert!((ph - p).abs() <= 1e-9 * p, "{ph} against {p}");
+        for (x, y) in [(dh, d), (loh, lo), (hih, hi)] {
+            assert!(
+                (x / 1e160 - y).abs() <= 1e-9 * y.abs(),
+                "{x} against {y} e160"
+            );
+        }
     }
 
     /// Two folders without a table are not two identical sweeps.

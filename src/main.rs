@@ -24,15 +24,6 @@ fn chain_text(e: &anyhow::Error) -> String {
     text
 }
 
-/// A write to standard output failed because its reader went away.
-fn closed_stdout(e: &anyhow::Error) -> bool {
-    matches!(
-        e.downcast_ref::<Error>(),
-        Some(Error::Io { path, source })
-            if path.as_os_str() == std::ffi::OsStr::new(cli::STDOUT) && source.kind() == std::io::ErrorKind::BrokenPipe
-    )
-}
-
 fn main() {
     // A failed write to standard error (`2> /dev/full`) cannot be reported;
     // exit with the I/O code instead of a panic's 101.
@@ -48,11 +39,9 @@ fn main() {
             std::process::exit(exit::IO);
         }
         if msg.starts_with("failed printing to stdout") {
-            std::process::exit(if msg.contains("Broken pipe") {
-                exit::OK
-            } else {
-                exit::IO
-            });
+            // A `println!` outside `outln!` (which goes on past a closed
+            // pipe): the command stopped early, so its verdict is lost.
+            std::process::exit(exit::IO);
         }
         default_hook(info);
     }));
@@ -69,14 +58,11 @@ fn main() {
         }
     };
     let result = cli::run(parsed).and_then(|code| {
-        std::io::stdout()
-            .flush()
-            .map_err(|e| Error::io(cli::STDOUT, e))?;
+        cli::written(std::io::stdout().flush())?;
         Ok(code)
     });
     let code = match result {
         Ok(code) => code,
-        Err(e) if closed_stdout(&e) => exit::OK,
         Err(e) => {
             let code = e
                 .downcast_ref::<Error>()

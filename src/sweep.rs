@@ -73,6 +73,10 @@ pub struct Sweep {
     /// The LNA of every cell, in cell order, solved when the spec asks for
     /// it (`lna = true`) before any trial runs.
     pub lna: Option<Vec<crate::output::lna::CellLna>>,
+    /// The folder a relative `reference.path` was read from (the spec's
+    /// own, or the one a run file recorded); `None` for the working
+    /// directory.
+    base_dir: Option<std::path::PathBuf>,
 }
 
 /// Hex SHA-256.
@@ -97,7 +101,23 @@ impl Sweep {
     /// # Errors
     /// Any spec error, naming the file and the key (and the cell).
     pub fn resolve(request: Request) -> Result<Sweep> {
+        Sweep::resolve_in(request, None)
+    }
+
+    /// [`Sweep::resolve`], with the files a spec names (`reference.path`)
+    /// read relative to `spec_dir` when given, else to the folder of the
+    /// request's `origin` (relative to the working directory).
+    ///
+    /// # Errors
+    /// As [`Sweep::resolve`].
+    pub fn resolve_in(request: Request, spec_dir: Option<&std::path::Path>) -> Result<Sweep> {
         let origin = request.origin.clone();
+        let base_dir = match spec_dir {
+            Some(d) => Some(d.to_path_buf()),
+            None => std::path::Path::new(&origin)
+                .parent()
+                .map(|p| p.to_path_buf()),
+        };
         let mut table = spec::parse_table(&request.spec_text, &origin)?;
         for s in &request.sets {
             let (k, v) = spec::parse_set(s).map_err(|e| spec_err(&origin, e))?;
@@ -152,9 +172,7 @@ impl Sweep {
                 format!("{origin} (cell {key})")
             };
             let mut typed = spec::typed(&t, &cell_origin)?;
-            typed.base_dir = std::path::Path::new(&origin)
-                .parent()
-                .map(|p| p.to_path_buf());
+            typed.base_dir = base_dir.clone();
             let mut plan = CellPlan::new(&typed).map_err(|e| spec_err(&cell_origin, e))?;
             if let crate::plan::EnginePlan::Micro(mi) = &mut plan.engine {
                 if let Some(cfg) = mi.self_consistent() {
@@ -287,7 +305,22 @@ impl Sweep {
             task_model,
             species,
             lna,
+            base_dir,
         })
+    }
+
+    /// The folder a relative `reference.path` of this sweep is read from,
+    /// made absolute (against the working directory), for a run file that
+    /// another process may resume or merge from elsewhere; `None` if the
+    /// working directory cannot be read.
+    pub fn spec_dir(&self) -> Option<std::path::PathBuf> {
+        let dir = self.base_dir.as_deref().unwrap_or(std::path::Path::new(""));
+        let dir = if dir.as_os_str().is_empty() {
+            std::path::Path::new(".")
+        } else {
+            dir
+        };
+        std::path::absolute(dir).ok()
     }
 
     /// Total number of trials.

@@ -304,3 +304,127 @@ fn failed_trials_are_caught() {
         .code(1)
         .stdout(predicate::str::contains("rmse_missing"));
 }
+
+#[test]
+fn failed_trials_of_a_network_are_caught() {
+    // A network's default metrics are its final counts, finite in a trial
+    // stopped early: before, a candidate whose every trial stopped at
+    // max_events passed (its `_missing` rows never appeared). The `failed`
+    // row tests the failed trials themselves.
+    let dir = tempfile::tempdir().unwrap();
+    let bd = spec("dsmts_001_01");
+    let base = dir.path().join("base");
+    sweep(&bd, &base, &["--replicates", "60"]);
+    let cut = dir.path().join("cut");
+    bin()
+        .args(["sweep", &bd, "--quiet", "--replicates", "60", "--seed", "8"])
+        .args(["--set", "max_events=50", "--out"])
+        .arg(&cut)
+        .assert()
+        .code(1);
+    let opts = CheckOptions {
+        alpha: 0.01,
+        metrics: Vec::new(),
+        ks: false,
+    };
+    let report = compare(&base, &cut, &opts).unwrap();
+    let failed: Vec<_> = report
+        .tests
+        .iter()
+        .filter(|t| t.metric == ensemble::check::FAILED_METRIC)
+        .collect();
+    assert_eq!(failed.len(), 1, "{:?}", report.tests);
+    let t = failed[0];
+    assert!(
+        t.rejected && t.baseline == 0.0 && t.candidate > 0.9,
+        "failed: {} against {}, p = {}",
+        t.baseline,
+        t.candidate,
+        t.p
+    );
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&base)
+        .arg("--candidate")
+        .arg(&cut)
+        .assert()
+        .code(1)
+        .stdout(predicate::str::contains("failed"));
+}
+
+#[test]
+fn a_column_only_one_table_has_is_an_error() {
+    // The baseline says every trial went extinct; a candidate without the
+    // `extinct` column says nothing, and passed. Now it is a usage error
+    // naming the column, as is --ks where no table has rmse.
+    let dir = tempfile::tempdir().unwrap();
+    let smoke = spec("smoke");
+    let base = dir.path().join("base");
+    sweep(&smoke, &base, &["--replicates", "10"]);
+    let cand = dir.path().join("cand");
+    std::fs::create_dir_all(&cand).unwrap();
+    let mut df = ensemble::output::read_parquet(&base.join("trials.parquet")).unwrap();
+    let _ = df.drop_in_place("extinct").unwrap();
+    ensemble::output::write_parquet(&cand.join("trials.parquet"), &mut df, None).unwrap();
+    for (b, c) in [(&base, &cand), (&cand, &base)] {
+        bin()
+            .args(["check", "--baseline"])
+            .arg(b)
+            .arg("--candidate")
+            .arg(c)
+            .assert()
+            .code(2)
+            .stderr(predicate::str::contains("`extinct`"));
+    }
+    let net = dir.path().join("net");
+    sweep(&spec("dsmts_001_01"), &net, &["--replicates", "10"]);
+    bin()
+        .args(["check", "--ks", "--baseline"])
+        .arg(&net)
+        .arg("--candidate")
+        .arg(&net)
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("--ks").and(predicate::str::contains("rmse")));
+}
+
+#[test]
+fn a_regression_exits_1_when_nobody_reads_the_report() {
+    // The report goes to a pipe whose reader is gone before the first
+    // line: a broken pipe used to end the command with exit 0, so `check |
+    // head` passed a regression.
+    let dir = tempfile::tempdir().unwrap();
+    let smoke = spec("smoke");
+    let (base, half) = (dir.path().join("base"), dir.path().join("half"));
+    sweep(&smoke, &base, &[]);
+    sweep(
+        &smoke,
+        &half,
+        &[
+            "--seed",
+            "999",
+            "--set",
+            r#"control.gains={"10"=0.015,"12"=0.0015,"20"=0.01125,"21"=0.003}"#,
+        ],
+    );
+    for extra in [&[][..], &["--exact"][..]] {
+        let mut child = std::process::Command::new(assert_cmd::cargo::cargo_bin("ensemble"))
+            .args(["check", "--baseline"])
+            .arg(&base)
+            .arg("--candidate")
+            .arg(&half)
+            .args(extra)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let o = child.wait_with_output().unwrap();
+        assert_eq!(
+            o.status.code(),
+            Some(1),
+            "check {extra:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+}

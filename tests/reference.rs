@@ -544,6 +544,77 @@ fn a_reference_file_is_read_beside_its_spec_and_recorded() {
 }
 
 #[test]
+fn shards_merged_from_another_folder_read_the_specs_reference_file() {
+    // The shards run in the spec's folder with relative paths; the merge
+    // runs elsewhere, where a file of the same name holds another table.
+    // It reads the spec's file (and so merges): the tables are those of the
+    // unsharded run. Before, it read the working directory's file (a
+    // different run key, refused) or none at all.
+    let dir = tempfile::tempdir().unwrap();
+    let proj = dir.path().join("proj");
+    let elsewhere = dir.path().join("elsewhere");
+    for d in [&proj, &elsewhere] {
+        std::fs::create_dir_all(d.join("data")).unwrap();
+    }
+    let table = "t,0,1,2\n0,0.1,0.45,0.45\n100,0.1,0.3,0.6\n";
+    write(&proj.join("data"), "plan.csv", table);
+    write(
+        &elsewhere.join("data"),
+        "plan.csv",
+        &table.replace("0.3,0.6", "0.6,0.3"),
+    );
+    let text = std::fs::read_to_string(spec("ssa1c")).unwrap().replace(
+        "[model]",
+        "[reference]\nkind = \"table\"\npath = \"data/plan.csv\"\n\n[model]",
+    );
+    write(&proj, "plan.toml", &text);
+    let run = |args: &[&str], cwd: &std::path::Path| {
+        let out = bin().args(args).current_dir(cwd).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let whole = dir.path().join("whole");
+    let sharded = dir.path().join("sharded");
+    let (whole_s, sharded_s) = (whole.to_str().unwrap(), sharded.to_str().unwrap());
+    run(&["sweep", "plan.toml", "--quiet", "--out", whole_s], &proj);
+    for shard in ["0/2", "1/2"] {
+        run(
+            &[
+                "sweep",
+                "plan.toml",
+                "--quiet",
+                "--shard",
+                shard,
+                "--out",
+                sharded_s,
+            ],
+            &proj,
+        );
+    }
+    run(&["merge", sharded_s], &elsewhere);
+    let out = bin()
+        .args([
+            "check",
+            "--baseline",
+            whole_s,
+            "--candidate",
+            sharded_s,
+            "--exact",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
 fn ode_prints_a_specs_reference() {
     // `ensemble ode SPEC --reference` samples the reference the runs use:
     // the tide table's rows at their times (every 10 minutes), converted to

@@ -390,6 +390,16 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                 sw.replicates,
                 dest.display()
             );
+            if report.failed > 0 {
+                // Stored all the same (a spec may fail some trials by
+                // design); `check` tests candidates' failed fractions
+                // against it.
+                eprintln!(
+                    "warning: {} of {} trials of baseline {name} failed (stop_reason in trials.parquet); a candidate is checked against these failures",
+                    report.failed,
+                    sw.n_trials()
+                );
+            }
             finish(&report)
         }
         Command::Slurm {

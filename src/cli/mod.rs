@@ -5,24 +5,35 @@
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
-/// The name standard output goes by in errors; `main` exits 0 quietly on a
-/// closed pipe there (`ensemble ode example1 | head -1`).
+/// The name standard output goes by in errors.
 pub const STDOUT: &str = "standard output";
 
-/// `println!` that returns a write failure (closed pipe, full disk) as an
-/// error instead of panicking.
+/// A write to standard output: a failure (a full disk) is an error naming
+/// it, but a reader that went away (`ensemble ode example1 | head -1`) is
+/// not: the command runs on, quietly, to its own exit code, so that the
+/// verdict of `check` (exit 1 on a regression) or a sweep's failed trials
+/// do not turn into 0 when nobody reads the report to its end.
+pub(crate) fn written(r: std::io::Result<()>) -> ensemble::error::Result<()> {
+    match r {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => other.map_err(|e| ensemble::error::Error::io(STDOUT, e)),
+    }
+}
+
+/// `println!` that returns a write failure (full disk) as an error instead of
+/// panicking, and goes on past a closed pipe ([`written`]).
 macro_rules! outln {
     ($($arg:tt)*) => {{
         use std::io::Write as _;
-        writeln!(std::io::stdout().lock(), $($arg)*).map_err(|e| ::ensemble::error::Error::io(crate::cli::STDOUT, e))?
+        crate::cli::written(writeln!(std::io::stdout().lock(), $($arg)*))?
     }};
 }
 
-/// `print!` that returns a write failure as an error.
+/// `print!` that returns a write failure as an error ([`written`]).
 macro_rules! out {
     ($($arg:tt)*) => {{
         use std::io::Write as _;
-        write!(std::io::stdout().lock(), $($arg)*).map_err(|e| ::ensemble::error::Error::io(crate::cli::STDOUT, e))?
+        crate::cli::written(write!(std::io::stdout().lock(), $($arg)*))?
     }};
 }
 

@@ -73,6 +73,12 @@ pub struct RunFile {
     pub shards: u64,
     /// Trials per part.
     pub block: u64,
+    /// The spec's folder, absolute, as the first shard saw it: a relative
+    /// `reference.path` resolves against it, so that `merge` reads the same
+    /// file from any working directory. Absent in run files of earlier
+    /// versions (then the spec's path is taken as given).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spec_dir: Option<std::path::PathBuf>,
 }
 
 pub(crate) const PARTS: &str = ".parts";
@@ -174,6 +180,7 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
         request: sw.request.clone(),
         shards: sn,
         block: sw.block_size(),
+        spec_dir: sw.spec_dir(),
     };
     claim_run_file(&run_path, &rf, out)?;
 
@@ -350,7 +357,7 @@ pub fn merge(dir: &Path, threads: usize) -> Result<RunReport> {
     }
     let text = std::fs::read_to_string(&run_path).map_err(|e| Error::io(&run_path, e))?;
     let rf: RunFile = serde_json::from_str(&text).map_err(|e| Error::table(&run_path, e))?;
-    let sw = Sweep::resolve(rf.request.clone())?;
+    let sw = Sweep::resolve_in(rf.request.clone(), rf.spec_dir.as_deref())?;
     if sw.run_key(rf.shards) != rf.key {
         return Err(Error::table(
             &run_path,

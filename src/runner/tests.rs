@@ -8,6 +8,7 @@ fn run_file(key: &str) -> RunFile {
         request: Request::default(),
         shards: 2,
         block: 4096,
+        spec_dir: None,
     }
 }
 
