@@ -191,6 +191,8 @@ fn lna_refuses_what_section_13_does_not_cover() {
         ("", "[model]\npreset = \"example1\"\n[ssa]\nnetwork = \"triadic\"\n[control]\ngains = { \"10\" = 2.0 }\n", "ssa.network"),
         // Dwell times (§14.1) run busy robots the LNA does not have.
         ("", "[model]\npreset = \"example1\"\n[ssa]\ndwell = { dist = \"exponential\", mean = 1.0 }\n", "ssa.dwell"),
+        // The frozen rates (AMB-11) are another process than the exact one.
+        ("", "[model]\npreset = \"example1\"\n[control]\ngains = { \"10\" = 2.0 }\nmethod = \"frozen\"\n", "control.method"),
     ] {
         let e = ensemble::sweep::Sweep::resolve(ensemble::sweep::Request {
             origin: "x.toml".into(),
@@ -252,4 +254,93 @@ fn an_lna_table_of_another_run_is_not_drawn_over_the_trials() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("was solved for another run"));
     lna(&["--set", "init.counts=[20,500,500]"]);
     assert!(plot().status.success());
+}
+
+#[test]
+fn a_controlled_task_that_starts_empty_stays_empty() {
+    // Example 1 under control from counts [N/2, 0, N/2]: task 1's
+    // controlled entries carry [n_1 >= 1] (§6.3), so no trial ever recruits
+    // into it. Before, the LNA's mean did (Y_1 near 0.68 at t = 5 against 0
+    // in every trial, and E[rmse^2] 40 times too small); now its mean and
+    // variance stay 0, and the predicted tracking error is the trials'.
+    let text = "t_end = 5.0\ndt_out = 0.25\n[init]\ncounts = [1000, 0, 1000]\n[ssa]\nfloor = \"off\"\n[model]\npreset = \"example1\"\n[control]\ngains = { \"10\" = 2.0, \"12\" = 0.2, \"20\" = 1.5, \"21\" = 0.4 }\n";
+    let sw = sweep(text, &[]);
+    let plan = &sw.cells[0].plan;
+    let l = cell_lna(0, plan).unwrap();
+    for k in 0..l.sol.times.len() {
+        assert_eq!(
+            l.sol.mean_at(k)[1],
+            0.0,
+            "mean of Y_1 at t = {}",
+            l.sol.times[k]
+        );
+        assert_eq!(
+            l.sol.var(k, 1, l.n),
+            0.0,
+            "var of Y_1 at t = {}",
+            l.sol.times[k]
+        );
+    }
+    let (var, _, mse) = sample_variance(plan, 200, 71);
+    let m = plan.n_species();
+    assert!(
+        (0..plan.t_grid.len()).all(|k| var[k * m + 1] == 0.0),
+        "some trial recruited into the empty task"
+    );
+    let z = (l.mse - mse.0) / mse.1;
+    eprintln!(
+        "empty controlled task: E[rmse^2] LNA {:.4e} against {:.4e} (SE {:.1e}), z = {z:.2}",
+        l.mse, mse.0, mse.1
+    );
+    assert!(
+        (l.mse - mse.0).abs() <= 5.0 * mse.1 + 0.02 * mse.0,
+        "E[rmse^2]: LNA {:.4e}, trials {:.4e} (SE {:.1e})",
+        l.mse,
+        mse.0,
+        mse.1
+    );
+}
+
+#[test]
+fn predictions_past_a_fractions_range_are_marked() {
+    // Example 1 open loop is a centre: the LNA's variance grows without
+    // bound (phase diffusion, §13) and passes y (1 - y), which no fraction's
+    // variance can. The rows past it are marked, and `ensemble lna` says
+    // from when; the short runs of the other tests stay within.
+    let sw = sweep(
+        "t_end = 100.0\ndt_out = 0.5\n[init]\ncounts = [2, 50, 50]\n[model]\npreset = \"example1\"\n",
+        &[],
+    );
+    let l = cell_lna(0, &sw.cells[0].plan).unwrap();
+    let (k, i) = l
+        .sol
+        .first_beyond(l.n)
+        .expect("a centre's variance passes y (1 - y)");
+    let y = l.sol.mean_at(k)[i];
+    assert!(
+        l.sol.times[k] > 1.0 && l.sol.var(k, i, l.n) > y * (1.0 - y),
+        "first beyond at t = {}, task {i}",
+        l.sol.times[k]
+    );
+    assert!((0..k).all(|q| (0..3).all(|j| l.sol.within_bounds(q, j, l.n))));
+    let short = sweep(&format!("{BASE}[model]\npreset = \"example1\"\n"), &[]);
+    let ls = cell_lna(0, &short.cells[0].plan).unwrap();
+    assert_eq!(ls.sol.first_beyond(ls.n), None);
+    let dir = tempfile::tempdir().unwrap();
+    let out = common::bin()
+        .args(["lna", &common::spec("ssa1"), "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("beyond the LNA's range from t = "), "{text}");
+    let lna = ensemble::output::read_parquet(&dir.path().join("lna.parquet")).unwrap();
+    let within = lna.column("within_bounds").unwrap().bool().unwrap();
+    assert_eq!(within.get(0), Some(true));
+    assert!(within.iter().any(|v| v == Some(false)));
 }

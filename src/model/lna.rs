@@ -616,6 +616,27 @@ impl LnaSolution {
         self.cov_y(k, i, i, n)
     }
 
+    /// Whether the prediction for task `i` at `t_k` can be that of a
+    /// fraction of N robots: the mean in [0, 1] and the variance at most
+    /// `y (1 - y)`, the largest a quantity in [0, 1] with mean y can have
+    /// (Bhatia-Davis), each within 1e-9. Past it the LNA has left its
+    /// range: a centre's phase diffusion (§13: a short-time statement
+    /// there), or a mean that left the simplex.
+    pub fn within_bounds(&self, k: usize, i: usize, n: f64) -> bool {
+        const TOL: f64 = 1e-9;
+        let y = self.mean_at(k)[i];
+        let v = self.var(k, i, n);
+        (-TOL..=1.0 + TOL).contains(&y) && v <= y * (1.0 - y) + TOL
+    }
+
+    /// The first output time (index and task) where [`LnaSolution::within_bounds`]
+    /// fails, for N robots; `None` if it holds throughout.
+    pub fn first_beyond(&self, n: f64) -> Option<(usize, usize)> {
+        (0..self.times.len())
+            .flat_map(|k| (0..self.m).map(move |i| (k, i)))
+            .find(|&(k, i)| !self.within_bounds(k, i, n))
+    }
+
     /// Predicted `Cov(Y_i, Y_j)(t_k) ≈ C_ij(t_k)/N` for N robots.
     pub fn cov_y(&self, k: usize, i: usize, j: usize, n: f64) -> f64 {
         let m = self.m;

@@ -105,8 +105,9 @@ pub fn write(
 /// `lna.parquet`: one row per cell, output time and task, ordered by
 /// (`cell_id`, `t`, `task`): `t` (reference clock), `task` (index), `mean`
 /// (y_i), `var` and `sd` (C_ii / N and its root), then `cov_<j>` for every
-/// task j (C_ij / N), and `approximate` (a controlled network's one-sided
-/// derivative, §13).
+/// task j (C_ij / N), `approximate` (a controlled network's one-sided
+/// derivative, §13) and `within_bounds` (the mean in [0, 1] and the variance
+/// at most mean (1 - mean): [`LnaSolution::within_bounds`]).
 ///
 /// # Errors
 /// Polars failures.
@@ -119,6 +120,7 @@ pub fn lna_frame(cells: &[CellLna], m: usize) -> Result<DataFrame> {
     let mut var = Vec::with_capacity(rows);
     let mut sd = Vec::with_capacity(rows);
     let mut approx = Vec::with_capacity(rows);
+    let mut within = Vec::with_capacity(rows);
     let mut cov: Vec<Vec<f64>> = vec![Vec::with_capacity(rows); m];
     for c in cells {
         for (k, &tk) in c.sol.times.iter().enumerate() {
@@ -132,6 +134,7 @@ pub fn lna_frame(cells: &[CellLna], m: usize) -> Result<DataFrame> {
                 var.push(v);
                 sd.push(v.max(0.0).sqrt());
                 approx.push(c.sol.approximate);
+                within.push(c.sol.within_bounds(k, i, c.n));
                 for (j, col) in cov.iter_mut().enumerate() {
                     col.push(c.sol.cov_y(k, i, j, c.n));
                 }
@@ -150,6 +153,7 @@ pub fn lna_frame(cells: &[CellLna], m: usize) -> Result<DataFrame> {
         cols.push(Column::new(format!("cov_{j}").into(), col));
     }
     cols.push(Column::new("approximate".into(), approx));
+    cols.push(Column::new("within_bounds".into(), within));
     DataFrame::new_infer_height(cols).map_err(|e| Error::table("lna", e))
 }
 
@@ -158,7 +162,9 @@ pub fn lna_frame(cells: &[CellLna], m: usize) -> Result<DataFrame> {
 /// simulated `rmse2_mean` and `rmse_late2_mean` (the trials' mean of the
 /// squares); `lna_var_task_<i>` (predicted Var Y_i at the last output time)
 /// beside `var_task_<i>` (the trials' sample variance of Y_i there, from the
-/// exact count sums); and `lna_approximate`.
+/// exact count sums); `lna_approximate`; and `lna_within_bounds` (every
+/// output time within [`LnaSolution::within_bounds`]: else the predictions
+/// beside the trials' are past the LNA's range).
 pub(crate) fn summary_columns(
     cells: &[CellLna],
     acc: &[CellAcc],
@@ -210,6 +216,13 @@ pub(crate) fn summary_columns(
         cells
             .iter()
             .map(|c| c.sol.approximate)
+            .collect::<Vec<bool>>(),
+    ));
+    cols.push(Column::new(
+        "lna_within_bounds".into(),
+        cells
+            .iter()
+            .map(|c| c.sol.first_beyond(c.n).is_none())
             .collect::<Vec<bool>>(),
     ));
     cols

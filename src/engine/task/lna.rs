@@ -12,11 +12,13 @@ impl TaskSsa {
     /// y_j`), triadic (the weights over s; the distinct-sampling variant has
     /// the same LNA at leading order) and controlled pairwise entries under
     /// the paper's or the saturated law (gain and cap back in ODE units).
-    /// The floor is not part of it.
+    /// The floor is not part of it. A controlled entry (i, j) whose task i
+    /// starts empty, with no exploration into it, is left out: its
+    /// `[n_i >= 1]` keeps it at 0 in every trial.
     ///
     /// # Errors
-    /// A controlled triadic network or a formula law, which the LNA of §13
-    /// does not cover.
+    /// A controlled triadic network, a formula law, or the frozen method,
+    /// which the LNA of §13 does not cover.
     pub fn lna_system(&self) -> Result<LnaSystem> {
         if self.has_dwell() {
             // The trials run the busy and active robots of §14.1, whose
@@ -27,10 +29,39 @@ impl TaskSsa {
                 "the LNA (MODEL.md §13) covers networks without dwell times; a cell with ssa.dwell runs busy and active robots (§14.1), which it does not approximate",
             ));
         }
+        if let Some(super::Method::Frozen { .. }) = self.control().map(|c| c.method) {
+            // The LNA is that of the exact process (§6.3, simulated exactly
+            // by Extrande); the frozen rates (AMB-11) follow another one, and
+            // its bias would sit beside the trials as if it were noise.
+            return Err(Error::invalid(
+                "control.method",
+                "the LNA (MODEL.md §13) is that of the exact controlled process; this cell's trials freeze Y* between events (\"frozen\", AMB-11), a biased process it does not approximate: set control.method = \"extrande\" (--set control.method=\"extrande\")",
+            ));
+        }
         let s = self.s;
         let nf = self.n_total as f64;
+        // A task that starts empty and that no exploration refills stays
+        // empty in every trial: each channel into it has a propensity
+        // proportional to its count, but for the controlled entries (i, j),
+        // whose `[n_i >= 1]` (§6.3) the density-dependent β of §13 drops.
+        // Those entries are identically 0 in the SSA, so they are left out
+        // here too (else the mean recruited into the empty task at G y*_i
+        // y_j while no trial ever did).
+        let refilled = |i: usize| {
+            self.chans
+                .iter()
+                .any(|c| matches!(*c, Rate::Explore { winner, .. } if winner == i))
+        };
+        let stuck: Vec<bool> = (0..self.m)
+            .map(|i| self.initial[i] == 0 && !refilled(i))
+            .collect();
         let mut channels = Vec::with_capacity(self.chans.len());
         for ch in &self.chans {
+            if let Rate::Ctrl { i, .. } = *ch {
+                if stuck[i] {
+                    continue;
+                }
+            }
             let (winner, loser, beta) = match *ch {
                 Rate::Pair { c, winner, loser } => (
                     winner,
