@@ -278,6 +278,7 @@ fn bad_specs_are_named_and_leave_nothing() {
         ("rounded_too_far", SMALL.replace("[grid]", "[grid]\n\"init.N\" = { linspace = [1.0, 1e19, 2], round = true }"), "grid.init.N.linspace: with round = true the value 10000000000000000000"),
         ("zero_rates", "replicates = 2\nt_end = 2.0\ndt_out = 1.0\n[model]\npreset = \"example1\"\n[init]\ncounts = [2, 20, 20]\n[ssa]\nrates = \"explicit\"\npair_rates = { \"10\" = 0.0, \"12\" = 0.0, \"20\" = 0.0, \"21\" = 0.0 }\n".into(), "ssa.pair_rates: the implied time scale N c / |K| is 0"),
         ("network_micro", "engine = \"micro\"\n[network]\nspecies = [\"X\"]\ninitial = { X = 10 }\n[[network.reaction]]\nreactants = { X = 1 }\nrate = 1.0\n".into(), "engine: a [network] runs on the SSA"),
+        ("network_empty_species", "[network]\nspecies = [\"X\", \" \"]\ninitial = { X = 10 }\n[[network.reaction]]\nreactants = { X = 1 }\nrate = 1.0\n".into(), "network.species: species 2 has an empty name"),
         ("network_reference", "reference = { kind = \"table\", path = \"nope.csv\" }\n[network]\nspecies = [\"X\"]\ninitial = { X = 10 }\n[[network.reaction]]\nreactants = { X = 1 }\nrate = 1.0\n".into(), "reference: [reference] applies to task models"),
     ];
     for (name, text, needle) in cases {

@@ -312,7 +312,7 @@ impl Recorder {
 /// The result of one trial (its trajectory stays in the [`Recorder`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outcome {
-    /// Events that changed the state.
+    /// Events fired (selected and not discarded by the floor).
     pub events: u64,
     /// Events discarded by the extinction floor.
     pub blocked_events: u64,

@@ -45,7 +45,7 @@ pub mod trials {
     const RMSE_TASK_PREFIX: &str = "rmse_task_";
     /// First extinction time (reference clock), task models.
     pub const T_EXTINCT: &str = "t_extinct";
-    /// Events that changed the state.
+    /// Events fired (selected and not discarded by the floor).
     pub const EVENTS: &str = "events";
     /// Task switches per robot per unit of reference time (task models,
     /// trials that reached t_end).

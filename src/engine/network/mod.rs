@@ -117,7 +117,7 @@ impl Network {
     /// Validate a `[network]` table.
     ///
     /// # Errors
-    /// No species, duplicate or unknown species, a negative or non-finite
+    /// No species, an empty, duplicate or unknown species name, a negative or non-finite
     /// rate, order > 3, negative initial counts; the message names the entry.
     pub fn from_spec(spec: &NetworkSpec) -> Result<Network> {
         if spec.species.is_empty() {
@@ -128,6 +128,13 @@ impl Network {
         }
         let mut index = BTreeMap::new();
         for (q, s) in spec.species.iter().enumerate() {
+            if s.trim().is_empty() {
+                // It names a column (`final_<name>`) and a reaction's entry.
+                return Err(Error::invalid(
+                    "network.species",
+                    format!("species {} has an empty name", q + 1),
+                ));
+            }
             if index.insert(s.clone(), q).is_some() {
                 return Err(Error::invalid(
                     "network.species",
