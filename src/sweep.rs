@@ -79,6 +79,39 @@ pub struct Sweep {
     base_dir: Option<std::path::PathBuf>,
 }
 
+/// The grid axis that overrides `--set key=value` in every cell, if any:
+/// the key is an axis key or lies under one, or the value is a table that
+/// holds an axis key below `key`.
+fn shadowing_axis(grid: &Grid, key: &str, value: &toml::Value) -> Option<String> {
+    if key == "grid" || key.starts_with("grid.") || key == "zip" {
+        return None;
+    }
+    let holds = |rest: &str| {
+        let mut v = value;
+        for seg in rest.split('.') {
+            match v.as_table().and_then(|t| t.get(seg)) {
+                Some(next) => v = next,
+                None => return false,
+            }
+        }
+        true
+    };
+    grid.axes
+        .iter()
+        .flat_map(|a| a.keys.iter())
+        .find(|ak| {
+            key == ak.as_str()
+                || key
+                    .strip_prefix(ak.as_str())
+                    .is_some_and(|r| r.starts_with('.'))
+                || ak
+                    .strip_prefix(key)
+                    .and_then(|r| r.strip_prefix('.'))
+                    .is_some_and(holds)
+        })
+        .cloned()
+}
+
 /// Hex SHA-256.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     let d = Sha256::digest(bytes);
@@ -125,6 +158,20 @@ impl Sweep {
         }
         let base = spec::typed(&table, &origin)?;
         let grid = Grid::from_table(&table).map_err(|e| spec_err(&origin, e))?;
+        for set in &request.sets {
+            let (k, v) = spec::parse_set(set).map_err(|e| spec_err(&origin, e))?;
+            if let Some(axis) = shadowing_axis(&grid, &k, &v) {
+                // The axis's values replace it in every cell: the override
+                // would change nothing, and the run would not be the one
+                // asked for.
+                return Err(Error::invalid(
+                    format!("--set {k}"),
+                    format!(
+                        "`{axis}` is a grid axis of {origin}, whose values replace this in every cell; set the axis instead (--set 'grid.{axis}=[VALUE]' for a [grid] axis, or edit its [[zip]])"
+                    ),
+                ));
+            }
+        }
         let replicates = request
             .replicates
             .or(base.replicates)

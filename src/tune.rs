@@ -561,7 +561,7 @@ fn plan_at(req: &TuneRequest, sets: &[String], replicates: u64) -> Result<CellPl
         return Err(Error::invalid(
             &req.origin,
             format!(
-                "tune explores one cell at a time, and the spec has {} (remove [grid] and [[zip]], or --set each axis to one value that is not a tuned key)",
+                "tune explores one cell at a time, and the spec has {} (remove [grid] and [[zip]], or give each axis one value that is not a tuned key: --set 'grid.KEY=[VALUE]')",
                 sw.cells.len()
             ),
         ));

@@ -711,3 +711,65 @@ fn tables_have_the_columns_the_schema_names() {
     assert_eq!(s[0], trials::CELL_ID);
     assert_eq!(s[3..5], [summary::N, summary::N_FAILED]);
 }
+
+#[test]
+fn a_set_that_a_grid_axis_overrides_is_refused() {
+    // `--set control.method=frozen` on a spec whose grid has control.method
+    // ran both methods, exit 0: the axis replaced the override in every
+    // cell. So did a table holding an axis key, or a key under an axis.
+    let dir = tempfile::tempdir().unwrap();
+    let smoke = common::spec("smoke");
+    let default = common::spec("default");
+    for (spec, set, axis) in [
+        (&smoke, "control.method=frozen", "control.method"),
+        (
+            &smoke,
+            r#"control={gains={"10"=0.03,"12"=0.003,"20"=0.0225,"21"=0.006},method="frozen"}"#,
+            "control.method",
+        ),
+        (&default, "control.gains.10=1.0", "control.gains.10"),
+        (&default, r#"control.gains={"10"=1.0}"#, "control.gains.10"),
+    ] {
+        bin()
+            .args(["sweep", spec, "--quiet", "--set", set, "--out"])
+            .arg(dir.path().join("x"))
+            .assert()
+            .code(2)
+            .stderr(predicate::str::contains(format!("`{axis}` is a grid axis")));
+    }
+    // The axis itself, set to one value, runs that value only.
+    let out = dir.path().join("frozen");
+    bin()
+        .args([
+            "sweep",
+            &smoke,
+            "--quiet",
+            "--set",
+            r#"grid.control.method=["frozen"]"#,
+            "--out",
+        ])
+        .arg(&out)
+        .assert()
+        .success();
+    let df = ensemble::output::read_parquet(&out.join("summary.parquet")).unwrap();
+    let methods = common::text_column(&df, "control.method");
+    assert!(
+        methods.iter().all(|m| m.as_deref() == Some("frozen")),
+        "{methods:?}"
+    );
+    // A key beside the axes is still an override.
+    bin()
+        .args([
+            "sweep",
+            &smoke,
+            "--quiet",
+            "--replicates",
+            "2",
+            "--set",
+            "control.lookahead=0.5",
+            "--out",
+        ])
+        .arg(dir.path().join("ok"))
+        .assert()
+        .success();
+}

@@ -35,7 +35,7 @@ impl TaskSsa {
             // its bias would sit beside the trials as if it were noise.
             return Err(Error::invalid(
                 "control.method",
-                "the LNA (MODEL.md §13) is that of the exact controlled process; this cell's trials freeze Y* between events (\"frozen\", AMB-11), a biased process it does not approximate: set control.method = \"extrande\" (--set control.method=\"extrande\")",
+                "the LNA (MODEL.md §13) is that of the exact controlled process; this cell's trials freeze Y* between events (\"frozen\", AMB-11), a biased process it does not approximate: set control.method = \"extrande\" in the spec, or in its grid (--set 'grid.control.method=[\"extrande\"]')",
             ));
         }
         let s = self.s;
