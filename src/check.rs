@@ -369,6 +369,9 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
     )?;
     let (bf, cf) = (failed(&base, baseline)?, failed(&cand, candidate)?);
     let mut tests = Vec::new();
+    // Tests of a metric's values (Welch's, or values on one side only): a
+    // check without one has compared no metric, whatever the counts say.
+    let mut metric_tests = 0usize;
     for (cell, bi) in &base.groups {
         let ci = &cand.groups[cell];
         for (m, b, c) in &cols {
@@ -388,6 +391,24 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
                     rejected: false,
                     n: (x.len(), y.len()),
                 });
+                metric_tests += 1;
+            } else if (x.len() >= 2 && y.is_empty()) || (x.is_empty() && y.len() >= 2) {
+                // One side has values to test and the other none at all:
+                // different whatever the sample sizes (at 5 trials a side,
+                // Fisher's test of the missing values cannot reach the
+                // corrected level, and every failed candidate passed).
+                tests.push(TestRow {
+                    cell: cell.clone(),
+                    metric: m.clone(),
+                    test: "absent",
+                    baseline: if x.is_empty() { f64::NAN } else { mean(&x) },
+                    candidate: if y.is_empty() { f64::NAN } else { mean(&y) },
+                    ci: (f64::NAN, f64::NAN),
+                    p: 0.0,
+                    rejected: false,
+                    n: (x.len(), y.len()),
+                });
+                metric_tests += 1;
             }
             // The trials without a finite value (stopped early, or not
             // finite), as counts: a candidate whose trials fail would
@@ -467,8 +488,10 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
             }
         }
     }
-    if tests.is_empty() {
-        // A gate that tests nothing cannot fail: say so instead of passing.
+    if metric_tests == 0 {
+        // A gate that tests nothing cannot fail: say so instead of passing
+        // (on the counts of failed or extinct trials alone, two tables
+        // whose every trial failed would pass).
         return Err(Error::invalid(
             "--candidate",
             format!(

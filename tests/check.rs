@@ -428,3 +428,50 @@ fn a_regression_exits_1_when_nobody_reads_the_report() {
         );
     }
 }
+
+#[test]
+fn a_candidate_without_values_has_moved_and_two_failed_tables_compare_nothing() {
+    // At 5 trials a cell, a candidate whose every trial failed passed:
+    // Fisher's test of its missing values cannot reach the corrected level.
+    // Its cells now move (test `absent`). Two tables whose every trial
+    // failed compare no metric: exit 2, not a pass on their counts.
+    let dir = tempfile::tempdir().unwrap();
+    let ssa1c = spec("ssa1c");
+    let base = dir.path().join("base");
+    sweep(&ssa1c, &base, &[]);
+    let failing = |out: &Path, seed: &str| {
+        bin()
+            .args([
+                "sweep",
+                &ssa1c,
+                "--quiet",
+                "--seed",
+                seed,
+                "--set",
+                "max_events=50",
+                "--out",
+            ])
+            .arg(out)
+            .assert()
+            .code(1);
+    };
+    let (f1, f2) = (dir.path().join("f1"), dir.path().join("f2"));
+    failing(&f1, "3");
+    failing(&f2, "4");
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&base)
+        .arg("--candidate")
+        .arg(&f1)
+        .assert()
+        .code(1)
+        .stdout(predicate::str::contains("absent"));
+    bin()
+        .args(["check", "--baseline"])
+        .arg(&f1)
+        .arg("--candidate")
+        .arg(&f2)
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("no test could be run"));
+}

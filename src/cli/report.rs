@@ -64,8 +64,9 @@ pub(super) fn print_json<T: serde::Serialize>(v: &T) -> anyhow::Result<()> {
 pub(super) fn print_check(r: &ensemble::check::CheckReport) -> anyhow::Result<()> {
     let moved: Vec<_> = r.regressions().collect();
     outln!(
-        "check: {} tests, family-wise alpha = {} (Holm-Bonferroni)",
+        "check: {} test{}, family-wise alpha = {} (Holm-Bonferroni)",
         r.tests.len(),
+        if r.tests.len() == 1 { "" } else { "s" },
         r.alpha
     );
     if moved.is_empty() {
