@@ -537,3 +537,16 @@ fn replay_columns_are_the_ones_the_schema_names() {
         schema::trials::RMSE
     );
 }
+
+#[test]
+fn merge_refuses_a_replays_folder() {
+    // It said "already merged and complete: 0 trials", exit 0.
+    let dir = tempfile::tempdir().unwrap();
+    let out = replay(dir.path(), LOGS[0], &[]);
+    bin()
+        .arg("merge")
+        .arg(&out)
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("ensemble replay"));
+}

@@ -340,6 +340,17 @@ pub fn merge(dir: &Path, threads: usize) -> Result<RunReport> {
     let _lock = crate::lock::acquire(dir, crate::lock::LOCK_FILE, crate::lock::Mode::Exclusive)?;
     let run_path = dir.join(PARTS).join("run.json");
     let manifest = dir.join("manifest.json");
+    if let Some(kind) = crate::lock::held_by(dir).filter(|k| k != "sweep") {
+        // A replay's or a tune's folder is not a merged sweep.
+        return Err(Error::invalid(
+            "DIR",
+            format!(
+                "{} holds {}, not the parts or tables of a sweep: merge joins the shards of `ensemble sweep --shard`",
+                dir.display(),
+                crate::lock::holding(&kind)
+            ),
+        ));
+    }
     if manifest.exists() {
         // Already merged (perhaps killed before the parts were removed).
         let text = std::fs::read_to_string(&manifest).map_err(|e| Error::io(&manifest, e))?;
