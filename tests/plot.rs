@@ -400,6 +400,24 @@ fn tank_plot_works_from_the_timeseries_schema_alone() {
         assert!((p.y - q.y).abs() < 1e-12);
     }
 
+    // A replay of several logs holds one cell each: every log is drawn
+    // (only the first was, and the title said "1 log").
+    let mut second = df.clone();
+    let n = second.height();
+    second
+        .replace("cell_id", Column::new("cell_id".into(), vec![1u32; n]))
+        .unwrap();
+    let mut two = df.vstack(&second).unwrap();
+    let two_logs = tmp.path().join("two_logs");
+    std::fs::create_dir_all(&two_logs).unwrap();
+    write_parquet(&two_logs.join("timeseries.parquet"), &mut two, None).unwrap();
+    let fig3 = plot::tank(&two_logs, &f.small, 0, BandMethod::Se).unwrap();
+    assert_eq!(fig3.series_with(Mark::Step).count(), 2 * 3 * 3);
+    assert!(fig3
+        .series_named("task 1: tank log 1 replicate 2")
+        .is_some());
+    assert!(fig3.title.contains("(6 logs)"), "{}", fig3.title);
+
     // The whole path through `run`, with a sweep folder as the tank folder.
     let mut args = PlotArgs::new(&f.dense, Kind::Tank);
     args.ensemble = Some(f.small.clone());

@@ -301,29 +301,35 @@ pub fn band_with(dir: &Path, cell: u32, method: BandMethod, lna: bool) -> Result
 pub fn tank(tank_dir: &Path, ensemble: &Path, cell: u32, method: BandMethod) -> Result<Figure> {
     let tank_run = RunDir::open(tank_dir)?;
     let tank_path = tank_run.timeseries()?;
+    // Every log of the replay (one cell each): all of them are drawn.
     let tank_cells = super::tables::timeseries_cells(&tank_path)?;
-    let Some(&tank_cell) = tank_cells.first() else {
+    if tank_cells.is_empty() {
         return Err(Error::table(&tank_path, "the table has no rows"));
-    };
-    let tank_cs = read_cell(&tank_path, tank_cell)?;
+    }
+    let logs = tank_cells
+        .iter()
+        .map(|&c| read_cell(&tank_path, c).map(|cs| (c, cs)))
+        .collect::<Result<Vec<_>>>()?;
     let ens_run = RunDir::open(ensemble)?;
     let ens = read_cell(&ens_run.timeseries()?, cell)?;
-    if tank_cs.m != ens.m {
+    if let Some((c, cs)) = logs.iter().find(|(_, cs)| cs.m != ens.m) {
         return Err(Error::invalid(
             "--ensemble",
             format!(
-                "the tank log has {} tasks but the ensemble {} has {}",
-                tank_cs.m,
+                "the tank log (cell {c}) has {} tasks but the ensemble {} has {}",
+                cs.m,
                 ensemble.display(),
                 ens.m
             ),
         ));
     }
+    let tank_cs = &logs[0].1;
+    let n_logs: usize = logs.iter().map(|(_, cs)| cs.runs.len()).sum();
     let mut series = band_series(&ens, method, "ensemble ");
     let refsrc = if ens.has_reference() {
         Some(&ens)
     } else if tank_cs.has_reference() {
-        Some(&tank_cs)
+        Some(tank_cs)
     } else {
         None
     };
@@ -332,31 +338,46 @@ pub fn tank(tank_dir: &Path, ensemble: &Path, cell: u32, method: BandMethod) -> 
             series.push(reference_series(src, i, "reference Y*(t)").dashed());
         }
     }
-    for (q, r) in tank_cs.runs.iter().enumerate() {
-        for i in 0..tank_cs.m {
-            let pts: Vec<Point> = tank_cs
-                .times
-                .iter()
-                .enumerate()
-                .filter_map(|(k, &t)| {
-                    let v = r.frac[k * tank_cs.m + i];
-                    v.is_finite().then(|| Point::xy(t, v))
-                })
-                .collect();
-            let legend = (q == 0).then(|| format!("task {i}: tank ({})", tank_run.name));
-            series.push(
-                Series::new(
-                    format!("task {i}: tank {}", r.replicate),
-                    Mark::Step,
-                    i,
-                    pts,
-                )
-                .with_legend(legend),
-            );
+    for (li, (c, cs)) in logs.iter().enumerate() {
+        for (q, r) in cs.runs.iter().enumerate() {
+            for i in 0..cs.m {
+                let pts: Vec<Point> = cs
+                    .times
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(k, &t)| {
+                        let v = r.frac[k * cs.m + i];
+                        v.is_finite().then(|| Point::xy(t, v))
+                    })
+                    .collect();
+                let legend =
+                    (li == 0 && q == 0).then(|| format!("task {i}: tank ({})", tank_run.name));
+                series.push(
+                    Series::new(
+                        if logs.len() == 1 {
+                            format!("task {i}: tank {}", r.replicate)
+                        } else {
+                            format!("task {i}: tank log {c} replicate {}", r.replicate)
+                        },
+                        Mark::Step,
+                        i,
+                        pts,
+                    )
+                    .with_legend(legend),
+                );
+            }
         }
     }
-    let lo = tank_cs.times[0].min(ens.times[0]);
-    let hi = tank_cs.times[tank_cs.times.len() - 1].max(ens.times[ens.times.len() - 1]);
+    let first = |cs: &CellSeries| cs.times.first().copied().unwrap_or(f64::NAN);
+    let last = |cs: &CellSeries| cs.times.last().copied().unwrap_or(f64::NAN);
+    let lo = logs
+        .iter()
+        .map(|(_, cs)| first(cs))
+        .fold(first(&ens), f64::min);
+    let hi = logs
+        .iter()
+        .map(|(_, cs)| last(cs))
+        .fold(last(&ens), f64::max);
     Ok(Figure {
         title: format!(
             "{} ({} log{}) vs ensemble {} ({} trials)",
@@ -365,8 +386,8 @@ pub fn tank(tank_dir: &Path, ensemble: &Path, cell: u32, method: BandMethod) -> 
             } else {
                 format!("tank {}", tank_run.name)
             },
-            tank_cs.runs.len(),
-            if tank_cs.runs.len() == 1 { "" } else { "s" },
+            n_logs,
+            if n_logs == 1 { "" } else { "s" },
             cell_title(&ens_run, cell),
             ens.runs.len()
         ),
