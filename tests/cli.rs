@@ -773,3 +773,33 @@ fn a_set_that_a_grid_axis_overrides_is_refused() {
         .assert()
         .success();
 }
+
+#[test]
+fn first_hour_messages_say_what_happened() {
+    // A mistyped preset was "No such file or directory", exit 3.
+    bin()
+        .args(["analyze", "example3"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains(
+            "neither a preset (example1, example2) nor a file",
+        ));
+    // `simulate` of trials that all failed printed "mean -0.00000 over 0
+    // trials" and no word of the failures.
+    let dir = tempfile::tempdir().unwrap();
+    bin()
+        .args([
+            "simulate",
+            &common::spec("ssa1c"),
+            "--set",
+            "max_events=50",
+            "--out",
+        ])
+        .arg(dir.path().join("s"))
+        .assert()
+        .code(1)
+        .stdout(
+            predicate::str::contains("failed trials: 5 of 5")
+                .and(predicate::str::contains("no trial finished")),
+        );
+}

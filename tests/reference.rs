@@ -650,6 +650,15 @@ fn ode_prints_a_specs_reference() {
             );
         }
     }
+    // Without --dt-out, every dt_out of the spec (0.25 in tide.toml), as
+    // its runs record: it was every 0.1.
+    let out = bin()
+        .args(["ode", &spec("tide"), "--reference"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(text.lines().count() - 1, 401, "t = 0, 0.25, ..., 100");
     // A preset has no spec to read the reference from.
     bin()
         .args(["ode", "example1", "--reference"])

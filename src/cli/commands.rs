@@ -78,6 +78,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                 return spec_reference(&model, t_end, dt_out, format, out);
             }
             let t_end = t_end.unwrap_or(100.0);
+            let dt_out = dt_out.unwrap_or(0.1);
             let m = load_model(&model)?;
             let y0 = y0.unwrap_or_else(|| m.y0.clone());
             validate_simplex(&y0, m.m, "--y0")?;
@@ -542,11 +543,11 @@ pub(super) fn usage(topic: &str, msg: impl Into<String>) -> anyhow::Error {
 }
 
 /// `ensemble ode SPEC --reference`: the reference of a spec file, sampled
-/// every `dt_out` on `[0, t_end]` (the spec's t_end by default).
+/// every `dt_out` on `[0, t_end]` (the spec's t_end and dt_out by default).
 fn spec_reference(
     a: &ModelArgs,
     t_end: Option<f64>,
-    dt_out: f64,
+    dt_out: Option<f64>,
     format: super::Format,
     out: Option<PathBuf>,
 ) -> anyhow::Result<i32> {
@@ -573,6 +574,8 @@ fn spec_reference(
         other => other,
     };
     let t_end = t_end.or(typed.t_end).unwrap_or(100.0);
+    // The runs' output spacing unless asked for another.
+    let dt_out = dt_out.or(typed.dt_out).unwrap_or(0.1);
     if !(t_end.is_finite() && t_end > 0.0) {
         return Err(usage("--t-end", "must be positive"));
     }
@@ -752,7 +755,15 @@ pub(super) fn load_model(a: &ModelArgs) -> anyhow::Result<Model> {
             ..Default::default()
         },
         (Some(path), None) => {
-            let text = ensemble::input::read_text(std::path::Path::new(path))?;
+            let p = std::path::Path::new(path);
+            if !p.exists() && p.extension().is_none() && p.components().count() == 1 {
+                // A bare word is a preset's name mistyped, not a file.
+                return Err(usage(
+                    "MODEL",
+                    format!("`{path}` is neither a preset (example1, example2) nor a file"),
+                ));
+            }
+            let text = ensemble::input::read_text(p)?;
             let table = spec::parse_table(&text, path)?;
             let typed = spec::typed(&table, path)?;
             typed.model.ok_or_else(|| Error::Spec {

@@ -85,9 +85,9 @@ enum Command {
         /// End time [default: 100; with --reference, the spec's t_end].
         #[arg(long)]
         t_end: Option<f64>,
-        /// Output spacing.
-        #[arg(long, default_value_t = 0.1)]
-        dt_out: f64,
+        /// Output spacing [default: 0.1; with --reference, the spec's dt_out].
+        #[arg(long)]
+        dt_out: Option<f64>,
         /// Integrate the mean field of an SSA network instead of the replicator.
         #[arg(long, value_enum)]
         mean_field: Option<MeanField>,

@@ -136,14 +136,36 @@ pub(super) fn print_simulate_summary(sw: &Sweep, out: &std::path::Path) -> anyho
         })
         .collect::<Result<_, _>>()?;
     outln!("  mean final counts: {}", finals.join(", "));
+    let failed = {
+        use polars::prelude::DataType;
+        let reasons = df.column("stop_reason")?.cast(&DataType::String)?;
+        reasons
+            .str()?
+            .iter()
+            .filter(|r| {
+                r.and_then(ensemble::engine::StopReason::parse)
+                    .is_some_and(|r| r.failed())
+            })
+            .count()
+    };
+    if failed > 0 {
+        outln!(
+            "  failed trials: {failed} of {} (stop_reason in trials.parquet)",
+            df.height()
+        );
+    }
     if sw.task_model {
         let r = ensemble::output::f64_col(&df, "rmse")?;
         let fin: Vec<f64> = r.into_iter().filter(|v| v.is_finite()).collect();
-        outln!(
-            "  tracking RMSE against the reference: mean {:.5} over {} trials",
-            mean(&fin),
-            fin.len()
-        );
+        if fin.is_empty() {
+            outln!("  tracking RMSE against the reference: no trial finished");
+        } else {
+            outln!(
+                "  tracking RMSE against the reference: mean {:.5} over {} trials",
+                mean(&fin),
+                fin.len()
+            );
+        }
     }
     outln!("  tables: {}", out.display());
     Ok(())
