@@ -550,3 +550,20 @@ fn merge_refuses_a_replays_folder() {
         .code(2)
         .stderr(predicates::str::contains("ensemble replay"));
 }
+
+#[test]
+fn a_refused_recording_leaves_no_folder() {
+    // An SSA cell cannot be recorded as a tank log: exit 2, and the
+    // recording's folder (which it created first) is not left empty.
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("rec_ssa");
+    bin()
+        .args(["sweep", &common::spec("ssa1c"), "--quiet", "--out"])
+        .arg(tmp.path().join("run"))
+        .arg("--record")
+        .arg(&rec)
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("engine"));
+    assert!(!rec.exists(), "{} was left behind", rec.display());
+}

@@ -920,7 +920,7 @@ fn lna_command(
             );
             if let Some((k, i)) = c.sol.first_beyond(c.n) {
                 outln!(
-                    "    beyond the LNA's range from t = {} (task {i}: mean {:.4}, variance {:.4e} above mean (1 - mean)): these predictions are not a fraction's; a centre's phase diffusion makes the LNA a short-time statement (MODEL.md §13); lna.parquet's within_bounds marks the rows",
+                    "    beyond the LNA's range from t = {:.6} (task {i}: mean {:.4}, variance {:.4e} above mean (1 - mean)): these predictions are not a fraction's; a centre's phase diffusion makes the LNA a short-time statement (MODEL.md §13); lna.parquet's within_bounds marks the rows",
                     c.sol.times[k],
                     c.sol.mean_at(k)[i],
                     c.sol.var(k, i, c.n),

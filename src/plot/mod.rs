@@ -115,7 +115,7 @@ pub struct PlotArgs {
     /// the trials' 2.5-97.5% quantiles).
     #[arg(long)]
     pub lna: bool,
-    /// Keep only the trials with this grid value (heatmap, extinction; repeatable).
+    /// Keep only the cells with this grid value (heatmap, extinction, lna; repeatable).
     #[arg(long = "where", value_name = "KEY=VALUE")]
     pub filters: Vec<String>,
     /// Replace the title.

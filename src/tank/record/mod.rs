@@ -182,7 +182,18 @@ pub fn record_sweep(sw: &Sweep, dir: &Path, replicates: &[u64]) -> Result<Vec<Pa
             ),
         ));
     }
+    let existed = dir.exists();
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let recorded = record_cells(sw, dir, replicates);
+    if recorded.is_err() && !existed {
+        // A refused cell (an SSA cell, say) leaves no empty folder behind.
+        let _ = std::fs::remove_dir(dir);
+    }
+    recorded
+}
+
+/// [`record_sweep`]'s logs, into the folder `dir` that exists.
+fn record_cells(sw: &Sweep, dir: &Path, replicates: &[u64]) -> Result<Vec<PathBuf>> {
     let mut paths = Vec::new();
     for cell in &sw.cells {
         for &r in replicates {
