@@ -1,8 +1,10 @@
 //! Statistical regression checks between two sweeps of the same grid: per
-//! cell and metric a two-sample test (Welch's t on means, Fisher's exact test
-//! on extinction counts, optionally Kolmogorov-Smirnov on the rmse
-//! distribution), Holm-Bonferroni over all tests; or, with `exact`, identical
-//! tables. Reads both folders' tables and returns a report; printing is the
+//! cell and metric a two-sample test (Welch's t on means; `absent` where one
+//! side has values and every trial of the other failed), Fisher's exact tests
+//! on the trials without a finite value of each metric (`<metric>_missing`),
+//! on the failed trials (`failed`) and on extinction counts, optionally
+//! Kolmogorov-Smirnov on the rmse distribution, Holm-Bonferroni over all
+//! tests; or, with `exact`, identical tables. Reads both folders' tables and returns a report; printing is the
 //! caller's.
 
 use crate::error::{Error, Result};
@@ -29,7 +31,7 @@ pub struct CheckOptions {
 pub struct TestRow {
     /// Cell label (its axis values).
     pub cell: String,
-    /// Metric (or `p_extinct`, `rmse_ks`).
+    /// Metric (or `<metric>_missing`, `failed`, `p_extinct`, `rmse_ks`).
     pub metric: String,
     /// Test name.
     pub test: &'static str,
@@ -349,9 +351,12 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
         let col = s.df.text(trials::STOP_REASON)?;
         col.iter()
             .map(
-                |r| match r.as_deref().and_then(crate::engine::StopReason::parse) {
-                    Some(r) => Ok(r.failed()),
-                    None => Err(Error::table(
+                |r| match r.as_deref().map(crate::engine::StopReason::parse) {
+                    // A trial without a stop reason did not finish (as the
+                    // summary counts it).
+                    None => Ok(true),
+                    Some(Some(r)) => Ok(r.failed()),
+                    Some(None) => Err(Error::table(
                         dir.join(schema::files::TRIALS),
                         format!(
                             "stop_reason: `{}` is not a stop reason",
@@ -392,11 +397,16 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
                     n: (x.len(), y.len()),
                 });
                 metric_tests += 1;
-            } else if (x.len() >= 2 && y.is_empty()) || (x.is_empty() && y.len() >= 2) {
-                // One side has values to test and the other none at all:
-                // different whatever the sample sizes (at 5 trials a side,
-                // Fisher's test of the missing values cannot reach the
-                // corrected level, and every failed candidate passed).
+            } else if (x.len() >= 2 && y.is_empty() && ci.iter().all(|&q| cf[q]))
+                || (x.is_empty() && y.len() >= 2 && bi.iter().all(|&q| bf[q]))
+            {
+                // One side has values to test and the other none, because
+                // every one of its trials failed: different whatever the
+                // sample sizes (at 5 trials a side, Fisher's tests of the
+                // failures cannot reach the corrected level, and every
+                // failed candidate passed). A metric that is null by design
+                // in trials that finished (t_extinct where none died) is
+                // left to those tests.
                 tests.push(TestRow {
                     cell: cell.clone(),
                     metric: m.clone(),

@@ -167,7 +167,7 @@ impl Sweep {
                 return Err(Error::invalid(
                     format!("--set {k}"),
                     format!(
-                        "`{axis}` is a grid axis of {origin}, whose values replace this in every cell; set the axis instead (--set 'grid.{axis}=[VALUE]' for a [grid] axis, or edit its [[zip]])"
+                        "`{axis}` is a grid axis of {origin}, whose values replace this in every cell; set the axis instead (--set 'grid.{axis}=[VALUE]' for a [grid] axis; for a [[zip]] axis, --set zip=[] removes the zips, then --set the key)"
                     ),
                 ));
             }

@@ -474,4 +474,24 @@ fn a_candidate_without_values_has_moved_and_two_failed_tables_compare_nothing() 
         .assert()
         .code(2)
         .stderr(predicate::str::contains("no test could be run"));
+    // A metric null by design in trials that finished is not `absent`:
+    // without a floor, seed 1 has 2 extinction times in a cell where seed 12
+    // has none, by chance (p = 0.49 on the counts).
+    let smoke = spec("smoke");
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    for (out, seed) in [(&a, "1"), (&b, "12")] {
+        sweep(
+            &smoke,
+            out,
+            &["--seed", seed, "--set", r#"ssa.floor="off""#],
+        );
+    }
+    bin()
+        .args(["check", "--metrics", "rmse,t_extinct", "--baseline"])
+        .arg(&a)
+        .arg("--candidate")
+        .arg(&b)
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("absent").not());
 }

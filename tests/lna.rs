@@ -287,6 +287,20 @@ fn a_controlled_task_that_starts_empty_stays_empty() {
         (0..plan.t_grid.len()).all(|k| var[k * m + 1] == 0.0),
         "some trial recruited into the empty task"
     );
+    // Exploration into task 1 ("10": from task 0) from task 0, empty
+    // too, cannot refill it.
+    let sw = sweep(
+        &text
+            .replace("counts = [1000, 0, 1000]", "counts = [0, 0, 2000]")
+            .replace(
+                "preset = \"example1\"\n",
+                "preset = \"example1\"\nexploration = { rates = { \"10\" = 0.1 } }\n",
+            ),
+        &[],
+    );
+    let l2 = cell_lna(0, &sw.cells[0].plan).unwrap();
+    let last = l2.sol.times.len() - 1;
+    assert_eq!(l2.sol.mean_at(last)[1], 0.0, "task 1 from an empty task 0");
     let z = (l.mse - mse.0) / mse.1;
     eprintln!(
         "empty controlled task: E[rmse^2] LNA {:.4e} against {:.4e} (SE {:.1e}), z = {z:.2}",

@@ -595,6 +595,28 @@ fn shards_merged_from_another_folder_read_the_specs_reference_file() {
         );
     }
     run(&["merge", sharded_s], &elsewhere);
+    // Shards whose spec folder moved before the merge: the recorded folder
+    // is gone, so the merge reads the spec's path as given, from where it
+    // runs (as before the folder was recorded).
+    let moved = dir.path().join("moved");
+    let moved_s = moved.to_str().unwrap();
+    for shard in ["0/2", "1/2"] {
+        run(
+            &[
+                "sweep",
+                "plan.toml",
+                "--quiet",
+                "--shard",
+                shard,
+                "--out",
+                moved_s,
+            ],
+            &proj,
+        );
+    }
+    let proj2 = dir.path().join("proj2");
+    std::fs::rename(&proj, &proj2).unwrap();
+    run(&["merge", moved_s], &proj2);
     let out = bin()
         .args([
             "check",
@@ -659,6 +681,14 @@ fn ode_prints_a_specs_reference() {
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     assert_eq!(text.lines().count() - 1, 401, "t = 0, 0.25, ..., 100");
+    // A --t-end off that spacing names it, and the way out.
+    bin()
+        .args(["ode", &spec("tide"), "--reference", "--t-end", "0.1"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains(
+            "the spec's dt_out 0.25: pass --dt-out",
+        ));
     // A preset has no spec to read the reference from.
     bin()
         .args(["ode", "example1", "--reference"])

@@ -575,6 +575,7 @@ fn spec_reference(
     };
     let t_end = t_end.or(typed.t_end).unwrap_or(100.0);
     // The runs' output spacing unless asked for another.
+    let from_spec = dt_out.is_none() && typed.dt_out.is_some();
     let dt_out = dt_out.or(typed.dt_out).unwrap_or(0.1);
     if !(t_end.is_finite() && t_end > 0.0) {
         return Err(usage("--t-end", "must be positive"));
@@ -596,7 +597,16 @@ fn spec_reference(
             ensemble::plan::model_reference(&m, typed.reference.kind, dwell, t_end)?
         }
     };
-    let n = output_times(t_end, dt_out)?;
+    let n = output_times(t_end, dt_out).map_err(|e| {
+        if from_spec {
+            usage(
+                "--dt-out",
+                format!("--t-end {t_end} is not a multiple of the spec's dt_out {dt_out}: pass --dt-out"),
+            )
+        } else {
+            e
+        }
+    })?;
     let rows = traj.sample(dt_out, n);
     write_ode(m.m, dt_out, n, &rows, format, out)?;
     Ok(exit::OK)
@@ -919,11 +929,15 @@ fn lna_command(
                 }
             );
             if let Some((k, i)) = c.sol.first_beyond(c.n) {
+                let (y, v) = (c.sol.mean_at(k)[i], c.sol.var(k, i, c.n));
+                let why = if (0.0..=1.0).contains(&y) {
+                    format!("variance {v:.4e} above mean (1 - mean) at mean {y:.4}; a centre's phase diffusion makes the LNA a short-time statement there (MODEL.md §13)")
+                } else {
+                    format!("mean {y:.4} outside [0, 1]: the mean field left the simplex")
+                };
                 outln!(
-                    "    beyond the LNA's range from t = {:.6} (task {i}: mean {:.4}, variance {:.4e} above mean (1 - mean)): these predictions are not a fraction's; a centre's phase diffusion makes the LNA a short-time statement (MODEL.md §13); lna.parquet's within_bounds marks the rows",
+                    "    beyond the LNA's range from t = {:.6} (task {i}: {why}): these predictions are not a fraction's; lna.parquet's within_bounds marks the rows",
                     c.sol.times[k],
-                    c.sol.mean_at(k)[i],
-                    c.sol.var(k, i, c.n),
                 );
             }
         }

@@ -368,7 +368,10 @@ pub fn merge(dir: &Path, threads: usize) -> Result<RunReport> {
     }
     let text = std::fs::read_to_string(&run_path).map_err(|e| Error::io(&run_path, e))?;
     let rf: RunFile = serde_json::from_str(&text).map_err(|e| Error::table(&run_path, e))?;
-    let sw = Sweep::resolve_in(rf.request.clone(), rf.spec_dir.as_deref())?;
+    // The spec's folder as the shards saw it, while it is there (a folder
+    // moved or merged on another machine: the spec's path as given).
+    let spec_dir = rf.spec_dir.as_deref().filter(|d| d.is_dir());
+    let sw = Sweep::resolve_in(rf.request.clone(), spec_dir)?;
     if sw.run_key(rf.shards) != rf.key {
         return Err(Error::table(
             &run_path,

@@ -47,14 +47,22 @@ impl TaskSsa {
         // Those entries are identically 0 in the SSA, so they are left out
         // here too (else the mean recruited into the empty task at G y*_i
         // y_j while no trial ever did).
-        let refilled = |i: usize| {
-            self.chans
-                .iter()
-                .any(|c| matches!(*c, Rate::Explore { winner, .. } if winner == i))
-        };
-        let stuck: Vec<bool> = (0..self.m)
-            .map(|i| self.initial[i] == 0 && !refilled(i))
-            .collect();
+        // Exploration refills a task only from one that is not empty for
+        // good itself: the empty tasks no exploration can reach, found by
+        // freeing those that a freed task explores into, until none is left.
+        let mut stuck: Vec<bool> = self.initial.iter().map(|&c| c == 0).collect();
+        loop {
+            let freed = self.chans.iter().find_map(|c| match *c {
+                Rate::Explore { winner, loser, .. } if stuck[winner] && !stuck[loser] => {
+                    Some(winner)
+                }
+                _ => None,
+            });
+            match freed {
+                Some(i) => stuck[i] = false,
+                None => break,
+            }
+        }
         let mut channels = Vec::with_capacity(self.chans.len());
         for ch in &self.chans {
             if let Rate::Ctrl { i, .. } = *ch {
