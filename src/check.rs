@@ -155,6 +155,22 @@ fn mean(x: &[f64]) -> f64 {
 /// squares them.
 const WELCH_SCALE_ABOVE: f64 = 1e100;
 
+/// The row of Fisher's exact test for `k1` of `n1` trials against `k2` of
+/// `n2`, with the two fractions as the estimates.
+fn counts_row(cell: &str, metric: String, (k1, n1): (u64, u64), (k2, n2): (u64, u64)) -> TestRow {
+    TestRow {
+        cell: cell.to_string(),
+        metric,
+        test: "fisher",
+        baseline: k1 as f64 / n1 as f64,
+        candidate: k2 as f64 / n2 as f64,
+        ci: (f64::NAN, f64::NAN),
+        p: fisher(k1, n1, k2, n2),
+        rejected: false,
+        n: (n1 as usize, n2 as usize),
+    }
+}
+
 /// Welch's two-sample t test: (diff, 95% CI, p).
 pub fn welch(a: &[f64], b: &[f64]) -> (f64, (f64, f64), f64) {
     // The test is the same on scaled values; scaled down, the squared
@@ -426,56 +442,27 @@ pub fn compare(baseline: &Path, candidate: &Path, opts: &CheckOptions) -> Result
             let (n1, n2) = (bi.len() as u64, ci.len() as u64);
             let (k1, k2) = (n1 - x.len() as u64, n2 - y.len() as u64);
             if k1 + k2 > 0 && (k1, k2) != (n1, n2) {
-                tests.push(TestRow {
-                    cell: cell.clone(),
-                    metric: format!("{m}{}", MISSING_SUFFIX),
-                    test: "fisher",
-                    baseline: k1 as f64 / n1 as f64,
-                    candidate: k2 as f64 / n2 as f64,
-                    ci: (f64::NAN, f64::NAN),
-                    p: fisher(k1, n1, k2, n2),
-                    rejected: false,
-                    n: (bi.len(), ci.len()),
-                });
+                tests.push(counts_row(
+                    cell,
+                    format!("{m}{MISSING_SUFFIX}"),
+                    (k1, n1),
+                    (k2, n2),
+                ));
             }
         }
-        {
-            let k1 = bi.iter().filter(|&&q| bf[q]).count() as u64;
-            let k2 = ci.iter().filter(|&&q| cf[q]).count() as u64;
+        // Fisher's test of the trials with a flag (failed, extinct) in the
+        // cell, where some trial has it.
+        let mut flagged = |metric: &str, b: &[bool], c: &[bool]| {
+            let k1 = bi.iter().filter(|&&q| b[q]).count() as u64;
+            let k2 = ci.iter().filter(|&&q| c[q]).count() as u64;
             if k1 + k2 > 0 {
-                let (n1, n2) = (bi.len() as u64, ci.len() as u64);
-                tests.push(TestRow {
-                    cell: cell.clone(),
-                    metric: FAILED_METRIC.into(),
-                    test: "fisher",
-                    baseline: k1 as f64 / n1 as f64,
-                    candidate: k2 as f64 / n2 as f64,
-                    ci: (f64::NAN, f64::NAN),
-                    p: fisher(k1, n1, k2, n2),
-                    rejected: false,
-                    n: (n1 as usize, n2 as usize),
-                });
+                let n = (bi.len() as u64, ci.len() as u64);
+                tests.push(counts_row(cell, metric.into(), (k1, n.0), (k2, n.1)));
             }
-        }
+        };
+        flagged(FAILED_METRIC, &bf, &cf);
         if let (Some(be), Some(ce)) = (&be, &ce) {
-            let k1 = bi.iter().filter(|&&q| be[q]).count() as u64;
-            let k2 = ci.iter().filter(|&&q| ce[q]).count() as u64;
-            if k1 + k2 > 0 {
-                let (n1, n2) = (bi.len() as u64, ci.len() as u64);
-                let p = fisher(k1, n1, k2, n2);
-                let (p1, p2) = (k1 as f64 / n1 as f64, k2 as f64 / n2 as f64);
-                tests.push(TestRow {
-                    cell: cell.clone(),
-                    metric: schema::summary::P_EXTINCT.into(),
-                    test: "fisher",
-                    baseline: p1,
-                    candidate: p2,
-                    ci: (f64::NAN, f64::NAN),
-                    p,
-                    rejected: false,
-                    n: (n1 as usize, n2 as usize),
-                });
-            }
+            flagged(schema::summary::P_EXTINCT, be, ce);
         }
         if opts.ks {
             if let (Some(b), Some(c)) = (&b_rmse, &c_rmse) {

@@ -275,34 +275,38 @@ fn failed_trials_are_caught() {
         .arg(&short)
         .assert()
         .code(1);
+    let metric = format!("rmse{}", ensemble::check::MISSING_SUFFIX);
+    assert_one_rejected(&base, &short, &metric, 0.3);
+}
+
+/// The check of `cand` against `base` (default metrics) has one row of
+/// `metric`, rejected, at 0 in the baseline and above `above` in the
+/// candidate; and `ensemble check` exits 1 naming it.
+fn assert_one_rejected(base: &Path, cand: &Path, metric: &str, above: f64) {
     let opts = CheckOptions {
         alpha: 0.01,
         metrics: Vec::new(),
         ks: false,
     };
-    let report = compare(&base, &short, &opts).unwrap();
-    let missing: Vec<_> = report
-        .tests
-        .iter()
-        .filter(|t| t.metric == format!("rmse{}", ensemble::check::MISSING_SUFFIX))
-        .collect();
-    assert_eq!(missing.len(), 1, "{:?}", report.tests);
-    let t = missing[0];
+    let report = compare(base, cand, &opts).unwrap();
+    let rows: Vec<_> = report.tests.iter().filter(|t| t.metric == metric).collect();
+    assert_eq!(rows.len(), 1, "{:?}", report.tests);
+    let t = rows[0];
     assert!(
-        t.rejected && t.baseline == 0.0 && t.candidate > 0.3,
-        "missing rmse: {} against {}, p = {}",
+        t.rejected && t.baseline == 0.0 && t.candidate > above,
+        "{metric}: {} against {}, p = {}",
         t.baseline,
         t.candidate,
         t.p
     );
     bin()
         .args(["check", "--baseline"])
-        .arg(&base)
+        .arg(base)
         .arg("--candidate")
-        .arg(&short)
+        .arg(cand)
         .assert()
         .code(1)
-        .stdout(predicate::str::contains("rmse_missing"));
+        .stdout(predicate::str::contains(metric));
 }
 
 #[test]
@@ -322,34 +326,7 @@ fn failed_trials_of_a_network_are_caught() {
         .arg(&cut)
         .assert()
         .code(1);
-    let opts = CheckOptions {
-        alpha: 0.01,
-        metrics: Vec::new(),
-        ks: false,
-    };
-    let report = compare(&base, &cut, &opts).unwrap();
-    let failed: Vec<_> = report
-        .tests
-        .iter()
-        .filter(|t| t.metric == ensemble::check::FAILED_METRIC)
-        .collect();
-    assert_eq!(failed.len(), 1, "{:?}", report.tests);
-    let t = failed[0];
-    assert!(
-        t.rejected && t.baseline == 0.0 && t.candidate > 0.9,
-        "failed: {} against {}, p = {}",
-        t.baseline,
-        t.candidate,
-        t.p
-    );
-    bin()
-        .args(["check", "--baseline"])
-        .arg(&base)
-        .arg("--candidate")
-        .arg(&cut)
-        .assert()
-        .code(1)
-        .stdout(predicate::str::contains("failed"));
+    assert_one_rejected(&base, &cut, ensemble::check::FAILED_METRIC, 0.9);
 }
 
 #[test]
