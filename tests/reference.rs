@@ -580,40 +580,29 @@ fn shards_merged_from_another_folder_read_the_specs_reference_file() {
     let sharded = dir.path().join("sharded");
     let (whole_s, sharded_s) = (whole.to_str().unwrap(), sharded.to_str().unwrap());
     run(&["sweep", "plan.toml", "--quiet", "--out", whole_s], &proj);
-    for shard in ["0/2", "1/2"] {
-        run(
-            &[
+    // Both shards, run in the spec's folder.
+    let shards = |out: &str| {
+        for shard in ["0/2", "1/2"] {
+            let args = [
                 "sweep",
                 "plan.toml",
                 "--quiet",
                 "--shard",
                 shard,
                 "--out",
-                sharded_s,
-            ],
-            &proj,
-        );
-    }
+                out,
+            ];
+            run(&args, &proj);
+        }
+    };
+    shards(sharded_s);
     run(&["merge", sharded_s], &elsewhere);
     // Shards whose spec folder moved before the merge: the recorded folder
     // is gone, so the merge reads the spec's path as given, from where it
     // runs (as before the folder was recorded).
     let moved = dir.path().join("moved");
     let moved_s = moved.to_str().unwrap();
-    for shard in ["0/2", "1/2"] {
-        run(
-            &[
-                "sweep",
-                "plan.toml",
-                "--quiet",
-                "--shard",
-                shard,
-                "--out",
-                moved_s,
-            ],
-            &proj,
-        );
-    }
+    shards(moved_s);
     let proj2 = dir.path().join("proj2");
     std::fs::rename(&proj, &proj2).unwrap();
     run(&["merge", moved_s], &proj2);
