@@ -916,3 +916,44 @@ gains = { "01" = 0.5, "10" = 0.5 }
     let reasons = stop_reasons(&out);
     assert!(reasons.iter().all(|r| r == "t_end"), "{reasons:?}");
 }
+
+#[test]
+fn write_errors_name_the_file_asked_for() {
+    // They named the table's temporary file, and a figure's printed the
+    // drawing backend's debug dump.
+    let dir = tempfile::tempdir().unwrap();
+    let want = dir.path().join("missing").join("y.parquet");
+    let o = bin()
+        .args(["ode", "example1", "--format", "parquet", "--out"])
+        .arg(&want)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(3));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(&format!("{}:", want.display())) && !err.contains("y.parquet."),
+        "{err}"
+    );
+    if Path::new("/proc/self").exists() {
+        let run = dir.path().join("run");
+        sweep(
+            common::spec("smoke"),
+            &run,
+            &["--quiet", "--timeseries", "--replicates", "2"],
+        )
+        .assert()
+        .success();
+        let o = bin()
+            .args(["plot"])
+            .arg(&run)
+            .args(["--kind", "band", "--out", "/proc/x.png"])
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(3));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("/proc/x.png:") && !err.contains("ImageError"),
+            "{err}"
+        );
+    }
+}

@@ -265,12 +265,17 @@ pub fn write_part(path: &Path, df: &mut DataFrame) -> Result<()> {
 
 fn write_kind(path: &Path, df: &mut DataFrame, meta: Option<&TableMeta>, kind: Kind) -> Result<()> {
     let tmp = tmp_path(path);
-    let f = TableFile::create(&tmp)?;
+    // Errors name the table asked for, not its temporary file.
+    let named = |e: Error| match e {
+        Error::Io { source, .. } => Error::io(path, source),
+        other => other,
+    };
+    let f = TableFile::create(&tmp).map_err(named)?;
     let guard = RemoveOnDrop(&tmp);
     writer(f.clone(), df.schema(), meta, kind)
         .and_then(|w| w.finish(df))
-        .map_err(|e| Error::table(&tmp, e))?;
-    f.sync(&tmp)?;
+        .map_err(|e| Error::table(path, e))?;
+    f.sync(&tmp).map_err(named)?;
     // Closed before the rename (the writer's handle went with it).
     drop(f);
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;

@@ -248,6 +248,10 @@ pub fn render(fig: &Figure, path: &Path) -> Result<()> {
     match format {
         Format::Png => {
             let tmp = path.with_file_name(format!(".{name}.{}.tmp.png", std::process::id()));
+            // A folder that takes no file fails here, with the system's
+            // error and the requested name (the backend's error at the end
+            // of the drawing prints as a debug dump).
+            std::fs::File::create(&tmp).map_err(|e| Error::io(path, e))?;
             let drawn = (|| {
                 // Text through `Glyphs`: plotters' own bitmap text misplaces glyphs.
                 let root = Glyphs::new(BitMapBackend::new(&tmp, (w, h)))?.into_drawing_area();
