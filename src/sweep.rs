@@ -152,15 +152,18 @@ impl Sweep {
                 .map(|p| p.to_path_buf()),
         };
         let mut table = spec::parse_table(&request.spec_text, &origin)?;
-        for s in &request.sets {
-            let (k, v) = spec::parse_set(s).map_err(|e| spec_err(&origin, e))?;
-            spec::set_dotted(&mut table, &k, v).map_err(|e| spec_err(&origin, e))?;
+        let sets = request
+            .sets
+            .iter()
+            .map(|s| spec::parse_set(s).map_err(|e| spec_err(&origin, e)))
+            .collect::<Result<Vec<_>>>()?;
+        for (k, v) in &sets {
+            spec::set_dotted(&mut table, k, v.clone()).map_err(|e| spec_err(&origin, e))?;
         }
         let base = spec::typed(&table, &origin)?;
         let grid = Grid::from_table(&table).map_err(|e| spec_err(&origin, e))?;
-        for set in &request.sets {
-            let (k, v) = spec::parse_set(set).map_err(|e| spec_err(&origin, e))?;
-            if let Some(axis) = shadowing_axis(&grid, &k, &v) {
+        for (k, v) in &sets {
+            if let Some(axis) = shadowing_axis(&grid, k, v) {
                 // The axis's values replace it in every cell: the override
                 // would change nothing, and the run would not be the one
                 // asked for.

@@ -341,17 +341,12 @@ fn predictions_past_a_fractions_range_are_marked() {
     let ls = cell_lna(0, &short.cells[0].plan).unwrap();
     assert_eq!(ls.sol.first_beyond(ls.n), None);
     let dir = tempfile::tempdir().unwrap();
-    let out = common::bin()
+    let done = common::bin()
         .args(["lna", &common::spec("ssa1"), "--out"])
         .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8_lossy(&out.stdout);
+        .assert()
+        .success();
+    let text = String::from_utf8_lossy(&done.get_output().stdout);
     assert!(text.contains("beyond the LNA's range from t = "), "{text}");
     let lna = ensemble::output::read_parquet(&dir.path().join("lna.parquet")).unwrap();
     let within = lna.column("within_bounds").unwrap().bool().unwrap();

@@ -888,24 +888,25 @@ fn lna_command(
     let dir = out.unwrap_or_else(|| PathBuf::from("results").join(format!("lna-{}", sw.name)));
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     let path = ensemble::output::lna::write(&dir, &cells, m, Some(&sw.table_meta()))?;
-    let rows: Vec<serde_json::Value> = cells
-        .iter()
-        .zip(&sw.cells)
-        .map(|(c, cell)| {
-            serde_json::json!({
-                "cell_id": c.cell_id,
-                "cell": cell.key,
-                "n": c.n,
-                "predicted_rmse2": c.mse,
-                "predicted_rmse_late2": c.mse_late,
-                "approximate": c.sol.approximate,
-                "beyond_bounds_from": c.sol.first_beyond(c.n).map(|(k, i)| {
-                    serde_json::json!({ "t": c.sol.times[k], "task": i })
-                }),
-            })
-        })
-        .collect();
     if json {
+        // Built only when asked for (the text below reads the same fields).
+        let rows: Vec<serde_json::Value> = cells
+            .iter()
+            .zip(&sw.cells)
+            .map(|(c, cell)| {
+                serde_json::json!({
+                    "cell_id": c.cell_id,
+                    "cell": cell.key,
+                    "n": c.n,
+                    "predicted_rmse2": c.mse,
+                    "predicted_rmse_late2": c.mse_late,
+                    "approximate": c.sol.approximate,
+                    "beyond_bounds_from": c.sol.first_beyond(c.n).map(|(k, i)| {
+                        serde_json::json!({ "t": c.sol.times[k], "task": i })
+                    }),
+                })
+            })
+            .collect();
         print_json(&serde_json::json!({ "name": sw.name, "lna": path, "cells": rows }))?;
     } else {
         outln!(
