@@ -574,6 +574,31 @@ fn merge_of_a_merged_folder_is_complete_and_leftover_parts_go() {
 }
 
 #[test]
+fn merge_of_a_folder_without_shards_creates_nothing() {
+    // A mistyped folder was created (with a lock file inside) and the error
+    // named `.parts/run.json` as a missing file.
+    let dir = tempfile::tempdir().unwrap();
+    let typo = dir.path().join("reslts");
+    bin()
+        .arg("merge")
+        .arg(&typo)
+        .assert()
+        .code(3)
+        .stderr(predicate::str::contains("no such folder to merge"));
+    assert!(!typo.exists(), "merge created {}", typo.display());
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    bin()
+        .arg("merge")
+        .arg(&empty)
+        .assert()
+        .code(3)
+        .stderr(predicate::str::contains("holds no shards of a sweep"));
+    let left: Vec<_> = std::fs::read_dir(&empty).unwrap().collect();
+    assert!(left.is_empty(), "merge left {left:?}");
+}
+
+#[test]
 fn version_names_the_git_revision_and_completions_exist() {
     let o = bin().arg("--version").assert().success();
     let v = String::from_utf8_lossy(&o.get_output().stdout).to_string();

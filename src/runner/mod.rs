@@ -337,9 +337,27 @@ pub fn run(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> {
 /// Missing run file or parts (exit 3), spec errors.
 pub fn merge(dir: &Path, threads: usize) -> Result<RunReport> {
     let start = Instant::now();
-    let _lock = crate::lock::acquire(dir, crate::lock::LOCK_FILE, crate::lock::Mode::Exclusive)?;
     let run_path = dir.join(PARTS).join("run.json");
     let manifest = dir.join("manifest.json");
+    // Nothing to merge: said before the lock, which would create the folder
+    // (a mistyped path) or leave a lock file in it.
+    if !dir.is_dir() {
+        return Err(Error::io(
+            dir,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such folder to merge"),
+        ));
+    }
+    if crate::lock::held_by(dir).is_none() {
+        return Err(Error::table(
+            &run_path,
+            format!(
+                "missing: {} holds no shards of a sweep (run them with `ensemble sweep SPEC --shard I/N --out {}`, then merge)",
+                dir.display(),
+                dir.display()
+            ),
+        ));
+    }
+    let _lock = crate::lock::acquire(dir, crate::lock::LOCK_FILE, crate::lock::Mode::Exclusive)?;
     if let Some(kind) = crate::lock::held_by(dir).filter(|k| k != "sweep") {
         // A replay's or a tune's folder is not a merged sweep.
         return Err(Error::invalid(
