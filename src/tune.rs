@@ -264,6 +264,8 @@ pub struct Confirmation {
     pub start: (f64, f64),
     /// Mean of the paired differences best - start, its SE and 95% interval.
     pub difference: (f64, f64, f64, f64),
+    /// Failed trials of the best and of the starting point.
+    pub failed: (u64, u64),
 }
 
 /// A finished tune.
@@ -1071,10 +1073,27 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         best: eb.score,
         start: es.score,
         difference,
+        failed: (eb.failed, es.failed),
     };
 
-    // best.toml: the spec, the sets and the best parameters in one table.
-    let table = table_with(req, &tuner.sets(&evals[best].values))?;
+    // best.toml: the spec, the sets and the best parameters in one table,
+    // with a reference file's relative path made absolute (it was relative
+    // to the spec's folder, and best.toml lives in another).
+    let mut table = table_with(req, &tuner.sets(&evals[best].values))?;
+    let relative = spec::get_dotted(&table, "reference.path")
+        .and_then(|v| v.as_str())
+        .filter(|p| Path::new(p).is_relative())
+        .map(str::to_string);
+    if let Some(rel) = relative {
+        let base = Path::new(&req.origin).parent().unwrap_or(Path::new(""));
+        let abs =
+            std::path::absolute(base.join(&rel)).map_err(|e| Error::io(base.join(&rel), e))?;
+        spec::set_dotted(
+            &mut table,
+            "reference.path",
+            toml::Value::String(abs.display().to_string()),
+        )?;
+    }
     let body = toml::to_string(&table).map_err(|e| Error::invalid("best.toml", e.to_string()))?;
     let text = format!(
         "# Written by `ensemble tune` from {}: the best of {} candidates, {} = {:.6} (SE {:.2e}).\n{body}",
@@ -1088,7 +1107,18 @@ pub fn run(req: &TuneRequest) -> Result<TuneReport> {
         evals[best].score.0,
         evals[best].score.1
     );
-    write_atomic(&req.out.join(files::BEST), text.as_bytes())?;
+    let best_path = req.out.join(files::BEST);
+    if evals[best].score.0.is_finite() {
+        write_atomic(&best_path, text.as_bytes())?;
+    } else {
+        // Every candidate had a failed trial: no best to run (and none left
+        // from an earlier tune in this folder).
+        match std::fs::remove_file(&best_path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(Error::io(&best_path, e)),
+        }
+    }
 
     let params: serde_json::Map<String, serde_json::Value> = req
         .params

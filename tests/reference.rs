@@ -966,6 +966,40 @@ fn a_parquet_table_is_the_csv_table() {
 }
 
 #[test]
+fn a_parquet_tables_other_columns_of_any_type_are_ignored() {
+    // A decimal column panicked (polars without its decimal feature) and a
+    // date or struct column refused the file, though the reference reads only
+    // its time and task columns. A task column of such a type is named.
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/reference");
+    let dir = tempfile::tempdir().unwrap();
+    let run = |file: &str| {
+        sweep(
+            spec("ssa1c"),
+            dir.path().join(file),
+            &[
+                "--replicates",
+                "2",
+                "--quiet",
+                "--set",
+                "t_end=10.0",
+                "--set",
+                "reference.kind=\"table\"",
+                "--set",
+                &format!("reference.path=\"{data}/{file}\""),
+            ],
+        )
+        .assert()
+    };
+    run("other_columns.parquet").success();
+    run("decimal_task.parquet").code(2).stderr(
+        predicate::str::contains("decimal_task.parquet")
+            .and(predicate::str::contains("column `y_1`"))
+            .and(predicate::str::contains("Decimal"))
+            .and(predicate::str::contains("panicked").not()),
+    );
+}
+
+#[test]
 fn a_formula_law_runs_and_tracks_its_own_mean_field() {
     // law = "expression" (MODEL.md §12.2). The paper's law written as a
     // formula passes the statistical gate against law = "paper" on the same

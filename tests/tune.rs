@@ -428,7 +428,15 @@ fn failed_candidates_score_infinity_and_the_search_goes_on() {
         ))
         .output()
         .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Exit 1, as a sweep whose trials failed, and no best.toml: it exited 0
+    // and wrote the search's first point as the best, with score inf.
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("no candidate finished all of its trials"),
+        "{err}"
+    );
+    assert!(!out.join("best.toml").exists());
     let m = manifest(&out);
     let c = &m["confirmation"];
     assert_eq!(c["start_failed"], 4, "{c}");
@@ -442,6 +450,42 @@ fn failed_candidates_score_infinity_and_the_search_goes_on() {
         score.len() >= 3 && score.iter().all(|s| *s == f64::INFINITY),
         "{score:?}"
     );
+}
+
+#[test]
+fn best_toml_runs_from_its_own_folder_with_the_specs_reference_file() {
+    // A reference table named relative to the spec's folder: best.toml, in
+    // the tune's folder, kept the relative path, and `ensemble sweep
+    // best.toml` could not read the table.
+    let dir = tempfile::tempdir().unwrap();
+    let specs = dir.path().join("specs");
+    std::fs::create_dir_all(specs.join("data")).unwrap();
+    std::fs::write(
+        specs.join("data/plan.csv"),
+        "t,y_0,y_1,y_2\n0,0.1,0.5,0.4\n4,0.1,0.3,0.6\n",
+    )
+    .unwrap();
+    let spec = write(
+        &specs,
+        "tabled.toml",
+        &format!(
+            "{}[reference]\nkind = \"table\"\npath = \"data/plan.csv\"\n",
+            small_problem()
+        ),
+    );
+    let out = dir.path().join("elsewhere/tune");
+    bin()
+        .args(tune_args(&spec, &out, &["--budget", "3"]))
+        .assert()
+        .success();
+    let best = std::fs::read_to_string(out.join("best.toml")).unwrap();
+    assert!(!best.contains("\"data/plan.csv\""), "{best}");
+    bin()
+        .args(["sweep", "--quiet", "--replicates", "2", "--out"])
+        .arg(dir.path().join("rerun"))
+        .arg(out.join("best.toml"))
+        .assert()
+        .success();
 }
 
 /// [`PROBLEM`] cut down to 4 replicates to t = 4, for the tests of a

@@ -1072,6 +1072,20 @@ fn tune(a: TuneArgs) -> anyhow::Result<i32> {
             front.len(),
             out.join(tune::files::FRONT).display()
         );
+        let failed = front
+            .iter()
+            .filter(|f| {
+                !f.report.evaluations[f.report.best].score.0.is_finite()
+                    || f.report.confirmed.failed > 0
+            })
+            .count();
+        if failed > 0 {
+            eprintln!(
+                "tune: {failed} of {} weights have failed trials in their best or on fresh seeds (infinite scores): raise max_events or wall_budget, or narrow the box",
+                front.len()
+            );
+            return Ok(exit::TRIALS_FAILED);
+        }
         return Ok(exit::OK);
     }
     let r = tune::run(&req)?;
@@ -1100,5 +1114,19 @@ fn tune(a: TuneArgs) -> anyhow::Result<i32> {
         c.difference.3,
         out.display()
     );
+    if !best.score.0.is_finite() {
+        eprintln!(
+            "tune: no candidate finished all of its trials (each had a failed one: see `failed` in {}); raise max_events or wall_budget, or narrow the box. No best.toml was written",
+            out.join(tune::files::EVALUATIONS).display()
+        );
+        return Ok(exit::TRIALS_FAILED);
+    }
+    if c.failed != (0, 0) {
+        eprintln!(
+            "tune: on fresh seeds {} trials of the best and {} of the start failed (their scores are infinite)",
+            c.failed.0, c.failed.1
+        );
+        return Ok(exit::TRIALS_FAILED);
+    }
     Ok(exit::OK)
 }

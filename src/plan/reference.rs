@@ -338,25 +338,64 @@ fn read_csv(bytes: &[u8]) -> std::result::Result<Columns, String> {
 /// are reported per cell).
 fn read_parquet(bytes: &[u8]) -> std::result::Result<Columns, String> {
     use polars::prelude::*;
-    let df = ParquetReader::new(std::io::Cursor::new(bytes))
-        .finish()
-        .map_err(|e| format!("not a readable Parquet file ({e})"))?;
+    let unreadable = |e: PolarsError| format!("not a readable Parquet file ({e})");
+    let mut reader = ParquetReader::new(std::io::Cursor::new(bytes));
+    let schema = reader.schema().map_err(unreadable)?;
+    let rows = reader.num_rows().map_err(unreadable)?;
+    // Only plain integer and float columns are read: a column of another
+    // type (a decimal, a date, a struct) is one of the "other columns" the
+    // reference ignores, or, if a task's or the time's, an error naming it
+    // (reading it could fail or need a feature this build leaves out).
+    let numeric = |t: &ArrowDataType| {
+        use ArrowDataType as A;
+        matches!(
+            t,
+            A::Int8
+                | A::Int16
+                | A::Int32
+                | A::Int64
+                | A::UInt8
+                | A::UInt16
+                | A::UInt32
+                | A::UInt64
+                | A::Float32
+                | A::Float64
+        )
+    };
+    let keep: Vec<usize> = schema
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, f))| numeric(&f.dtype))
+        .map(|(q, _)| q)
+        .collect();
+    let df = if keep.is_empty() {
+        DataFrame::empty()
+    } else {
+        reader
+            .with_projection(Some(keep))
+            .finish()
+            .map_err(unreadable)?
+    };
     let mut names = Vec::new();
     let mut values = Vec::new();
-    for col in df.columns() {
-        names.push(col.name().to_string());
-        let numeric = col.dtype().is_primitive_numeric();
-        let vals: Vec<std::result::Result<f64, String>> = match col.cast(&DataType::Float64) {
-            Ok(f) if numeric => f
-                .f64()
-                .map_err(|e| e.to_string())?
-                .iter()
-                .map(|v| v.ok_or_else(|| "null".to_string()))
-                .collect(),
-            _ => (0..col.len())
-                .map(|_| Err(format!("a value of type {}", col.dtype())))
-                .collect(),
-        };
+    for (name, field) in schema.iter() {
+        names.push(name.to_string());
+        let col = df
+            .column(name.as_str())
+            .ok()
+            .filter(|_| numeric(&field.dtype));
+        let vals: Vec<std::result::Result<f64, String>> =
+            match col.map(|c| c.cast(&DataType::Float64)) {
+                Some(Ok(f)) => f
+                    .f64()
+                    .map_err(|e| e.to_string())?
+                    .iter()
+                    .map(|v| v.ok_or_else(|| "null".to_string()))
+                    .collect(),
+                _ => (0..rows)
+                    .map(|_| Err(format!("a value of type {:?}", field.dtype)))
+                    .collect(),
+            };
         values.push(vals);
     }
     Ok(Columns { names, values })
