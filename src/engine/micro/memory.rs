@@ -15,7 +15,11 @@
 //! replaces its estimate by the mean of the estimates of the robots within
 //! the communication radius, itself included, all from the previous round's
 //! values (synchronous averaging); with memory, the averaged estimate is
-//! what the robot remembers.
+//! what the robot remembers. A robot without an estimate (under
+//! `exclude_self`, one that senses nobody and remembers nothing) has none to
+//! give: the mean is over the estimates there are, and a robot with none
+//! around it still has none. Averaging its zeros in, as a first version did,
+//! left estimates summing to about 0.4 at R = 1 in the paper's arena.
 //!
 //! The estimate then stands for the neighbourhood fractions in the channel
 //! weights: `yi = Yhat^a_i`, and the paper calibration's counts are
@@ -93,32 +97,40 @@ impl Micro {
             let MicroScratch {
                 est_y,
                 comm_acc,
-                comm_deg,
+                comm_own,
+                comm_cnt,
                 ..
             } = sc;
-            let (y, acc, deg) = (
+            let (y, acc, own, cnt) = (
                 &mut est_y[..n * m],
                 &mut comm_acc[..n * m],
-                &mut comm_deg[..n],
+                &mut comm_own[..n],
+                &mut comm_cnt[..n],
             );
-            deg.iter_mut().for_each(|d| *d = 0);
-            for &[a, b] in &pairs {
-                deg[a as usize] += 1;
-                deg[b as usize] += 1;
-            }
             for _ in 0..rounds {
+                // A robot without an estimate (it sensed nobody and remembers
+                // nothing: a row of zeros) has none to give: the mean is over
+                // the estimates there are (its zeros add nothing to a sum).
+                for (o, row) in own.iter_mut().zip(y.chunks_exact(m)) {
+                    *o = (row.iter().sum::<f64>() > 0.0) as u8 as f64;
+                }
                 acc.copy_from_slice(y);
+                cnt.copy_from_slice(own);
                 for &[a, b] in &pairs {
                     let (a, b) = (a as usize, b as usize);
                     for i in 0..m {
                         acc[a * m + i] += y[b * m + i];
                         acc[b * m + i] += y[a * m + i];
                     }
+                    cnt[a] += own[b];
+                    cnt[b] += own[a];
                 }
-                for (a, &d) in deg.iter().enumerate() {
-                    let k = 1.0 / (1 + d) as f64;
-                    for i in 0..m {
-                        y[a * m + i] = acc[a * m + i] * k;
+                for (a, &c) in cnt.iter().enumerate() {
+                    if c > 0.0 {
+                        let k = 1.0 / c;
+                        for i in 0..m {
+                            y[a * m + i] = acc[a * m + i] * k;
+                        }
                     }
                 }
             }
@@ -128,8 +140,11 @@ impl Micro {
                     est_y, mem_y, ids, ..
                 } = sc;
                 for (a, cur) in est_y[..n * m].chunks_exact(m).enumerate() {
-                    let id = ids[a] as usize;
-                    mem_y[id * m..(id + 1) * m].copy_from_slice(cur);
+                    // Still no estimate: nothing observed yet (NaN) stays so.
+                    if cur.iter().sum::<f64>() > 0.0 {
+                        let id = ids[a] as usize;
+                        mem_y[id * m..(id + 1) * m].copy_from_slice(cur);
+                    }
                 }
             }
         }
@@ -151,10 +166,11 @@ mod tests {
     #[test]
     #[allow(clippy::needless_range_loop, clippy::type_complexity)]
     fn estimates_follow_the_update_and_the_averaging() {
-        let cases: [(Option<f64>, Option<(f64, u32)>, bool); 5] = [
+        let cases: [(Option<f64>, Option<(f64, u32)>, bool); 6] = [
             (Some(0.5), None, false),
             (Some(0.05), None, true),
             (None, Some((3.0, 1)), false),
+            (None, Some((3.0, 2)), true),
             (Some(2.0), Some((3.0, 2)), true),
             (Some(1.0), Some((40.0, 1)), false),
         ];
@@ -213,26 +229,38 @@ mod tests {
                     }
                 }
                 if let Some((rc, rounds)) = comm {
+                    // The mean of the estimates there are within the radius
+                    // (a robot that sensed nobody and remembers nothing has
+                    // none: its fractions sum to 0, not 1).
+                    let has = |v: &[f64]| v.iter().sum::<f64>() > 0.0;
                     for _ in 0..rounds {
                         let prev = y.clone();
                         for a in 0..n {
-                            let mut sum = prev[a].clone();
-                            let mut k = 1.0;
+                            let mut sum = vec![0.0; m];
+                            let mut k = 0.0;
                             for b in 0..n {
                                 let d = [sc.pos[a][0] - sc.pos[b][0], sc.pos[a][1] - sc.pos[b][1]];
-                                if b != a && d[0] * d[0] + d[1] * d[1] <= rc * rc {
+                                if (b == a || d[0] * d[0] + d[1] * d[1] <= rc * rc) && has(&prev[b])
+                                {
                                     k += 1.0;
                                     for i in 0..m {
                                         sum[i] += prev[b][i];
                                     }
-                                    averaged += 1;
+                                    averaged += (b != a) as usize;
                                 }
                             }
-                            y[a] = sum.iter().map(|s| s / k).collect();
+                            if k > 0.0 {
+                                y[a] = sum.iter().map(|s| s / k).collect();
+                            }
                         }
                     }
-                    if memory.is_some() {
-                        for a in 0..n {
+                    for a in 0..n {
+                        let s: f64 = y[a].iter().sum();
+                        assert!(
+                            !has(&y[a]) || (s - 1.0).abs() < 1e-12,
+                            "case {c}, step {step}, robot {a}: estimate sums to {s}"
+                        );
+                        if memory.is_some() && has(&y[a]) {
                             mem[sc.ids[a] as usize] = Some(y[a].clone());
                         }
                     }

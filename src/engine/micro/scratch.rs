@@ -76,7 +76,8 @@ pub struct MicroScratch {
     pub(super) mem_y: Vec<f64>,
     pub(super) comm_pairs: Vec<[u32; 2]>,
     pub(super) comm_acc: Vec<f64>,
-    pub(super) comm_deg: Vec<u32>,
+    pub(super) comm_own: Vec<f64>,
+    pub(super) comm_cnt: Vec<f64>,
     /// Lévy and waypoint motion, by identity: the run left, or the pause
     /// left; the waypoint.
     pub(super) walk_left: Vec<f64>,
@@ -190,8 +191,10 @@ impl Micro {
                 sc.mem_y.resize(n * m, f64::NAN);
                 sc.comm_acc.clear();
                 sc.comm_acc.resize(n * m, 0.0);
-                sc.comm_deg.clear();
-                sc.comm_deg.resize(n, 0);
+                sc.comm_own.clear();
+                sc.comm_own.resize(n, 0.0);
+                sc.comm_cnt.clear();
+                sc.comm_cnt.resize(n, 0.0);
             }
         }
         sc.fire.clear();
