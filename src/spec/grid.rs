@@ -425,6 +425,23 @@ impl Grid {
                 axes.push(Axis { keys, values });
             }
         }
+        // An axis whose key holds another's (`init` and `init.N`): each
+        // cell would set the inner key twice, and one value would win
+        // silently while the other labels the cell.
+        let all: Vec<&String> = axes.iter().flat_map(|a| a.keys.iter()).collect();
+        for outer in &all {
+            if let Some(inner) = all.iter().find(|k| {
+                k.strip_prefix(outer.as_str())
+                    .is_some_and(|r| r.starts_with('.'))
+            }) {
+                return Err(Error::invalid(
+                    format!("grid.{outer}"),
+                    format!(
+                        "holds the key of another axis, `{inner}`: each cell would set it twice; make `{inner}` part of the `{outer}` values or drop one axis"
+                    ),
+                ));
+            }
+        }
         let mut seen = std::collections::BTreeSet::new();
         for a in &axes {
             for k in &a.keys {
@@ -554,6 +571,19 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("grid.x"));
+        // An axis holding another's key, in either order, on the grid or in a
+        // zip (the cells ran one value and were labelled with the other).
+        for text in [
+            "[grid]\n\"init.N\" = [100, 200]\n\"init\" = [{ N = 50 }, { N = 60 }]",
+            "[grid]\n\"init\" = [{ N = 50 }, { N = 60 }]\n\"init.N\" = [100, 200]",
+            "[grid]\n\"init.N\" = [100, 200]\n[[zip]]\ninit = [{ N = 50 }, { N = 60 }]\nseedx = [1, 2]",
+            "[[zip]]\ncontrol = [{ gains = { \"10\" = 1.0 } }]\n\"control.gains.10\" = [2.0]",
+        ] {
+            let e = grid(text).unwrap_err().to_string();
+            assert!(e.contains("holds the key of another axis"), "{text}: {e}");
+        }
+        // Sibling keys with a common stem are separate axes.
+        grid("[grid]\n\"init.N\" = [1, 2]\n\"init.Nx\" = [1, 2]").unwrap();
     }
 
     #[test]
