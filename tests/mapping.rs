@@ -833,6 +833,24 @@ fn mutated_lab_bags_never_panic() {
         false,
     );
     assert!(ok.is_ok(), "{:?}", ok.err());
+    // A truncated first file ends the readable prefix: the second file's
+    // messages were read after a gap of unknown changes.
+    let cut = seeds[0][..seeds[0].len() * 3 / 5].to_vec();
+    let changes = |files: Vec<(String, Vec<u8>)>| {
+        let log = ensemble::tank::mapped::read_mapped(&mem_bag(files), &map, true).unwrap();
+        assert!(log.partial.is_some());
+        log.changes
+            .iter()
+            .map(|c| (c.log_time_ns, c.from, c.to))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        changes(vec![
+            ("a".into(), cut.clone()),
+            ("b".into(), seeds[1].clone())
+        ]),
+        changes(vec![("a".into(), cut)])
+    );
     let mut rng = Rng(0x1ab_ba6);
     let (mut good, mut bad) = (0u32, 0u32);
     for round in 0..6_000 {

@@ -283,6 +283,40 @@ fn bad_logs_exit_3_with_the_file_named() {
     let tr = read_parquet(&tmp.path().join("partial/trials.parquet")).unwrap();
     let partial = tr.column("partial").unwrap().bool().unwrap().get(0);
     assert_eq!(partial, Some(true));
+    // Its timeseries is a prefix of the whole log's, ending where the prefix
+    // does, and its tracking metrics are null: the grid ran on to t_end with
+    // the counts held after the last readable message, and the metrics
+    // scored those invented times.
+    bin()
+        .arg("replay")
+        .arg(fixture(LOGS[0], "mcap"))
+        .arg("--out")
+        .arg(tmp.path().join("whole"))
+        .assert()
+        .success();
+    let series = |d: &str| {
+        let ts = read_parquet(&tmp.path().join(d).join("timeseries.parquet")).unwrap();
+        let t = f64_col(&ts, "t").unwrap();
+        let c: Vec<i64> = ts
+            .column("count")
+            .unwrap()
+            .i64()
+            .unwrap()
+            .into_no_null_iter()
+            .collect();
+        (t, c)
+    };
+    let (tp, cp) = series("partial");
+    let (tw, cw) = series("whole");
+    assert!(
+        !tp.is_empty() && tp.len() < tw.len(),
+        "{} of {} rows",
+        tp.len(),
+        tw.len()
+    );
+    assert_eq!(&tw[..tp.len()], &tp[..]);
+    assert_eq!(&cw[..cp.len()], &cp[..]);
+    assert!(tr.column("rmse").unwrap().get(0).unwrap().is_null());
     // An output grid past the end of the log is a usage error.
     bin()
         .arg("replay")
@@ -566,4 +600,49 @@ fn a_refused_recording_leaves_no_folder() {
         .code(2)
         .stderr(predicates::str::contains("engine"));
     assert!(!rec.exists(), "{} was left behind", rec.display());
+}
+
+/// Two logs whose events files would collide are refused before anything is
+/// written: the refusal came after the tables, which then sat beside the
+/// earlier replay's manifest (and its events were deleted).
+#[test]
+fn a_refused_replay_leaves_the_folder_as_it_was() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    bin()
+        .arg("replay")
+        .arg(fixture(LOGS[1], "mcap"))
+        .arg("--events")
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .success();
+    let before: Vec<(String, Vec<u8>)> = [
+        "trials.parquet",
+        "timeseries.parquet",
+        "events.parquet",
+        "manifest.json",
+    ]
+    .iter()
+    .map(|f| (f.to_string(), std::fs::read(out.join(f)).unwrap()))
+    .collect();
+    let mut copies = Vec::new();
+    for d in ["d1", "d2"] {
+        let p = tmp.path().join(d).join("run.mcap");
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::copy(fixture(LOGS[0], "mcap"), &p).unwrap();
+        copies.push(p);
+    }
+    bin()
+        .arg("replay")
+        .args(&copies)
+        .arg("--events")
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("share the file stem `run`"));
+    for (f, bytes) in before {
+        assert!(std::fs::read(out.join(&f)).unwrap() == bytes, "{f} changed");
+    }
 }

@@ -277,9 +277,13 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
             let any_partial = report.logs.iter().any(|r| r.log.partial.is_some());
             if !quiet || any_partial {
                 for r in &report.logs {
-                    let tr = r.row.tracking.as_ref();
+                    let scores = match (&r.row.tracking, &r.log.partial) {
+                        (Some(t), _) => format!("rmse {:.4}, rmse_late {:.4}", t.rmse, t.rmse_late),
+                        (None, Some(_)) => "no tracking metrics (a partial log)".to_string(),
+                        (None, None) => "no tracking metrics".to_string(),
+                    };
                     eprintln!(
-                        "{}: {} agents, {} task changes, {} messages{}; rmse {:.4}, rmse_late {:.4}, final counts {:?}",
+                        "{}: {} agents, {} task changes, {} messages{}; {scores}, final counts {:?}",
                         r.log.path.display(),
                         r.log.n(),
                         r.log.changes.len(),
@@ -288,8 +292,6 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
                             Some(p) => format!(" (PARTIAL: {p})"),
                             None => String::new(),
                         },
-                        tr.map_or(f64::NAN, |t| t.rmse),
-                        tr.map_or(f64::NAN, |t| t.rmse_late),
                         r.row.outcome.final_state,
                     );
                 }

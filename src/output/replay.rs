@@ -208,6 +208,30 @@ pub(crate) fn write_tables(
             .collect(),
         references: Vec::new(),
     };
+    // Each log's events file is named by its stem: two logs sharing one are
+    // refused before anything is written (the folder would be left with
+    // this replay's tables beside an earlier replay's manifest).
+    let mut stems = Vec::new();
+    if events && logs.len() > 1 {
+        let mut seen = std::collections::BTreeSet::new();
+        for r in logs {
+            let stem = r
+                .log
+                .path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            if !seen.insert(stem.clone()) {
+                return Err(Error::invalid(
+                    "--events",
+                    format!(
+                        "two logs share the file stem `{stem}`; their events files would collide"
+                    ),
+                ));
+            }
+            stems.push(stem);
+        }
+    }
     let meta = provenance.table_meta();
     let mut files = Vec::new();
     let mut put = |name: &str, mut df: DataFrame| -> Result<()> {
@@ -229,20 +253,7 @@ pub(crate) fn write_tables(
         } else {
             let dir = out.join("events");
             std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-            let mut seen = std::collections::BTreeSet::new();
-            for r in logs {
-                let stem = r
-                    .log
-                    .path
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                if !seen.insert(stem.clone()) {
-                    return Err(Error::invalid(
-                        "--events",
-                        format!("two logs share the file stem `{stem}`; their events files would collide"),
-                    ));
-                }
+            for (r, stem) in logs.iter().zip(&stems) {
                 put(&format!("events/{stem}.parquet"), events_table(&r.log)?)?;
             }
         }

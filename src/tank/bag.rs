@@ -183,6 +183,11 @@ pub fn parse_metadata(text: &str) -> std::result::Result<(Vec<String>, bool), St
                 "`relative_file_paths[{i}]` \"{name}\" must be a path inside the bag directory"
             ));
         }
+        if out.iter().any(|n| n == name) {
+            return Err(format!(
+                "`relative_file_paths[{i}]` \"{name}\" is listed twice (its messages would be read twice)"
+            ));
+        }
         out.push(name.to_string());
     }
     if out.is_empty() {
@@ -343,8 +348,11 @@ pub fn scan_bag(
         out.records += sum.records;
         out.chunks += sum.chunks;
         out.messages += sum.messages;
-        if let (None, Some(t)) = (&out.truncated, &sum.truncated) {
+        if let Some(t) = &sum.truncated {
+            // The readable prefix ends here: a later file's messages would
+            // leave a gap of unknown changes between the two.
             out.truncated = Some(format!("{}: {}", f.path.display(), t.msg));
+            break;
         }
     }
     Ok(out)
@@ -368,6 +376,8 @@ mod tests {
         assert!(e.contains("sqlite3"), "{e}");
         let e = parse_metadata(&text.replace("run_1.mcap", "../elsewhere.mcap")).unwrap_err();
         assert!(e.contains("inside the bag directory"), "{e}");
+        let e = parse_metadata(&text.replace("run_1.mcap", "run_0.mcap")).unwrap_err();
+        assert!(e.contains("listed twice"), "{e}");
         let e = parse_metadata(&text.replace("mode: \"\"", "mode: MESSAGE")).unwrap_err();
         assert!(e.contains("MESSAGE"), "{e}");
         assert!(parse_metadata("a: [").is_err());

@@ -315,9 +315,27 @@ pub fn replay_one(path: &Path, opts: &ReplayOptions) -> Result<Replayed> {
             ),
         ));
     }
+    // A partial log's tables end at the last output time it reaches: the
+    // counts after its last readable message are unknown (a recorded log's
+    // grid runs to its spec's t_end, and they were held there).
+    let (g_grid, t_end) = if log.partial.is_some() && t_end > last_s + 1e-9 {
+        let k = g_grid.partition_point(|&g| g <= last_s + 1e-9);
+        (
+            g_grid[..k].to_vec(),
+            if k > 0 { g_grid[k - 1] } else { 0.0 },
+        )
+    } else {
+        (g_grid, t_end)
+    };
     let counts = counts_on_grid(&log, &g_grid);
     let outcome = outcome_of(&log, t_end, &counts);
-    let tracking = metrics::tracking(plan, &counts, plan.t_grid.len());
+    // A partial log did not finish: like a failed trial, no tracking
+    // metrics (over its prefix they would not compare with whole runs').
+    let tracking = if log.partial.is_some() {
+        None
+    } else {
+        metrics::tracking(plan, &counts, g_grid.len())
+    };
     let seed = recorder_entry(&log, "seed")
         .and_then(|s| s.as_u64())
         .unwrap_or(0);
