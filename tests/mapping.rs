@@ -1273,14 +1273,15 @@ fn poses_in_two_frames_or_on_another_clock_are_refused() {
     // another clock, are refused naming the key.
     let s = 1_000_000_000u64;
     let base = 1_700_000_000 * s;
-    let bag_of = |frames: [&str; 2], stamp_offset: i64| {
+    let bag_with = |frames: [&str; 2], stamp_offset: i64, x: f64| {
         let mut msgs: Vec<Out> = Vec::new();
         for (ai, a) in ["a", "b"].into_iter().enumerate() {
             for k in 0..4u64 {
                 let t = base + k * s;
                 let mut c = Cdr::new();
                 c.header(t as i64 + stamp_offset, frames[ai]);
-                for v in [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0] {
+                let x = if ai == 1 && k == 2 { x } else { 1.0 };
+                for v in [x, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0] {
                     c.f64(v);
                 }
                 msgs.push(Out {
@@ -1305,6 +1306,7 @@ fn poses_in_two_frames_or_on_another_clock_are_refused() {
         let refs: Vec<&Out> = msgs.iter().collect();
         mem_bag(vec![("two.mcap".into(), write_file(&refs, false))])
     };
+    let bag_of = |frames: [&str; 2], stamp_offset: i64| bag_with(frames, stamp_offset, 1.0);
     let text = format!(
         "{}{TWO_TASKS}",
         r#"
@@ -1351,4 +1353,17 @@ type = "std_msgs/msg/Int32"
     )
     .unwrap();
     assert_eq!(log.poses[0][0].stamp_ns, base as i64);
+    // A position that is not finite names its topic (it changed the
+    // encounters with exit 0).
+    for bad in [f64::NAN, f64::NEG_INFINITY] {
+        let e =
+            ensemble::tank::mapped::read_mapped(&bag_with(["world", "world"], 0, bad), &map, false)
+                .unwrap_err();
+        let err = e.to_string();
+        assert!(
+            err.contains("/mocap/b/pose") && err.contains("not finite"),
+            "{err}"
+        );
+        assert_eq!(e.exit_code(), 3, "{err}");
+    }
 }

@@ -1633,3 +1633,31 @@ fn mutated_logs_never_panic() {
     assert_eq!(ok + err, rounds as u32);
     assert!(err > 1000, "ok {ok} err {err}");
 }
+
+#[test]
+fn a_pose_that_is_not_finite_is_an_error_naming_its_topic() {
+    // A NaN position never met anyone and an infinite one crossed every
+    // radius: the encounter statistics changed with exit 0.
+    let base = small();
+    let topic = base
+        .channels
+        .iter()
+        .map(|c| c.topic.clone())
+        .find(|t| t.starts_with("/tank/") && t.ends_with("/pose"))
+        .unwrap();
+    for bad in [f64::NAN, f64::INFINITY] {
+        let mut p = base.clone();
+        let i = p.nth_on(&topic, 2);
+        let d = &mut p.messages[i].data;
+        let x = ensemble::tank::cdr::decode_pose_stamped(d)
+            .unwrap()
+            .position[0];
+        let at = d
+            .windows(8)
+            .position(|w| w == x.to_le_bytes())
+            .expect("x in the payload");
+        d[at..at + 8].copy_from_slice(&bad.to_le_bytes());
+        let bytes = p.write(zstd_opts());
+        expect_err(&bytes, &strict(), &[&topic, "not finite"]);
+    }
+}

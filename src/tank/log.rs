@@ -395,6 +395,22 @@ impl Collect {
                                 (i128::from(p.stamp_ns()) - i128::from(m.log_time)) as f64 / 1e9
                             ))
                         }
+                        Ok(p)
+                            if p.frame_id == b"tank"
+                                && !(p.position[0].is_finite()
+                                    && p.position[1].is_finite()
+                                    && p.yaw().is_finite()) =>
+                        {
+                            // A NaN never meets anyone and an infinity
+                            // crosses every radius.
+                            ch.decode_error = Some(format!(
+                                "{}: the pose (x {}, y {}, yaw {}) is not finite",
+                                msg_place(item, &ch.topic, m.log_time),
+                                p.position[0],
+                                p.position[1],
+                                p.yaw()
+                            ))
+                        }
                         Ok(p) if p.frame_id == b"tank" => ch.poses.push((
                             seq,
                             PoseSample {

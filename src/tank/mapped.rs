@@ -403,6 +403,22 @@ impl<'m> Collect<'m> {
                             }
                             _ => i64::try_from(m.log_time).unwrap_or(i64::MAX),
                         };
+                        if !(r.x.is_finite() && r.y.is_finite() && r.yaw.is_finite()) {
+                            // A NaN never meets anyone and an infinity
+                            // crosses every radius: the encounters would
+                            // change without a word.
+                            return Err(log_err(
+                                self.bag,
+                                format!(
+                                    "topic {}: {}: the pose (x {}, y {}, yaw {}) is not finite",
+                                    ch.topic,
+                                    m.place(self.bag),
+                                    r.x,
+                                    r.y,
+                                    r.yaw
+                                ),
+                            ));
+                        }
                         let sample = PoseSample {
                             log_time_ns: m.log_time,
                             stamp_ns,
