@@ -182,6 +182,18 @@ fn sweep_with_lna_adds_the_predicted_columns() {
         a.equals(&lna),
         "ensemble lna and the sweep's lna.parquet differ"
     );
+    // It does not write into the sweep's folder: it replaced the sweep's
+    // lna.parquet with another spec's, beside that sweep's summary.
+    let before = std::fs::read(out.join("lna.parquet")).unwrap();
+    common::bin()
+        .arg("lna")
+        .arg(&spec)
+        .args(["--set", "grid.init.N=[700]", "--out"])
+        .arg(&out)
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("lna = true"));
+    assert!(std::fs::read(out.join("lna.parquet")).unwrap() == before);
 }
 
 #[test]

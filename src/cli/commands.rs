@@ -888,7 +888,33 @@ fn lna_command(
     let cells = ensemble::output::lna::sweep_lna(&sw)?;
     let m = sw.species.len();
     let dir = out.unwrap_or_else(|| PathBuf::from("results").join(format!("lna-{}", sw.name)));
-    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    // Never a folder a run is writing, nor another command's. A finished
+    // sweep's folder takes it (for `plot --lna`, which checks that it was
+    // solved for that sweep), unless the sweep wrote its own (`lna = true`:
+    // its summary's lna_* columns come from that table).
+    let _lock = ensemble::lock::acquire(
+        &dir,
+        ensemble::lock::LOCK_FILE,
+        ensemble::lock::Mode::Exclusive,
+    )?;
+    if ensemble::lock::held_by(&dir).as_deref() != Some("sweep") {
+        ensemble::lock::refuse_foreign(&dir, "lna")?;
+    }
+    let manifest = dir.join("manifest.json");
+    let own = std::fs::read_to_string(&manifest)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .is_some_and(|v| !v["tables"]["lna"].is_null());
+    if own {
+        return Err(Error::invalid(
+            "--out",
+            format!(
+                "{} holds the lna.parquet its sweep solved (lna = true), which its summary's lna_* columns come from: choose another --out",
+                dir.display()
+            ),
+        )
+        .into());
+    }
     let path = ensemble::output::lna::write(&dir, &cells, m, Some(&sw.table_meta()))?;
     if json {
         // Built only when asked for (the text below reads the same fields).
