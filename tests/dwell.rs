@@ -805,3 +805,49 @@ fn realised_rates_count_between_active_robots() {
         );
     }
 }
+
+/// Under `busy_motion = "stop"` with ballistic specular motion (positions
+/// at the step's start rebuilt by reversing the step) a stopped busy robot
+/// was put where a step it never made would have started: a stopped pair
+/// "crossed" step after step, and `micro_skipped_busy` and `micro_fired`
+/// rose (161.8 +- 46.4 against 72.9 +- 1.2 in 100 trials, one trial at 4421).
+/// They now agree with the same cell under a negligible rotational noise,
+/// which stores the positions.
+#[test]
+fn stopped_busy_robots_do_not_cross_again_and_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = write(
+        dir.path(),
+        "stop.toml",
+        "name = \"stop\"\nengine = \"micro\"\nreplicates = 60\nseed = 3\nt_end = 10.0\ndt_out = 0.5\n[model]\npreset = \"example1\"\n[init]\ncounts = [11, 10, 31]\n[micro]\ntime_scale = 0.1\nbusy_motion = \"stop\"\ndwell = { dist = \"exponential\", mean = 2.0 }\n[grid]\n\"micro.rotational_noise\" = [0.0, 1e-9]\n",
+    );
+    let out = dir.path().join("out");
+    sweep(&spec, &out, &["--quiet"]).assert().success();
+    let t = Table::read(&out.join("trials.parquet")).unwrap();
+    let cell = t.u64("cell_id").unwrap();
+    for col in ["micro_skipped_busy", "micro_fired"] {
+        let v = t.u64(col).unwrap();
+        let stats = |c: u64| {
+            let x: Vec<f64> = v
+                .iter()
+                .zip(&cell)
+                .filter(|(_, &k)| k == c)
+                .map(|(&a, _)| a as f64)
+                .collect();
+            let n = x.len() as f64;
+            let m = x.iter().sum::<f64>() / n;
+            let var = x.iter().map(|a| (a - m).powi(2)).sum::<f64>() / (n - 1.0);
+            (m, var / n, x.iter().cloned().fold(0.0, f64::max))
+        };
+        let ((a, va, top), (b, vb, _)) = (stats(0), stats(1));
+        let se = (va + vb).sqrt();
+        assert!(
+            (a - b).abs() <= 5.0 * se,
+            "{col}: ballistic {a} against stored positions {b} (SE of the difference {se})"
+        );
+        assert!(
+            top < 4.0 * b,
+            "{col}: a trial at {top} against a mean of {b}"
+        );
+    }
+}

@@ -355,12 +355,16 @@ impl Micro {
     }
 
     /// Whether `d_prev` needs stored positions: specular ballistic motion is
-    /// time-reversible, so the start of the step is `reflect(x - v dt)`.
+    /// time-reversible, so the start of the step is `reflect(x - v dt)`,
+    /// unless a busy robot stood still (`busy_motion = "stop"`: reversing a
+    /// step it never made put it elsewhere, and a stopped pair "crossed"
+    /// step after step).
     pub(super) fn store_prev(&self) -> bool {
         self.walls != Walls::Specular
             || self.noise_sd > 0.0
             || self.walk.is_some()
             || self.collisions.is_some()
+            || (self.busy_stop && self.dwell.is_some())
     }
 
     /// The position of robot `a` at the start of the step.
