@@ -260,6 +260,86 @@ impl State<'_> {
 /// At most this many variables in a formula.
 const MAX_VARS: usize = 256;
 
+mod number {
+    use exmex::MatchLiteral;
+    // A number as written in a formula: digits with an optional fraction,
+    // or a leading-point fraction, and an optional exponent (`1e-3`,
+    // `2.5E+2`); exmex's own pattern has no exponent, and `1e-3` failed to
+    // parse with a message about nodes and operators.
+    exmex::literal_matcher_from_pattern!(
+        Number,
+        r"^(([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)?)"
+    );
+}
+pub use number::Number;
+
+/// A formula of floats (a law's or a reference's), its numbers read by
+/// [`Number`].
+pub type Formula = FlatEx<f64, exmex::FloatOpsFactory<f64>, Number>;
+
+/// Parse a formula: [`refuse_unary_minus_before_power`] and
+/// [`refuse_chained_power`], then exmex with [`Number`].
+///
+/// # Errors
+/// Either refusal, or a formula that does not parse (naming `topic`).
+pub fn parse_formula(text: &str, topic: &str) -> Result<Formula> {
+    refuse_unary_minus_before_power(text, topic)?;
+    refuse_chained_power(text, topic)?;
+    Formula::parse(text).map_err(|e| Error::invalid(topic, format!("`{text}` does not parse: {e}")))
+}
+
+/// Refuse `a^b^c` without brackets: exmex reads it left to right, as
+/// `(a^b)^c` (`2^3^2` = 64), where mathematics reads `a^(b^c)` (512).
+///
+/// # Errors
+/// Two `^` at one bracket depth with no other binary operator between them
+/// (naming `topic`).
+pub fn refuse_chained_power(text: &str, topic: &str) -> Result<()> {
+    // Per bracket depth, whether the last binary operator there was `^`.
+    let mut last_pow = vec![false];
+    for (k, c) in text.char_indices() {
+        match c {
+            '(' => last_pow.push(false),
+            ')' => {
+                if last_pow.len() > 1 {
+                    last_pow.pop();
+                }
+            }
+            ',' => *last_pow.last_mut().expect("a depth") = false,
+            '^' => {
+                let top = last_pow.last_mut().expect("a depth");
+                if *top {
+                    return Err(Error::invalid(
+                        topic,
+                        format!(
+                            "`{text}`: the `^` at character {} follows another at the same depth, and the formula parser reads a^b^c as (a^b)^c: write the brackets, a^(b^c) or (a^b)^c",
+                            text[..k].chars().count() + 1
+                        ),
+                    ));
+                }
+                *top = true;
+            }
+            '+' | '*' | '/' | '<' | '>' | '=' | '|' | '&' => {
+                *last_pow.last_mut().expect("a depth") = false
+            }
+            '-' => {
+                // An exponent's sign (`1e-3`) is part of its number.
+                let prev = text[..k].chars().next_back();
+                let in_number = matches!(prev, Some('e' | 'E'))
+                    && text[..k - 1]
+                        .chars()
+                        .next_back()
+                        .is_some_and(|d| d.is_ascii_digit() || d == '.');
+                if !in_number {
+                    *last_pow.last_mut().expect("a depth") = false;
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
 /// Where a formula's unary minus applies before a `^`: exmex gives its
 /// unary operators a higher priority than every binary one, so it reads
 /// `-x^2` as `(-x)^2` and `exp(-(t - a)^2)` as `exp((t - a)^2)`, silently
@@ -385,8 +465,8 @@ pub fn refuse_unary_minus_before_power(text: &str, topic: &str) -> Result<()> {
 #[derive(Debug, Clone)]
 pub struct ExprLaw {
     text: String,
-    f: FlatEx<f64>,
-    iv: Option<FlatEx<Interval, IntervalOps>>,
+    f: Formula,
+    iv: Option<FlatEx<Interval, IntervalOps, Number>>,
     vars: Vec<Var>,
 }
 
@@ -399,9 +479,7 @@ impl ExprLaw {
     /// `pi`, `N`, `G`, `Y_i`, `Y_j`, `Ystar_i`, `Ystar_j`, `n_i`, `n_j`,
     /// `Y_<k>`, `Ystar_<k>`, `n_<k>` (k < M).
     pub fn parse(text: &str, m: usize, topic: &str) -> Result<ExprLaw> {
-        refuse_unary_minus_before_power(text, topic)?;
-        let f = exmex::parse::<f64>(text)
-            .map_err(|e| Error::invalid(topic, format!("`{text}` does not parse: {e}")))?;
+        let f = parse_formula(text, topic)?;
         let names = f.var_names().to_vec();
         if names.len() > MAX_VARS {
             return Err(Error::invalid(
@@ -420,7 +498,7 @@ impl ExprLaw {
         }
         // The interval form, where every operator has one; the same text
         // gives the same variables in the same order.
-        let iv = FlatEx::<Interval, IntervalOps>::parse(text)
+        let iv = FlatEx::<Interval, IntervalOps, Number>::parse(text)
             .ok()
             .filter(|e| e.var_names() == names.as_slice());
         Ok(ExprLaw {
@@ -548,6 +626,39 @@ mod tests {
     use super::*;
 
     use crate::rng::test_unit as lcg;
+
+    /// Numbers with an exponent parse (they failed with a message about
+    /// nodes and operators), in the float and the interval forms; `a^b^c`
+    /// without brackets is refused (exmex reads it as (a^b)^c).
+    #[test]
+    fn numbers_with_exponents_parse_and_chained_powers_are_refused() {
+        let val = |f: &str| parse_formula(f, "f").unwrap().eval(&[]).unwrap();
+        for (f, v) in [
+            ("1e-1", 0.1),
+            ("2.5e-1*2+1", 1.5),
+            (".5E+1", 5.0),
+            ("3E2", 300.0),
+            ("1.e1", 10.0),
+            ("2^(3^2)", 512.0),
+            ("(2^3)^2", 64.0),
+            ("2^2+3^2", 13.0),
+            ("max(2^2, 3^2)", 9.0),
+            ("1e-3^2", 1e-6),
+            ("2^1e-1", 2f64.powf(0.1)),
+        ] {
+            assert!(
+                (val(f) - v).abs() <= 1e-12 * v.abs(),
+                "{f}: {} against {v}",
+                val(f)
+            );
+        }
+        let law = ExprLaw::parse("1e-3*G*abs(Ystar_i - Y_i)", 3, "control.formula").unwrap();
+        assert!(law.has_interval_form());
+        for f in ["2^3^2", "x^2^y", "(t^2^2)", "2^1e-1^2"] {
+            let e = parse_formula(f, "f").unwrap_err().to_string();
+            assert!(e.contains("a^(b^c)"), "{f}: {e}");
+        }
+    }
 
     /// exmex applies a unary minus before `^` (`-2^2` is 4), so a formula
     /// whose minus would be read so is refused, naming the key and the

@@ -439,9 +439,7 @@ fn load_expression(
     let mut exprs = Vec::with_capacity(m);
     for (i, f) in formulas.iter().enumerate() {
         let topic = format!("reference.formulas[{i}]");
-        crate::model::law::refuse_unary_minus_before_power(f, &topic)?;
-        let e = exmex::parse::<f64>(f)
-            .map_err(|e| Error::invalid(&topic, format!("`{f}` does not parse: {e}")))?;
+        let e = crate::model::law::parse_formula(f, &topic)?;
         let mut slots = Vec::new();
         for v in e.var_names() {
             match v.as_str() {
