@@ -10,10 +10,12 @@
 //!
 //! A cell is flagged (`well_mixed = false`, and a warning) when some task
 //! pair's partner density times `pi r^2` exceeds [`DENSITY_LIMIT`] or its
-//! ratio is below [`RATIO_LIMIT`] by more than four standard errors: beyond
-//! either, the micro engine's mean counts part from the pairwise SSA's by
-//! several standard errors at a few hundred trials (sweeps/agreement.toml
-//! measures where).
+//! ratio is outside [`RATIO_LIMIT`, 2 - `RATIO_LIMIT`] by more than four
+//! standard errors: beyond either, the micro engine's mean counts part from
+//! the pairwise SSA's by several standard errors at a few hundred trials
+//! (sweeps/agreement.toml measures where; a ratio above the range, from
+//! walls or motion the analytic calibration does not assume, is as far from
+//! the SSA as one below it).
 
 use super::parts::PartBlock;
 use super::schema::{micro_interactions as mi, summary, trials};
@@ -29,7 +31,8 @@ use polars::prelude::*;
 /// 200 micro against 4,000 SSA trials), the mean fractions differ by at
 /// most 0.012 at 0.006-0.012 and by 0.028-0.074 at 0.038-0.35.
 pub const DENSITY_LIMIT: f64 = 0.03;
-/// Realised / target ratio below which (by more than 4 SE) a cell is flagged.
+/// Realised / target ratio below which, or above 2 minus which (by more
+/// than 4 SE), a cell is flagged.
 pub const RATIO_LIMIT: f64 = 0.97;
 /// Target switches below which a task pair's ratio is left out of the
 /// summary's `realised_over_target_min` and `_max` (its SE would exceed 10%).
@@ -70,11 +73,15 @@ pub struct PairMixing {
 }
 
 impl PairMixing {
-    /// Whether the ratio is below [`RATIO_LIMIT`] by more than 4 SE of a
-    /// Poisson count with the target's mean (the null's SE, 1 / sqrt(target):
-    /// a pair with few switches has an unreliable SE of its own).
-    pub fn short(&self) -> bool {
-        self.ratio.is_finite() && self.ratio < RATIO_LIMIT - 4.0 / self.target.sqrt()
+    /// Whether the ratio is below [`RATIO_LIMIT`], or above 2 minus it, by
+    /// more than 4 SE of a Poisson count with the target's mean (the null's
+    /// SE, 1 / sqrt(target): a pair with few switches has an unreliable SE
+    /// of its own). Only a shortfall was flagged at first: 1.13-1.26 under
+    /// `paper_rot90` walls or waypoint motion (13-18 SE) passed.
+    pub fn off_target(&self) -> bool {
+        let margin = 4.0 / self.target.sqrt();
+        self.ratio.is_finite()
+            && (self.ratio < RATIO_LIMIT - margin || self.ratio > 2.0 - RATIO_LIMIT + margin)
     }
 }
 
@@ -177,7 +184,9 @@ fn cell_mixing(micro: &Micro, tau_end: f64, moves: &[Move]) -> CellMixing {
     out.sort_by_key(|x| (x.from, x.to));
     let [lx, ly] = micro.arena();
     let crossing = lx.max(ly) / micro.speed();
-    let flagged = out.iter().any(|x| x.density > DENSITY_LIMIT || x.short());
+    let flagged = out
+        .iter()
+        .any(|x| x.density > DENSITY_LIMIT || x.off_target());
     CellMixing {
         moves: out,
         crossing_over_horizon: crossing / tau_end,
@@ -220,7 +229,8 @@ impl CellMixing {
                 "inside the regime where micro follows the SSA".to_string()
             } else {
                 format!(
-                    "outside the regime where micro follows the SSA (density x pi r^2 > {DENSITY_LIMIT} or realised/target < {RATIO_LIMIT} by 4 / sqrt(target switches))"
+                    "outside the regime where micro follows the SSA (density x pi r^2 > {DENSITY_LIMIT} or realised/target outside [{RATIO_LIMIT}, {}] by 4 / sqrt(target switches))",
+                    2.0 - RATIO_LIMIT
                 )
             }
         )
@@ -250,4 +260,43 @@ pub(crate) fn columns(cells: &[Option<CellMixing>]) -> Vec<Column> {
                 .collect::<Vec<Option<bool>>>(),
         ),
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pair(ratio: f64, target: f64) -> PairMixing {
+        PairMixing {
+            from: 0,
+            to: 1,
+            target,
+            ratio,
+            se: ratio.sqrt() / target.sqrt(),
+            density: 0.01,
+        }
+    }
+
+    /// A realised rate off its target by more than 4 SE of the target's
+    /// count is flagged on either side (an excess, such as 1.136 at 3,900
+    /// target switches under `paper_rot90` walls, passed); within the range
+    /// or within the margin it is not, nor without a target.
+    #[test]
+    fn rates_off_target_on_either_side_are_flagged() {
+        for (ratio, target, flagged) in [
+            (1.136, 3900.0, true),
+            (0.90, 3900.0, true),
+            (1.02, 3900.0, false),
+            (0.98, 3900.0, false),
+            (1.08, 100.0, false),
+            (1.50, 100.0, true),
+            (f64::NAN, 0.0, false),
+        ] {
+            assert_eq!(
+                pair(ratio, target).off_target(),
+                flagged,
+                "{ratio} at {target}"
+            );
+        }
+    }
 }
