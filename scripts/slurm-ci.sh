@@ -2,8 +2,9 @@
 # End-to-end test of `ensemble slurm` on a real single-node Slurm cluster on
 # loopback: install Debian's Slurm and munge, start the daemons, run a small
 # sweep as a 3-shard job array plus a dependent merge job, check that the
-# merged tables equal a local run, check that a failing shard cancels the
-# merge, and stop the daemons by PID. Needs root (apt-get) and no running Slurm.
+# merged tables equal a local run, check that shards with failed trials
+# still merge and that a shard that cannot run cancels the merge, and stop
+# the daemons by PID. Needs root (apt-get) and no running Slurm.
 #
 # Usage: scripts/slurm-ci.sh [path/to/ensemble]
 set -euo pipefail
@@ -140,9 +141,21 @@ s=$(wait_state "$merge_id" COMPLETED)
 "$BIN" check --exact --baseline "$WORK/local" --candidate "$WORK/sharded"
 log "array $array_id + merge $merge_id: merged tables equal the local run"
 
-# --- a failing shard cancels the merge (max_events = 1 fails every trial: exit 1)
-out=$("$BIN" slurm "$SPEC" --shards 3 --out "$WORK/failing" --replicates 6 --set max_events=1 --submit)
+# --- failed trials (max_events = 1 fails every one: the shards exit 1) still
+# merge: the merge writes the tables and fails itself (exit 1)
+out=$("$BIN" slurm "$SPEC" --shards 3 --out "$WORK/trialsfail" --replicates 6 --set max_events=1 --submit)
 merge_id=$(echo "$out" | sed -n 's/^merge_job_id=//p')
+s=$(wait_state "$merge_id" FAILED)
+[ "$s" = FAILED ] || { log "merge job $merge_id after shards with failed trials ended $s, not FAILED"; exit 1; }
+[ -e "$WORK/trialsfail/trials.parquet" ] || { log "no tables after shards with failed trials"; exit 1; }
+log "shards with failed trials merged (merge job $merge_id exited 1)"
+
+# --- a shard that cannot run (exit 3: its spec is gone) cancels the merge
+cp "$SPEC" "$WORK/gone.toml"
+"$BIN" slurm "$WORK/gone.toml" --shards 3 --out "$WORK/failing" --replicates 6 > /dev/null
+rm "$WORK/gone.toml"
+jid=$(sbatch --parsable "$WORK/failing/slurm/shards.sbatch" | cut -d';' -f1)
+merge_id=$(sbatch --parsable --dependency=afterok:"$jid" --kill-on-invalid-dep=yes "$WORK/failing/slurm/merge.sbatch" | cut -d';' -f1)
 s=$(wait_state "$merge_id" CANCELLED)
 [ "$s" = CANCELLED ] || { log "merge job $merge_id after a failing shard ended $s, not CANCELLED"; exit 1; }
 [ ! -e "$WORK/failing/trials.parquet" ] || { log "a merge ran after a failing shard"; exit 1; }

@@ -103,10 +103,17 @@ pub fn scripts(job: &SlurmJob) -> (String, String) {
         n = job.shards
     ));
     array.push_str(&format!(
-        "exec {exe} sweep {spec} --out {out} --shard \"${{SLURM_ARRAY_TASK_ID}}/{}\" --threads \"${{SLURM_CPUS_PER_TASK:-1}}\" --resume --quiet{}\n",
+        "rc=0\n{exe} sweep {spec} --out {out} --shard \"${{SLURM_ARRAY_TASK_ID}}/{}\" --threads \"${{SLURM_CPUS_PER_TASK:-1}}\" --resume --quiet{} || rc=$?\n",
         job.shards,
         fwd.iter().map(|a| format!(" {a}")).collect::<String>()
     ));
+    // Exit 1 is a shard that finished with failed trials (rows with their
+    // stop_reason, as a local run keeps them): the task completes, and the
+    // merge writes the tables and exits 1 itself. A rerun would fail them
+    // again, so failing the task would cancel the merge for good.
+    array.push_str(
+        "# Exit 1: finished, some trials failed (the merge reports them); any other failure fails the task.\n[ \"$rc\" -le 1 ] || exit \"$rc\"\n",
+    );
     let mut merge = header(job, "merge", "merge-%j.out");
     merge.push_str("set -euo pipefail\n");
     merge.push_str(&format!(

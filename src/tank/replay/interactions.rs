@@ -9,46 +9,70 @@ use crate::tank::log::TankLog;
 /// Positions of every agent on the clock `0, h, 2h, ..` up to `t_end`,
 /// linearly interpolated between pose samples by measurement time
 /// (`header.stamp`); `None` before an agent's first sample or more than one
-/// step after its last.
-pub(super) fn resample(log: &TankLog, t_end: f64, h: f64) -> (usize, Vec<Option<[f64; 2]>>) {
-    let n = log.n();
-    let steps = (t_end / h + 1e-9).floor() as usize + 1;
-    let mut pos = vec![None; steps * n];
-    for (a, track) in log.poses.iter().enumerate().take(n) {
-        let mut pts: Vec<(f64, f64, f64)> = track
+/// step after its last. One step at a time: a table of every step held
+/// steps x agents slots (9.6 GB for 200 agents over 10^5 s of a 47 KB log).
+struct Resampler {
+    /// Per agent: (time, x, y) by time, and the sample at or before the
+    /// last step asked for.
+    tracks: Vec<Vec<(f64, f64, f64)>>,
+    at: Vec<usize>,
+    steps: usize,
+    h: f64,
+}
+
+impl Resampler {
+    fn new(log: &TankLog, t_end: f64, h: f64) -> Resampler {
+        let n = log.n();
+        let tracks = log
+            .poses
             .iter()
-            .map(|p| {
-                (
-                    (p.stamp_ns as i128 - log.t0_ns as i128) as f64 / 1e9,
-                    p.x,
-                    p.y,
-                )
+            .take(n)
+            .map(|track| {
+                let mut pts: Vec<(f64, f64, f64)> = track
+                    .iter()
+                    .map(|p| {
+                        (
+                            (p.stamp_ns as i128 - log.t0_ns as i128) as f64 / 1e9,
+                            p.x,
+                            p.y,
+                        )
+                    })
+                    .collect();
+                pts.sort_by(|p, q| p.0.total_cmp(&q.0));
+                pts
             })
             .collect();
-        pts.sort_by(|p, q| p.0.total_cmp(&q.0));
-        let mut j = 0usize;
-        for k in 0..steps {
-            let t = k as f64 * h;
-            while j + 1 < pts.len() && pts[j + 1].0 <= t {
-                j += 1;
+        Resampler {
+            tracks,
+            at: vec![0; n],
+            steps: (t_end / h + 1e-9).floor() as usize + 1,
+            h,
+        }
+    }
+
+    /// The positions at step `k` (asked for in increasing order) into `row`.
+    fn step(&mut self, k: usize, row: &mut [Option<[f64; 2]>]) {
+        let t = k as f64 * self.h;
+        row.fill(None);
+        for ((pts, j), slot) in self.tracks.iter().zip(&mut self.at).zip(row.iter_mut()) {
+            while *j + 1 < pts.len() && pts[*j + 1].0 <= t {
+                *j += 1;
             }
-            let Some(&p) = pts.get(j) else { break };
+            let Some(&p) = pts.get(*j) else { continue };
             if p.0 > t {
                 continue;
             }
-            let v = match pts.get(j + 1) {
+            *slot = match pts.get(*j + 1) {
                 Some(&q) if q.0 > p.0 => {
                     let w = (t - p.0) / (q.0 - p.0);
-                    [p.1 + w * (q.1 - p.1), p.2 + w * (q.2 - p.2)]
+                    Some([p.1 + w * (q.1 - p.1), p.2 + w * (q.2 - p.2)])
                 }
-                Some(_) => [p.1, p.2],
-                None if t - p.0 <= h => [p.1, p.2],
-                None => continue,
+                Some(_) => Some([p.1, p.2]),
+                None if t - p.0 <= self.h => Some([p.1, p.2]),
+                None => None,
             };
-            pos[k * n + a] = Some(v);
         }
     }
-    (steps, pos)
 }
 
 /// Interaction statistics of one log on [0, t_end] (see the module docs),
@@ -75,7 +99,9 @@ pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Ve
     rates.expose(&c, (t_end - t_prev).max(0.0));
 
     // Encounters on the contact clock.
-    let (steps, pos) = resample(log, t_end, h);
+    let mut poses = Resampler::new(log, t_end, h);
+    let steps = poses.steps;
+    let mut row = vec![None; n];
     let mut task_now = initial_tasks(log);
     let nr = radii.len();
     let mut contacts = vec![ContactTally::new(m); nr];
@@ -97,7 +123,7 @@ pub fn interaction_stats(log: &TankLog, t_end: f64, radii: &[f64], h: f64) -> Ve
         }
         // Squared distances of this sample, once for every radius (NaN: a
         // pose is missing).
-        let row = &pos[k * n..(k + 1) * n];
+        poses.step(k, &mut row);
         for a in 0..n {
             for b in (a + 1)..n {
                 let v = match (row[a], row[b]) {
