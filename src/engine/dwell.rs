@@ -25,6 +25,10 @@ pub enum DwellDist {
     Lognormal,
 }
 
+/// The largest lognormal `cv` (sigma = 3.7, a tail heavier than any
+/// service time of a robot needs).
+pub const MAX_CV: f64 = 1e3;
+
 /// `dwell = { dist = ..., mean = ..., cv = ... }` of a spec.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -64,6 +68,14 @@ impl Dwell {
         }
         let (mut mu, mut sigma) = (0.0, 0.0);
         match (spec.dist, spec.cv) {
+            (DwellDist::Lognormal, Some(cv)) if cv > MAX_CV => {
+                // Above about 1e154 cv^2 overflowed and every draw was NaN:
+                // no dwell at all, without a word.
+                return Err(Error::invalid(
+                    format!("{topic}.cv"),
+                    format!("must be at most {MAX_CV}, got {cv}"),
+                ));
+            }
             (DwellDist::Lognormal, Some(cv)) if cv.is_finite() && cv > 0.0 => {
                 let s2 = cv.mul_add(cv, 1.0).ln();
                 sigma = s2.sqrt();
@@ -181,6 +193,7 @@ mod tests {
         };
         assert!(bad(DwellDist::Fixed, -1.0, None).contains("ssa.dwell.mean"));
         assert!(bad(DwellDist::Lognormal, 1.0, None).contains("ssa.dwell.cv"));
+        assert!(bad(DwellDist::Lognormal, 1.0, Some(1e200)).contains("at most 1000"));
         assert!(bad(DwellDist::Exponential, 1.0, Some(1.0)).contains("ssa.dwell.cv"));
         let zero = DwellSpec {
             dist: DwellDist::Exponential,
