@@ -156,6 +156,10 @@ pub(super) fn run_replacing(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> 
     for p in [&staging, &old] {
         remove_dir_if_present(p)?;
     }
+    // The staging folders of earlier --force runs into `out` that were
+    // killed (each named by its pid, so none was ever reused): while this
+    // run holds the lock, no other can be writing one.
+    remove_stale_staging(out)?;
     let report = run(
         sw,
         &RunOptions {
@@ -167,6 +171,37 @@ pub(super) fn run_replacing(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> 
     drop(lock);
     remove_dir_if_present(&replaced)?;
     Ok(report)
+}
+
+/// Remove the siblings `.<name>.<pid>.new` of `out`: the unfinished
+/// staging folders of killed `--force` runs (never the `.old` ones, which
+/// may hold the only copy of earlier results).
+fn remove_stale_staging(out: &Path) -> Result<()> {
+    let (Some(parent), Some(name)) = (out.parent(), out.file_name()) else {
+        return Ok(());
+    };
+    let parent = if parent.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        parent
+    };
+    let prefix = format!(".{}.", name.to_string_lossy());
+    let entries = match std::fs::read_dir(parent) {
+        Ok(e) => e,
+        Err(_) => return Ok(()),
+    };
+    for e in entries.flatten() {
+        let file = e.file_name();
+        let file = file.to_string_lossy();
+        let stale = file
+            .strip_prefix(&prefix)
+            .and_then(|r| r.strip_suffix(".new"))
+            .is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()));
+        if stale && e.file_type().is_ok_and(|t| t.is_dir()) {
+            remove_dir_if_present(&e.path())?;
+        }
+    }
+    Ok(())
 }
 
 /// Put the folder `staging` in the place of `out`, and return where the old
