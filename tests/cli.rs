@@ -101,6 +101,11 @@ fn analyze_scan_reports_the_hopf_point_and_refuses_bad_scans() {
     );
     assert!(scans[1]["hopf"].as_array().unwrap().is_empty());
     assert_eq!(scans[0]["points"].as_array().unwrap().len(), 9);
+    // The pairwise mean field at epsilon = 0 has a line of equilibria and
+    // closed orbits around it: periodic, but no limit cycle (it said one).
+    let p0 = &scans[1]["points"][0];
+    assert_eq!(p0["classification"], "non-isolated", "{p0}");
+    assert_eq!(p0["limit_cycle"], false, "{p0}");
     // The analysis with exploration names how it found the equilibrium.
     let out = bin()
         .args(["analyze", "example1", "--epsilon", "0.05", "--json"])

@@ -815,8 +815,9 @@ pub struct ScanPoint {
     /// Whether the run ends on a periodic orbit: an amplitude above 1e-3
     /// that changed by less than 2% between the two windows.
     pub periodic: bool,
-    /// A periodic end around an equilibrium that is not a centre (a centre's
-    /// closed orbits are a family, not a limit cycle).
+    /// A periodic end around an isolated equilibrium that is not a centre
+    /// (a centre's closed orbits, or those around a line of equilibria, are
+    /// a family, not a limit cycle).
     pub limit_cycle: bool,
 }
 
@@ -959,7 +960,12 @@ pub fn scan(
             None => (f64::NAN, f64::NAN),
         };
         let periodic = amplitude > 1e-3 && (amplitude - amplitude_before).abs() < 0.02 * amplitude;
-        let limit_cycle = periodic && classification != "center";
+        // A centre's closed orbits, or those around a line of equilibria
+        // (`non-isolated`: Example 2's pairwise mean field at epsilon = 0 was
+        // reported as a limit cycle), are a family, not a limit cycle; and
+        // without an equilibrium there is nothing the cycle is around.
+        let limit_cycle =
+            periodic && !["center", "non-isolated", "lost"].contains(&classification.as_str());
         prev = y.clone().or(prev);
         points.push(ScanPoint {
             value: v,
