@@ -300,10 +300,8 @@ pub fn refuse_chained_power(text: &str, topic: &str) -> Result<()> {
     for (k, c) in text.char_indices() {
         match c {
             '(' => last_pow.push(false),
-            ')' => {
-                if last_pow.len() > 1 {
-                    last_pow.pop();
-                }
+            ')' if last_pow.len() > 1 => {
+                last_pow.pop();
             }
             ',' => *last_pow.last_mut().expect("a depth") = false,
             '^' => {
