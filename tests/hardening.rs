@@ -401,14 +401,22 @@ fn force_replaces_finished_tables_and_resume_says_what_differs() {
     // The staging folder of a killed --force run (it stayed for ever) goes
     // too; a `.old` one, which may hold the only copy of older results,
     // and a folder of another name stay.
-    for stale in [".o.4242.new/.parts", ".o.4243.old", ".other.4244.new"] {
+    // A finished `.new` (a manifest: a kill between two renames where the
+    // system has no exchange) stays as well.
+    for stale in [
+        ".o.4242.new/.parts",
+        ".o.4243.old",
+        ".other.4244.new",
+        ".o.4245.new",
+    ] {
         std::fs::create_dir_all(dir.path().join(stale)).unwrap();
     }
+    std::fs::write(dir.path().join(".o.4245.new/manifest.json"), "{}").unwrap();
     run(&["--force", "--replicates", "3"]).success();
     assert!(!dir.path().join(".o.4242.new").exists());
-    for kept in [".o.4243.old", ".other.4244.new"] {
+    for kept in [".o.4243.old", ".other.4244.new", ".o.4245.new"] {
         assert!(dir.path().join(kept).exists(), "{kept}");
-        std::fs::remove_dir(dir.path().join(kept)).unwrap();
+        std::fs::remove_dir_all(dir.path().join(kept)).unwrap();
     }
     let df = read_parquet(&out.join("trials.parquet")).unwrap();
     assert_eq!(df.height(), 4 * 3);

@@ -317,18 +317,25 @@ pub fn refuse_chained_power(text: &str, topic: &str) -> Result<()> {
                 }
                 *top = true;
             }
-            '+' | '*' | '/' | '<' | '>' | '=' | '|' | '&' => {
+            '*' | '/' | '<' | '>' | '=' | '|' | '&' => {
                 *last_pow.last_mut().expect("a depth") = false
             }
-            '-' => {
-                // An exponent's sign (`1e-3`) is part of its number.
+            '+' | '-' => {
+                // An exponent's sign (`1e-3`, `3e+0`) is part of its number,
+                // and a sign after an operator or a bracket (`2^+3`) is
+                // unary: neither ends the power.
                 let prev = text[..k].chars().next_back();
                 let in_number = matches!(prev, Some('e' | 'E'))
                     && text[..k - 1]
                         .chars()
                         .next_back()
                         .is_some_and(|d| d.is_ascii_digit() || d == '.');
-                if !in_number {
+                let binary = text[..k]
+                    .trim_end()
+                    .chars()
+                    .next_back()
+                    .is_some_and(|p| p.is_alphanumeric() || p == '_' || p == '.' || p == ')');
+                if binary && !in_number {
                     *last_pow.last_mut().expect("a depth") = false;
                 }
             }
@@ -652,7 +659,9 @@ mod tests {
         }
         let law = ExprLaw::parse("1e-3*G*abs(Ystar_i - Y_i)", 3, "control.formula").unwrap();
         assert!(law.has_interval_form());
-        for f in ["2^3^2", "x^2^y", "(t^2^2)", "2^1e-1^2"] {
+        for f in [
+            "2^3^2", "x^2^y", "(t^2^2)", "2^1e-1^2", "2^3e+0^2", "2^+3^2", "2^ +3^2",
+        ] {
             let e = parse_formula(f, "f").unwrap_err().to_string();
             assert!(e.contains("a^(b^c)"), "{f}: {e}");
         }

@@ -79,9 +79,13 @@ impl PairMixing {
     /// of its own). Only a shortfall was flagged at first: 1.13-1.26 under
     /// `paper_rot90` walls or waypoint motion (13-18 SE) passed.
     pub fn off_target(&self) -> bool {
+        // An excess needs a target of RATIO_MIN_TARGET switches: at a target
+        // of 0.05 one switch is a ratio of 20, and 4 / sqrt(target) is no
+        // longer 4 SE of the count (a shortfall there cannot pass its bound).
         let margin = 4.0 / self.target.sqrt();
         self.ratio.is_finite()
-            && (self.ratio < RATIO_LIMIT - margin || self.ratio > 2.0 - RATIO_LIMIT + margin)
+            && (self.ratio < RATIO_LIMIT - margin
+                || (self.target >= RATIO_MIN_TARGET && self.ratio > 2.0 - RATIO_LIMIT + margin))
     }
 }
 
@@ -290,6 +294,7 @@ mod tests {
             (0.98, 3900.0, false),
             (1.08, 100.0, false),
             (1.50, 100.0, true),
+            (19.7, 0.05, false),
             (f64::NAN, 0.0, false),
         ] {
             assert_eq!(

@@ -173,9 +173,9 @@ pub(super) fn run_replacing(sw: &Sweep, opts: &RunOptions) -> Result<RunReport> 
     Ok(report)
 }
 
-/// Remove the siblings `.<name>.<pid>.new` of `out`: the unfinished
-/// staging folders of killed `--force` runs (never the `.old` ones, which
-/// may hold the only copy of earlier results).
+/// Remove the siblings `.<name>.<pid>.new` of `out` without a manifest:
+/// the unfinished staging folders of killed `--force` runs (never the `.old`
+/// ones, nor a finished `.new`, which may hold the only copy of results).
 fn remove_stale_staging(out: &Path) -> Result<()> {
     let (Some(parent), Some(name)) = (out.parent(), out.file_name()) else {
         return Ok(());
@@ -197,7 +197,10 @@ fn remove_stale_staging(out: &Path) -> Result<()> {
             .strip_prefix(&prefix)
             .and_then(|r| r.strip_suffix(".new"))
             .is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()));
-        if stale && e.file_type().is_ok_and(|t| t.is_dir()) {
+        // A staging folder with a manifest holds finished tables (a kill
+        // between the two renames of a system without an exchange): kept.
+        let finished = e.path().join("manifest.json").exists();
+        if stale && !finished && e.file_type().is_ok_and(|t| t.is_dir()) {
             remove_dir_if_present(&e.path())?;
         }
     }

@@ -397,18 +397,15 @@ impl Collect {
                         }
                         Ok(p)
                             if p.frame_id == b"tank"
-                                && !(p.position[0].is_finite()
-                                    && p.position[1].is_finite()
-                                    && p.yaw().is_finite()) =>
+                                && !(p.position[0].is_finite() && p.position[1].is_finite()) =>
                         {
                             // A NaN never meets anyone and an infinity
                             // crosses every radius.
                             ch.decode_error = Some(format!(
-                                "{}: the pose (x {}, y {}, yaw {}) is not finite",
+                                "{}: the pose's position (x {}, y {}) is not finite",
                                 msg_place(item, &ch.topic, m.log_time),
                                 p.position[0],
-                                p.position[1],
-                                p.yaw()
+                                p.position[1]
                             ))
                         }
                         Ok(p) if p.frame_id == b"tank" => ch.poses.push((

@@ -403,19 +403,18 @@ impl<'m> Collect<'m> {
                             }
                             _ => i64::try_from(m.log_time).unwrap_or(i64::MAX),
                         };
-                        if !(r.x.is_finite() && r.y.is_finite() && r.yaw.is_finite()) {
+                        if !(r.x.is_finite() && r.y.is_finite()) {
                             // A NaN never meets anyone and an infinity
                             // crosses every radius: the encounters would
                             // change without a word.
                             return Err(log_err(
                                 self.bag,
                                 format!(
-                                    "topic {}: {}: the pose (x {}, y {}, yaw {}) is not finite",
+                                    "topic {}: {}: the pose's position (x {}, y {}) is not finite",
                                     ch.topic,
                                     m.place(self.bag),
                                     r.x,
-                                    r.y,
-                                    r.yaw
+                                    r.y
                                 ),
                             ));
                         }
