@@ -31,6 +31,13 @@
 use super::scratch::MicroScratch;
 use super::Micro;
 
+/// Whether a row of estimated fractions is an estimate: fractions sum to 1,
+/// and a robot that sensed nobody and remembers nothing has a row of zeros.
+#[inline]
+fn has_estimate(row: &[f64]) -> bool {
+    row.iter().sum::<f64>() > 0.0
+}
+
 impl Micro {
     /// Whether local estimates are smoothed (memory or communication).
     #[inline]
@@ -112,7 +119,7 @@ impl Micro {
                 // nothing: a row of zeros) has none to give: the mean is over
                 // the estimates there are (its zeros add nothing to a sum).
                 for (o, row) in own.iter_mut().zip(y.chunks_exact(m)) {
-                    *o = (row.iter().sum::<f64>() > 0.0) as u8 as f64;
+                    *o = has_estimate(row) as u8 as f64;
                 }
                 acc.copy_from_slice(y);
                 cnt.copy_from_slice(own);
@@ -141,7 +148,7 @@ impl Micro {
                 } = sc;
                 for (a, cur) in est_y[..n * m].chunks_exact(m).enumerate() {
                     // Still no estimate: nothing observed yet (NaN) stays so.
-                    if cur.iter().sum::<f64>() > 0.0 {
+                    if has_estimate(cur) {
                         let id = ids[a] as usize;
                         mem_y[id * m..(id + 1) * m].copy_from_slice(cur);
                     }
